@@ -1,0 +1,28 @@
+"""The JAX simulator: pure `reset`/`step` over pytree state and params (gymnax style)."""
+
+from eahrl.sim.core import reset, step
+from eahrl.sim.observations import (
+    FLAT_FEATURES,
+    HLCObservation,
+    flat_observation,
+    hlc_observation,
+    lidar,
+    llc_observation,
+)
+from eahrl.sim.types import MAX_OBSTACLES, MAX_TARGETS, EnvParams, EnvState, MissionReward
+
+__all__ = [
+    "FLAT_FEATURES",
+    "MAX_OBSTACLES",
+    "MAX_TARGETS",
+    "EnvParams",
+    "EnvState",
+    "HLCObservation",
+    "MissionReward",
+    "flat_observation",
+    "hlc_observation",
+    "lidar",
+    "llc_observation",
+    "reset",
+    "step",
+]

@@ -1,0 +1,223 @@
+"""The simulator: gymnax-style pure functions over pytree state and params.
+
+    obs, state = reset(key, params)
+    obs, state, reward, terminated, truncated, info = step(key, state, action, params)
+
+Both are jit-, vmap- and scan-safe. One control step lasts ``params.dt_s`` seconds; the drone
+flies a straight segment at the mean of its old and new speed along its new heading, and every
+event of the step (collision, leaving the area, battery empty, survivor or station reached) is
+located exactly on that segment, so nothing is skipped at 20 m/s. A step on a finished mission
+(``state.done``) changes nothing and returns zero reward, which lets fixed-length scans run
+batches of missions that end at different times.
+
+``obs`` is the flat view (:func:`eahrl.sim.observations.flat_observation`); the hierarchical
+agents compute their own views from ``state``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from eahrl.energy.power_model import electrical_power, max_feasible_speed, within_motor_limits
+from eahrl.sim import geometry, mission
+from eahrl.sim.observations import flat_observation, nearest_obstacle_clearance
+from eahrl.sim.types import MAX_TARGETS, EnvParams, EnvState
+
+WH_PER_J = 1.0 / 3600.0
+
+
+def reset(key: jax.Array, params: EnvParams):
+    k_start, k_targets, k_obstacles, k_charge = jax.random.split(key, 4)
+    start = mission.sample_start(k_start, params)
+    targets, target_mask, targets_ok = mission.sample_targets(k_targets, params, start)
+    obstacles, obstacle_mask, obstacles_ok = mission.sample_obstacles(
+        k_obstacles, params, start, targets, target_mask
+    )
+    charge = jax.random.uniform(
+        k_charge, minval=params.initial_charge_low, maxval=params.initial_charge_high
+    )
+    # Face the middle of the area so the first step never leaves it from a corner.
+    centre = jnp.full(2, params.area_m / 2)
+    heading = jnp.arctan2(centre[1] - start[1], centre[0] - start[0])
+    payloads = jnp.where(target_mask, params.payloads_kg, 0.0)
+    state = EnvState(
+        position=start.astype(jnp.float32),
+        speed=jnp.float32(0.0),
+        heading=jnp.float32(heading),
+        battery_wh=jnp.float32(charge * params.battery_wh),
+        energy_wh=jnp.float32(0.0),
+        time_s=jnp.float32(0.0),
+        step=jnp.int32(0),
+        path_length_m=jnp.float32(0.0),
+        served=jnp.zeros(MAX_TARGETS, bool),
+        goal_index=jnp.int32(0),
+        at_station=jnp.array(True),
+        recharge_count=jnp.int32(0),
+        done=jnp.array(False),
+        targets=targets.astype(jnp.float32),
+        target_mask=target_mask,
+        payloads_kg=payloads.astype(jnp.float32),
+        obstacles=obstacles.astype(jnp.float32),
+        obstacle_mask=obstacle_mask,
+        station=start.astype(jnp.float32),
+        layout_ok=targets_ok & obstacles_ok,
+    )
+    state = state.replace(goal_index=nearest_unserved(state, state.served))
+    return flat_observation(state, params), state
+
+
+def nearest_unserved(state: EnvState, served):
+    """Index of the closest active, unserved target (0 when none is left)."""
+    d = jnp.linalg.norm(state.targets - state.position, axis=-1)
+    d = jnp.where(state.target_mask & ~served, d, jnp.inf)
+    return jnp.argmin(d).astype(jnp.int32)
+
+
+def _distance_to_nearest_unserved(position, state: EnvState):
+    d = jnp.linalg.norm(state.targets - position, axis=-1)
+    d = jnp.where(state.target_mask & ~state.served, d, jnp.inf)
+    nearest = jnp.min(d)
+    return jnp.where(jnp.isfinite(nearest), nearest, 0.0)
+
+
+def commanded_motion(state: EnvState, action, params: EnvParams):
+    """New speed, heading change and the flight condition of the step, within motor limits.
+
+    A command the motors cannot deliver (paper Table 3: 160 W, 0.8 N m per motor) is not
+    flown: the speed is capped at the fastest the motors sustain at the current mass, and the
+    acceleration and turn rate are scaled down together until the step is feasible.
+    """
+    action = jnp.clip(action, -1.0, 1.0)
+    mass = state.total_mass_kg(params)
+    v0 = state.speed
+    v_cmd = jnp.clip(v0 + action[0] * params.max_accel_mps2 * params.dt_s, 0.0,
+                     params.max_speed_mps)
+    v_cap = max_feasible_speed(params.power, mass, jnp.float32(params.max_speed_mps))
+    v1 = jnp.minimum(v_cmd, v_cap)
+    dpsi = action[1] * params.max_yaw_rate_rps * params.dt_s
+    v_mean = 0.5 * (v0 + v1)
+
+    def feasible(k):
+        return within_motor_limits(
+            params.power, v_mean, mass, k * (v1 - v0) / params.dt_s, k * dpsi / params.dt_s
+        )
+
+    def shrink(_, bounds):
+        lo, hi = bounds
+        mid = 0.5 * (lo + hi)
+        ok = feasible(mid)
+        return jnp.where(ok, mid, lo), jnp.where(ok, hi, mid)
+
+    k_lo, _ = jax.lax.fori_loop(0, 12, shrink, (jnp.float32(0.0), jnp.float32(1.0)))
+    k = jnp.where(feasible(1.0), 1.0, k_lo)
+    v1 = v0 + k * (v1 - v0)
+    dpsi = k * dpsi
+    v_mean = 0.5 * (v0 + v1)
+    accel = (v1 - v0) / params.dt_s
+    turn_rate = dpsi / params.dt_s
+    power_w = electrical_power(params.power, v_mean, mass, accel, turn_rate)
+    return v1, dpsi, v_mean, power_w
+
+
+def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
+    del key  # the dynamics are deterministic; the key keeps the gymnax signature
+    v1, dpsi, v_mean, power_w = commanded_motion(state, action, params)
+    heading1 = geometry.wrap_angle(state.heading + dpsi)
+    direction = jnp.stack([jnp.cos(heading1), jnp.sin(heading1)])
+    p0 = state.position
+    p1 = p0 + params.dt_s * v_mean * direction
+    step_energy_wh = power_w * params.dt_s * WH_PER_J
+
+    # Where on the segment each failure would happen (inf: it does not).
+    r = params.obstacle_radius_m
+    s_hit = jnp.min(jnp.where(
+        state.obstacle_mask, geometry.segment_circle_entry(p0, p1, state.obstacles, r), jnp.inf))
+    s_out = geometry.segment_box_exit(p0, p1, params.area_m)
+    s_empty = jnp.where(step_energy_wh > state.battery_wh,
+                        state.battery_wh / jnp.maximum(step_energy_wh, 1e-9), jnp.inf)
+    s_fail = jnp.minimum(jnp.minimum(s_hit, s_out), s_empty)
+
+    # Deliveries count if they happen before any failure on the segment.
+    open_targets = state.target_mask & ~state.served
+    s_reach = jnp.where(open_targets, geometry.segment_circle_entry(
+        p0, p1, state.targets, params.reach_radius_m), jnp.inf)
+    newly_served = s_reach <= jnp.minimum(s_fail, 1.0)
+    served = state.served | newly_served
+    success = jnp.all(served | ~state.target_mask)
+    s_last_delivery = jnp.max(jnp.where(newly_served, s_reach, 0.0))
+    failed = ~success & (s_fail <= 1.0)
+    s_end = jnp.where(success, s_last_delivery, jnp.where(failed, s_fail, 1.0))
+
+    collision = failed & (s_hit == s_fail)
+    out_of_bounds = failed & ~collision & (s_out == s_fail)
+    depleted = failed & ~collision & ~out_of_bounds
+    p_end = p0 + s_end * (p1 - p0)
+    energy_used = jnp.where(depleted, state.battery_wh, s_end * step_energy_wh)
+    battery = jnp.maximum(state.battery_wh - energy_used, 0.0)
+    terminated = success | failed
+
+    # Touch-and-go recharge: entering the station zone with a battery that is not full.
+    s_station = geometry.segment_circle_entry(p0, p1, state.station, params.reach_radius_m)
+    entered_station = ~state.at_station & (s_station <= s_end)
+    recharged = entered_station & ~terminated & (
+        battery < params.recharge_below_frac * params.battery_wh)
+    battery = jnp.where(recharged, params.battery_wh, battery)
+    extra_steps = jnp.where(recharged, params.recharge_steps, 0)
+
+    step_count = state.step + 1 + extra_steps
+    truncated = ~terminated & (step_count >= params.max_steps)
+    elapsed = s_end * params.dt_s + extra_steps * params.dt_s
+
+    rw = params.reward
+    progress = (_distance_to_nearest_unserved(p0, state)
+                - _distance_to_nearest_unserved(p_end, state))
+    reward = (rw.delivery * jnp.sum(newly_served) + rw.success * success
+              + rw.collision * (collision | out_of_bounds) + rw.depletion * depleted
+              + rw.step + rw.energy_per_wh * energy_used + rw.progress_per_m * progress)
+
+    goal_served = served[state.goal_index]
+    new_state = state.replace(
+        position=p_end,
+        speed=jnp.where(terminated, jnp.where(success, v1, 0.0), v1),
+        heading=heading1,
+        battery_wh=battery,
+        energy_wh=state.energy_wh + energy_used,
+        time_s=state.time_s + elapsed,
+        step=step_count,
+        path_length_m=state.path_length_m + jnp.linalg.norm(p_end - p0),
+        served=served,
+        at_station=jnp.linalg.norm(p_end - state.station) <= params.reach_radius_m,
+        recharge_count=state.recharge_count + recharged,
+        done=terminated | truncated,
+    )
+    new_state = new_state.replace(goal_index=jnp.where(
+        goal_served, nearest_unserved(new_state, served), state.goal_index))
+
+    # A finished mission stays as it was.
+    frozen = state.done
+    new_state = jax.tree_util.tree_map(lambda old, new: jnp.where(frozen, old, new),
+                                       state, new_state)
+    reward = jnp.where(frozen, 0.0, reward)
+    terminated = ~frozen & terminated
+    truncated = ~frozen & truncated
+    clearance = nearest_obstacle_clearance(new_state.position, new_state, params)
+    info = {
+        "delivered": jnp.sum(new_state.served & new_state.target_mask).astype(jnp.int32),
+        "newly_delivered": jnp.where(frozen, 0, jnp.sum(newly_served)).astype(jnp.int32),
+        "collision": ~frozen & (collision | out_of_bounds),
+        "out_of_bounds": ~frozen & out_of_bounds,
+        "depleted": ~frozen & depleted,
+        "is_success": ~frozen & success,
+        "recharged": ~frozen & recharged,
+        "battery_wh": new_state.battery_wh,
+        "energy_wh": new_state.energy_wh,
+        "step_energy_wh": jnp.where(frozen, 0.0, energy_used),
+        "power_w": jnp.where(frozen, 0.0, power_w),
+        "min_obstacle_distance_m": clearance,
+        "in_safety_zone": clearance < params.safety_distance_m,
+        "time_s": new_state.time_s,
+        "path_length_m": new_state.path_length_m,
+    }
+    return (flat_observation(new_state, params), new_state, reward.astype(jnp.float32),
+            terminated, truncated, info)

@@ -1,0 +1,77 @@
+"""Closed-form plane geometry the simulator needs: rays and segments against circles and the box.
+
+Every function works on single points and broadcasts over leading axes, so the callers vmap
+nothing by hand. Distances are in metres; a "segment parameter" s in [0, 1] locates a point
+p0 + s (p1 - p0) on a step's swept segment; ``jnp.inf`` means "never".
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+INF = jnp.inf
+
+
+def wrap_angle(angle):
+    """Map an angle to [-pi, pi)."""
+    return (angle + jnp.pi) % (2.0 * jnp.pi) - jnp.pi
+
+
+def ray_circle_distance(origin, direction, centre, radius):
+    """Distance along a unit-direction ray to the first point of a disc (0 if inside, inf if missed).
+
+    origin, direction: [..., 2]; centre: [..., 2]; radius: [...] or scalar.
+    """
+    f = origin - centre
+    b = jnp.sum(f * direction, axis=-1)
+    c = jnp.sum(f * f, axis=-1) - radius**2
+    disc = b * b - c
+    t = -b - jnp.sqrt(jnp.maximum(disc, 0.0))
+    hit = (disc >= 0.0) & (t >= 0.0)
+    return jnp.where(c <= 0.0, 0.0, jnp.where(hit, t, INF))
+
+
+def ray_box_distance(origin, direction, size):
+    """Distance along a ray from inside the square [0, size]^2 to its boundary."""
+    safe = jnp.where(jnp.abs(direction) < 1e-12, 1e-12, direction)
+    to_low = (0.0 - origin) / safe
+    to_high = (size - origin) / safe
+    exit_t = jnp.where(direction > 0, to_high, jnp.where(direction < 0, to_low, INF))
+    return jnp.maximum(jnp.min(exit_t, axis=-1), 0.0)
+
+
+def segment_circle_entry(p0, p1, centre, radius):
+    """Smallest s in [0, 1] where the segment p0->p1 is within `radius` of `centre`, else inf.
+
+    Returns 0 when p0 is already inside. Exact for any step length, which is what makes the
+    collision and delivery checks hold at 20 m/s.
+    """
+    d = p1 - p0
+    f = p0 - centre
+    a = jnp.sum(d * d, axis=-1)
+    b = jnp.sum(f * d, axis=-1)
+    c = jnp.sum(f * f, axis=-1) - radius**2
+    disc = b * b - a * c
+    safe_a = jnp.where(a > 0.0, a, 1.0)
+    s = (-b - jnp.sqrt(jnp.maximum(disc, 0.0))) / safe_a
+    hit = (a > 0.0) & (disc >= 0.0) & (s >= 0.0) & (s <= 1.0)
+    return jnp.where(c <= 0.0, 0.0, jnp.where(hit, s, INF))
+
+
+def segment_box_exit(p0, p1, size):
+    """Smallest s in [0, 1] where the segment from p0 (inside) leaves [0, size]^2, else inf."""
+    d = p1 - p0
+    safe = jnp.where(jnp.abs(d) < 1e-12, 1e-12, d)
+    s_low = jnp.where(p1 < 0.0, (0.0 - p0) / safe, INF)
+    s_high = jnp.where(p1 > size, (size - p0) / safe, INF)
+    return jnp.min(jnp.minimum(s_low, s_high), axis=-1)
+
+
+def point_segment_distance(point, p0, p1):
+    """Euclidean distance from a point to the segment p0->p1."""
+    d = p1 - p0
+    a = jnp.sum(d * d, axis=-1)
+    s = jnp.sum((point - p0) * d, axis=-1) / jnp.where(a > 0.0, a, 1.0)
+    s = jnp.clip(s, 0.0, 1.0)
+    closest = p0 + s[..., None] * d
+    return jnp.linalg.norm(point - closest, axis=-1)

@@ -1,0 +1,101 @@
+"""What each consumer sees: pure functions of the state, one per controller.
+
+- :func:`lidar` — the 7-ray range sensor (paper 4.3.2).
+- :func:`hlc_observation` — per candidate (every target slot, then the station): distance,
+  bearing, payload, served flag (paper eq. 15 without the predictor's column, which the
+  battery predictor adds), plus battery, total payload and velocity.
+- :func:`llc_observation` — paper eq. 19 for a given goal and battery budget.
+- :func:`flat_observation` — one vector for the flat baselines: the LLC view toward the
+  current goal followed by the flattened HLC view.
+
+Scales: distances / area, speeds / max speed, battery / capacity, payload in kg, lidar / range,
+bearings as (sin, cos) relative to the heading, so every feature is O(1).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from eahrl.sim import geometry
+from eahrl.sim.types import LIDAR_FOV_RAD, MAX_TARGETS, N_LIDAR_RAYS, EnvParams, EnvState
+
+RAY_OFFSETS = jnp.linspace(-LIDAR_FOV_RAD / 2, LIDAR_FOV_RAD / 2, N_LIDAR_RAYS)
+CANDIDATE_FEATURES = 7  # distance, sin, cos, payload, served, is_station, valid
+HLC_GLOBAL_FEATURES = 5  # battery, total payload, vx, vy, vz
+LLC_FEATURES = 3 + 3 + N_LIDAR_RAYS + 2
+N_CANDIDATES = MAX_TARGETS + 1
+FLAT_FEATURES = LLC_FEATURES + N_CANDIDATES * CANDIDATE_FEATURES + HLC_GLOBAL_FEATURES
+
+
+def lidar(state: EnvState, params: EnvParams) -> jax.Array:
+    """Range (m) along each ray to the nearest obstacle (and the area edge), capped at range."""
+    angles = state.heading + RAY_OFFSETS
+    directions = jnp.stack([jnp.cos(angles), jnp.sin(angles)], axis=-1)  # [R, 2]
+    d = geometry.ray_circle_distance(
+        state.position[None, None, :], directions[:, None, :],
+        state.obstacles[None, :, :], params.obstacle_radius_m)  # [R, O]
+    d = jnp.min(jnp.where(state.obstacle_mask[None, :], d, jnp.inf), axis=-1)
+    edge = geometry.ray_box_distance(state.position[None, :], directions, params.area_m)
+    d = jnp.where(params.lidar_sees_boundary, jnp.minimum(d, edge), d)
+    return jnp.minimum(d, params.lidar_range_m)
+
+
+def nearest_obstacle_clearance(position, state: EnvState, params: EnvParams) -> jax.Array:
+    """Distance (m) from a point to the nearest obstacle surface (inf without obstacles)."""
+    d = jnp.linalg.norm(state.obstacles - position, axis=-1)
+    return jnp.min(jnp.where(state.obstacle_mask, d, jnp.inf)) - params.obstacle_radius_m
+
+
+def _relative_bearing(state: EnvState, points):
+    delta = points - state.position
+    bearing = jnp.arctan2(delta[..., 1], delta[..., 0]) - state.heading
+    return jnp.sin(bearing), jnp.cos(bearing), jnp.linalg.norm(delta, axis=-1)
+
+
+@struct.dataclass
+class HLCObservation:
+    candidates: jax.Array  # [N_CANDIDATES, CANDIDATE_FEATURES]; last row is the station
+    valid: jax.Array  # [N_CANDIDATES] bool: an unserved real target, or the station
+    globals: jax.Array  # [HLC_GLOBAL_FEATURES]
+
+
+def hlc_observation(state: EnvState, params: EnvParams) -> HLCObservation:
+    points = jnp.concatenate([state.targets, state.station[None]], axis=0)
+    sin_b, cos_b, dist = _relative_bearing(state, points)
+    payload = jnp.concatenate([state.payloads_kg, jnp.zeros(1)])
+    served = jnp.concatenate([state.served, jnp.zeros(1, bool)])
+    is_station = jnp.arange(N_CANDIDATES) == MAX_TARGETS
+    valid = jnp.concatenate([state.target_mask & ~state.served, jnp.ones(1, bool)])
+    candidates = jnp.stack([dist / params.area_m, sin_b, cos_b, payload,
+                            served.astype(jnp.float32), is_station.astype(jnp.float32),
+                            valid.astype(jnp.float32)], axis=-1)
+    candidates = jnp.where(valid[:, None] | served[:, None], candidates, 0.0)
+    velocity = state.velocity() / params.max_speed_mps
+    remaining_payload = jnp.sum(jnp.where(state.served, 0.0, state.payloads_kg))
+    globals_ = jnp.stack([state.battery_wh / params.battery_wh, remaining_payload,
+                          velocity[0], velocity[1], jnp.float32(0.0)])
+    return HLCObservation(candidates=candidates, valid=valid, globals=globals_)
+
+
+def llc_observation(state: EnvState, params: EnvParams, goal_xy, budget_wh) -> jax.Array:
+    """Paper eq. 19: [D, sin, cos, vx, vy, vz, 7 lidar, budget, battery]."""
+    sin_b, cos_b, dist = _relative_bearing(state, goal_xy)
+    velocity = state.velocity() / params.max_speed_mps
+    return jnp.concatenate([
+        jnp.stack([dist / params.area_m, sin_b, cos_b, velocity[0], velocity[1], 0.0]),
+        lidar(state, params) / params.lidar_range_m,
+        jnp.stack([budget_wh / params.battery_wh, state.battery_wh / params.battery_wh]),
+    ]).astype(jnp.float32)
+
+
+def current_goal(state: EnvState) -> jax.Array:
+    return state.targets[state.goal_index]
+
+
+def flat_observation(state: EnvState, params: EnvParams) -> jax.Array:
+    """The flat agents' view: LLC view toward the current goal (budget = whole battery)."""
+    hlc = hlc_observation(state, params)
+    llc = llc_observation(state, params, current_goal(state), state.battery_wh)
+    return jnp.concatenate([llc, hlc.candidates.reshape(-1), hlc.globals]).astype(jnp.float32)

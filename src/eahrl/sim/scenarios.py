@@ -1,0 +1,241 @@
+"""Scenarios: the paper's presets and TOML files, validated before they reach the simulator.
+
+A scenario is what a user writes; :meth:`Scenario.to_params` turns it into the simulator's
+:class:`EnvParams`. Every check raises :class:`ScenarioError` with one line that names the
+field, so a bad file is refused before anything is compiled or written.
+
+Presets (paper 5.3 and 5.4): ``train`` (20 obstacles; 4 targets of 25, 25, 50, 75 g; random
+corner start; initial charge drawn from [0.5, 1]) and the test environments ``E1`` (50
+obstacles, 3 targets), ``E2`` (30, 3), ``E3`` (30, 5), ``E4`` (30, 7), all 25 g per target,
+fixed start in the south-west corner and a full battery, as the paper's tests need no recharge.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+
+import jax.numpy as jnp
+
+from eahrl.energy.power_model import PowerParams, within_motor_limits
+from eahrl.sim.types import MAX_OBSTACLES, MAX_TARGETS, EnvParams
+
+# Random sequential placement of discs jams near 55% coverage; staying well below keeps the
+# fixed-candidate sampler from ever running out of room.
+MAX_PACKING_FRACTION = 0.30
+DEFAULT_BATTERY_WH = 8.0
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be generated; the message names the offending field."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A family of missions. Units are in the field names; see the README's simulator section."""
+
+    name: str = "custom"
+    area_m: float = 400.0
+    n_obstacles: int = 20
+    obstacle_radius_m: float = 7.0
+    n_targets: int = 4
+    payloads_g: tuple[float, ...] = (25.0, 25.0, 50.0, 75.0)
+    start: str | tuple[float, float] = "corner"
+    battery_wh: float = DEFAULT_BATTERY_WH
+    initial_charge: float | tuple[float, float] = (0.5, 1.0)
+    safety_margin: float = 0.5
+    reach_radius_m: float = 5.0
+    max_steps: int = 500
+    recharge_steps: int = 30
+    description: str = field(default="", compare=False)
+
+    def __post_init__(self):
+        validate(self)
+
+    @property
+    def charge_range(self) -> tuple[float, float]:
+        if isinstance(self.initial_charge, tuple):
+            return self.initial_charge
+        return (float(self.initial_charge), float(self.initial_charge))
+
+    def to_params(self, power: PowerParams | None = None) -> EnvParams:
+        from eahrl.energy.defaults import default_power_params
+
+        payloads = jnp.zeros(MAX_TARGETS).at[: self.n_targets].set(
+            jnp.asarray(self.payloads_g, jnp.float32) / 1000.0)
+        corner = self.start == "corner"
+        start_xy = jnp.zeros(2) if corner else jnp.asarray(self.start, jnp.float32)
+        low, high = self.charge_range
+        return EnvParams(
+            area_m=float(self.area_m), n_obstacles=int(self.n_obstacles),
+            obstacle_radius_m=float(self.obstacle_radius_m), n_targets=int(self.n_targets),
+            payloads_kg=payloads, start_in_corner=corner, start_xy=start_xy,
+            battery_wh=float(self.battery_wh), initial_charge_low=low, initial_charge_high=high,
+            safety_margin=float(self.safety_margin), reach_radius_m=float(self.reach_radius_m),
+            max_steps=int(self.max_steps), recharge_steps=int(self.recharge_steps),
+            power=power if power is not None else default_power_params(),
+        )
+
+    def to_dict(self) -> dict:
+        data = asdict(self)
+        data["payloads_g"] = list(self.payloads_g)
+        for key in ("start", "initial_charge"):
+            if isinstance(data[key], tuple):
+                data[key] = list(data[key])
+        return data
+
+
+
+
+def _number(name: str, value, *, integer: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        kind = "an integer" if integer else "a number"
+        raise ScenarioError(f"{name}: expected {kind}, got {value!r}")
+    if integer and not float(value).is_integer():
+        raise ScenarioError(f"{name}: expected an integer, got {value!r}")
+    if not math.isfinite(value):
+        raise ScenarioError(f"{name}: must be finite, got {value!r}")
+    return value
+
+
+def validate(s: Scenario) -> None:
+    """Refuse a scenario that the generator or the drone cannot honour."""
+    _number("area_m", s.area_m)
+    if s.area_m < 50:
+        raise ScenarioError(f"area_m: must be at least 50 m, got {s.area_m}")
+    _number("n_obstacles", s.n_obstacles, integer=True)
+    if not 0 <= s.n_obstacles <= MAX_OBSTACLES:
+        raise ScenarioError(f"n_obstacles: must be between 0 and {MAX_OBSTACLES}, got {s.n_obstacles}")
+    _number("obstacle_radius_m", s.obstacle_radius_m)
+    if s.obstacle_radius_m <= 0:
+        raise ScenarioError(f"obstacle_radius_m: must be positive, got {s.obstacle_radius_m}")
+    _number("n_targets", s.n_targets, integer=True)
+    if not 1 <= s.n_targets <= MAX_TARGETS:
+        raise ScenarioError(f"n_targets: must be between 1 and {MAX_TARGETS}, got {s.n_targets}")
+    if len(s.payloads_g) != s.n_targets:
+        raise ScenarioError(
+            f"payloads_g: needs one payload per target ({s.n_targets}), got {len(s.payloads_g)}")
+    for p in s.payloads_g:
+        if _number("payloads_g", p) < 0:
+            raise ScenarioError(f"payloads_g: payloads must be non-negative, got {p}")
+    if isinstance(s.start, str):
+        if s.start != "corner":
+            raise ScenarioError(f'start: expected "corner" or [x, y], got {s.start!r}')
+    else:
+        if len(s.start) != 2:
+            raise ScenarioError(f"start: expected [x, y], got {list(s.start)!r}")
+        for c in s.start:
+            if not 0 < _number("start", c) < s.area_m:
+                raise ScenarioError(f"start: {list(s.start)} lies outside the {s.area_m} m area")
+    _number("battery_wh", s.battery_wh)
+    if s.battery_wh <= 0:
+        raise ScenarioError(f"battery_wh: must be positive, got {s.battery_wh}")
+    low, high = s.charge_range
+    for c in (low, high):
+        if not 0 < _number("initial_charge", c) <= 1:
+            raise ScenarioError(f"initial_charge: fractions must be in (0, 1], got {c}")
+    if low > high:
+        raise ScenarioError(f"initial_charge: range [{low}, {high}] has low above high")
+    if _number("safety_margin", s.safety_margin) < 0:
+        raise ScenarioError(f"safety_margin: must be non-negative, got {s.safety_margin}")
+    if _number("reach_radius_m", s.reach_radius_m) <= 0:
+        raise ScenarioError(f"reach_radius_m: must be positive, got {s.reach_radius_m}")
+    if _number("max_steps", s.max_steps, integer=True) < 1:
+        raise ScenarioError(f"max_steps: must be at least 1, got {s.max_steps}")
+    if _number("recharge_steps", s.recharge_steps, integer=True) < 0:
+        raise ScenarioError(f"recharge_steps: must be non-negative, got {s.recharge_steps}")
+    _check_room(s)
+    _check_lift(s)
+
+
+def _check_room(s: Scenario) -> None:
+    defaults = EnvParams()
+    gap, clearance = defaults.obstacle_gap_m, defaults.target_clearance_m
+    r = s.obstacle_radius_m
+    side = s.area_m - 2 * (r + gap)
+    if s.n_obstacles and side <= 0:
+        raise ScenarioError(f"obstacle_radius_m: {r} m obstacles do not fit in a {s.area_m} m area")
+    usable = max(side, 0.0) ** 2
+    per_obstacle = math.pi * (r + gap / 2) ** 2
+    kept_clear = (s.n_targets + 1) * math.pi * (r + clearance) ** 2
+    need = s.n_obstacles * per_obstacle + kept_clear
+    if s.n_obstacles and need > MAX_PACKING_FRACTION * usable:
+        most = int((MAX_PACKING_FRACTION * usable - kept_clear) / per_obstacle)
+        raise ScenarioError(
+            f"n_obstacles: {s.n_obstacles} obstacles of radius {r} m do not fit in a "
+            f"{s.area_m} m area with the required gaps (at most {max(most, 0)})")
+    margin = clearance + gap
+    target_side = s.area_m - 2 * margin
+    per_target = math.pi * (defaults.target_separation_m / 2) ** 2
+    if target_side <= 0 or (s.n_targets + 1) * per_target > MAX_PACKING_FRACTION * target_side**2:
+        raise ScenarioError(f"n_targets: {s.n_targets} targets do not fit in a {s.area_m} m area")
+
+
+def _check_lift(s: Scenario) -> None:
+    from eahrl.energy.defaults import default_power_params
+
+    power = default_power_params()
+    mass = power.airframe_mass_kg + sum(s.payloads_g) / 1000.0
+    if not bool(within_motor_limits(power, 0.0, mass)):
+        raise ScenarioError(
+            f"payloads_g: a total of {sum(s.payloads_g):g} g is more than the motors can lift "
+            f"(160 W, 0.8 N m per motor)")
+
+
+SCENARIO_KEYS = {f.name for f in fields(Scenario)}
+
+
+def from_dict(data: dict, *, source: str = "scenario") -> Scenario:
+    unknown = sorted(set(data) - SCENARIO_KEYS)
+    if unknown:
+        raise ScenarioError(f"{source}: unknown key {unknown[0]!r} (known: "
+                            f"{', '.join(sorted(SCENARIO_KEYS))})")
+    data = dict(data)
+    for key in ("payloads_g", "start", "initial_charge"):
+        if isinstance(data.get(key), list):
+            data[key] = tuple(data[key])
+    if "payloads_g" in data and not isinstance(data["payloads_g"], tuple):
+        raise ScenarioError(f"payloads_g: expected a list of grams, got {data['payloads_g']!r}")
+    try:
+        return Scenario(**data)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+    except TypeError as exc:  # a wrongly typed value slipped past the field checks
+        raise ScenarioError(f"{source}: {exc}") from None
+
+
+PRESETS: dict[str, Scenario] = {
+    "train": Scenario(name="train", description="paper 5.3: training environment"),
+    "E1": Scenario(name="E1", n_obstacles=50, n_targets=3, payloads_g=(25.0,) * 3,
+                   start=(10.0, 10.0), initial_charge=1.0, description="paper 5.4: environment 1"),
+    "E2": Scenario(name="E2", n_obstacles=30, n_targets=3, payloads_g=(25.0,) * 3,
+                   start=(10.0, 10.0), initial_charge=1.0, description="paper 5.4: environment 2"),
+    "E3": Scenario(name="E3", n_obstacles=30, n_targets=5, payloads_g=(25.0,) * 5,
+                   start=(10.0, 10.0), initial_charge=1.0, description="paper 5.4: environment 3"),
+    "E4": Scenario(name="E4", n_obstacles=30, n_targets=7, payloads_g=(25.0,) * 7,
+                   start=(10.0, 10.0), initial_charge=1.0, description="paper 5.4: environment 4"),
+}
+TEST_ENVIRONMENTS = ("E1", "E2", "E3", "E4")
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A preset by name (``train``, ``E1``..``E4``) or a TOML scenario file."""
+    key = str(name_or_path)
+    if key in PRESETS:
+        return PRESETS[key]
+    path = Path(key)
+    if not path.exists():
+        raise ScenarioError(
+            f"scenario {key!r}: neither a preset ({', '.join(PRESETS)}) nor an existing file")
+    try:
+        data = tomllib.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ScenarioError(f"{path}: not a readable TOML file ({exc})") from None
+    data.setdefault("name", path.stem)
+    return from_dict(data, source=str(path))
+
+
+def with_overrides(scenario: Scenario, **overrides) -> Scenario:
+    return replace(scenario, **overrides)

@@ -1,0 +1,499 @@
+"""Adapters from each data source to the :class:`~eahrl.telemetry.schema.Flight` schema.
+
+Every adapter reads all its files completely and validates them before returning anything, so a
+caller gets either every flight or one :class:`TelemetryError` line (file, row, problem); nothing
+is half-loaded. Row numbers are file line numbers (the header is line 1).
+
+Sources:
+
+* ``m100``: the CMU DJI Matrice 100 delivery flights (Rodrigues et al., Sci. Data 8, 155, 2021),
+  laid out as ``telemetry_{takeoff,cruise,landing}.csv``; the phase files are joined per flight
+  in time order and longitude/latitude become local metres.
+* ``crazyflie``: the Crazyflie 2.0 battery data (Craciun, CC BY-SA 4.0), one
+  ``flight_NNN_real.csv`` per flight, 10 ms rows, voltage only.
+* ``csv``: any CSV (one file per flight, or a ``flight`` column) with a column mapping and units.
+* ``sim``: the simulator's telemetry logs, which are CSVs in the schema's own column names
+  (written by :func:`write_csv`).
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import tempfile
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+
+from eahrl.telemetry.schema import (
+    PHASES,
+    SIGNAL_UNITS,
+    Flight,
+    TelemetryError,
+    check_increasing,
+    check_range,
+)
+
+EARTH_RADIUS_M = 6_371_008.8  # IUGG mean Earth radius; local tangent-plane approximation
+
+#: Unit name -> factor to schema units, per quantity.
+UNITS: dict[str, dict[str, float]] = {
+    "time": {"s": 1.0, "ms": 1e-3},
+    "length": {"m": 1.0, "km": 1e3, "cm": 1e-2},
+    "speed": {"m/s": 1.0, "km/h": 1 / 3.6},
+    "payload": {"kg": 1.0, "g": 1e-3},
+    "power": {"W": 1.0, "kW": 1e3},
+    "voltage": {"V": 1.0, "mV": 1e-3},
+    "soc": {"fraction": 1.0, "%": 1e-2},
+}
+
+#: Schema field -> quantity (for units). ``lat``/``lon`` are degrees, converted to metres.
+CSV_FIELDS: dict[str, str] = {
+    "time": "time",
+    "x": "length",
+    "y": "length",
+    "z": "length",
+    "lat": "deg",
+    "lon": "deg",
+    "vx": "speed",
+    "vy": "speed",
+    "vz": "speed",
+    "payload": "payload",
+    "power": "power",
+    "voltage": "voltage",
+    "soc": "soc",
+    "flight": "id",
+    "phase": "id",
+}
+
+#: Column names of the schema's own CSV (the simulator's log format).
+SCHEMA_COLUMNS = {
+    "time": "time",
+    "x": "x",
+    "y": "y",
+    "z": "z",
+    "vx": "vx",
+    "vy": "vy",
+    "vz": "vz",
+    "payload": "payload_kg",
+    "flight": "flight",
+    "phase": "phase",
+}
+
+
+# --------------------------------------------------------------------------------------------
+# CSV reading with row-level errors
+# --------------------------------------------------------------------------------------------
+
+
+def read_table(path: Path, numeric: Iterable[str], text: Iterable[str] = ()) -> dict[str, np.ndarray]:
+    """Read the named columns of a CSV; numeric ones as float64, text ones as str arrays.
+
+    Raises a one-line :class:`TelemetryError` for an unreadable or empty file, a missing column,
+    a short row, or a cell that is not a finite number (naming its line and column).
+    """
+    numeric, text = list(numeric), list(text)
+    try:
+        with open(path, newline="") as fh:
+            rows = list(csv.reader(fh))
+    except OSError as exc:
+        raise TelemetryError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise TelemetryError(f"{path}: not a readable CSV ({exc})") from exc
+    rows = [r for r in rows if any(cell.strip() for cell in r)]
+    if not rows:
+        raise TelemetryError(f"{path}: empty file")
+    header = [h.strip() for h in rows[0]]
+    data = rows[1:]
+    if not data:
+        raise TelemetryError(f"{path}: no data rows after the header")
+    index = {}
+    for name in numeric + text:
+        if name not in header:
+            raise TelemetryError(
+                f"{path}: missing column {name!r} (columns: {', '.join(header)})"
+            )
+        index[name] = header.index(name)
+    width = max(index.values()) + 1
+    for i, r in enumerate(data):
+        if len(r) < width:
+            raise TelemetryError(f"{path}: row {i + 2}: has {len(r)} cells, expected {len(header)}")
+    out: dict[str, np.ndarray] = {}
+    for name in numeric:
+        j = index[name]
+        cells = [r[j] for r in data]
+        try:
+            values = np.array(cells, dtype=np.float64)
+        except ValueError:
+            values = None
+        if values is None or not np.all(np.isfinite(values)):
+            for i, cell in enumerate(cells):
+                try:
+                    ok = np.isfinite(float(cell))
+                except ValueError:
+                    ok = False
+                if not ok:
+                    raise TelemetryError(
+                        f"{path}: row {i + 2}: column {name!r} has non-numeric value {cell!r}"
+                    ) from None
+        out[name] = values
+    for name in text:
+        j = index[name]
+        out[name] = np.array([r[j].strip() for r in data])
+    return out
+
+
+def _lonlat_to_local(lon: np.ndarray, lat: np.ndarray, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """Longitude/latitude (deg) to east/north metres about the first point (equirectangular).
+
+    Over the few kilometres of a flight the tangent-plane error is well below GPS noise.
+    """
+    for name, arr, lim in (("longitude", lon, 180.0), ("latitude", lat, 90.0)):
+        bad = np.nonzero(np.abs(arr) > lim)[0]
+        if bad.size:
+            raise TelemetryError(
+                f"{where}: row {int(bad[0]) + 2}: {name} {arr[bad[0]]:g} is not in degrees"
+            )
+    lat0, lon0 = np.radians(lat[0]), np.radians(lon[0])
+    east = EARTH_RADIUS_M * np.cos(lat0) * (np.radians(lon) - lon0)
+    north = EARTH_RADIUS_M * (np.radians(lat) - lat0)
+    return east, north
+
+
+def _velocity_from_position(time: np.ndarray, position: np.ndarray) -> np.ndarray:
+    """Central-difference velocity, for sources that log only position."""
+    return np.stack([np.gradient(position[:, k], time) for k in range(3)], axis=1)
+
+
+# --------------------------------------------------------------------------------------------
+# M100
+# --------------------------------------------------------------------------------------------
+
+M100_PHASE_FILES = (("takeoff", 1), ("cruise", 2), ("landing", 3))
+M100_COLUMNS = (
+    "time",
+    "position_x",
+    "position_y",
+    "position_z",
+    "twist_linear_x",
+    "twist_linear_y",
+    "twist_linear_z",
+    "y",
+    "payload",
+    "flight",
+)
+
+
+def load_m100(directory: str | Path) -> list[Flight]:
+    """Flights from a directory laid out like the CMU M100 release (see module docstring)."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise TelemetryError(f"{directory}: not a directory")
+    present = [
+        (directory / f"telemetry_{name}.csv", code)
+        for name, code in M100_PHASE_FILES
+        if (directory / f"telemetry_{name}.csv").exists()
+    ]
+    if not present:
+        raise TelemetryError(
+            f"{directory}: no telemetry_takeoff.csv, telemetry_cruise.csv or "
+            "telemetry_landing.csv found"
+        )
+    pieces: dict[str, list[tuple[dict[str, np.ndarray], int, Path, np.ndarray]]] = {}
+    for path, code in present:
+        table = read_table(path, M100_COLUMNS)
+        check_range(table["payload"] * 1e-3, "payload", str(path))
+        check_range(table["y"], "power", str(path))
+        flights = table["flight"]
+        for fid in dict.fromkeys(flights.tolist()):
+            rows = np.nonzero(flights == fid)[0]
+            part = {k: v[rows] for k, v in table.items()}
+            check_increasing(part["time"], str(path), lines=rows + 2)
+            pieces.setdefault(f"{fid:g}", []).append((part, code, path, rows + 2))
+    out = []
+    for fid, parts in pieces.items():
+        parts.sort(key=lambda p: p[0]["time"][0])
+        for (prev, _, ppath, _), (cur, _, cpath, crows) in zip(parts, parts[1:], strict=False):
+            if cur["time"][0] <= prev["time"][-1]:
+                raise TelemetryError(
+                    f"{cpath}: row {int(crows[0])}: flight {fid} starts at {cur['time'][0]:g} s, "
+                    f"overlapping its samples in {ppath.name} (up to {prev['time'][-1]:g} s)"
+                )
+        cat = {k: np.concatenate([p[0][k] for p in parts]) for k in M100_COLUMNS}
+        phase = np.concatenate([np.full(len(p[0]["time"]), p[1]) for p in parts])
+        east, north = _lonlat_to_local(cat["position_x"], cat["position_y"], str(parts[0][2]))
+        out.append(
+            Flight(
+                flight_id=fid,
+                time=cat["time"],
+                position=np.stack([east, north, cat["position_z"]], axis=1),
+                velocity=np.stack(
+                    [cat["twist_linear_x"], cat["twist_linear_y"], cat["twist_linear_z"]], axis=1
+                ),
+                payload_kg=cat["payload"] * 1e-3,
+                signal=cat["y"],
+                signal_kind="power",
+                phase=phase,
+                source=str(directory),
+            )
+        )
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Crazyflie
+# --------------------------------------------------------------------------------------------
+
+CRAZYFLIE_DT_S = 0.01  # one row every 10 ms (dataset README)
+
+
+def load_crazyflie(directory: str | Path) -> list[Flight]:
+    """Flights from ``flight_NNN_real.csv`` files in ``directory`` or ``directory/flights``."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise TelemetryError(f"{directory}: not a directory")
+    base = directory / "flights" if (directory / "flights").is_dir() else directory
+    paths = sorted(base.glob("flight_*_real.csv"))
+    if not paths:
+        raise TelemetryError(f"{directory}: no flight_*_real.csv files found")
+    out = []
+    for path in paths:
+        table = read_table(path, ("x_estimate", "y_estimate", "z_estimate", "battery_voltage"))
+        check_range(table["battery_voltage"], "voltage", str(path))
+        n = len(table["battery_voltage"])
+        if n < 2:
+            raise TelemetryError(f"{path}: fewer than 2 data rows")
+        time = CRAZYFLIE_DT_S * np.arange(n)
+        pos = np.stack([table["x_estimate"], table["y_estimate"], table["z_estimate"]], axis=1)
+        pos = pos - pos[0]
+        out.append(
+            Flight(
+                flight_id=path.stem.removeprefix("flight_").removesuffix("_real"),
+                time=time,
+                position=pos,
+                velocity=_velocity_from_position(time, pos),
+                payload_kg=np.zeros(n),
+                signal=table["battery_voltage"],
+                signal_kind="voltage",
+                source=str(path),
+            )
+        )
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Generic CSV (and the simulator's logs)
+# --------------------------------------------------------------------------------------------
+
+
+def parse_mapping(spec: str | None) -> dict[str, str]:
+    """Parse ``field=column[:unit],...`` into ``{field: "column[:unit]"}``, checking fields."""
+    out: dict[str, str] = {}
+    if not spec:
+        return out
+    for item in spec.split(","):
+        item = item.strip()
+        if not item:
+            continue
+        if "=" not in item:
+            raise TelemetryError(f"column mapping {item!r}: expected field=column[:unit]")
+        key, value = (s.strip() for s in item.split("=", 1))
+        if key not in CSV_FIELDS:
+            raise TelemetryError(
+                f"column mapping: unknown field {key!r} (fields: {', '.join(CSV_FIELDS)})"
+            )
+        out[key] = value
+    return out
+
+
+def _split_unit(field: str, value: str) -> tuple[str, float]:
+    column, _, unit = value.partition(":")
+    quantity = CSV_FIELDS[field]
+    if quantity in ("id", "deg"):
+        if unit and not (quantity == "deg" and unit == "deg"):
+            raise TelemetryError(f"column mapping: field {field!r} takes no unit (got {unit!r})")
+        return column, 1.0
+    table = UNITS[quantity]
+    if not unit:
+        unit = next(iter(table))
+    if unit not in table:
+        raise TelemetryError(
+            f"column mapping: bad unit {unit!r} for {field} (allowed: {', '.join(table)})"
+        )
+    return column, table[unit]
+
+
+def load_csv(path: str | Path, mapping: dict[str, str]) -> list[Flight]:
+    """Flights from a CSV file, or from every ``*.csv`` in a directory (one flight per file
+    unless a ``flight`` column is mapped).
+
+    ``mapping`` sends schema fields to ``column[:unit]``. Required: ``time``, either ``x``/``y``
+    or ``lat``/``lon``, and exactly one battery signal (``power``, ``voltage`` or ``soc``).
+    Optional: ``z``, ``vx``/``vy``/``vz`` (otherwise differentiated from position), ``payload``
+    (otherwise 0), ``flight``, ``phase`` (names in ``PHASES`` or their indices).
+    """
+    path = Path(path)
+    if path.is_dir():
+        files = sorted(path.glob("*.csv"))
+        if not files:
+            raise TelemetryError(f"{path}: no *.csv files found")
+    elif path.exists():
+        files = [path]
+    else:
+        raise TelemetryError(f"{path}: no such file or directory")
+    signals = [k for k in SIGNAL_UNITS if k in mapping]
+    if len(signals) != 1:
+        raise TelemetryError(
+            "column mapping: give exactly one battery signal among power, voltage, soc "
+            f"(got {', '.join(signals) or 'none'})"
+        )
+    if "time" not in mapping:
+        raise TelemetryError("column mapping: the time field is required")
+    geo = "lat" in mapping or "lon" in mapping
+    need_pos = ("lat", "lon") if geo else ("x", "y")
+    for key in need_pos:
+        if key not in mapping:
+            raise TelemetryError(f"column mapping: field {key!r} is required")
+    parsed = {k: _split_unit(k, v) for k, v in mapping.items()}
+    numeric_fields = [k for k in parsed if CSV_FIELDS[k] not in ("id",)]
+    text_fields = [k for k in parsed if CSV_FIELDS[k] == "id"]
+    signal_kind = signals[0]
+    out: list[Flight] = []
+    for file in files:
+        table = read_table(
+            file,
+            dict.fromkeys(parsed[k][0] for k in numeric_fields),
+            dict.fromkeys(parsed[k][0] for k in text_fields),
+        )
+        cols = {k: table[parsed[k][0]] * parsed[k][1] for k in numeric_fields}
+        cols.update({k: table[parsed[k][0]] for k in text_fields})
+        check_range(cols[signal_kind], signal_kind, str(file))
+        if "payload" in cols:
+            check_range(cols["payload"], "payload", str(file))
+        n = len(cols["time"])
+        groups = (
+            {fid: np.nonzero(cols["flight"] == fid)[0] for fid in dict.fromkeys(cols["flight"])}
+            if "flight" in cols
+            else {file.stem: np.arange(n)}
+        )
+        for fid, rows in groups.items():
+            part = {k: v[rows] for k, v in cols.items()}
+            where = str(file)
+            check_increasing(part["time"], where, lines=rows + 2)
+            if geo:
+                east, north = _lonlat_to_local(part["lon"], part["lat"], where)
+            else:
+                east, north = part["x"] - part["x"][0], part["y"] - part["y"][0]
+            up = part["z"] if "z" in part else np.zeros(len(rows))
+            pos = np.stack([east, north, up], axis=1)
+            if all(k in part for k in ("vx", "vy")):
+                vel = np.stack([part["vx"], part["vy"], part.get("vz", np.zeros(len(rows)))], 1)
+            else:
+                vel = _velocity_from_position(part["time"], pos)
+            speed = np.hypot(vel[:, 0], vel[:, 1])
+            check_range(speed, "speed", where, rows=rows + 2)
+            phase = None
+            if "phase" in part:
+                phase = _parse_phase(part["phase"], where, rows)
+            out.append(
+                Flight(
+                    flight_id=str(fid),
+                    time=part["time"],
+                    position=pos,
+                    velocity=vel,
+                    payload_kg=part.get("payload", np.zeros(len(rows))),
+                    signal=part[signal_kind],
+                    signal_kind=signal_kind,
+                    phase=phase,
+                    source=where,
+                )
+            )
+    return out
+
+
+def _parse_phase(values: np.ndarray, where: str, rows: np.ndarray) -> np.ndarray:
+    out = np.empty(len(values), dtype=np.int32)
+    for i, v in enumerate(values):
+        if v in PHASES:
+            out[i] = PHASES.index(v)
+        elif v.isdigit() and int(v) < len(PHASES):
+            out[i] = int(v)
+        else:
+            raise TelemetryError(
+                f"{where}: row {int(rows[i]) + 2}: phase {v!r} is not one of {', '.join(PHASES)}"
+            )
+    return out
+
+
+def sim_mapping(signal_kind: str = "power") -> dict[str, str]:
+    """Column mapping of the schema's own CSV (as written by :func:`write_csv`)."""
+    column = {"power": "power_w", "voltage": "voltage_v", "soc": "soc"}[signal_kind]
+    return {**SCHEMA_COLUMNS, signal_kind: column}
+
+
+def load_sim(path: str | Path) -> list[Flight]:
+    """Flights from the simulator's telemetry logs (schema CSVs, power signal)."""
+    return load_csv(path, sim_mapping("power"))
+
+
+def write_csv(flights: list[Flight], path: str | Path) -> None:
+    """Write flights to one schema CSV, atomically (temporary file, then ``os.replace``)."""
+    path = Path(path)
+    if not flights:
+        raise TelemetryError(f"{path}: no flights to write")
+    kinds = {f.signal_kind for f in flights}
+    if len(kinds) != 1:
+        raise TelemetryError(f"{path}: flights mix battery signals {sorted(kinds)}")
+    column = sim_mapping(kinds.pop())
+    names = [
+        column[k] for k in ("time", "x", "y", "z", "vx", "vy", "vz", "payload", flights[0].signal_kind)
+    ]
+    names += ["phase", "flight"]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(names)
+            for f in flights:
+                block = np.column_stack(
+                    [f.time, f.position, f.velocity, f.payload_kg, f.signal]
+                )
+                for row, ph in zip(block, f.phase, strict=True):
+                    writer.writerow([f"{v:.6g}" for v in row] + [PHASES[int(ph)], f.flight_id])
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+FORMATS = ("m100", "crazyflie", "csv", "sim")
+
+
+def load(path: str | Path, fmt: str, mapping: str | None = None) -> list[Flight]:
+    """Dispatch on ``fmt`` (one of :data:`FORMATS`); ``mapping`` is for ``csv`` only."""
+    if fmt == "m100":
+        return load_m100(path)
+    if fmt == "crazyflie":
+        return load_crazyflie(path)
+    if fmt == "sim":
+        return load_sim(path)
+    if fmt == "csv":
+        parsed = parse_mapping(mapping)
+        if not parsed:
+            raise TelemetryError("--format csv needs --columns field=column[:unit],...")
+        return load_csv(path, parsed)
+    raise TelemetryError(f"unknown format {fmt!r} (formats: {', '.join(FORMATS)})")
+
+
+def detect_format(path: str | Path) -> str:
+    """Guess the format of a directory from its file names (for commands without --format)."""
+    path = Path(path)
+    if path.is_dir():
+        if any((path / f"telemetry_{n}.csv").exists() for n, _ in M100_PHASE_FILES):
+            return "m100"
+        if list(path.glob("flight_*_real.csv")) or list(path.glob("flights/flight_*_real.csv")):
+            return "crazyflie"
+    return "sim"
