@@ -87,7 +87,9 @@ SCHEMA_COLUMNS = {
 # --------------------------------------------------------------------------------------------
 
 
-def read_table(path: Path, numeric: Iterable[str], text: Iterable[str] = ()) -> dict[str, np.ndarray]:
+def read_table(
+    path: Path, numeric: Iterable[str], text: Iterable[str] = ()
+) -> dict[str, np.ndarray]:
     """Read the named columns of a CSV; numeric ones as float64, text ones as str arrays.
 
     Raises a one-line :class:`TelemetryError` for an unreadable or empty file, a missing column,
@@ -111,9 +113,7 @@ def read_table(path: Path, numeric: Iterable[str], text: Iterable[str] = ()) -> 
     index = {}
     for name in numeric + text:
         if name not in header:
-            raise TelemetryError(
-                f"{path}: missing column {name!r} (columns: {', '.join(header)})"
-            )
+            raise TelemetryError(f"{path}: missing column {name!r} (columns: {', '.join(header)})")
         index[name] = header.index(name)
     width = max(index.values()) + 1
     for i, r in enumerate(data):
@@ -447,7 +447,8 @@ def write_csv(flights: list[Flight], path: str | Path) -> None:
         raise TelemetryError(f"{path}: flights mix battery signals {sorted(kinds)}")
     column = sim_mapping(kinds.pop())
     names = [
-        column[k] for k in ("time", "x", "y", "z", "vx", "vy", "vz", "payload", flights[0].signal_kind)
+        column[k]
+        for k in ("time", "x", "y", "z", "vx", "vy", "vz", "payload", flights[0].signal_kind)
     ]
     names += ["phase", "flight"]
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -457,9 +458,7 @@ def write_csv(flights: list[Flight], path: str | Path) -> None:
             writer = csv.writer(fh)
             writer.writerow(names)
             for f in flights:
-                block = np.column_stack(
-                    [f.time, f.position, f.velocity, f.payload_kg, f.signal]
-                )
+                block = np.column_stack([f.time, f.position, f.velocity, f.payload_kg, f.signal])
                 for row, ph in zip(block, f.phase, strict=True):
                     writer.writerow([f"{v:.6g}" for v in row] + [PHASES[int(ph)], f.flight_id])
         os.replace(tmp, path)

@@ -120,7 +120,7 @@ def check_increasing(time: np.ndarray, where: str, lines: np.ndarray | None = No
 
 
 def check_range(values: np.ndarray, quantity: str, where: str, rows: np.ndarray | None = None):
-    """Raise if values fall outside the plausible range of ``quantity`` (a unit that does not fit)."""
+    """Raise if values leave the plausible range of ``quantity`` (a unit that does not fit)."""
     lo, hi = PLAUSIBLE[quantity]
     bad = np.nonzero((values < lo) | (values > hi))[0]
     if bad.size:
@@ -139,7 +139,8 @@ def resample(flight: Flight, dt: float) -> Flight:
     Why bin means for the battery signal: power sampled irregularly (the M100 logs at about
     0.12 s with gaps) is best summarised per step by its mean, which keeps the step's energy
     (mean power x dt) right; a point sample would alias the large sample-to-sample noise.
-    Position, velocity and payload are interpolated at the bin centres. Empty bins (logging
+    Velocity is bin-averaged for the same reason (velocity differentiated from 10 ms positions
+    is noisy). Position and payload are interpolated at the bin centres. Empty bins (logging
     gaps) take the interpolated signal. The phase is the one at the bin centre.
     """
     t0, t1 = flight.time[0], flight.time[-1]
@@ -154,9 +155,15 @@ def resample(flight: Flight, dt: float) -> Flight:
     idx = np.clip(np.searchsorted(edges, flight.time, side="right") - 1, 0, n_bins - 1)
     inside = flight.time < edges[-1]
     counts = np.bincount(idx[inside], minlength=n_bins)
-    sums = np.bincount(idx[inside], weights=flight.signal[inside], minlength=n_bins)
-    interp_signal = np.interp(centres, flight.time, flight.signal)
-    signal = np.where(counts > 0, sums / np.maximum(counts, 1), interp_signal)
+
+    def bin_mean(values: np.ndarray) -> np.ndarray:
+        sums = np.bincount(idx[inside], weights=values[inside], minlength=n_bins)
+        return np.where(
+            counts > 0, sums / np.maximum(counts, 1), np.interp(centres, flight.time, values)
+        )
+
+    signal = bin_mean(flight.signal)
+    velocity = np.stack([bin_mean(flight.velocity[:, k]) for k in range(3)], axis=1)
 
     def interp(a: np.ndarray) -> np.ndarray:
         return np.stack([np.interp(centres, flight.time, a[:, k]) for k in range(a.shape[1])], 1)
@@ -166,7 +173,7 @@ def resample(flight: Flight, dt: float) -> Flight:
         flight_id=flight.flight_id,
         time=centres,
         position=interp(flight.position),
-        velocity=interp(flight.velocity),
+        velocity=velocity,
         payload_kg=np.interp(centres, flight.time, flight.payload_kg),
         signal=signal,
         signal_kind=flight.signal_kind,
