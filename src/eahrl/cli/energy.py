@@ -1,5 +1,199 @@
-"""`eahrl energy ...` commands."""
+"""`eahrl energy ...` commands: calibrate the power model on flight logs and check it."""
+
+from __future__ import annotations
+
+import json
+import shlex
+import sys
+from pathlib import Path
+from typing import Annotated
 
 import typer
 
 app = typer.Typer(no_args_is_help=True)
+
+DataOpt = Annotated[
+    Path, typer.Option("--data", help="Directory (or CSV file) of flight logs.", show_default=False)
+]
+FormatOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--format",
+        help="m100 | crazyflie | csv | sim (default: guessed from the file names).",
+    ),
+]
+ColumnsOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--columns",
+        help="For --format csv: field=column[:unit],... e.g. "
+        "'time=t:ms,x=px,y=py,payload=pl:g,power=P,flight=id'. Fields: time, x, y, z, lat, "
+        "lon, vx, vy, vz, payload, power | voltage | soc, flight, phase.",
+    ),
+]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print machine-readable JSON only.")]
+MassOpt = Annotated[
+    float, typer.Option("--vehicle-mass", help="Mass of the logged vehicle without payload (kg).")
+]
+RadiusOpt = Annotated[
+    float, typer.Option("--rotor-radius", help="Rotor radius of the logged vehicle (m).")
+]
+
+
+def fail(message: str) -> None:
+    """One line on stderr, exit status 2: the shape of every input error of these commands."""
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(2)
+
+
+def command_line() -> str:
+    """The command as typed, for provenance in written files."""
+    return shlex.join(["eahrl", *sys.argv[1:]])
+
+
+def load_flights(data: Path, fmt: str | None, columns: str | None):
+    """Load and validate telemetry, turning any input problem into one error line."""
+    from eahrl.telemetry import TelemetryError, detect_format, load
+
+    fmt = fmt or detect_format(data)
+    try:
+        return load(data, fmt, columns), fmt
+    except TelemetryError as exc:
+        fail(str(exc))
+
+
+@app.command()
+def calibrate(
+    data: DataOpt,
+    out: Annotated[
+        Path, typer.Option("--out", help="Where to write the fitted coefficients (JSON).")
+    ],
+    scaled_out: Annotated[
+        Path | None,
+        typer.Option(
+            "--scaled-out",
+            help="Also write the coefficients scaled to the simulated airframe (1.2726 kg, "
+            "0.127 m rotors) here, in the simulator's parameter-file format.",
+        ),
+    ] = None,
+    fmt: FormatOpt = None,
+    columns: ColumnsOpt = None,
+    vehicle_mass: MassOpt = 3.71,
+    rotor_radius: RadiusOpt = 0.175,
+    hover: Annotated[
+        bool, typer.Option(help="Add steady-hover bins from take-off/landing.")
+    ] = True,
+    plot: Annotated[
+        Path | None, typer.Option("--plot", help="Write the power-vs-speed figure here.")
+    ] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Fit the physical power model to the cruise segments of real flights (M100 by default).
+
+    Writes the fitted coefficients with their uncertainty (jackknife over flights) to --out.
+    """
+    from eahrl.energy import calibration as cal
+    from eahrl.energy.power_model import PowerParams
+
+    flights, _ = load_flights(data, fmt, columns)
+    try:
+        result = cal.calibrate(flights, vehicle_mass, rotor_radius, hover=hover)
+    except ValueError as exc:
+        fail(str(exc))
+    result["command"] = command_line()
+    cal.write_json(result, out)
+    if scaled_out is not None:
+        cal.write_json(cal.scaled_document(result, command_line()), scaled_out)
+    if plot is not None:
+        cal.plot_power(flights, PowerParams.from_dict(result["coefficients"]), plot, vehicle_mass)
+    if as_json:
+        typer.echo(json.dumps(result, indent=2))
+        return
+    unc = result["uncertainty"]
+    typer.echo(
+        f"fitted {unc['n_bins']} bins from {unc['n_flights']} flights, "
+        f"rmse {unc['fit_rmse_w']:.1f} W"
+    )
+    for key, std in unc["jackknife_std"].items():
+        typer.echo(f"  {key:20s} {result['coefficients'][key]:.4g}  ± {std:.2g} (jackknife)")
+    typer.echo(f"  avionics_w           {result['coefficients']['avionics_w']:.4g}")
+    typer.echo(
+        f"wrote {out}"
+        + (f" and {scaled_out}" if scaled_out else "")
+        + (f", figure {plot}" if plot else "")
+    )
+
+
+@app.command()
+def evaluate(
+    data: DataOpt,
+    params: Annotated[
+        Path | None,
+        typer.Option(
+            "--params",
+            help="Coefficients fitted for the logged vehicle (JSON). Without it: "
+            "leave-one-flight-out cross-validation (each flight predicted by a fit on the others).",
+        ),
+    ] = None,
+    fmt: FormatOpt = None,
+    columns: ColumnsOpt = None,
+    vehicle_mass: MassOpt = 3.71,
+    rotor_radius: RadiusOpt = 0.175,
+    hover: Annotated[bool, typer.Option(help="Add steady-hover bins when fitting.")] = True,
+    plot: Annotated[
+        Path | None, typer.Option("--plot", help="Write the power-vs-speed figure here.")
+    ] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Measured against predicted cruise energy and mean power per flight, and the mean
+    absolute relative error of cruise energy over flights."""
+    from eahrl.energy import calibration as cal
+    from eahrl.energy.power_model import PowerParams
+
+    flights, _ = load_flights(data, fmt, columns)
+    try:
+        p = PowerParams.load(params) if params is not None else None
+        result = cal.evaluate(flights, p, vehicle_mass, rotor_radius, hover=hover)
+    except ValueError as exc:
+        fail(str(exc))
+    result["command"] = command_line()
+    if plot is not None:
+        fitted = p or PowerParams.from_dict(
+            cal.calibrate(flights, vehicle_mass, rotor_radius, hover=hover)["coefficients"]
+        )
+        cal.plot_power(flights, fitted, plot, vehicle_mass)
+    if as_json:
+        typer.echo(json.dumps(result, indent=2))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"cruise energy, {result['mode']}")
+    for col in (
+        "flight",
+        "payload g",
+        "speed m/s",
+        "E meas kJ",
+        "E pred kJ",
+        "P meas W",
+        "P pred W",
+        "error",
+    ):
+        table.add_column(col, justify="right")
+    for r in result["flights"]:
+        table.add_row(
+            r["flight"],
+            f"{r['payload_kg'] * 1e3:.0f}",
+            f"{r['mean_speed_mps']:.2f}",
+            f"{r['measured_energy_kj']:.2f}",
+            f"{r['predicted_energy_kj']:.2f}",
+            f"{r['measured_mean_power_w']:.1f}",
+            f"{r['predicted_mean_power_w']:.1f}",
+            f"{100 * r['rel_error']:+.2f}%",
+        )
+    Console().print(table)
+    typer.echo(
+        f"mean_abs_rel_error {100 * result['mean_abs_rel_error']:.2f}%  "
+        f"(max {100 * result['max_abs_rel_error']:.2f}%), cruise power rmse "
+        f"{result['cruise_power_rmse_w']:.1f} W"
+    )

@@ -1,0 +1,402 @@
+"""Fit the physical power model (:mod:`eahrl.energy.power_model`) to real flight logs.
+
+What is fitted, and why:
+
+* The model is ``P = P_avionics + (P_induced + P_profile + P_parasitic) / eta``. On power
+  measured at the battery only the ratios ``kappa/eta`` and ``c_profile/eta`` are identifiable
+  (every rotor term is divided by the same ``eta``), so the efficiency is held at its default and
+  the fit frees ``kappa_induced``, ``c_profile`` and ``flat_plate_area_m2`` (log-parameterised,
+  so they stay positive). The profile coefficient is told apart from the induced one by the
+  speed dependence across cruise speeds and by hover.
+* Data: the cruise phase, resampled to 1 s bins (bin-mean power keeps each bin's energy; the
+  raw ~0.12 s samples carry large, uncorrelated noise), with each bin's ground speed, its
+  longitudinal acceleration and its turn rate, so that the thrust of manoeuvres is modelled
+  instead of being absorbed into the coefficients. Steady-hover bins from take-off and landing
+  (horizontal speed < 0.5 m/s, |climb| < 0.3 m/s, above 3 m) are added: they pin induced plus
+  profile power at zero speed, which cruise at 4-12 m/s alone constrains weakly.
+* Avionics: identified from the samples after touch-down with the motors stopped (landing
+  phase, below 0.5 m, power under 60 W): their median is the draw of everything but the rotors.
+  Where a log has no such samples the model default is kept. (On the M100 logs the median is
+  about -3 W: the sensor shows no measurable non-rotor draw, so the fit clamps it to 0.)
+* Uncertainty: the jackknife over flights (refit leaving each flight out), which respects that
+  bins within one flight are correlated; the Gauss-Newton standard errors, which assume
+  independent bins and are therefore too optimistic, are reported beside it.
+
+Scaling to the simulated airframe (:func:`scale_to_airframe`), the rule:
+
+* ``kappa_induced`` and ``efficiency`` are dimensionless: kept.
+* ``c_profile`` (W / N^1.5): for geometrically similar rotors at the same tip speed and blade
+  loading, thrust and profile power both scale with disk area A, so ``c_profile * T^1.5``
+  matching ``P_profile`` needs ``c_profile`` proportional to ``A^-1/2``, i.e. to ``1/R``. This
+  keeps the profile-to-induced power ratio in hover (the figure of merit) of the real rotor.
+* ``flat_plate_area_m2``: frontal area of a geometrically similar frame, proportional to ``R^2``.
+* ``avionics_w``: proportional to vehicle mass (smaller craft carry smaller electronics).
+* Mass and rotor radius become the simulated airframe's (paper Table 3); motor limits, thrust
+  coefficient and tip speed stay at the simulator defaults.
+
+The form of the model is Liu et al. (2017), ICUAS; the M100 data is Rodrigues et al. (2021),
+Sci. Data 8, 155, whose authors fitted the same data with vehicle mass 3.71 kg and rotor radius
+0.175 m (used here as the defaults for M100 logs).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.optimize import least_squares
+
+from eahrl.energy.power_model import PowerParams, electrical_power
+from eahrl.telemetry import PHASES, Flight, resample
+
+M100_VEHICLE_MASS_KG = 3.71
+M100_ROTOR_RADIUS_M = 0.175
+FREE = ("kappa_induced", "c_profile", "flat_plate_area_m2")
+CRUISE, TAKEOFF, LANDING = PHASES.index("cruise"), PHASES.index("takeoff"), PHASES.index("landing")
+
+
+@dataclass(frozen=True)
+class Bins:
+    """Fixed-step bins of one flight used by the fit: inputs of the power model and power."""
+
+    flight_id: str
+    speed: np.ndarray
+    accel: np.ndarray
+    turn_rate: np.ndarray
+    mass: np.ndarray
+    power: np.ndarray
+    cruise: np.ndarray  # bool: cruise bin (hover bins are the rest)
+    dt: float
+
+
+def flight_bins(flight: Flight, vehicle_mass: float, dt: float = 1.0, hover: bool = True) -> Bins:
+    """Cruise (and steady-hover) bins of one flight; see the module docstring for the rules."""
+    if flight.signal_kind != "power":
+        raise ValueError(
+            f"flight {flight.flight_id}: calibration needs power (W), not {flight.unit}"
+        )
+    r = resample(flight, dt)
+    speed = r.speed
+    accel = np.gradient(speed, r.time)
+    heading = np.unwrap(np.arctan2(r.velocity[:, 1], r.velocity[:, 0]))
+    # Heading is meaningless when nearly stopped; no turn thrust there.
+    turn = np.where(speed > 1.0, np.gradient(heading, r.time), 0.0)
+    cruise = r.phase == CRUISE
+    if not np.any(r.phase):  # no phase information: treat all as cruise
+        cruise = np.ones(len(r), bool)
+    keep = cruise.copy()
+    if hover:
+        steady = (speed < 0.5) & (np.abs(r.velocity[:, 2]) < 0.3) & (r.position[:, 2] > 3.0)
+        keep |= steady & ((r.phase == TAKEOFF) | (r.phase == LANDING))
+    return Bins(
+        flight_id=flight.flight_id,
+        speed=speed[keep],
+        accel=accel[keep],
+        turn_rate=turn[keep],
+        mass=vehicle_mass + r.payload_kg[keep],
+        power=r.signal[keep],
+        cruise=cruise[keep],
+        dt=dt,
+    )
+
+
+def ground_avionics(flights: list[Flight]) -> float | None:
+    """Median power after touch-down with motors stopped, or None if no log has such samples."""
+    vals = [
+        f.signal[(f.phase == LANDING) & (f.position[:, 2] < 0.5) & (f.signal < 60.0)]
+        for f in flights
+        if f.signal_kind == "power"
+    ]
+    vals = np.concatenate(vals) if vals else np.zeros(0)
+    return float(np.median(vals)) if vals.size >= 5 else None
+
+
+def _with(base: PowerParams, theta) -> PowerParams:
+    return base.replace(**{k: jnp.exp(theta[i]) for i, k in enumerate(FREE)})
+
+
+def _stack(bins: list[Bins], cruise_only: bool = False) -> tuple[np.ndarray, ...]:
+    cols = [
+        np.concatenate([getattr(b, k) for b in bins])
+        for k in ("speed", "accel", "turn_rate", "mass", "power")
+    ]
+    if cruise_only:
+        mask = np.concatenate([b.cruise for b in bins])
+        cols = [c[mask] for c in cols]
+    return tuple(cols)
+
+
+def predict(params: PowerParams, b: Bins, cruise_only: bool = True) -> np.ndarray:
+    """Modelled power (W) of each bin."""
+    m = b.cruise if cruise_only else np.ones_like(b.cruise)
+    return np.asarray(
+        electrical_power(params, b.speed[m], b.mass[m], b.accel[m], b.turn_rate[m]), np.float64
+    )
+
+
+@dataclass(frozen=True)
+class Fit:
+    params: PowerParams
+    stderr: dict[str, float]  # Gauss-Newton, assumes independent bins
+    rmse_w: float
+    n_bins: int
+
+
+def fit(bins: list[Bins], base: PowerParams) -> Fit:
+    """Least-squares fit of the free coefficients (see module docstring) to the bins."""
+    speed, accel, turn, mass, power = (jnp.asarray(c, jnp.float32) for c in _stack(bins))
+
+    def model(theta):
+        return electrical_power(_with(base, theta), speed, mass, accel, turn)
+
+    resid = jax.jit(lambda th: model(th) - power)
+    jac = jax.jit(jax.jacfwd(model))
+    x0 = np.log([base.kappa_induced, base.c_profile, base.flat_plate_area_m2])
+    sol = least_squares(
+        lambda th: np.asarray(resid(jnp.asarray(th, jnp.float32)), np.float64),
+        x0,
+        jac=lambda th: np.asarray(jac(jnp.asarray(th, jnp.float32)), np.float64),
+        bounds=(np.log([0.3, 1e-3, 1e-4]), np.log([3.0, 5.0, 2.0])),
+        x_scale="jac",
+    )
+    n, k = sol.fun.size, sol.x.size
+    sigma2 = float(sol.fun @ sol.fun) / max(n - k, 1)
+    try:
+        cov = sigma2 * np.linalg.inv(sol.jac.T @ sol.jac)
+        se_log = np.sqrt(np.clip(np.diag(cov), 0, None))
+    except np.linalg.LinAlgError:
+        se_log = np.full(k, np.nan)
+    values = np.exp(sol.x)
+    params = _with(base, sol.x)
+    params = params.replace(**{key: float(v) for key, v in zip(FREE, values, strict=True)})
+    stderr = {key: float(v * s) for key, v, s in zip(FREE, values, se_log, strict=True)}
+    return Fit(params, stderr, float(np.sqrt(np.mean(sol.fun**2))), n)
+
+
+def _base(vehicle_mass: float, rotor_radius: float, avionics: float | None) -> PowerParams:
+    base = PowerParams(airframe_mass_kg=vehicle_mass, rotor_radius_m=rotor_radius)
+    if avionics is not None:
+        base = base.replace(avionics_w=max(0.0, avionics))
+    return base
+
+
+def calibrate(
+    flights: list[Flight],
+    vehicle_mass: float = M100_VEHICLE_MASS_KG,
+    rotor_radius: float = M100_ROTOR_RADIUS_M,
+    dt: float = 1.0,
+    hover: bool = True,
+) -> dict:
+    """Fit on all flights; return coefficients, their uncertainty and diagnostics (JSON-able)."""
+    if len(flights) < 2:
+        raise ValueError("calibration needs at least two flights (the uncertainty is a jackknife)")
+    bins = [flight_bins(f, vehicle_mass, dt, hover) for f in flights]
+    avionics = ground_avionics(flights)
+    base = _base(vehicle_mass, rotor_radius, avionics)
+    full = fit(bins, base)
+    loo = [fit(bins[:i] + bins[i + 1 :], base).params for i in range(len(bins))]
+    n = len(loo)
+    jack = {}
+    for key in FREE:
+        vals = np.array([getattr(p, key) for p in loo])
+        jack[key] = float(np.sqrt((n - 1) / n * np.sum((vals - vals.mean()) ** 2)))
+    return {
+        "coefficients": full.params.to_dict(),
+        "uncertainty": {
+            "method": "jackknife over flights (std); gauss_newton_stderr assumes independent bins",
+            "jackknife_std": jack,
+            "gauss_newton_stderr": full.stderr,
+            "fit_rmse_w": full.rmse_w,
+            "n_bins": full.n_bins,
+            "n_flights": len(flights),
+            "avionics_from_ground_w": avionics,
+        },
+    }
+
+
+def evaluate(
+    flights: list[Flight],
+    params: PowerParams | None = None,
+    vehicle_mass: float = M100_VEHICLE_MASS_KG,
+    rotor_radius: float = M100_ROTOR_RADIUS_M,
+    dt: float = 1.0,
+    hover: bool = True,
+) -> dict:
+    """Measured against predicted cruise energy and mean power per flight.
+
+    With ``params`` None each flight is predicted by a model fitted on the other flights
+    (leave-one-flight-out cross-validation); otherwise ``params`` predicts every flight. The
+    prediction is given the flight's own speed, acceleration, turn rate and payload per bin.
+    """
+    bins = [flight_bins(f, vehicle_mass, dt, hover) for f in flights]
+    if params is None and len(flights) < 2:
+        raise ValueError("leave-one-flight-out evaluation needs at least two flights")
+    avionics = ground_avionics(flights)
+    rows = []
+    for i, b in enumerate(bins):
+        if not np.any(b.cruise):
+            continue
+        if params is None:
+            others = [f for j, f in enumerate(flights) if j != i]
+            base = _base(
+                vehicle_mass, rotor_radius, ground_avionics(others) if others else avionics
+            )
+            p = fit(bins[:i] + bins[i + 1 :], base).params
+        else:
+            p = params
+        pred = predict(p, b)
+        meas = b.power[b.cruise]
+        e_meas, e_pred = float(meas.sum() * dt), float(pred.sum() * dt)
+        rows.append(
+            {
+                "flight": b.flight_id,
+                "payload_kg": float(np.median(b.mass[b.cruise]) - vehicle_mass),
+                "mean_speed_mps": float(b.speed[b.cruise].mean()),
+                "cruise_s": float(b.cruise.sum() * dt),
+                "measured_energy_kj": e_meas / 1e3,
+                "predicted_energy_kj": e_pred / 1e3,
+                "measured_mean_power_w": float(meas.mean()),
+                "predicted_mean_power_w": float(pred.mean()),
+                "rel_error": (e_pred - e_meas) / e_meas,
+                "bin_rmse_w": float(np.sqrt(np.mean((pred - meas) ** 2))),
+            }
+        )
+    if not rows:
+        raise ValueError("no cruise samples in these flights")
+    errs = np.array([abs(r["rel_error"]) for r in rows])
+    return {
+        "mode": "leave-one-flight-out" if params is None else "fixed parameters",
+        "flights": rows,
+        "mean_abs_rel_error": float(errs.mean()),
+        "max_abs_rel_error": float(errs.max()),
+        "cruise_power_rmse_w": float(
+            np.sqrt(
+                sum(r["bin_rmse_w"] ** 2 * r["cruise_s"] for r in rows)
+                / sum(r["cruise_s"] for r in rows)
+            )
+        ),
+    }
+
+
+def scale_to_airframe(
+    params: PowerParams, mass_kg: float | None = None, rotor_radius_m: float | None = None
+) -> PowerParams:
+    """Carry fitted coefficients to another airframe by the rule in the module docstring.
+
+    Defaults are the simulator's airframe (``PowerParams()``: paper Table 3).
+    """
+    sim = PowerParams()
+    mass = sim.airframe_mass_kg if mass_kg is None else mass_kg
+    radius = sim.rotor_radius_m if rotor_radius_m is None else rotor_radius_m
+    length = radius / params.rotor_radius_m
+    return sim.replace(
+        airframe_mass_kg=mass,
+        rotor_radius_m=radius,
+        kappa_induced=float(params.kappa_induced),
+        efficiency=float(params.efficiency),
+        c_profile=float(params.c_profile / length),
+        flat_plate_area_m2=float(params.flat_plate_area_m2 * length**2),
+        avionics_w=float(params.avionics_w * mass / params.airframe_mass_kg),
+    )
+
+
+def scaled_document(calibration: dict, command: str) -> dict:
+    """The simulator's parameter file: scaled coefficients, scaled uncertainty, provenance."""
+    fitted = PowerParams.from_dict(calibration["coefficients"])
+    scaled = scale_to_airframe(fitted)
+    length = scaled.rotor_radius_m / fitted.rotor_radius_m
+    factor = {"kappa_induced": 1.0, "c_profile": 1 / length, "flat_plate_area_m2": length**2}
+    unc = calibration["uncertainty"]
+    return {
+        "coefficients": scaled.to_dict(),
+        "uncertainty": {
+            "jackknife_std": {k: v * factor[k] for k, v in unc["jackknife_std"].items()},
+            "note": "fitted on real flights, then scaled to this airframe; see "
+            "eahrl.energy.calibration (module docstring) for the scaling rule",
+        },
+        "fitted_on": {
+            "coefficients": fitted.to_dict(),
+            "fit_rmse_w": unc["fit_rmse_w"],
+            "n_flights": unc["n_flights"],
+        },
+        "command": command,
+    }
+
+
+def write_json(doc: dict, path: str | Path) -> None:
+    """Write JSON atomically (temporary file in the same folder, then ``os.replace``)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(doc, fh, indent=2)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def plot_power(
+    flights: list[Flight],
+    params: PowerParams,
+    path: str | Path,
+    vehicle_mass: float = M100_VEHICLE_MASS_KG,
+    dt: float = 1.0,
+) -> None:
+    """Measured (1 s bins and per-flight means) against modelled level-flight power, by speed,
+    one colour per payload."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    bins = [flight_bins(f, vehicle_mass, dt, hover=False) for f in flights]
+    payloads = sorted({round(float(np.median(b.mass - vehicle_mass)), 3) for b in bins})
+    colours = dict(zip(payloads, plt.cm.viridis(np.linspace(0, 0.85, len(payloads))), strict=True))
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    vmax = max(float(np.percentile(b.speed, 99)) for b in bins) + 1
+    v = np.linspace(0, vmax, 100)
+    for b in bins:
+        pl = round(float(np.median(b.mass - vehicle_mass)), 3)
+        ax.scatter(b.speed, b.power, s=4, alpha=0.25, color=colours[pl])
+        ax.scatter(
+            b.speed.mean(), b.power.mean(), s=80, marker="D", edgecolor="k", color=colours[pl]
+        )
+        ax.annotate(
+            b.flight_id,
+            (b.speed.mean(), b.power.mean()),
+            xytext=(5, 5),
+            textcoords="offset points",
+            fontsize=8,
+        )
+    for pl in payloads:
+        ax.plot(
+            v,
+            np.asarray(electrical_power(params, v, vehicle_mass + pl)),
+            color=colours[pl],
+            lw=2,
+            label=f"model, payload {pl * 1e3:.0f} g",
+        )
+    ax.set_xlabel("ground speed (m/s)")
+    ax.set_ylabel("electrical power (W)")
+    ax.set_title("Measured (1 s bins, flight means ◆) vs modelled level-flight power")
+    ax.legend(fontsize=8)
+    lo = min(float(np.percentile(b.power, 1)) for b in bins)
+    hi = max(float(np.percentile(b.power, 99)) for b in bins)
+    ax.set_ylim(lo - 20, hi + 20)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, path)
