@@ -1,0 +1,72 @@
+"""Cruise speed and energy per metre as functions of the drone's total mass.
+
+The planner flies every leg at the speed that minimises energy per metre at that leg's mass
+(the best-range speed, ~14-15 m/s for the default airframe), and prices a leg as
+``length * P(v*, m) / v*``. Evaluating the JAX power model per mission would cost a dispatch
+per call, so a table over a fine mass grid is built once per power model and interpolated with
+NumPy on the host.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from functools import lru_cache
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from eahrl.energy.power_model import PowerParams, electrical_power, max_feasible_speed
+from eahrl.sim.types import EnvParams
+
+MASS_SPAN_KG = 1.0  # payload range the table covers above the airframe mass
+MASS_STEP_KG = 0.001  # 1 g: payloads are given in grams
+MIN_CRUISE_MPS = 2.0  # below this, energy per metre is dominated by hovering anyway
+SPEED_STEP_MPS = 0.05
+
+
+@dataclass(frozen=True)
+class CruiseTable:
+    """Best-range speed (m/s) and its energy per metre (J/m) over a grid of total masses."""
+
+    masses_kg: np.ndarray
+    speed_mps: np.ndarray
+    joule_per_m: np.ndarray
+
+    def speed(self, mass_kg) -> np.ndarray:
+        return np.interp(mass_kg, self.masses_kg, self.speed_mps)
+
+    def energy_per_m(self, mass_kg) -> np.ndarray:
+        return np.interp(mass_kg, self.masses_kg, self.joule_per_m)
+
+
+def _key(power: PowerParams, max_speed: float) -> tuple:
+    # PowerParams leaves may be jax scalars; a tuple of floats makes the cache key hashable.
+    return tuple(float(getattr(power, f.name)) for f in fields(power)) + (float(max_speed),)
+
+
+def cruise_table(params: EnvParams) -> CruiseTable:
+    """The table for this scenario's power model and speed limit (built once, then cached)."""
+    return _cached_table(_key(params.power, float(params.max_speed_mps)))
+
+
+@lru_cache(maxsize=16)
+def _cached_table(key: tuple) -> CruiseTable:
+    names = [f.name for f in fields(PowerParams)]
+    values = dict(zip(names, key[:-1], strict=True))
+    values["n_rotors"] = int(values["n_rotors"])
+    power = PowerParams(**values)
+    max_speed = key[-1]
+    masses = power.airframe_mass_kg + np.arange(0.0, MASS_SPAN_KG + 1e-9, MASS_STEP_KG)
+    speeds = np.arange(MIN_CRUISE_MPS, max_speed + 1e-9, SPEED_STEP_MPS)
+
+    @jax.jit
+    def table(m, v):
+        p = electrical_power(power, v[None, :], m[:, None])  # [M, V] watts
+        cap = jax.vmap(lambda mm: max_feasible_speed(power, mm, jnp.float32(max_speed)))(m)
+        j_per_m = jnp.where(v[None, :] <= cap[:, None], p / v[None, :], jnp.inf)
+        best = jnp.argmin(j_per_m, axis=1)
+        return v[best], jnp.take_along_axis(j_per_m, best[:, None], axis=1)[:, 0]
+
+    v_best, e_best = table(jnp.asarray(masses, jnp.float32), jnp.asarray(speeds, jnp.float32))
+    return CruiseTable(masses, np.asarray(v_best, np.float64), np.asarray(e_best, np.float64))

@@ -1,0 +1,94 @@
+"""Run N missions of a policy in one batch: the loop every evaluator, renderer and test shares.
+
+    final_states, infos = rollout(policy, params, keys)
+
+Mission i is ``reset(keys[i], params)`` (the same mission the single-env API gives for that
+key). Resets run vmapped under jit; each mission's ``policy.init`` runs on the host (planning
+may use NumPy); then one jitted ``lax.scan`` over the steps applies the vmapped
+``policy.act`` and ``step``. Finished missions are frozen by the simulator, so every mission
+runs the same number of steps and the per-step records stay aligned.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from eahrl.policies import Policy
+from eahrl.sim.core import reset, step
+from eahrl.sim.types import EnvParams, EnvState
+
+_INIT_SALT = 1  # policy.init key of mission i: fold_in(keys[i], _INIT_SALT)
+_ACT_SALT = 2  # policy.act key at step t: fold_in(fold_in(keys[i], _ACT_SALT), t)
+
+
+@jax.jit
+def _reset_batch(keys, params):
+    return jax.vmap(reset, in_axes=(0, None))(keys, params)[1]
+
+
+@lru_cache(maxsize=32)
+def _scan_fn(policy: Policy, n_steps: int):
+    def one_step(policy_state, state, key, t, params):
+        act_key = jax.random.fold_in(key, t)
+        action, policy_state = policy.act(act_key, policy_state, state, params)
+        _, state, reward, terminated, truncated, info = step(act_key, state, action, params)
+        record = dict(info, reward=reward, terminated=terminated, truncated=truncated,
+                      action=action, position=state.position, speed=state.speed)
+        return policy_state, state, record
+
+    batched = jax.vmap(one_step, in_axes=(0, 0, 0, None, None))
+
+    @jax.jit
+    def run(states, policy_states, act_keys, params):
+        def body(carry, t):
+            policy_states, states = carry
+            policy_states, states, record = batched(policy_states, states, act_keys, t, params)
+            return (policy_states, states), record
+
+        (_, states), records = jax.lax.scan(body, (policy_states, states), jnp.arange(n_steps))
+        return states, records
+
+    return run
+
+
+def init_policy_states(policy: Policy, states: EnvState, params: EnvParams, keys):
+    """``policy.init`` for each mission of a batched state, on the host, stacked."""
+    host_states = jax.device_get(states)
+    init_keys = np.asarray(jax.vmap(lambda k: jax.random.fold_in(k, _INIT_SALT))(keys))
+    n = init_keys.shape[0]
+    per_mission = [
+        policy.init(init_keys[i], jax.tree.map(lambda x, i=i: x[i], host_states), params)
+        for i in range(n)
+    ]
+    return jax.tree.map(lambda *xs: jnp.asarray(np.stack([np.asarray(x) for x in xs])),
+                        *per_mission)
+
+
+def rollout(policy: Policy, params: EnvParams, keys: jax.Array, max_steps: int | None = None):
+    """Fly ``len(keys)`` missions of ``policy`` under ``params``.
+
+    Args:
+        policy: a :class:`eahrl.policies.Policy`.
+        params: the scenario's :class:`EnvParams` (e.g. ``PRESETS["E1"].to_params()``).
+        keys: ``[N, 2]`` PRNG keys, one per mission (e.g. ``jax.random.split(key, N)``).
+        max_steps: steps to scan; defaults to ``params.max_steps``, after which every mission
+            has ended (recharges count toward the simulator's step limit).
+
+    Returns:
+        ``(final_states, infos)``: the batched :class:`EnvState` after the last step, and a
+        dict of arrays shaped ``[max_steps, N, ...]`` holding each step's ``info`` (see
+        :func:`eahrl.sim.core.step`) plus ``reward``, ``terminated``, ``truncated``, the
+        ``action`` taken, and the ``position`` and ``speed`` after the step (the flown path).
+        A mission's outcome: ``infos["is_success"].any(0)``, ``infos["collision"].any(0)``,
+        ``infos["depleted"].any(0)``; energy spent: ``final_states.energy_wh``.
+    """
+    keys = jnp.asarray(keys)
+    n_steps = int(params.max_steps if max_steps is None else max_steps)
+    states = _reset_batch(keys, params)
+    policy_states = init_policy_states(policy, states, params, keys)
+    act_keys = jax.vmap(lambda k: jax.random.fold_in(k, _ACT_SALT))(keys)
+    return _scan_fn(policy, n_steps)(states, policy_states, act_keys, params)
