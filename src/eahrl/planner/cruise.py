@@ -29,9 +29,24 @@ SPEED_STEP_MPS = 0.05
 class CruiseTable:
     """Best-range speed (m/s) and its energy per metre (J/m) over a grid of total masses."""
 
-    masses_kg: np.ndarray
-    speed_mps: np.ndarray
-    joule_per_m: np.ndarray
+    masses_kg: np.ndarray  # [M]
+    speed_mps: np.ndarray  # [M] best-range speed
+    joule_per_m: np.ndarray  # [M] energy per metre at that speed
+    grid_speeds_mps: np.ndarray  # [V]
+    power_w: np.ndarray  # [M, V] level, steady flight power (W)
+
+    def power(self, mass_kg, speed_mps) -> np.ndarray:
+        """Steady level-flight power (W), bilinear in the table (speeds clipped to it)."""
+        m = np.clip((np.asarray(mass_kg) - self.masses_kg[0]) / MASS_STEP_KG, 0,
+                    len(self.masses_kg) - 1.000001)
+        v = np.clip((np.asarray(speed_mps) - self.grid_speeds_mps[0]) / SPEED_STEP_MPS, 0,
+                    len(self.grid_speeds_mps) - 1.000001)
+        mi, vi = np.floor(m).astype(int), np.floor(v).astype(int)
+        fm, fv = m - mi, v - vi
+        p = self.power_w
+        low = p[mi, vi] * (1 - fv) + p[mi, vi + 1] * fv
+        high = p[mi + 1, vi] * (1 - fv) + p[mi + 1, vi + 1] * fv
+        return low * (1 - fm) + high * fm
 
     def speed(self, mass_kg) -> np.ndarray:
         return np.interp(mass_kg, self.masses_kg, self.speed_mps)
@@ -58,15 +73,17 @@ def _cached_table(key: tuple) -> CruiseTable:
     power = PowerParams(**values)
     max_speed = key[-1]
     masses = power.airframe_mass_kg + np.arange(0.0, MASS_SPAN_KG + 1e-9, MASS_STEP_KG)
-    speeds = np.arange(MIN_CRUISE_MPS, max_speed + 1e-9, SPEED_STEP_MPS)
+    speeds = np.arange(0.0, max_speed + 1e-9, SPEED_STEP_MPS)
 
     @jax.jit
     def table(m, v):
         p = electrical_power(power, v[None, :], m[:, None])  # [M, V] watts
         cap = jax.vmap(lambda mm: max_feasible_speed(power, mm, jnp.float32(max_speed)))(m)
-        j_per_m = jnp.where(v[None, :] <= cap[:, None], p / v[None, :], jnp.inf)
+        usable = (v[None, :] <= cap[:, None]) & (v[None, :] >= MIN_CRUISE_MPS)
+        j_per_m = jnp.where(usable, p / jnp.maximum(v[None, :], 1e-6), jnp.inf)
         best = jnp.argmin(j_per_m, axis=1)
-        return v[best], jnp.take_along_axis(j_per_m, best[:, None], axis=1)[:, 0]
+        return v[best], jnp.take_along_axis(j_per_m, best[:, None], axis=1)[:, 0], p
 
-    v_best, e_best = table(jnp.asarray(masses, jnp.float32), jnp.asarray(speeds, jnp.float32))
-    return CruiseTable(masses, np.asarray(v_best, np.float64), np.asarray(e_best, np.float64))
+    v_best, e_best, p = table(jnp.asarray(masses, jnp.float32), jnp.asarray(speeds, jnp.float32))
+    return CruiseTable(masses, np.asarray(v_best, np.float64), np.asarray(e_best, np.float64),
+                       speeds, np.asarray(p, np.float64))

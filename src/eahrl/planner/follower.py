@@ -29,8 +29,16 @@ from eahrl.sim.types import MAX_TARGETS, EnvParams, EnvState
 MAX_WAYPOINTS = 256
 NO_HOLD = -1
 STATION_HOLD = MAX_TARGETS  # hold code of a station visit; 0..MAX_TARGETS-1 are targets
-WINDOW = 6  # segments searched for the drone's projection, waypoints checked for braking
+POINT_HOLD = MAX_TARGETS + 1  # a turning point the drone must really reach (within POINT_REACH_M)
+POINT_REACH_M = 1.5
+WINDOW = 12  # segments searched for the drone's projection, waypoints checked for braking
 HOLD_ADVANCES = 3  # holds that may complete in one step (several targets close together)
+TIE_M = 0.25  # projections this close to the nearest count as equally near
+ADVANCE_SLACK_M = 3.0  # progress may run ahead of the drone's last step by this much
+LAG_M = 2.0  # ... unless the drone is this much closer to the path further on
+REJOIN_GAIN = 1.5  # off the path by e, aim 1.5 e ahead: rejoin at ~34 degrees
+TURN_ON_SPOT_RAD = float(jnp.deg2rad(60.0))  # carrot further off the heading than this (after
+# this step's yaw): stop and turn in place rather than fly off sideways
 
 
 @struct.dataclass
@@ -60,8 +68,11 @@ def _hold_done(fs: FollowerState, state: EnvState, params: EnvParams):
     full_enough = state.battery_wh >= params.recharge_below_frac * params.battery_wh
     at_station = jnp.linalg.norm(state.position - state.station) <= params.reach_radius_m
     station_done = (code == STATION_HOLD) & (recharged | (full_enough & at_station))
+    point_done = (code == POINT_HOLD) & (
+        jnp.linalg.norm(state.position - fs.waypoints[fs.hold_index]) <= POINT_REACH_M)
     last = fs.hold_index >= fs.n_waypoints - 1
-    return (target_done | station_done) & ~last, (code == STATION_HOLD) & recharged
+    return ((target_done | station_done | point_done) & ~last,
+            (code == STATION_HOLD) & recharged)
 
 
 def _advance_holds(fs: FollowerState, state: EnvState, params: EnvParams) -> FollowerState:
@@ -81,7 +92,15 @@ def _segment_at(fs: FollowerState, arc):
     return jnp.clip(i, 1, jnp.maximum(fs.n_waypoints - 1, 1))
 
 
-def _update_progress(fs: FollowerState, position) -> FollowerState:
+def _update_progress(fs: FollowerState, position, max_advance) -> tuple[FollowerState,
+                                                                        jax.Array]:
+    """Progress along the path, and the drone's distance from it (m).
+
+    The drone is projected onto the next few segments (never past the hold). A path that
+    doubles back lies on itself, so among projections about as close as the nearest, the one
+    furthest along wins, as long as it is no more than ``max_advance`` ahead: progress cannot
+    outrun the drone.
+    """
     first = _segment_at(fs, fs.progress_m)
     seg = jnp.minimum(first + jnp.arange(WINDOW), fs.hold_index)
     seg = jnp.clip(seg, 1, fs.waypoints.shape[0] - 1)
@@ -90,10 +109,17 @@ def _update_progress(fs: FollowerState, position) -> FollowerState:
     length2 = jnp.maximum(jnp.sum(d * d, axis=-1), 1e-12)
     t = jnp.clip(jnp.sum((position - a) * d, axis=-1) / length2, 0.0, 1.0)
     gap = jnp.linalg.norm(a + t[:, None] * d - position, axis=-1)
-    best = jnp.argmin(gap)
-    arc = fs.arc_m[seg[best] - 1] + t[best] * jnp.sqrt(length2[best])
-    arc = jnp.clip(jnp.maximum(arc, fs.progress_m), 0.0, fs.arc_m[fs.hold_index])
-    return fs.replace(progress_m=arc)
+    arc = fs.arc_m[seg - 1] + t * jnp.sqrt(length2)
+    # If every projection within reach is far worse than one beyond it, progress has fallen
+    # behind (it must never get stuck there): then the limit gives way.
+    reachable = arc <= fs.progress_m + max_advance
+    lagging = jnp.min(jnp.where(reachable, gap, jnp.inf)) > jnp.min(gap) + LAG_M
+    gap = jnp.where(reachable | lagging, gap, jnp.inf)
+    nearest = jnp.min(gap)
+    near = gap <= nearest + TIE_M
+    best = jnp.argmax(jnp.where(near, arc, -jnp.inf))
+    new = jnp.clip(jnp.maximum(arc[best], fs.progress_m), 0.0, fs.arc_m[fs.hold_index])
+    return fs.replace(progress_m=new), nearest
 
 
 def _point_at(fs: FollowerState, arc):
@@ -124,16 +150,27 @@ def act(key: jax.Array, fs: FollowerState, state: EnvState, params: EnvParams):
     """One step of path following: ``(action, new follower state)``."""
     del key  # deterministic
     fs = _advance_holds(fs, state, params)
-    fs = _update_progress(fs, state.position)
+    fs, off_path = _update_progress(fs, state.position,
+                                    state.speed * params.dt_s + ADVANCE_SLACK_M)
     v = state.speed
     dv_max = params.max_accel_mps2 * params.dt_s
     dpsi_max = params.max_yaw_rate_rps * params.dt_s
     v_new = _speed_command(fs, state, params)
 
-    # Aim one step ahead along the path (never past the hold).
+    # Aim one step ahead along the path (never past the hold); off the path, aim further
+    # ahead than the offset, or a slow drone would circle the path instead of rejoining it.
     step_len = jnp.maximum(0.5 * (v + jnp.clip(v_new, v - dv_max, v + dv_max)), 0.5)
-    carrot_arc = jnp.minimum(fs.progress_m + step_len, fs.arc_m[fs.hold_index])
+    lookahead = jnp.maximum(step_len, REJOIN_GAIN * off_path)
+    carrot_arc = jnp.minimum(fs.progress_m + lookahead, fs.arc_m[fs.hold_index])
     carrot = _point_at(fs, carrot_arc)
+    # At a hold the simulator has not yet counted (a rounded corner passes off-centre), head
+    # for the target or station itself.
+    code = fs.hold[fs.hold_index]
+    goal = jnp.where(code == STATION_HOLD, state.station,
+                     jnp.where(code == POINT_HOLD, fs.waypoints[fs.hold_index],
+                               state.targets[jnp.clip(code, 0, MAX_TARGETS - 1)]))
+    stuck = (fs.progress_m >= fs.arc_m[fs.hold_index] - 1e-3) & (code != NO_HOLD)
+    carrot = jnp.where(stuck, goal, carrot)
     offset = carrot - state.position
     close = jnp.linalg.norm(offset) < 1e-3
     wanted = jnp.where(close, state.heading, jnp.arctan2(offset[1], offset[0]))
@@ -141,10 +178,12 @@ def act(key: jax.Array, fs: FollowerState, state: EnvState, params: EnvParams):
     dpsi = jnp.clip(error, -dpsi_max, dpsi_max)
 
     # Heading the simulator cannot reach this step: a step flown that far off the path's
-    # direction strays sideways by step * sin(residual); keep that within the tolerance.
-    residual = jnp.minimum(jnp.abs(error) - jnp.abs(dpsi), jnp.pi / 2)
+    # direction strays sideways by step * sin(residual); keep that within the tolerance, and
+    # turn on the spot when the carrot is well behind the heading.
+    residual = jnp.abs(error) - jnp.abs(dpsi)
     strays = residual > 1e-3
-    max_step = CUT_TOLERANCE_M / jnp.maximum(jnp.sin(residual), 1e-3)
+    max_step = jnp.where(residual < TURN_ON_SPOT_RAD,
+                         CUT_TOLERANCE_M / jnp.maximum(jnp.sin(residual), 1e-3), 0.0)
     v_new = jnp.where(strays, jnp.minimum(v_new, 2 * max_step - v), v_new)
     v_new = jnp.clip(v_new, jnp.maximum(v - dv_max, 0.0), jnp.minimum(v + dv_max,
                                                                        params.max_speed_mps))

@@ -15,17 +15,29 @@ import jax.numpy as jnp
 import numpy as np
 
 from eahrl.planner.cruise import cruise_table
-from eahrl.planner.follower import MAX_WAYPOINTS, NO_HOLD, STATION_HOLD, FollowerState
+from eahrl.planner.estimate import segment_costs
+from eahrl.planner.follower import (
+    MAX_WAYPOINTS,
+    NO_HOLD,
+    POINT_HOLD,
+    STATION_HOLD,
+    FollowerState,
+)
 from eahrl.planner.profile import speed_profile
+from eahrl.planner.smoothing import round_hold_corners
 from eahrl.planner.tour import STATION, BatteryBudget, best_order
 from eahrl.planner.visibility import build_graph
 from eahrl.sim.types import EnvParams, EnvState
 
-# Planned energy prices ideal cruise; flight adds speed changes, turns and slow arcs. A trip
-# may start only if the battery covers its plan by this margin (measured over the presets:
-# flown / planned energy stays below ~1.1, see the tests).
+# The order is priced at ideal cruise; flying adds speed changes, turns and slow arcs. The
+# order search first allows a trip only if the charge covers its ideal energy with this
+# margin; the estimate of the flown path then has the last word (with its own, smaller
+# margin), and the order is re-planned with a wider margin if a trip does not fit.
 ENERGY_MARGIN_FRAC = 0.15
 ENERGY_MARGIN_WH = 0.25
+FLOWN_MARGIN_FRAC = 0.15
+FLOWN_MARGIN_WH = 0.15
+REPLANS = 4
 KEY_CLEARANCE_M = 0.5  # a key point must lie this far outside every inflated disc
 HOP_M = 8.0  # how far the drone steps out of the station zone to come back and recharge
 
@@ -42,8 +54,21 @@ class Plan:
     energy_wh: float  # planned energy (ideal cruise on every leg)
     leg_energy_wh: list[float]
     length_m: float
-    feasible: bool  # the battery budget holds with its margin
+    feasible: bool  # every trip between recharges fits its charge, with margin
     inflated_radius_m: float
+    segment_time_s: np.ndarray  # [P - 1] estimated flight time of each segment
+    segment_energy_wh: np.ndarray  # [P - 1] estimated flown energy of each segment
+    start_turn_wh: float  # estimated energy of turning toward the path before leaving
+
+    @property
+    def flown_energy_wh(self) -> float:
+        """Estimated energy of flying the plan (speed changes and slow corners included)."""
+        return float(np.sum(self.segment_energy_wh)) + self.start_turn_wh
+
+    @property
+    def flight_time_s(self) -> float:
+        """Estimated flight time, recharges excluded."""
+        return float(np.sum(self.segment_time_s))
 
 
 def inflated_radius(params: EnvParams, key_points: np.ndarray, centres: np.ndarray) -> float:
@@ -62,59 +87,139 @@ def _host(x) -> np.ndarray:
     return np.asarray(x)
 
 
-def plan_mission(state: EnvState, params: EnvParams) -> Plan:
-    """Plan the rest of the mission from an unbatched state (at reset or mid-flight)."""
+@dataclass
+class _Mission:
+    """The host-side facts planning needs, pulled out of an unbatched state once."""
+
+    position: np.ndarray
+    heading: float
+    speed: float
+    station: np.ndarray
+    target_ids: np.ndarray  # simulator indices of the targets still to serve
+    payloads: np.ndarray
+    battery_wh: float
+    in_station: bool
+
+
+def _mission(state: EnvState, params: EnvParams) -> _Mission:
     position = _host(state.position).astype(np.float64)
     station = _host(state.station).astype(np.float64)
-    open_mask = _host(state.target_mask) & ~_host(state.served)
-    target_ids = np.flatnonzero(open_mask)
-    targets = _host(state.targets).astype(np.float64)[target_ids]
-    payloads = _host(state.payloads_kg).astype(np.float64)[target_ids]
+    target_ids = np.flatnonzero(_host(state.target_mask) & ~_host(state.served))
+    return _Mission(
+        position=position, heading=float(state.heading), speed=float(state.speed),
+        station=station, target_ids=target_ids,
+        payloads=_host(state.payloads_kg).astype(np.float64)[target_ids],
+        battery_wh=float(state.battery_wh),
+        in_station=bool(np.linalg.norm(position - station) <= float(params.reach_radius_m)))
+
+
+def plan_mission(state: EnvState, params: EnvParams) -> Plan:
+    """Plan the rest of the mission from an unbatched state (at reset or mid-flight).
+
+    The order is optimised on ideal cruise energy with a battery margin; the resulting path is
+    then costed as it will be flown (:mod:`~eahrl.planner.estimate`), and if a trip between
+    recharges would not fit its charge, the order is re-planned with the margin that estimate
+    shows, a few times at most.
+    """
+    m = _mission(state, params)
+    targets = _host(state.targets).astype(np.float64)[m.target_ids]
     centres = _host(state.obstacles).astype(np.float64)[_host(state.obstacle_mask)]
-    key_points = np.concatenate([position[None], targets, station[None]])
+    key_points = np.concatenate([m.position[None], targets, m.station[None]])
     radius = inflated_radius(params, key_points, centres)
     graph = build_graph(centres, radius, key_points, float(params.area_m))
-
     table = cruise_table(params)
-    base_mass = float(params.power.airframe_mass_kg)
-    capacity = float(params.battery_wh)
-    in_station = bool(np.linalg.norm(position - station) <= float(params.reach_radius_m))
     dist = graph.distances.copy()
-    station_key = len(key_points) - 1
-    if in_station:
+    if m.in_station:
         # Refilling without leaving the zone is impossible: price the hop out and back.
-        dist[0, station_key] = dist[station_key, 0] = 2 * HOP_M
-    budget = BatteryBudget(
-        now_wh=float(state.battery_wh), capacity_wh=capacity,
-        margin_frac=ENERGY_MARGIN_FRAC, margin_wh=ENERGY_MARGIN_WH,
-        recharge_below_wh=float(params.recharge_below_frac) * capacity)
-    tour = best_order(dist, payloads, base_mass, table.energy_per_m, budget)
+        dist[0, -1] = dist[-1, 0] = 2 * HOP_M
+    capacity = float(params.battery_wh)
 
-    points, hold, cruise = [position], [NO_HOLD], [0.0]
-    here, delivered = 0, np.zeros(len(target_ids), bool)
+    margin = ENERGY_MARGIN_FRAC
+    fallback = None  # the last plan whose order fitted, if a wider margin finds none
+    for _attempt in range(REPLANS + 1):
+        budget = BatteryBudget(
+            now_wh=m.battery_wh, capacity_wh=capacity, margin_frac=margin,
+            margin_wh=ENERGY_MARGIN_WH,
+            recharge_below_wh=float(params.recharge_below_frac) * capacity)
+        tour = best_order(dist, m.payloads, float(params.power.airframe_mass_kg),
+                          table.energy_per_m, budget)
+        plan = _path_plan(graph, tour, m, params, table, radius)
+        ideal, flown = _trip_energies(plan, tour)
+        charges = np.r_[m.battery_wh, np.full(len(ideal) - 1, capacity)]
+        fits = flown * (1 + FLOWN_MARGIN_FRAC) + FLOWN_MARGIN_WH <= charges
+        plan.feasible = bool(tour.feasible and fits.all())
+        if plan.feasible:
+            return plan
+        if not tour.feasible:
+            return fallback if fallback is not None else plan
+        fallback = plan
+        worst = float(np.max(flown / np.maximum(ideal, 1e-9)))
+        margin = max(margin + 0.05, worst * (1 + FLOWN_MARGIN_FRAC) - 1)
+    return plan
+
+
+def _trip_energies(plan: Plan, tour) -> tuple[np.ndarray, np.ndarray]:
+    """Ideal and estimated flown energy (Wh) of each trip between recharges."""
+    ideal, trip = [], 0.0
+    for visit, leg in zip(tour.order, tour.leg_energy_wh, strict=True):
+        trip += leg
+        if visit == STATION:
+            ideal.append(trip)
+            trip = 0.0
+    ideal.append(trip)
+    cut = np.flatnonzero(plan.hold == STATION_HOLD)
+    flown = [float(np.sum(part)) for part in np.split(plan.segment_energy_wh, cut)]
+    flown[0] += plan.start_turn_wh
+    return np.asarray(ideal), np.asarray(flown)
+
+
+def _path_plan(graph, tour, m: _Mission, params: EnvParams, table, radius: float) -> Plan:
+    """Stitch the legs of ``tour`` into one waypoint path with holds, speeds and costs."""
+    base_mass = float(params.power.airframe_mass_kg)
+    station_key = len(graph.key_points) - 1
+    points, hold, cruise = [m.position], [NO_HOLD], [0.0]
+    here, delivered = 0, np.zeros(len(m.target_ids), bool)
     for visit in tour.order:
         to = station_key if visit == STATION else visit + 1
-        mass = base_mass + float(np.sum(payloads[~delivered]))
-        leg = graph.waypoints(here, to)
-        if visit == STATION and here == 0 and in_station:
-            leg = _hop(graph, position, station, to_first=_first_leg_target(graph, tour, to))
-        v = float(table.speed(mass))
+        mass = base_mass + float(np.sum(m.payloads[~delivered]))
+        if visit == STATION and here == 0 and m.in_station:
+            leg = _hop(m.position, m.station, _first_leg_target(graph, tour, to))
+        else:
+            leg = graph.waypoints(here, to)
         points.extend(leg[1:])
-        hold.extend([NO_HOLD] * (len(leg) - 2))
-        hold.append(STATION_HOLD if visit == STATION else int(target_ids[visit]))
-        cruise.extend([v] * (len(leg) - 1))
+        hop = visit == STATION and here == 0 and m.in_station
+        hold.extend([POINT_HOLD if hop else NO_HOLD] * (len(leg) - 2))
+        hold.append(STATION_HOLD if visit == STATION else int(m.target_ids[visit]))
+        cruise.extend([float(table.speed(mass))] * (len(leg) - 1))
         if visit != STATION:
             delivered[visit] = True
         here = to
-    waypoints = np.asarray(points, np.float64).reshape(-1, 2)
-    hold_arr = np.asarray(hold, np.int32)
-    cruise_arr = np.asarray(cruise, np.float64)
-    cruise_arr[0] = cruise_arr[min(1, len(cruise_arr) - 1)]  # no segment ends at the start
-    limits = (speed_profile(waypoints, cruise_arr) if len(waypoints) > 1
-              else np.zeros(len(waypoints)))
+    cruise[0] = cruise[min(1, len(cruise) - 1)]  # no segment ends at the start
+    waypoints, hold_arr, cruise_arr = round_hold_corners(
+        np.asarray(points, np.float64).reshape(-1, 2), np.asarray(hold, np.int32),
+        np.asarray(cruise, np.float64), float(params.reach_radius_m))
+    if len(waypoints) < 2:
+        empty = np.zeros(0)
+        return Plan(waypoints, hold_arr, np.zeros(len(waypoints)), cruise_arr, tour.order,
+                    tour.energy_wh, tour.leg_energy_wh, 0.0, tour.feasible, radius, empty,
+                    empty, 0.0)
+    limits = speed_profile(waypoints, cruise_arr)
+    # Mass on each segment: every target whose hold lies beyond the segment's start is aboard.
+    aboard = {int(t): p for t, p in zip(m.target_ids, m.payloads, strict=True)}
+    drop = np.array([aboard.get(int(h), 0.0) for h in hold_arr])
+    mass = base_mass + float(np.sum(m.payloads)) - np.cumsum(drop)[:-1]
+    seconds, joules = segment_costs(
+        waypoints, limits, cruise_arr, mass, m.speed, float(params.max_accel_mps2),
+        float(params.max_yaw_rate_rps * params.dt_s), float(params.dt_s), table)
+    # Turning on the spot toward the first segment, beyond the first step's yaw.
+    first = waypoints[1] - waypoints[0]
+    turn = abs((np.arctan2(first[1], first[0]) - m.heading + np.pi) % (2 * np.pi) - np.pi)
+    turn_steps = max(0.0, turn / float(params.max_yaw_rate_rps) - 1.0)
+    start_turn_wh = float(table.power(mass[0], 0.0)) * turn_steps * float(params.dt_s) / 3600
     length = float(np.sum(np.linalg.norm(np.diff(waypoints, axis=0), axis=-1)))
     return Plan(waypoints, hold_arr, limits, cruise_arr, tour.order, tour.energy_wh,
-                tour.leg_energy_wh, length, tour.feasible, radius)
+                tour.leg_energy_wh, length, tour.feasible, radius, seconds, joules / 3600,
+                start_turn_wh)
 
 
 def _first_leg_target(graph, tour, station_key: int) -> np.ndarray:
@@ -124,7 +229,7 @@ def _first_leg_target(graph, tour, station_key: int) -> np.ndarray:
     return leg[1] if len(leg) > 1 else leg[0]
 
 
-def _hop(graph, position, station, to_first) -> np.ndarray:
+def _hop(position, station, to_first) -> np.ndarray:
     """Out of the station zone and back: drone -> a point HOP_M from the station -> station."""
     direction = to_first - station
     norm = np.linalg.norm(direction)

@@ -15,9 +15,9 @@ from __future__ import annotations
 import numpy as np
 
 CUT_TOLERANCE_M = 1.0  # most a chord may stray from the path (the inflation is 3.5 m)
-STEER_PER_STEP_RAD = np.deg2rad(24.0)  # turn one step may take at speed (limit is 30 deg)
+STEER_PER_STEP_RAD = np.deg2rad(27.0)  # turn one step may take at speed (limit is 30 deg)
 CRAWL_MPS = 2.0  # corner speed where the path turns more than one step can steer
-PLAN_DECEL_MPS2 = 1.6  # braking the profile assumes (the simulator allows 2 m/s^2)
+PLAN_DECEL_MPS2 = 1.8  # braking the profile assumes (the simulator allows 2 m/s^2)
 SPEED_GRID = np.arange(0.5, 20.01, 0.25)
 
 

@@ -22,7 +22,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 ARC_STEP_RAD = np.deg2rad(20.0)  # widest arc piece between two waypoints on a disc
-TOUCH_TOL_M = 1e-6  # a tangent segment may graze its own disc by this much (float rounding)
+CLEAR_TOL_M = 1e-3  # float32 rounding allowance when a segment grazes another disc
 ZERO_EDGE = 1e-9  # scipy's graphs drop zero weights; coincident points still need an edge
 ARC_SAMPLES = 8  # points per arc checked against other discs when discs overlap
 
@@ -37,7 +37,7 @@ class VisibilityGraph:
     node_xy: np.ndarray  # [N, 2]; the first K nodes are the key points
     node_disc: np.ndarray  # [N] disc index of a tangent node, -1 for key points
     node_angle: np.ndarray  # [N] angle of a tangent node on its disc
-    arc_span: dict  # (a, b) -> signed angle swept going from node a to node b along the disc
+    ccw_next: np.ndarray  # [N] the node an arc joins counter-clockwise on the disc, or -1
     distances: np.ndarray  # [K, K] shortest path lengths (inf: unreachable)
     predecessors: np.ndarray  # [K, N] Dijkstra predecessors from each key point
 
@@ -57,16 +57,36 @@ class VisibilityGraph:
         k = 1
         while k < len(nodes):
             a, b = nodes[k - 1], nodes[k]
-            span = self.arc_span.get((a, b))
+            span = self.arc_span(a, b)
             if span is not None:
+                # Consecutive arcs along one disc are one arc: discretising them piece by
+                # piece would leave needlessly short segments.
+                while k + 1 < len(nodes):
+                    more = self.arc_span(nodes[k], nodes[k + 1])
+                    if more is None or more * span < 0:
+                        break
+                    span += more
+                    k += 1
                 points.extend(self._arc_polyline(a, span))
-            elif self.node_disc[b] < 0 or k + 1 >= len(nodes) or (b, nodes[k + 1]) not in \
-                    self.arc_span:
+            elif k + 1 >= len(nodes) or self.arc_span(b, nodes[k + 1]) is None:
                 # A key point, or a tangent point the path does not wrap around (only when
                 # segments are collinear through it): keep it as a waypoint.
                 points.append(self.node_xy[b])
             k += 1
         return _drop_repeats(np.asarray(points))
+
+    def arc_span(self, a: int, b: int) -> float | None:
+        """Signed angle swept from node a to node b along their disc, None if no arc joins
+        them (tangent segments never join two points of one disc, so this tells arcs apart)."""
+        disc = self.node_disc[a]
+        if disc < 0 or self.node_disc[b] != disc:
+            return None
+        ccw = np.mod(self.node_angle[b] - self.node_angle[a], 2 * np.pi)
+        if self.ccw_next[a] == b:
+            return float(ccw)
+        if self.ccw_next[b] == a:
+            return float(ccw - 2 * np.pi)
+        return None
 
     def _arc_polyline(self, start_node: int, span: float) -> list[np.ndarray]:
         """Vertices of the circumscribed polyline of an arc (tangent points themselves dropped:
@@ -87,18 +107,34 @@ def _drop_repeats(points: np.ndarray, tol: float = 1e-6) -> np.ndarray:
     return points[keep]
 
 
-def segments_clear(a: np.ndarray, b: np.ndarray, centres: np.ndarray, radius: float) -> np.ndarray:
-    """[S] bool: the segment a->b keeps at least ``radius`` (minus a rounding tolerance) from
-    every centre. a, b: [S, 2]; centres: [O, 2]."""
+def segments_clear(a: np.ndarray, b: np.ndarray, centres: np.ndarray, radius: float,
+                   own_a: np.ndarray | None = None, own_b: np.ndarray | None = None
+                   ) -> np.ndarray:
+    """[S] bool: the segment a->b keeps at least ``radius`` from every centre, except the
+    discs ``own_a``/``own_b`` (index per segment, -1 for none) it is tangent to.
+
+    a, b: [S, 2]; centres: [O, 2]. This is the planner's hot loop (thousands of tangent
+    segments against every disc), so it works in float32 on component-wise [S, O] arrays;
+    the discs a segment touches by construction are excluded instead of relying on a float
+    tolerance at the tangent point.
+    """
     if len(centres) == 0:
         return np.ones(len(a), bool)
-    d = b - a  # [S, 2]
-    f = centres[None, :, :] - a[:, None, :]  # [S, O, 2]
-    length2 = np.maximum(np.sum(d * d, axis=-1), 1e-18)
-    t = np.clip(np.einsum("soc,sc->so", f, d) / length2[:, None], 0.0, 1.0)
-    closest = a[:, None, :] + t[..., None] * d[:, None, :]
-    gap2 = np.sum((centres[None, :, :] - closest) ** 2, axis=-1)
-    return np.all(gap2 >= (radius - TOUCH_TOL_M) ** 2, axis=-1)
+    a32, b32 = a.astype(np.float32), b.astype(np.float32)
+    c32 = centres.astype(np.float32)
+    dx, dy = (b32[:, 0] - a32[:, 0])[:, None], (b32[:, 1] - a32[:, 1])[:, None]
+    fx = c32[None, :, 0] - a32[:, 0, None]
+    fy = c32[None, :, 1] - a32[:, 1, None]
+    length2 = np.maximum(dx * dx + dy * dy, np.float32(1e-12))
+    t = np.clip((fx * dx + fy * dy) / length2, 0.0, 1.0)
+    ex, ey = fx - t * dx, fy - t * dy
+    blocked = ex * ex + ey * ey < np.float32((radius - CLEAR_TOL_M) ** 2)
+    rows = np.arange(len(a))
+    for own in (own_a, own_b):
+        if own is not None:
+            has = own >= 0
+            blocked[rows[has], own[has]] = False
+    return ~np.any(blocked, axis=-1)
 
 
 def _unit(angle: np.ndarray) -> np.ndarray:
@@ -183,7 +219,8 @@ def build_graph(centres: np.ndarray, radius: float, key_points: np.ndarray,
     n_keys = len(key_points)
     a, b, disc_a, disc_b, ang_a, ang_b, key_a, key_b = _tangent_segments(
         centres, radius, key_points)
-    ok = segments_clear(a, b, centres, radius) & _inside_box(a, area) & _inside_box(b, area)
+    ok = (segments_clear(a, b, centres, radius, disc_a, disc_b) & _inside_box(a, area)
+          & _inside_box(b, area))
     a, b, disc_a, disc_b = a[ok], b[ok], disc_a[ok], disc_b[ok]
     ang_a, ang_b, key_a, key_b = ang_a[ok], ang_b[ok], key_a[ok], key_b[ok]
 
@@ -211,12 +248,10 @@ def build_graph(centres: np.ndarray, radius: float, key_points: np.ndarray,
         shape=(n_nodes, n_nodes)).tocsr()
     dist, pred = dijkstra(graph, directed=False, indices=np.arange(n_keys),
                           return_predecessors=True)
-    arc_span = {}
-    for r, c, s in zip(arc_rows.tolist(), arc_cols.tolist(), arc_spans.tolist(), strict=True):
-        arc_span[(r, c)] = s
-        arc_span[(c, r)] = -s
+    ccw_next = np.full(n_nodes, -1)
+    ccw_next[arc_rows] = arc_cols
     return VisibilityGraph(centres, float(radius), key_points, node_xy, node_disc, node_angle,
-                           arc_span, dist[:, :n_keys], pred)
+                           ccw_next, dist[:, :n_keys], pred)
 
 
 def _arcs(centres, radius, node_disc, node_angle, area):
@@ -255,7 +290,7 @@ def _arcs(centres, radius, node_disc, node_angle, area):
             gap = np.linalg.norm(pts[:, :, None, :] - centres[None, None, :, :], axis=-1)
             own = node_disc[src[check]]
             gap[np.arange(len(own)), :, own] = np.inf
-            blocked = np.any(gap < radius - TOUCH_TOL_M, axis=(1, 2)) | ~np.all(
+            blocked = np.any(gap < radius - CLEAR_TOL_M, axis=(1, 2)) | ~np.all(
                 _inside_box(pts, area), axis=-1)
             keep = np.ones(len(src), bool)
             keep[np.flatnonzero(check)[blocked]] = False
