@@ -28,12 +28,10 @@ WH_PER_J = 1.0 / 3600.0
 
 
 def reset(key: jax.Array, params: EnvParams):
-    k_start, k_targets, k_obstacles, k_charge = jax.random.split(key, 4)
+    k_start, k_layout, k_charge = jax.random.split(key, 3)
     start = mission.sample_start(k_start, params)
-    targets, target_mask, targets_ok = mission.sample_targets(k_targets, params, start)
-    obstacles, obstacle_mask, obstacles_ok = mission.sample_obstacles(
-        k_obstacles, params, start, targets, target_mask
-    )
+    targets, target_mask, obstacles, obstacle_mask, layout_ok = mission.sample_layout(
+        k_layout, params, start)
     charge = jax.random.uniform(
         k_charge, minval=params.initial_charge_low, maxval=params.initial_charge_high
     )
@@ -61,7 +59,7 @@ def reset(key: jax.Array, params: EnvParams):
         obstacles=obstacles.astype(jnp.float32),
         obstacle_mask=obstacle_mask,
         station=start.astype(jnp.float32),
-        layout_ok=targets_ok & obstacles_ok,
+        layout_ok=layout_ok,
     )
     state = state.replace(goal_index=nearest_unserved(state, state.served))
     return flat_observation(state, params), state
@@ -93,9 +91,18 @@ def commanded_motion(state: EnvState, action, params: EnvParams):
     v0 = state.speed
     v_cmd = jnp.clip(v0 + action[0] * params.max_accel_mps2 * params.dt_s, 0.0,
                      params.max_speed_mps)
+    dpsi = action[1] * params.max_yaw_rate_rps * params.dt_s
+    v1, dpsi = _within_motor_limits(params, mass, v0, v_cmd, dpsi)
+    v_mean = 0.5 * (v0 + v1)
+    accel = (v1 - v0) / params.dt_s
+    turn_rate = dpsi / params.dt_s
+    power_w = electrical_power(params.power, v_mean, mass, accel, turn_rate)
+    return v1, dpsi, v_mean, power_w
+
+
+def _within_motor_limits(params: EnvParams, mass, v0, v_cmd, dpsi):
     v_cap = max_feasible_speed(params.power, mass, jnp.float32(params.max_speed_mps))
     v1 = jnp.minimum(v_cmd, v_cap)
-    dpsi = action[1] * params.max_yaw_rate_rps * params.dt_s
     v_mean = 0.5 * (v0 + v1)
 
     def feasible(k):
@@ -111,13 +118,7 @@ def commanded_motion(state: EnvState, action, params: EnvParams):
 
     k_lo, _ = jax.lax.fori_loop(0, 12, shrink, (jnp.float32(0.0), jnp.float32(1.0)))
     k = jnp.where(feasible(1.0), 1.0, k_lo)
-    v1 = v0 + k * (v1 - v0)
-    dpsi = k * dpsi
-    v_mean = 0.5 * (v0 + v1)
-    accel = (v1 - v0) / params.dt_s
-    turn_rate = dpsi / params.dt_s
-    power_w = electrical_power(params.power, v_mean, mass, accel, turn_rate)
-    return v1, dpsi, v_mean, power_w
+    return v0 + k * (v1 - v0), k * dpsi
 
 
 def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
@@ -217,6 +218,7 @@ def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
         "min_obstacle_distance_m": clearance,
         "in_safety_zone": clearance < params.safety_distance_m,
         "time_s": new_state.time_s,
+        "position": new_state.position,
         "path_length_m": new_state.path_length_m,
     }
     return (flat_observation(new_state, params), new_state, reward.astype(jnp.float32),

@@ -1,12 +1,18 @@
-"""Random mission layouts, generated inside jit.
+"""Random mission layouts, generated inside jit at a cost that does not grow with the
+number of obstacles squared.
 
-Reachability holds by construction rather than by search: obstacle discs keep a free gap
-(``obstacle_gap_m``) between each other and to the area's edge, so the free space is one
-connected region, and every target and the start keep ``target_clearance_m`` from every
-obstacle. Placement is sequential rejection sampling with a fixed number of candidates per
-slot (a fixed-shape loop jit can compile); a slot that finds no valid spot stays empty and
-``layout_ok`` turns false, which the scenario validator and the tests check never happens for
-a scenario it accepts.
+Placement is stratified (a jittered grid): the area, less an edge inset, is cut into square
+cells; each obstacle and each target takes a distinct random cell and a random spot inside
+it, kept far enough from the cell's border that
+
+- obstacle surfaces are at least ``obstacle_gap_m`` apart, and as far from the area's edge,
+  so the free space is one connected region and every target is reachable by construction;
+- every target keeps ``target_clearance_m`` from every obstacle surface;
+- the start's cell and its neighbours hold no obstacle, so the start is clear too.
+
+Why not rejection sampling: autoreset inside a vmapped scan resets every mission on every
+step (both branches of a select run), so a reset of O(n^2) candidate checks dominated the
+step. Cells make a reset a sort of ~100 random numbers.
 """
 
 from __future__ import annotations
@@ -16,13 +22,43 @@ import jax.numpy as jnp
 
 from eahrl.sim.types import MAX_OBSTACLES, MAX_TARGETS, EnvParams
 
-CANDIDATES_PER_SLOT = 64
 FAR_AWAY = -1.0e4  # where empty obstacle slots park; masks exclude them anyway
+JITTER_ROOM_M = 16.0  # free play of an obstacle inside its cell
+MAX_CELLS_PER_SIDE = 12  # fixed size for jit; a 400 m area with 7 m obstacles uses 10
 
 
-def _pick_first_valid(candidates, valid):
-    index = jnp.argmax(valid)
-    return candidates[index], valid[index]
+class Grid:
+    """Cell geometry of a scenario (works with traced params)."""
+
+    def __init__(self, params: EnvParams):
+        r = params.obstacle_radius_m
+        half_gap = params.obstacle_gap_m / 2
+        self.inset = half_gap
+        span = params.area_m - 2 * self.inset
+        wanted = 2 * (r + half_gap) + JITTER_ROOM_M
+        self.per_side = jnp.clip(jnp.floor(span / wanted), 1, MAX_CELLS_PER_SIDE).astype(jnp.int32)
+        self.size = span / self.per_side
+        self.obstacle_margin = r + half_gap  # centre to cell border
+        self.target_margin = jnp.maximum(params.target_clearance_m - half_gap, 0.0)
+        ix, iy = jnp.meshgrid(jnp.arange(MAX_CELLS_PER_SIDE), jnp.arange(MAX_CELLS_PER_SIDE),
+                              indexing="ij")
+        self.ix, self.iy = ix.reshape(-1), iy.reshape(-1)
+        self.exists = (self.ix < self.per_side) & (self.iy < self.per_side)
+
+    def origin(self, cells):
+        return self.inset + jnp.stack([self.ix[cells], self.iy[cells]], axis=-1) * self.size
+
+    def cell_of(self, point):
+        index = jnp.clip(jnp.floor((point - self.inset) / self.size), 0, self.per_side - 1)
+        return index.astype(jnp.int32)
+
+
+def cell_capacity(area_m: float, obstacle_radius_m: float, obstacle_gap_m: float) -> int:
+    """Number of cells a scenario has (host-side twin of :class:`Grid`, for validation)."""
+    span = area_m - obstacle_gap_m
+    wanted = 2 * (obstacle_radius_m + obstacle_gap_m / 2) + JITTER_ROOM_M
+    per_side = int(min(max(span // wanted, 1), MAX_CELLS_PER_SIDE))
+    return per_side * per_side
 
 
 def sample_start(key, params: EnvParams):
@@ -33,54 +69,30 @@ def sample_start(key, params: EnvParams):
     return jnp.where(params.start_in_corner, corner, params.start_xy)
 
 
-def sample_targets(key, params: EnvParams, start):
-    margin = params.target_clearance_m + params.obstacle_gap_m
+def sample_layout(key, params: EnvParams, start):
+    """Targets and obstacles: (targets, target_mask, obstacles, obstacle_mask, ok)."""
+    grid = Grid(params)
+    k_order, k_obs, k_tgt = jax.random.split(key, 3)
+    start_cell = grid.cell_of(start)
+    near_start = (jnp.abs(grid.ix - start_cell[0]) <= 1) & (jnp.abs(grid.iy - start_cell[1]) <= 1)
+    # Random order of the usable cells; unusable ones sort last.
+    priority = jax.random.uniform(k_order, grid.ix.shape)
+    priority = jnp.where(grid.exists & ~near_start, priority, 2.0)
+    order = jnp.argsort(priority)
+    n_usable = jnp.sum(grid.exists & ~near_start)
+
+    target_cells = order[:MAX_TARGETS]
     target_mask = jnp.arange(MAX_TARGETS) < params.n_targets
+    t_lo, t_hi = grid.target_margin, grid.size - grid.target_margin
+    targets = grid.origin(target_cells) + jax.random.uniform(
+        k_tgt, (MAX_TARGETS, 2), minval=t_lo, maxval=t_hi)
 
-    def place(placed, slot_key_index):
-        slot_key, index = slot_key_index
-        cand = jax.random.uniform(
-            slot_key, (CANDIDATES_PER_SLOT, 2), minval=margin, maxval=params.area_m - margin
-        )
-        d_start = jnp.linalg.norm(cand - start, axis=-1)
-        d_prev = jnp.linalg.norm(cand[:, None, :] - placed[None, :, :], axis=-1)
-        prev_mask = jnp.arange(MAX_TARGETS) < index
-        far_enough = jnp.all(jnp.where(prev_mask, d_prev >= params.target_separation_m, True), -1)
-        valid = (d_start >= params.target_separation_m) & far_enough
-        point, ok = _pick_first_valid(cand, valid)
-        placed = placed.at[index].set(point)
-        return placed, ok
-
-    keys = jax.random.split(key, MAX_TARGETS)
-    placed, ok = jax.lax.scan(place, jnp.zeros((MAX_TARGETS, 2)), (keys, jnp.arange(MAX_TARGETS)))
-    return placed, target_mask, jnp.all(jnp.where(target_mask, ok, True))
-
-
-def sample_obstacles(key, params: EnvParams, start, targets, target_mask):
-    r = params.obstacle_radius_m
-    lo = r + params.obstacle_gap_m
-    hi = params.area_m - r - params.obstacle_gap_m
-    wanted = jnp.arange(MAX_OBSTACLES) < params.n_obstacles
-    keep_clear = jnp.concatenate([targets, start[None]], axis=0)
-    keep_clear_mask = jnp.concatenate([target_mask, jnp.array([True])])
-
-    def place(carry, slot):
-        placed, placed_mask = carry
-        slot_key, index = slot
-        cand = jax.random.uniform(slot_key, (CANDIDATES_PER_SLOT, 2), minval=lo, maxval=hi)
-        d_obs = jnp.linalg.norm(cand[:, None, :] - placed[None, :, :], axis=-1)
-        apart = jnp.all(jnp.where(placed_mask, d_obs >= 2 * r + params.obstacle_gap_m, True), -1)
-        d_clear = jnp.linalg.norm(cand[:, None, :] - keep_clear[None, :, :], axis=-1)
-        clear = jnp.all(
-            jnp.where(keep_clear_mask, d_clear >= r + params.target_clearance_m, True), -1
-        )
-        point, ok = _pick_first_valid(cand, apart & clear)
-        use = wanted[index] & ok
-        placed = placed.at[index].set(jnp.where(use, point, FAR_AWAY))
-        placed_mask = placed_mask.at[index].set(use)
-        return (placed, placed_mask), ok | ~wanted[index]
-
-    keys = jax.random.split(key, MAX_OBSTACLES)
-    init = (jnp.full((MAX_OBSTACLES, 2), FAR_AWAY), jnp.zeros(MAX_OBSTACLES, bool))
-    (placed, placed_mask), ok = jax.lax.scan(place, init, (keys, jnp.arange(MAX_OBSTACLES)))
-    return placed, placed_mask, jnp.all(ok)
+    slots = jnp.arange(MAX_OBSTACLES)
+    obstacle_cells = order[jnp.minimum(params.n_targets + slots, order.shape[0] - 1)]
+    obstacle_mask = slots < params.n_obstacles
+    o_lo, o_hi = grid.obstacle_margin, grid.size - grid.obstacle_margin
+    obstacles = grid.origin(obstacle_cells) + jax.random.uniform(
+        k_obs, (MAX_OBSTACLES, 2), minval=o_lo, maxval=o_hi)
+    obstacles = jnp.where(obstacle_mask[:, None], obstacles, FAR_AWAY)
+    ok = (params.n_targets + params.n_obstacles <= n_usable) & (o_hi >= o_lo) & (t_hi >= t_lo)
+    return targets, target_mask, obstacles, obstacle_mask, ok

@@ -20,11 +20,9 @@ from pathlib import Path
 import jax.numpy as jnp
 
 from eahrl.energy.power_model import PowerParams, within_motor_limits
+from eahrl.sim.mission import cell_capacity
 from eahrl.sim.types import MAX_OBSTACLES, MAX_TARGETS, EnvParams
 
-# Random sequential placement of discs jams near 55% coverage; staying well below keeps the
-# fixed-candidate sampler from ever running out of room.
-MAX_PACKING_FRACTION = 0.30
 DEFAULT_BATTERY_WH = 8.0
 
 
@@ -68,6 +66,7 @@ class Scenario:
         corner = self.start == "corner"
         start_xy = jnp.zeros(2) if corner else jnp.asarray(self.start, jnp.float32)
         low, high = self.charge_range
+        power = power if power is not None else default_power_params()
         return EnvParams(
             area_m=float(self.area_m), n_obstacles=int(self.n_obstacles),
             obstacle_radius_m=float(self.obstacle_radius_m), n_targets=int(self.n_targets),
@@ -75,7 +74,7 @@ class Scenario:
             battery_wh=float(self.battery_wh), initial_charge_low=low, initial_charge_high=high,
             safety_margin=float(self.safety_margin), reach_radius_m=float(self.reach_radius_m),
             max_steps=int(self.max_steps), recharge_steps=int(self.recharge_steps),
-            power=power if power is not None else default_power_params(),
+            power=power,
         )
 
     def to_dict(self) -> dict:
@@ -152,25 +151,13 @@ def validate(s: Scenario) -> None:
 
 def _check_room(s: Scenario) -> None:
     defaults = EnvParams()
-    gap, clearance = defaults.obstacle_gap_m, defaults.target_clearance_m
-    r = s.obstacle_radius_m
-    side = s.area_m - 2 * (r + gap)
-    if s.n_obstacles and side <= 0:
-        raise ScenarioError(f"obstacle_radius_m: {r} m obstacles do not fit in a {s.area_m} m area")
-    usable = max(side, 0.0) ** 2
-    per_obstacle = math.pi * (r + gap / 2) ** 2
-    kept_clear = (s.n_targets + 1) * math.pi * (r + clearance) ** 2
-    need = s.n_obstacles * per_obstacle + kept_clear
-    if s.n_obstacles and need > MAX_PACKING_FRACTION * usable:
-        most = int((MAX_PACKING_FRACTION * usable - kept_clear) / per_obstacle)
+    cells = cell_capacity(s.area_m, s.obstacle_radius_m, defaults.obstacle_gap_m)
+    usable = cells - 9  # the start's cell and its neighbours stay free
+    if s.n_obstacles + s.n_targets > usable:
         raise ScenarioError(
-            f"n_obstacles: {s.n_obstacles} obstacles of radius {r} m do not fit in a "
-            f"{s.area_m} m area with the required gaps (at most {max(most, 0)})")
-    margin = clearance + gap
-    target_side = s.area_m - 2 * margin
-    per_target = math.pi * (defaults.target_separation_m / 2) ** 2
-    if target_side <= 0 or (s.n_targets + 1) * per_target > MAX_PACKING_FRACTION * target_side**2:
-        raise ScenarioError(f"n_targets: {s.n_targets} targets do not fit in a {s.area_m} m area")
+            f"n_obstacles: {s.n_obstacles} obstacles of radius {s.obstacle_radius_m} m and "
+            f"{s.n_targets} targets do not fit in a {s.area_m} m area with the required gaps "
+            f"(at most {max(usable - s.n_targets, 0)} obstacles)")
 
 
 def _check_lift(s: Scenario) -> None:

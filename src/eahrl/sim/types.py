@@ -68,10 +68,9 @@ class EnvParams:
     max_steps: int = 500
     recharge_steps: int = 30  # control steps a recharge takes (counted against max_steps)
     recharge_below_frac: float = 0.95  # arriving at the station below this charge recharges
-    # Mission generation: gaps that keep every target reachable by construction.
+    # Mission generation (see sim/mission.py): gaps that keep every target reachable.
     obstacle_gap_m: float = 8.0  # minimum free gap between obstacle surfaces and to the edge
     target_clearance_m: float = 12.0  # minimum gap from a target or the start to any obstacle
-    target_separation_m: float = 30.0  # minimum distance between targets and from the start
     power: PowerParams = struct.field(default_factory=PowerParams)
     reward: MissionReward = struct.field(default_factory=MissionReward)
 

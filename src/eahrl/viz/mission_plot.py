@@ -1,0 +1,104 @@
+"""Figures of a mission: the map with the flown path coloured by battery, and the battery curve.
+
+Matplotlib's Agg backend is selected so figures render headless (CI, servers, gym's
+``rgb_array``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
+from matplotlib.patches import Circle  # noqa: E402
+
+from eahrl.io import atomic_path  # noqa: E402
+
+
+def draw_map(ax, state, params, path_xy=None, battery_frac=None, waypoints=None, title=None):
+    """Obstacles (with safety zones), targets, station and the flown path on one axis.
+
+    ``state`` is an unbatched EnvState (host or device arrays); ``path_xy`` an [T, 2] array of
+    positions, ``battery_frac`` its [T] battery fraction used for the path colour.
+    """
+    area = float(params.area_m)
+    r = float(params.obstacle_radius_m)
+    zone = r + float(params.safety_margin) * r
+    obstacles = np.asarray(state.obstacles)[np.asarray(state.obstacle_mask)]
+    for c in obstacles:
+        ax.add_patch(Circle(c, zone, color="tab:orange", alpha=0.15, lw=0))
+        ax.add_patch(Circle(c, r, color="dimgray"))
+    targets = np.asarray(state.targets)[np.asarray(state.target_mask)]
+    served = np.asarray(state.served)[np.asarray(state.target_mask)]
+    payloads = np.asarray(state.payloads_kg)[np.asarray(state.target_mask)] * 1000
+    for i, (t, done, p) in enumerate(zip(targets, served, payloads, strict=True)):
+        ax.plot(*t, marker="*", ms=14, color="tab:green" if done else "tab:red",
+                mec="k", zorder=5)
+        ax.annotate(f"T{i} {p:.0f} g", t, textcoords="offset points", xytext=(6, 6), fontsize=8)
+    station = np.asarray(state.station)
+    ax.plot(*station, marker="s", ms=11, color="tab:blue", mec="k", zorder=5)
+    ax.annotate("station", station, textcoords="offset points", xytext=(6, -12), fontsize=8)
+    if waypoints is not None and len(waypoints):
+        wp = np.asarray(waypoints)
+        ax.plot(wp[:, 0], wp[:, 1], ":", color="k", lw=0.8, label="planned path")
+    if path_xy is not None and len(path_xy) > 1:
+        xy = np.asarray(path_xy)
+        segments = np.stack([xy[:-1], xy[1:]], axis=1)
+        colour = np.asarray(battery_frac if battery_frac is not None else np.ones(len(xy)))[1:]
+        lines = LineCollection(segments, cmap="viridis", norm=plt.Normalize(0, 1), lw=2.2)
+        lines.set_array(colour)
+        ax.add_collection(lines)
+        plt.colorbar(lines, ax=ax, fraction=0.046, pad=0.04, label="battery (fraction)")
+    ax.set_xlim(0, area)
+    ax.set_ylim(0, area)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    if title:
+        ax.set_title(title, fontsize=10)
+
+
+def mission_figure(state0, final_state, params, path_xy, battery_wh, time_s, waypoints=None,
+                   title=None):
+    """Two panels: the map (layout from ``state0``, served flags from ``final_state``) and the
+    battery over mission time."""
+    fig, (ax_map, ax_bat) = plt.subplots(1, 2, figsize=(12, 5.4),
+                                         gridspec_kw={"width_ratios": [1.25, 1]})
+    capacity = float(params.battery_wh)
+    battery_wh = np.asarray(battery_wh)
+    layout = final_state if final_state is not None else state0
+    draw_map(ax_map, layout, params, path_xy, battery_wh / capacity, waypoints, title)
+    ax_bat.plot(np.asarray(time_s), battery_wh, color="tab:blue")
+    ax_bat.axhline(0.0, color="tab:red", lw=0.8)
+    ax_bat.set_ylim(0, capacity * 1.05)
+    ax_bat.set_xlabel("mission time (s)")
+    ax_bat.set_ylabel("battery (Wh)")
+    ax_bat.set_title(f"battery, capacity {capacity:g} Wh", fontsize=10)
+    ax_bat.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def state_image(state, params) -> np.ndarray:
+    """An RGB array of the current map, for gymnasium's ``rgb_array`` render mode."""
+    fig, ax = plt.subplots(figsize=(5, 5), dpi=80)
+    draw_map(ax, state, params)
+    ax.plot(*np.asarray(state.position), marker="o", color="k", ms=6)
+    fig.canvas.draw()
+    image = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    plt.close(fig)
+    return image
+
+
+def save_figure(fig, path: str | Path) -> Path:
+    """Write atomically: a half-written PNG never replaces a good one."""
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=120, format=Path(path).suffix.lstrip(".") or "png")
+    finally:
+        plt.close(fig)
+    return Path(path)

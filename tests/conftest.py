@@ -1,0 +1,49 @@
+"""Shared fixtures: small constructed missions for the physics tests."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from eahrl import sim
+from eahrl.sim.mission import FAR_AWAY
+from eahrl.sim.types import MAX_OBSTACLES, MAX_TARGETS
+
+
+def constructed_state(params, *, position=(50.0, 50.0), heading=0.0, speed=0.0,
+                      obstacles=(), targets=((350.0, 350.0),), payloads_kg=None,
+                      battery_wh=None, station=None, served=None):
+    """A mission with exactly the given layout (everything else from a reset)."""
+    _, state = sim.reset(jax.random.PRNGKey(0), params)
+    obs = jnp.full((MAX_OBSTACLES, 2), FAR_AWAY).at[: len(obstacles)].set(
+        jnp.asarray(obstacles, jnp.float32).reshape(-1, 2))
+    tgt = jnp.zeros((MAX_TARGETS, 2)).at[: len(targets)].set(jnp.asarray(targets, jnp.float32))
+    n_t = len(targets)
+    payloads = jnp.zeros(MAX_TARGETS).at[:n_t].set(
+        jnp.asarray(payloads_kg if payloads_kg is not None else [0.025] * n_t, jnp.float32))
+    served_arr = jnp.zeros(MAX_TARGETS, bool)
+    if served is not None:
+        served_arr = served_arr.at[: len(served)].set(jnp.asarray(served))
+    pos = jnp.asarray(position, jnp.float32)
+    return state.replace(
+        position=pos, heading=jnp.float32(heading), speed=jnp.float32(speed),
+        obstacles=obs, obstacle_mask=jnp.arange(MAX_OBSTACLES) < len(obstacles),
+        targets=tgt, target_mask=jnp.arange(MAX_TARGETS) < n_t, payloads_kg=payloads,
+        served=served_arr, goal_index=jnp.int32(0),
+        battery_wh=jnp.float32(params.battery_wh if battery_wh is None else battery_wh),
+        station=jnp.asarray(station if station is not None else position, jnp.float32),
+        at_station=jnp.array(station is None),
+    )
+
+
+@pytest.fixture(scope="session")
+def params():
+    from eahrl.sim.scenarios import load_scenario
+
+    return load_scenario("train").to_params()
+
+
+@pytest.fixture(scope="session")
+def jit_step():
+    return jax.jit(sim.step)
