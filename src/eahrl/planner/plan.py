@@ -50,7 +50,7 @@ class Plan:
     hold: np.ndarray  # [P] NO_HOLD, target index or STATION_HOLD
     speed_limit: np.ndarray  # [P] m/s
     cruise: np.ndarray  # [P] m/s on the segment ending at each waypoint
-    order: list[int]  # target indices in visiting order; STATION (-1) marks a recharge
+    order: list[int]  # simulator target indices in visiting order; STATION (-1): a recharge
     energy_wh: float  # planned energy (ideal cruise on every leg)
     leg_energy_wh: list[float]
     length_m: float
@@ -195,12 +195,13 @@ def _path_plan(graph, tour, m: _Mission, params: EnvParams, table, radius: float
             delivered[visit] = True
         here = to
     cruise[0] = cruise[min(1, len(cruise) - 1)]  # no segment ends at the start
+    order = [STATION if v == STATION else int(m.target_ids[v]) for v in tour.order]
     waypoints, hold_arr, cruise_arr = round_hold_corners(
         np.asarray(points, np.float64).reshape(-1, 2), np.asarray(hold, np.int32),
         np.asarray(cruise, np.float64), float(params.reach_radius_m))
     if len(waypoints) < 2:
         empty = np.zeros(0)
-        return Plan(waypoints, hold_arr, np.zeros(len(waypoints)), cruise_arr, tour.order,
+        return Plan(waypoints, hold_arr, np.zeros(len(waypoints)), cruise_arr, order,
                     tour.energy_wh, tour.leg_energy_wh, 0.0, tour.feasible, radius, empty,
                     empty, 0.0)
     limits = speed_profile(waypoints, cruise_arr)
@@ -217,7 +218,7 @@ def _path_plan(graph, tour, m: _Mission, params: EnvParams, table, radius: float
     turn_steps = max(0.0, turn / float(params.max_yaw_rate_rps) - 1.0)
     start_turn_wh = float(table.power(mass[0], 0.0)) * turn_steps * float(params.dt_s) / 3600
     length = float(np.sum(np.linalg.norm(np.diff(waypoints, axis=0), axis=-1)))
-    return Plan(waypoints, hold_arr, limits, cruise_arr, tour.order, tour.energy_wh,
+    return Plan(waypoints, hold_arr, limits, cruise_arr, order, tour.energy_wh,
                 tour.leg_energy_wh, length, tour.feasible, radius, seconds, joules / 3600,
                 start_turn_wh)
 
