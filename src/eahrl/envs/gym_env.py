@@ -29,7 +29,8 @@ GOAL_STEP_REWARD = -1.0
 
 
 def _spaces(params):
-    obs = spaces.Box(-np.inf, np.inf, (sim.FLAT_FEATURES,), np.float32)
+    # Every feature is scaled to O(1) (see sim/observations.py); 4 is a loose, honest bound.
+    obs = spaces.Box(-4.0, 4.0, (sim.FLAT_FEATURES,), np.float32)
     goal = spaces.Box(-0.5, 1.5, (2,), np.float32)
     return spaces.Dict({"observation": obs, "achieved_goal": goal, "desired_goal": goal})
 
@@ -115,7 +116,7 @@ class SarDeliveryEnv(GoalRewardMixin, gym.Env):
         obs, self._state, reward, terminated, truncated, info = self._step(
             step_key, self._state, action, self.params)
         obs = _to_numpy(obs)
-        info = {k: np.asarray(v).item() for k, v in info.items()}
+        info = {k: (v.item() if v.ndim == 0 else v) for k, v in _to_numpy(info).items()}
         if self.reward_mode == "goal":
             reward = self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
         return obs, float(reward), bool(terminated), bool(truncated), info

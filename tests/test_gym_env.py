@@ -1,0 +1,84 @@
+"""The Gymnasium face: registration, env_checker, parity with the JAX core, vector env, render."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import jax
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import eahrl  # noqa: F401  (registers the env)
+from eahrl import sim
+from eahrl.envs import SarDeliveryEnv, SarDeliveryVectorEnv
+
+
+def test_make_and_env_checker():
+    env = gym.make("eahrl/SarDelivery-v0", scenario="E1")
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    assert set(obs) == {"observation", "achieved_goal", "desired_goal"}
+    _, _, _, _, info = env.step(env.action_space.sample())
+    for key in ("delivered", "collision", "depleted", "battery_wh", "energy_wh", "is_success"):
+        assert key in info
+
+
+def test_core_and_gym_env_agree_step_by_step():
+    env = SarDeliveryEnv("train")
+    params = env.params
+    obs, _ = env.reset(seed=5)
+    key, reset_key = jax.random.split(jax.random.PRNGKey(5))
+    core_obs, state = sim.reset(reset_key, params)
+    np.testing.assert_allclose(obs["observation"], np.asarray(core_obs), rtol=1e-6, atol=1e-6)
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        action = rng.uniform(-1, 1, 2).astype(np.float32)
+        key, step_key = jax.random.split(key)
+        core_obs, state, core_r, core_term, core_trunc, _ = sim.step(
+            step_key, state, action, params)
+        obs, r, term, trunc, info = env.step(action)
+        np.testing.assert_allclose(obs["observation"], np.asarray(core_obs), atol=1e-5)
+        assert r == pytest.approx(float(core_r), abs=1e-5)
+        assert (term, trunc) == (bool(core_term), bool(core_trunc))
+        if term or trunc:
+            break
+
+
+def test_compute_reward_is_vectorised_and_matches_goal_mode():
+    env = SarDeliveryEnv("E2", reward_mode="goal")
+    obs, _ = env.reset(seed=1)
+    _, r, _, _, info = env.step(np.zeros(2, np.float32))
+    assert r == env.compute_reward(obs["achieved_goal"] * 0 + env.state.position / 400.0,
+                                   obs["desired_goal"], info)
+    batch = env.compute_reward(np.zeros((5, 2)), np.zeros((5, 2)), [{}] * 5)
+    assert batch.shape == (5,) and np.all(batch == 0.0)
+    far = env.compute_reward(np.zeros((2, 2)), np.ones((2, 2)), [{}] * 2)
+    assert np.all(far == -1.0)
+
+
+def test_vector_env_runs_n_missions_with_autoreset():
+    venv = SarDeliveryVectorEnv(8, "train")
+    obs, _ = venv.reset(seed=0)
+    assert obs["observation"].shape == (8, sim.FLAT_FEATURES)
+    rng = np.random.default_rng(0)
+    finished = 0
+    for _ in range(80):
+        obs, rewards, term, trunc, infos = venv.step(rng.uniform(-1, 1, (8, 2)))
+        finished += int(np.sum(term | trunc))
+        assert rewards.shape == (8,) and "final_obs" in infos
+    assert finished > 0  # random flight ends missions; they restart in the same step
+
+
+def test_rgb_array_render_headless():
+    env = gym.make("eahrl/SarDelivery-v0", scenario="E1", render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+    assert frame.std() > 0  # something was drawn
+
+
+def test_bad_arguments_are_refused():
+    with pytest.raises(ValueError, match="reward_mode"):
+        SarDeliveryEnv("E1", reward_mode="dense")
+    with pytest.raises(ValueError, match="num_envs"):
+        SarDeliveryVectorEnv(0, "E1")
