@@ -16,10 +16,12 @@ from eahrl.planner.tour import BatteryBudget, best_order, subset_masses
 from eahrl.planner.visibility import build_graph, segments_clear
 from eahrl.policies import get_policy
 from eahrl.rollout import rollout
-from eahrl.sim.core import reset
+from eahrl.sim.core import reset as _reset
 from eahrl.sim.scenarios import PRESETS, with_overrides
 
 BASE_MASS = 1.0
+ACCEPTANCE_MISSIONS = 200
+reset = jax.jit(_reset)
 
 
 def linear_energy(mass):
@@ -181,11 +183,12 @@ def test_station_inserted_only_when_battery_is_short():
 
 
 def test_recharging_missions_fly_to_success():
-    # A small battery makes most missions recharge once or more on the way.
+    # A small battery makes many missions recharge on the way. (200 missions, like the
+    # acceptance runs, so the batched program compiles once for both.)
     params = with_overrides(PRESETS["train"], battery_wh=5.0).to_params()
-    keys = jax.random.split(jax.random.PRNGKey(7), 24)
+    keys = jax.random.split(jax.random.PRNGKey(7), ACCEPTANCE_MISSIONS)
     final, infos = rollout(PLANNER, params, keys)
-    assert int(np.asarray(final.recharge_count).sum()) >= 6
+    assert int(np.asarray(final.recharge_count).sum()) >= 30
     assert not np.asarray(infos["collision"]).any()
     assert not np.asarray(infos["depleted"]).any()
     assert np.asarray(infos["is_success"]).any(0).mean() >= 0.95
@@ -211,8 +214,6 @@ def test_replanning_mid_flight_skips_served_targets():
     plan = plan_mission(state.replace(served=served), params)
     assert sorted(plan.order) == [1, 3, 4]
 
-
-ACCEPTANCE_MISSIONS = 200
 
 
 @pytest.mark.parametrize("preset", ["train", "E1", "E2", "E3", "E4"])
