@@ -102,9 +102,9 @@ class SarDeliveryEnv(GoalRewardMixin, gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        # A given seed maps to the JAX key of that seed, so the core and this env agree.
+        # Seed s is mission s everywhere (evaluate, render, this env): see sim.core.mission_key.
         key_seed = seed if seed is not None else int(self.np_random.integers(2**31 - 1))
-        self._key, reset_key = jax.random.split(jax.random.PRNGKey(key_seed))
+        self._key, reset_key = sim.mission_key(key_seed)
         obs, self._state = self._reset(reset_key, self.params)
         return _to_numpy(obs), {"battery_wh": float(self._state.battery_wh)}
 

@@ -1,6 +1,6 @@
 """The JAX simulator: pure `reset`/`step` over pytree state and params (gymnax style)."""
 
-from eahrl.sim.core import reset, step
+from eahrl.sim.core import mission_key, reset, step
 from eahrl.sim.observations import (
     FLAT_FEATURES,
     HLCObservation,
@@ -22,6 +22,7 @@ __all__ = [
     "flat_observation",
     "hlc_observation",
     "lidar",
+    "mission_key",
     "llc_observation",
     "reset",
     "step",

@@ -27,6 +27,12 @@ from eahrl.sim.types import MAX_TARGETS, EnvParams, EnvState
 WH_PER_J = 1.0 / 3600.0
 
 
+def mission_key(seed) -> tuple[jax.Array, jax.Array]:
+    """(step key, reset key) of mission `seed`: the one convention every entry point uses."""
+    step_key, reset_key = jax.random.split(jax.random.PRNGKey(seed))
+    return step_key, reset_key
+
+
 def reset(key: jax.Array, params: EnvParams):
     k_start, k_layout, k_charge = jax.random.split(key, 3)
     start = mission.sample_start(k_start, params)

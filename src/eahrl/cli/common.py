@@ -1,0 +1,48 @@
+"""What every command shares: one-line errors for bad input, and progress bars."""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import sys
+from collections.abc import Callable, Iterator
+
+import typer
+
+
+class UserError(ValueError):
+    """Bad input from the user: printed as one line, exit status 2."""
+
+
+def fail_cleanly(command: Callable) -> Callable:
+    """Turn the errors that bad input raises into `error: <one line>` and exit status 2.
+
+    Programming errors (anything else) keep their traceback: they are bugs to report.
+    """
+
+    @functools.wraps(command)
+    def wrapper(*args, **kwargs):
+        try:
+            return command(*args, **kwargs)
+        except (ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+            message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            typer.echo(f"error: {message}", err=True)
+            raise typer.Exit(code=2) from None
+
+    return wrapper
+
+
+@contextlib.contextmanager
+def progress_bar(description: str, total: int, quiet: bool = False) -> Iterator[Callable]:
+    """A rich progress bar on stderr; yields ``advance(n)``. Silent when quiet or not a TTY."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    console = Console(stderr=True)
+    if quiet or not sys.stderr.isatty():
+        yield lambda n=1: None
+        return
+    with Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), console=console, transient=True) as progress:
+        task = progress.add_task(description, total=total)
+        yield lambda n=1: progress.advance(task, n)

@@ -1,0 +1,170 @@
+"""Commands that fly missions: `demo`, `render`, `evaluate`, `bench env`."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from eahrl.cli.common import fail_cleanly, progress_bar
+
+ScenarioOpt = Annotated[str, typer.Option(
+    "--scenario", "-s", help="Preset (train, E1, E2, E3, E4) or a TOML scenario file.")]
+PolicyOpt = Annotated[str, typer.Option(
+    "--policy", "-p", help="Who flies: planner (classical reference) or random.")]
+
+
+def _policy(name: str):
+    from eahrl.policies import get_policy
+
+    return get_policy(name)
+
+
+def fly_and_draw(scenario_name: str, seed: int, policy_name: str, out: Path) -> dict:
+    """Fly mission `seed` of a scenario and write its figure; return the mission's figures."""
+    import jax
+    import numpy as np
+
+    from eahrl.evaluation import mission_keys, mission_outcomes, summarise
+    from eahrl.rollout import rollout
+    from eahrl.sim.batch import batched_reset
+    from eahrl.sim.scenarios import load_scenario
+    from eahrl.viz.mission_plot import mission_figure, save_figure
+
+    scenario = load_scenario(scenario_name)
+    params = scenario.to_params()
+    policy = _policy(policy_name)
+    keys = mission_keys(seed, 1)
+    final, infos = rollout(policy, params, keys)
+    first = jax.tree.map(lambda x: x[0], jax.jit(batched_reset)(keys, params)[1])
+    last = jax.tree.map(lambda x: x[0], final)
+    alive = ~np.concatenate([[False], np.asarray(infos["terminated"] | infos["truncated"])[:-1, 0]])
+    alive = np.logical_and.accumulate(alive)
+    path = np.vstack([np.asarray(first.position)[None], np.asarray(infos["position"])[alive, 0]])
+    battery = np.concatenate([[float(first.battery_wh)], np.asarray(infos["battery_wh"])[alive, 0]])
+    times = np.concatenate([[0.0], np.asarray(infos["time_s"])[alive, 0]])
+    waypoints = None
+    if policy_name == "planner":
+        from eahrl.planner import plan_mission
+
+        waypoints = plan_mission(first, params).waypoints
+    summary = summarise(mission_outcomes(final, infos))
+    outcome = ("success" if summary["success_rate"] else "collision" if summary["collision_rate"]
+               else "battery depleted" if summary["depletion_rate"] else "timeout")
+    title = (f"{scenario.name}, seed {seed}, {policy_name}: {outcome}; "
+             f"{summary['mean_energy_wh']:.2f} Wh, {summary['mean_path_length_m']:.0f} m, "
+             f"{summary['mean_mission_time_s']:.0f} s")
+    save_figure(mission_figure(first, last, params, path, battery, times, waypoints, title), out)
+    summary.update(scenario=scenario.name, seed=seed, policy=policy_name, outcome=outcome,
+                   figure=str(out))
+    return summary
+
+
+def register(app: typer.Typer) -> None:
+    bench = typer.Typer(no_args_is_help=True, help="Throughput benchmarks.")
+    app.add_typer(bench, name="bench")
+
+    @app.command()
+    @fail_cleanly
+    def demo(
+        out: Annotated[Path, typer.Option(help="Folder for the figure and metrics.")] = Path(
+            "demo_out"),
+        scenario: ScenarioOpt = "E3",
+        seed: Annotated[int, typer.Option(help="Mission seed.")] = 0,
+    ) -> None:
+        """Fly one mission with the classical planner and write its figure and metrics.
+
+        Until trained agents ship, the demo's pilot is the planner (shortest obstacle-free
+        paths, energy-optimal order); the figure shows the map, the path coloured by battery
+        and the battery over time.
+        """
+        from eahrl.io import write_json
+
+        start = time.perf_counter()
+        summary = fly_and_draw(scenario, seed, "planner", out / "mission.png")
+        summary["wall_time_s"] = round(time.perf_counter() - start, 2)
+        write_json(out / "metrics.json", summary)
+        typer.echo(f"{summary['scenario']} seed {seed}: {summary['outcome']}, "
+                   f"{summary['mean_energy_wh']:.2f} Wh, {summary['mean_path_length_m']:.0f} m; "
+                   f"wrote {out / 'mission.png'} and {out / 'metrics.json'}")
+
+    @app.command()
+    @fail_cleanly
+    def render(
+        scenario: ScenarioOpt = "E1",
+        seed: Annotated[int, typer.Option(help="Mission seed.")] = 0,
+        policy: PolicyOpt = "planner",
+        out: Annotated[Path, typer.Option(help="PNG to write.")] = Path("mission.png"),
+        as_json: Annotated[bool, typer.Option("--json", help="Print the figures as JSON.")] = False,
+    ) -> None:
+        """Draw one flown mission: obstacles, targets, station, the path coloured by battery,
+        and the battery-over-time curve beside it."""
+        summary = fly_and_draw(scenario, seed, policy, out)
+        if as_json:
+            typer.echo(json.dumps(summary, indent=2))
+        else:
+            typer.echo(f"{summary['outcome']}; wrote {out}")
+
+    @app.command()
+    @fail_cleanly
+    def evaluate(
+        policy: PolicyOpt = "planner",
+        scenario: ScenarioOpt = "E1",
+        episodes: Annotated[int, typer.Option(help="Number of seeded missions.")] = 200,
+        seed: Annotated[int, typer.Option(help="Seed of the first mission.")] = 0,
+        as_json: Annotated[bool, typer.Option("--json", help="Print the figures as JSON.")] = False,
+    ) -> None:
+        """Fly a fixed set of seeded missions and report success, collision, depletion,
+        reward, energy per delivery, path length and mission time."""
+        from eahrl.evaluation import evaluate as run_evaluation
+        from eahrl.sim.scenarios import load_scenario
+
+        scen = load_scenario(scenario)
+        pol = _policy(policy)
+        with progress_bar(f"{policy} on {scen.name}", episodes, quiet=as_json) as advance:
+            result = run_evaluation(pol, scen, episodes, seed, progress=advance)
+        if as_json:
+            typer.echo(json.dumps(result, indent=2))
+        else:
+            from rich.console import Console
+            from rich.table import Table
+
+            table = Table(title=f"{policy} on {scen.name}, {episodes} missions from seed {seed}")
+            table.add_column("metric")
+            table.add_column("value", justify="right")
+            for k, v in result.items():
+                table.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
+            Console().print(table)
+
+    @bench.command("env")
+    @fail_cleanly
+    def bench_env(
+        scenario: ScenarioOpt = "train",
+        batch_sizes: Annotated[str, typer.Option(
+            help="Comma-separated batch sizes to sweep.")] = "64,256,1024,4096",
+        scan_steps: Annotated[int, typer.Option(help="Steps per timed scan.")] = 200,
+        gym_steps: Annotated[int, typer.Option(help="Steps of the Gymnasium loop.")] = 2000,
+        as_json: Annotated[bool, typer.Option("--json", help="Print the figures as JSON.")] = False,
+    ) -> None:
+        """Steps per second of the batched JAX core (vmapped, in a jitted scan, random actions)
+        against one Gymnasium env stepped from Python."""
+        from eahrl.bench.env_bench import run_env_benchmark
+
+        try:
+            sizes = [int(b) for b in batch_sizes.split(",") if b.strip()]
+        except ValueError:
+            raise ValueError(
+                f"--batch-sizes: expected integers like 64,256, got {batch_sizes!r}") from None
+        if not sizes or min(sizes) < 1:
+            raise ValueError(f"--batch-sizes: expected positive integers, got {batch_sizes!r}")
+        report = None if as_json else typer.echo
+        result = run_env_benchmark(scenario, sizes, scan_steps, gym_steps, progress=report)
+        if as_json:
+            typer.echo(json.dumps(result, indent=2))
+        else:
+            typer.echo(f"batched core: {result['batched_steps_per_s']:,.0f} steps/s at batch "
+                       f"{result['batch_size']}; gym loop: {result['gym_steps_per_s']:,.0f} "
+                       f"steps/s; speed-up {result['speedup']:.0f}x ({result['device']})")

@@ -1,0 +1,63 @@
+"""The command line: figures and JSON come out, bad input gets one line and exit status 2."""
+
+from __future__ import annotations
+
+import json
+
+from typer.testing import CliRunner
+
+from eahrl.cli import app
+
+runner = CliRunner()
+
+
+def test_help_lists_the_commands():
+    result = runner.invoke(app, ["--help"])
+    assert result.exit_code == 0
+    for command in ("demo", "render", "evaluate", "bench"):
+        assert command in result.output
+
+
+def test_evaluate_json_has_the_metrics():
+    result = runner.invoke(app, ["evaluate", "--policy", "random", "--scenario", "E2",
+                                 "--episodes", "6", "--seed", "3", "--json"])
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.output)
+    for key in ("success_rate", "collision_rate", "depletion_rate", "avg_reward",
+                "energy_per_delivery_wh", "mean_path_length_m", "mean_mission_time_s"):
+        assert key in data
+    assert data["episodes"] == 6
+    rates = data["success_rate"] + data["collision_rate"] + data["depletion_rate"]
+    assert rates + data["timeout_rate"] == 1.0  # every mission ends one way
+
+
+def test_render_writes_a_png(tmp_path):
+    out = tmp_path / "m.png"
+    result = runner.invoke(app, ["render", "--scenario", "E1", "--seed", "3", "--policy",
+                                 "planner", "--out", str(out), "--json"])
+    assert result.exit_code == 0, result.output
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads(result.output)["outcome"] == "success"
+
+
+def test_bad_input_gets_one_line_and_status_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("n_targets = 3\npayloads_g = [25]\n")
+    for args in (["evaluate", "--scenario", "E9"],
+                 ["evaluate", "--scenario", str(bad)],
+                 ["evaluate", "--policy", "pilot"],
+                 ["evaluate", "--episodes", "0"],
+                 ["bench", "env", "--batch-sizes", "a,b"]):
+        result = runner.invoke(app, args)
+        assert result.exit_code == 2, (args, result.output)
+        lines = [line for line in result.output.splitlines() if line.startswith("error:")]
+        assert len(lines) == 1, (args, result.output)
+
+
+def test_bench_env_json_fields():
+    result = runner.invoke(app, ["bench", "env", "--batch-sizes", "8,16", "--scan-steps", "10",
+                                 "--gym-steps", "20", "--json"])
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.output)
+    assert {"batched_steps_per_s", "gym_steps_per_s", "batch_size", "sweep"} <= set(data)
+    assert data["batch_size"] in (8, 16) and data["batched_steps_per_s"] > 0
