@@ -18,7 +18,7 @@ def wrap_angle(angle):
 
 
 def ray_circle_distance(origin, direction, centre, radius):
-    """Distance along a unit-direction ray to the first point of a disc (0 if inside, inf if missed).
+    """Distance along a unit ray to the first point of a disc (0 if inside, inf if missed).
 
     origin, direction: [..., 2]; centre: [..., 2]; radius: [...] or scalar.
     """

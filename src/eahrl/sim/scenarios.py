@@ -106,7 +106,8 @@ def validate(s: Scenario) -> None:
         raise ScenarioError(f"area_m: must be at least 50 m, got {s.area_m}")
     _number("n_obstacles", s.n_obstacles, integer=True)
     if not 0 <= s.n_obstacles <= MAX_OBSTACLES:
-        raise ScenarioError(f"n_obstacles: must be between 0 and {MAX_OBSTACLES}, got {s.n_obstacles}")
+        raise ScenarioError(
+            f"n_obstacles: must be between 0 and {MAX_OBSTACLES}, got {s.n_obstacles}")
     _number("obstacle_radius_m", s.obstacle_radius_m)
     if s.obstacle_radius_m <= 0:
         raise ScenarioError(f"obstacle_radius_m: must be positive, got {s.obstacle_radius_m}")
