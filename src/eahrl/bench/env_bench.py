@@ -2,7 +2,8 @@
 
 Both run random actions on the same scenario. The batched figure is live environment steps
 per second (steps of missions still in flight; see ``sim.batch``) of a jitted ``lax.scan``
-over vmapped ``step`` calls with autoreset, timed after compilation; the Gymnasium figure is one env stepped in a Python loop, also after warm-up.
+over vmapped ``step`` calls with autoreset, timed after compilation; the Gymnasium figure is
+one env stepped in a Python loop, also after warm-up.
 """
 
 from __future__ import annotations
