@@ -137,61 +137,106 @@ def _with_recharges(cost: np.ndarray, n: int, budget: BatteryBudget) -> Tour | N
     charge c if ``budget.required(e) <= c``. A label's slack is the planned energy its current
     trip may still spend; labels are kept per (served set, last target) unless another label
     there has both lower energy and more slack.
+
+    Labels are plain tuples ``(energy, slack, battery, order, legs)`` and the costs nested
+    lists: with 8 targets this loop visits ~10^5 labels, and NumPy scalar indexing or
+    dataclass construction would dominate its time.
     """
     station = n + 1
     full = 2**n
-    frontier: dict[tuple[int, int], list[_TripLabel]] = {
-        (0, -1): [_TripLabel(0.0, budget.slack(budget.now_wh), budget.now_wh, (), ())]}
+    # Branch and bound: a label whose energy plus the least energy that could finish from it
+    # (no battery, so a lower bound: a detour via the station never shortens a leg) exceeds a
+    # known feasible plan cannot win.
+    to_go = _remaining_lower_bound(cost, n).tolist()
+    bound = _greedy_recharge_energy(cost, n, budget) + 1e-9
+    costs = cost.tolist()
+    full_slack = budget.slack(budget.capacity_wh)
+    capacity, refill_below = budget.capacity_wh, budget.recharge_below_wh
+    frontier: dict[tuple[int, int], list[tuple]] = {
+        (0, -1): [(0.0, budget.slack(budget.now_wh), budget.now_wh, (), ())]}
     for _size in range(n):
-        nxt: dict[tuple[int, int], list[_TripLabel]] = {}
+        nxt: dict[tuple[int, int], list[tuple]] = {}
         for (mask, j), labels in frontier.items():
             here = 0 if j < 0 else j + 1
+            row = costs[mask]
+            to_station = row[here][station]
             for k in range(n):
                 if mask >> k & 1:
                     continue
+                direct, from_station = row[here][k + 1], row[station][k + 1]
                 bucket = nxt.setdefault((mask | 1 << k, k), [])
-                for lab in labels:
-                    bucket.extend(_extend(lab, cost, mask, here, k + 1, station, budget))
+                # Through the station: only if the plan arrives below the refill threshold
+                # (the simulator does not refill above it) and the next leg fits a full charge.
+                via_ok = full_slack >= from_station
+                finish = to_go[mask | 1 << k][k]
+                for energy, slack, battery, order, legs in labels:
+                    if energy + direct + finish > bound:
+                        continue
+                    if slack >= direct:
+                        bucket.append((energy + direct, slack - direct, battery - direct,
+                                       order + (k,), legs + (direct,)))
+                    if via_ok and slack >= to_station and battery - to_station < refill_below:
+                        bucket.append((energy + to_station + from_station,
+                                       full_slack - from_station, capacity - from_station,
+                                       order + (STATION, k), legs + (to_station, from_station)))
         frontier = {key: _pareto(labs) for key, labs in nxt.items() if labs}
     finals = [lab for (mask, _j), labs in frontier.items() if mask == full - 1 for lab in labs]
     if not finals:
         return None
-    best = min(finals, key=lambda lab: lab.energy)
-    return Tour(list(best.order), float(best.energy), list(best.legs), True)
+    energy, _slack, _battery, order, legs = min(finals, key=lambda lab: lab[0])
+    return Tour(list(order), float(energy), list(legs), True)
 
 
-@dataclass(frozen=True)
-class _TripLabel:
-    energy: float  # Wh planned from the drone's current state
-    slack: float  # planned Wh the current trip may still spend
-    battery: float  # Wh left by the plan (ideal cruise), to tell whether a recharge triggers
-    order: tuple  # visits so far: target indices and STATION
-    legs: tuple  # Wh per flown leg
+def _remaining_lower_bound(cost: np.ndarray, n: int) -> np.ndarray:
+    """[2^n, n]: least energy to serve every target outside ``mask`` starting from target j
+    (with ``mask`` served), ignoring the battery. Held-Karp run backwards."""
+    full = 2**n
+    rest = np.full((full, n), np.inf)
+    rest[full - 1] = 0.0
+    masks = np.arange(full)
+    bits = ((masks[:, None] >> np.arange(n)[None, :]) & 1).astype(bool)
+    targets = np.arange(n)
+    for size in range(n - 1, 0, -1):
+        layer = masks[bits.sum(axis=1) == size]  # [M]
+        after = layer[:, None] | (1 << targets)[None, :]  # [M, k]
+        # totals[m, j, k]: from j (in the set) to k (not yet), then the best from k.
+        totals = cost[layer[:, None, None], targets[None, :, None] + 1,
+                      targets[None, None, :] + 1] + rest[after, targets[None, :]][:, None, :]
+        totals = np.where(~bits[layer][:, None, :], totals, np.inf)
+        rest[layer] = np.where(bits[layer], totals.min(axis=2), np.inf)
+    return rest
 
 
-def _extend(lab: _TripLabel, cost, mask: int, here: int, to: int, station: int,
-            budget: BatteryBudget):
-    """The labels reached by flying to key point ``to``: directly, or through the station."""
-    direct = cost[mask, here, to]
-    if lab.slack >= direct:
-        yield _TripLabel(lab.energy + direct, lab.slack - direct, lab.battery - direct,
-                         lab.order + (to - 1,), lab.legs + (direct,))
-    to_station, from_station = cost[mask, here, station], cost[mask, station, to]
-    full_slack = budget.slack(budget.capacity_wh)
-    # The simulator only refills below a threshold; a visit above it would be wasted flight.
-    refills = lab.battery - to_station < budget.recharge_below_wh
-    if refills and lab.slack >= to_station and full_slack >= from_station:
-        yield _TripLabel(lab.energy + to_station + from_station, full_slack - from_station,
-                         budget.capacity_wh - from_station, lab.order + (STATION, to - 1),
-                         lab.legs + (to_station, from_station))
+def _greedy_recharge_energy(cost: np.ndarray, n: int, budget: BatteryBudget) -> float:
+    """Energy of the battery-blind optimal order with a recharge inserted wherever the next
+    target does not fit: a feasible plan (an upper bound), or inf if that fails."""
+    order = _held_karp(cost, n).order
+    station = n + 1
+    energy, here, mask = 0.0, 0, 0
+    slack, battery = budget.slack(budget.now_wh), budget.now_wh
+    for k in order:
+        direct = cost[mask, here, k + 1]
+        if slack >= direct:
+            energy, slack, battery = energy + direct, slack - direct, battery - direct
+        else:
+            to_station, from_station = cost[mask, here, station], cost[mask, station, k + 1]
+            if (slack < to_station or battery - to_station >= budget.recharge_below_wh
+                    or budget.slack(budget.capacity_wh) < from_station):
+                return np.inf
+            energy += to_station + from_station
+            slack = budget.slack(budget.capacity_wh) - from_station
+            battery = budget.capacity_wh - from_station
+        mask |= 1 << k
+        here = k + 1
+    return float(energy)
 
 
-def _pareto(labels: list[_TripLabel]) -> list[_TripLabel]:
+def _pareto(labels: list[tuple]) -> list[tuple]:
     """Labels that no other label beats on both energy (lower) and slack (higher)."""
-    labels = sorted(labels, key=lambda lab: (lab.energy, -lab.slack))
+    labels.sort(key=lambda lab: (lab[0], -lab[1]))
     kept, best_slack = [], -np.inf
     for lab in labels:
-        if lab.slack > best_slack + 1e-12:
+        if lab[1] > best_slack + 1e-12:
             kept.append(lab)
-            best_slack = lab.slack
+            best_slack = lab[1]
     return kept
