@@ -17,6 +17,7 @@ from eahrl.planner.visibility import build_graph, segments_clear
 from eahrl.policies import get_policy
 from eahrl.rollout import rollout
 from eahrl.sim.core import reset as _reset
+from eahrl.sim.core import step as _step
 from eahrl.sim.scenarios import PRESETS, with_overrides
 
 BASE_MASS = 1.0
@@ -214,6 +215,31 @@ def test_replanning_mid_flight_skips_served_targets():
     plan = plan_mission(state.replace(served=served), params)
     assert sorted(plan.order) == [1, 3, 4]
 
+
+
+def test_replanning_next_to_an_obstacle_backs_out_and_flies_clear():
+    params = PRESETS["E1"].to_params()
+    act, step = jax.jit(PLANNER.act), jax.jit(_step)
+    for seed in range(4):
+        _, state = reset(jax.random.PRNGKey(seed), params)
+        state = jax.device_get(state)
+        centre = state.obstacles[state.obstacle_mask][seed]
+        angle = 0.7 * seed
+        # 0.4 m from the obstacle's surface, deep inside its inflated disc, flying tangentially.
+        state = state.replace(
+            position=(centre + 7.4 * np.array([np.cos(angle), np.sin(angle)])).astype(np.float32),
+            heading=np.float32(angle + 1.5), at_station=np.array(False))
+        plan = plan_mission(state, params)
+        assert plan.inflated_radius_m == pytest.approx(10.5)  # not shrunk for the drone
+        policy_state = PLANNER.init(None, state, params)
+        state = jax.tree.map(jax.numpy.asarray, state)
+        for _ in range(params.max_steps):
+            action, policy_state = act(None, policy_state, state, params)
+            _, state, _, terminated, truncated, info = step(None, state, action, params)
+            assert not bool(info["collision"])
+            if bool(terminated | truncated):
+                break
+        assert bool(info["is_success"])
 
 
 @pytest.mark.parametrize("preset", ["train", "E1", "E2", "E3", "E4"])

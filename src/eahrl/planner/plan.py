@@ -83,6 +83,26 @@ def inflated_radius(params: EnvParams, key_points: np.ndarray, centres: np.ndarr
     return max(radius, r)
 
 
+def _escape(position: np.ndarray, centres: np.ndarray, radius: float,
+            area: float) -> np.ndarray | None:
+    """The point just outside the inflated disc the drone is in, straight away from its
+    centre (the drone itself if it is in none); None if that point is not free."""
+    if len(centres) == 0:
+        return position
+    gap = np.linalg.norm(centres - position, axis=-1)
+    inside = gap < radius + KEY_CLEARANCE_M
+    if not inside.any():
+        return position
+    if inside.sum() > 1:
+        return None
+    centre = centres[np.argmax(inside)]
+    away = position - centre
+    away = away / max(float(np.linalg.norm(away)), 1e-9)
+    out = centre + (radius + KEY_CLEARANCE_M + 1e-6) * away
+    free = np.all(np.linalg.norm(centres - out, axis=-1) >= radius + KEY_CLEARANCE_M - 1e-6)
+    return out if free and np.all((out > 0) & (out < area)) else None
+
+
 def _host(x) -> np.ndarray:
     return np.asarray(x)
 
@@ -99,6 +119,7 @@ class _Mission:
     payloads: np.ndarray
     battery_wh: float
     in_station: bool
+    departure: np.ndarray | None = None  # where the path proper starts (outside every disc)
 
 
 def _mission(state: EnvState, params: EnvParams) -> _Mission:
@@ -124,8 +145,15 @@ def plan_mission(state: EnvState, params: EnvParams) -> Plan:
     m = _mission(state, params)
     targets = _host(state.targets).astype(np.float64)[m.target_ids]
     centres = _host(state.obstacles).astype(np.float64)[_host(state.obstacle_mask)]
-    key_points = np.concatenate([m.position[None], targets, m.station[None]])
-    radius = inflated_radius(params, key_points, centres)
+    # Targets and the station keep their clearance by construction; the drone, replanning in
+    # flight, may be inside an inflated disc: it then first backs straight out of it.
+    fixed = np.concatenate([targets, m.station[None]])
+    radius = inflated_radius(params, fixed, centres)
+    m.departure = _escape(m.position, centres, radius, float(params.area_m))
+    if m.departure is None:  # no room to back out: shrink the inflation instead
+        m.departure = m.position
+        radius = inflated_radius(params, np.concatenate([m.position[None], fixed]), centres)
+    key_points = np.concatenate([m.departure[None], fixed])
     graph = build_graph(centres, radius, key_points, float(params.area_m))
     table = cruise_table(params)
     dist = graph.distances.copy()
@@ -178,6 +206,8 @@ def _path_plan(graph, tour, m: _Mission, params: EnvParams, table, radius: float
     base_mass = float(params.power.airframe_mass_kg)
     station_key = len(graph.key_points) - 1
     points, hold, cruise = [m.position], [NO_HOLD], [0.0]
+    if np.linalg.norm(m.departure - m.position) > 1e-9:
+        points.append(m.departure), hold.append(NO_HOLD), cruise.append(0.0)
     here, delivered = 0, np.zeros(len(m.target_ids), bool)
     for visit in tour.order:
         to = station_key if visit == STATION else visit + 1
@@ -194,7 +224,10 @@ def _path_plan(graph, tour, m: _Mission, params: EnvParams, table, radius: float
         if visit != STATION:
             delivered[visit] = True
         here = to
-    cruise[0] = cruise[min(1, len(cruise) - 1)]  # no segment ends at the start
+    # No segment ends at the start, and backing out of a disc flies at the first leg's speed.
+    first_leg = int(np.linalg.norm(m.departure - m.position) > 1e-9)
+    for i in range(first_leg, -1, -1):
+        cruise[i] = cruise[min(i + 1, len(cruise) - 1)]
     order = [STATION if v == STATION else int(m.target_ids[v]) for v in tour.order]
     waypoints, hold_arr, cruise_arr = round_hold_corners(
         np.asarray(points, np.float64).reshape(-1, 2), np.asarray(hold, np.int32),
@@ -261,10 +294,11 @@ def pack(plan: Plan, recharges_seen: int = 0) -> FollowerState:
                                                           axis=-1))])
     hold = padded(plan.hold, NO_HOLD)
     # next_hold[i]: first hold strictly after i (the last real waypoint when none is).
-    is_hold = np.flatnonzero(hold[:n] != NO_HOLD)
+    # The last real waypoint ends the path: it acts as the final hold even without a code.
+    is_hold = np.union1d(np.flatnonzero(hold[:n] != NO_HOLD), [n - 1])
     nxt = np.searchsorted(is_hold, np.arange(MAX_WAYPOINTS), side="right")
-    next_hold = np.where(nxt < len(is_hold), is_hold[np.minimum(nxt, len(is_hold) - 1)], n - 1)
-    first_hold = int(is_hold[0]) if len(is_hold) else n - 1
+    next_hold = is_hold[np.minimum(nxt, len(is_hold) - 1)]
+    first_hold = int(is_hold[0])
     return FollowerState(
         waypoints=jnp.asarray(padded(plan.waypoints), jnp.float32),
         arc_m=jnp.asarray(padded(arc), jnp.float32),
