@@ -1,0 +1,1 @@
+"""Experiments: the one training loop every agent shares, its checkpoints and its driver."""

@@ -1,0 +1,59 @@
+"""What the training loop needs to know about a problem: a :class:`Task`.
+
+A task bundles a single-environment ``reset``/``step`` (the simulator's signatures), how to
+read the goal-free observation, the achieved goal and the current goal off a state
+(``observe``), how the network input is built from an observation and a goal (``compose``,
+identity for agents without goals), the reward function hindsight relabeling recomputes
+with, the HER strategies (None: plain replay), and a host-side ``evaluate``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from eahrl.rl.buffer import HERConfig
+
+
+def identity_compose(obs: jax.Array, goal: jax.Array) -> jax.Array:
+    return obs
+
+
+@dataclass(frozen=True, eq=False)  # hashed by identity: a static argument of jitted code
+class Task:
+    name: str
+    obs_dim: int
+    """Width of the network input, ``compose(obs, goal)``."""
+    action_dim: int
+    max_episode_steps: int
+    reset: Callable[[jax.Array], Any]
+    step: Callable[[jax.Array, Any, jax.Array], tuple]
+    observe: Callable[[Any], tuple[jax.Array, jax.Array, jax.Array]]
+    """state -> (goal-free observation, achieved goal, current goal), unbatched."""
+    compose: Callable[[jax.Array, jax.Array], jax.Array] = identity_compose
+    """(observation, goal) -> network input; works on batches (leading axes)."""
+    reward_fn: Callable[[jax.Array, jax.Array, Any], jax.Array] | None = None
+    her: HERConfig | None = None
+    evaluate: Callable[..., dict] | None = None
+    """(sac, actor_params) -> dict of figures; runs on the host, may compile."""
+    describe: dict | None = None
+    """What identifies the task in checkpoints and summaries (scenario, reward, ...)."""
+
+    def autoreset(self, key: jax.Array, states, done: jax.Array):
+        """Fresh episodes in the lanes that finished (lanes stacked on axis 0).
+
+        Without ``vmap`` over seeds the ``cond`` skips the resets on most steps; under it the
+        resets run every step (both sides of a select), which is cheap for the toy tasks and
+        one mission generation per lane and step for the simulator.
+        """
+        def fresh(_):
+            new = jax.vmap(self.reset)(jax.random.split(key, done.shape[0]))
+            return jax.tree_util.tree_map(
+                lambda n, o: jnp.where(done.reshape(done.shape + (1,) * (o.ndim - 1)), n, o),
+                new, states)
+
+        return jax.lax.cond(jnp.any(done), fresh, lambda _: states, None)

@@ -1,0 +1,203 @@
+"""The one training loop: rollout and SAC updates fused in ``jit``, chunks of steps by ``lax.scan``.
+
+    trainer = make_train(TrainConfig(sac=SACConfig()), task)
+    state = trainer.init(key)                  # one seed; jax.vmap(trainer.init) for many
+    state = trainer.run_chunk(state)           # chunk_steps environment steps + updates
+    state = trainer.train(key)                 # PureJaxRL style: the whole run in one jit
+
+Each step of a chunk: observe every lane, act (uniform random before ``learning_starts``,
+then a sample of the squashed Gaussian), step the environments, write the transitions to
+the replay buffer (``terminated`` and ``truncated`` apart), reset the lanes that finished,
+and run ``updates_per_step`` SAC updates on batches sampled (and hindsight-relabeled, when
+the task has an HER config) from the buffer. Everything a run is made of lives in one
+:class:`RunnerState` pytree (agent, buffer, environments, RNG key, counters, the chunk's
+metric sums), so seeds are a ``vmap`` away and a checkpoint of that pytree resumes exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from eahrl.experiments.task import Task
+from eahrl.rl.buffer import ReplayBuffer, Transition, buffer_add, buffer_init, buffer_sample
+from eahrl.rl.sac import SAC, SACConfig, SACState
+
+LOSS_KEYS = ("losses/qf_loss", "losses/qf_values", "losses/actor_loss", "losses/alpha_loss",
+             "losses/alpha", "losses/entropy")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How a run is driven; the agent's hyperparameters are in ``sac``."""
+
+    sac: SACConfig = field(default_factory=SACConfig)
+    """SAC hyperparameters (paper Table 2 defaults)."""
+    n_envs: int = 1
+    """Environments stepped together per seed (lanes); one update per step is per seed."""
+    chunk_steps: int = 1000
+    """Environment steps per jitted chunk; metrics, evaluations and checkpoints happen between."""
+
+    def __post_init__(self):
+        if self.n_envs < 1 or self.chunk_steps < 1:
+            raise ValueError("n_envs and chunk_steps must be at least 1")
+
+
+@struct.dataclass
+class ChunkMetrics:
+    episodes: jax.Array
+    successes: jax.Array
+    return_sum: jax.Array
+    length_sum: jax.Array
+    updates: jax.Array
+    losses: dict
+
+
+@struct.dataclass
+class RunnerState:
+    agent: SACState
+    buffer: ReplayBuffer
+    env_state: Any
+    key: jax.Array
+    steps: jax.Array  # vectorised environment steps taken
+    episodes: jax.Array  # episodes finished, all lanes
+    successes: jax.Array
+    ep_return: jax.Array  # [L] running return of each lane's episode
+    ep_length: jax.Array  # [L]
+    chunk: ChunkMetrics  # sums over the current chunk
+
+
+def _zero_metrics() -> ChunkMetrics:
+    # distinct arrays, not one shared zero: a donated state must not hold a buffer twice
+    return ChunkMetrics(episodes=jnp.int32(0), successes=jnp.int32(0),
+                        return_sum=jnp.zeros((), jnp.float32),
+                        length_sum=jnp.zeros((), jnp.float32), updates=jnp.int32(0),
+                        losses={k: jnp.zeros((), jnp.float32) for k in LOSS_KEYS})
+
+
+@dataclass(frozen=True, eq=False)
+class Trainer:
+    config: TrainConfig
+    task: Task
+    sac: SAC
+
+    # -- state ----------------------------------------------------------------------------
+
+    def _example_transition(self, env_state) -> Transition:
+        obs, achieved, goal = self.task.observe(env_state)
+        return Transition(obs=obs, action=jnp.zeros(self.task.action_dim), reward=jnp.float32(0),
+                          next_obs=obs, terminated=jnp.array(False), truncated=jnp.array(False),
+                          success=jnp.array(False), achieved_goal=achieved, goal=goal)
+
+    def init(self, key: jax.Array) -> RunnerState:
+        n = self.config.n_envs
+        k_agent, k_env, k_run = jax.random.split(key, 3)
+        env_state = jax.vmap(self.task.reset)(jax.random.split(k_env, n))
+        one = jax.tree_util.tree_map(lambda x: x[0], env_state)
+        buffer = buffer_init(self.config.sac.buffer_size, n, self._example_transition(one))
+        return RunnerState(
+            agent=self.sac.init(k_agent), buffer=buffer, env_state=env_state, key=k_run,
+            steps=jnp.int32(0), episodes=jnp.int32(0), successes=jnp.int32(0),
+            ep_return=jnp.zeros(n, jnp.float32), ep_length=jnp.zeros(n, jnp.int32),
+            chunk=_zero_metrics())
+
+    # -- one step -------------------------------------------------------------------------
+
+    def _updates(self, agent: SACState, buffer: ReplayBuffer, key: jax.Array):
+        cfg = self.config.sac
+        task = self.task
+
+        def one(agent, key):
+            k_sample, k_update = jax.random.split(key)
+            batch = buffer_sample(buffer, k_sample, cfg.batch_size, task.her, task.reward_fn,
+                                  task.compose)
+            agent, info = self.sac.update(agent, batch, k_update)
+            return agent, {k: info[k] for k in LOSS_KEYS}
+
+        agent, infos = jax.lax.scan(one, agent, jax.random.split(key, cfg.updates_per_step))
+        return agent, {k: jnp.sum(v) for k, v in infos.items()}
+
+    def _step(self, rs: RunnerState, _):
+        cfg, task, n = self.config.sac, self.task, self.config.n_envs
+        key, k_act, k_random, k_step, k_reset, k_update = jax.random.split(rs.key, 6)
+        obs, _, goal = jax.vmap(task.observe)(rs.env_state)
+        policy_action = self.sac.act(rs.agent.actor_params, task.compose(obs, goal), k_act)
+        random_action = jax.random.uniform(k_random, (n, task.action_dim), minval=-1.0,
+                                           maxval=1.0)
+        action = jnp.where(rs.steps < cfg.learning_starts, random_action, policy_action)
+        next_state, reward, terminated, truncated, info = jax.vmap(task.step)(
+            jax.random.split(k_step, n), rs.env_state, action)
+        next_obs, achieved, _ = jax.vmap(task.observe)(next_state)
+        success = info["is_success"]
+        buffer = buffer_add(rs.buffer, Transition(
+            obs=obs, action=action, reward=reward, next_obs=next_obs, terminated=terminated,
+            truncated=truncated, success=success, achieved_goal=achieved, goal=goal),
+            task.max_episode_steps, track_episodes=task.her is not None)
+        done = terminated | truncated
+        env_state = task.autoreset(k_reset, next_state, done)
+        steps = rs.steps + 1
+
+        n_updates = cfg.updates_per_step if cfg.updates_per_step else 0
+        if n_updates:
+            zero_losses = {k: jnp.float32(0.0) for k in LOSS_KEYS}
+            agent, losses = jax.lax.cond(
+                steps >= cfg.learning_starts,
+                lambda a: self._updates(a, buffer, k_update),
+                lambda a: (a, zero_losses), rs.agent)
+            did_update = (steps >= cfg.learning_starts).astype(jnp.int32) * n_updates
+        else:
+            agent, losses, did_update = rs.agent, {k: 0.0 for k in LOSS_KEYS}, jnp.int32(0)
+
+        ep_return = rs.ep_return + reward
+        ep_length = rs.ep_length + 1
+        finished = jnp.sum(done).astype(jnp.int32)
+        won = jnp.sum(done & success).astype(jnp.int32)
+        c = rs.chunk
+        chunk = ChunkMetrics(
+            episodes=c.episodes + finished, successes=c.successes + won,
+            return_sum=c.return_sum + jnp.sum(jnp.where(done, ep_return, 0.0)),
+            length_sum=c.length_sum + jnp.sum(jnp.where(done, ep_length, 0)).astype(jnp.float32),
+            updates=c.updates + did_update,
+            losses={k: c.losses[k] + losses[k] for k in LOSS_KEYS})
+        rs = RunnerState(
+            agent=agent, buffer=buffer, env_state=env_state, key=key, steps=steps,
+            episodes=rs.episodes + finished, successes=rs.successes + won,
+            ep_return=jnp.where(done, 0.0, ep_return), ep_length=jnp.where(done, 0, ep_length),
+            chunk=chunk)
+        return rs, None
+
+    def run_chunk(self, rs: RunnerState) -> RunnerState:
+        """``chunk_steps`` steps; the chunk's metric sums start from zero."""
+        rs = rs.replace(chunk=_zero_metrics())
+        rs, _ = jax.lax.scan(self._step, rs, None, length=self.config.chunk_steps)
+        return rs
+
+    def train(self, key: jax.Array, n_chunks: int) -> RunnerState:
+        """The whole run in one program (no metrics streamed): for benchmarks and tests."""
+        rs = self.init(key)
+        return jax.lax.fori_loop(0, n_chunks, lambda _, s: self.run_chunk(s), rs)
+
+
+def make_train(config: TrainConfig, task: Task) -> Trainer:
+    sac = SAC(config.sac, obs_dim=task.obs_dim, action_dim=task.action_dim)
+    return Trainer(config=config, task=task, sac=sac)
+
+
+def chunk_metrics_row(chunk: ChunkMetrics) -> dict[str, float]:
+    """Means over one chunk of one seed (host values)."""
+    episodes = int(chunk.episodes)
+    updates = int(chunk.updates)
+    row = {
+        "charts/episodes_in_chunk": episodes,
+        "charts/episodic_return": float(chunk.return_sum) / episodes if episodes else float("nan"),
+        "charts/episodic_length": float(chunk.length_sum) / episodes if episodes else float("nan"),
+        "charts/success_rate": int(chunk.successes) / episodes if episodes else float("nan"),
+        "charts/updates_in_chunk": updates,
+    }
+    for k in LOSS_KEYS:
+        row[k] = float(chunk.losses[k]) / updates if updates else float("nan")
+    return row

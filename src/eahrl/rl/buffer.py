@@ -1,0 +1,226 @@
+"""A JAX replay buffer over whole episodes (or options), with hindsight relabeling at sample time.
+
+    buf = buffer_init(capacity, n_lanes, example_transition)
+    buf = buffer_add(buf, transitions, max_episode_steps)        # one step of every lane
+    batch = buffer_sample(buf, key, batch_size, her, reward_fn, compose)
+
+Each lane (one environment of a vectorised seed) writes its own ring of ``capacity // n_lanes``
+slots, so an episode's transitions are contiguous in its lane and "the rest of the episode"
+is an index range. Every transition records where its episode started and, once it has ended,
+where it ended (written back over the episode's window when the episode finishes), so at
+sample time each strategy picks its goal by index arithmetic alone:
+
+- ``future``: the goal achieved at a uniformly drawn step of the same episode, at or after
+  the sampled one (Andrychowicz et al. 2017);
+- ``final``: the goal achieved at the episode's last step (finished episodes only);
+- ``episode``: the goal achieved at any step of the episode still in the buffer;
+- ``failure``: paper 4.4: in an episode that ended in a crash, battery depletion or a
+  time-out, the point the drone reached at the end becomes the goal (others keep theirs).
+
+A sampled transition is relabeled with probability ``1 - 1 / (1 + n_sampled_goal)`` (four
+relabeled per real one, as SB3's ``n_sampled_goal=4``), its reward recomputed by the
+environment's ``reward_fn(achieved_goal, goal, extras)``. ``terminated`` (a crash or mission
+success: no bootstrap) and ``truncated`` (a time-out: bootstrap) are stored apart; only
+``terminated`` reaches the TD target.
+
+Why not flashbax: its flat buffer forgets episode boundaries and its trajectory buffer
+samples fixed-length windows; hindsight goals need (sampled step, some later step of the
+same episode) pairs with per-episode end points, which is the bookkeeping below; storing it
+beside a flashbax buffer would duplicate its ring logic rather than reuse it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from eahrl.rl.sac import Batch
+
+STRATEGIES = ("future", "final", "episode", "failure")
+UNFINISHED = jnp.iinfo(jnp.int32).max  # episode end not known yet
+
+
+@dataclass(frozen=True)
+class HERConfig:
+    """Hindsight relabeling at sample time."""
+
+    strategies: tuple[str, ...] = ("future",)
+    """Strategies, drawn uniformly per relabeled sample: future, final, episode, failure."""
+    n_sampled_goal: int = 4
+    """Relabeled samples per real one: a sample is relabeled with prob 1 - 1/(1 + n)."""
+
+    def __post_init__(self):
+        unknown = [s for s in self.strategies if s not in STRATEGIES]
+        if unknown or not self.strategies:
+            raise ValueError(f"HER strategies: {unknown or 'none'} "
+                             f"(known: {', '.join(STRATEGIES)})")
+        if self.n_sampled_goal < 0:
+            raise ValueError("n_sampled_goal must be >= 0")
+
+    @property
+    def relabel_prob(self) -> float:
+        return 1.0 - 1.0 / (1.0 + self.n_sampled_goal)
+
+
+@struct.dataclass
+class Transition:
+    """One step of one lane. ``obs``/``next_obs`` are goal-free; ``compose`` adds the goal."""
+
+    obs: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    next_obs: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array
+    success: jax.Array  # the episode ended in success at this step (for ``failure``)
+    achieved_goal: jax.Array  # goal achieved after the step: the relabeling source, [G]
+    goal: jax.Array  # goal the step was taken toward, [G] (G = 0 without goals)
+    extras: Any = None  # anything else the reward or the agent needs (action masks, ...)
+
+
+@struct.dataclass
+class ReplayBuffer:
+    data: Transition  # leaves [L, C, ...]
+    ep_start: jax.Array  # [L, C] absolute lane index of the first step of the episode
+    ep_end: jax.Array  # [L, C] absolute lane index of its last step, UNFINISHED until known
+    lane_start: jax.Array  # [L] absolute index where each lane's running episode began
+    head: jax.Array  # transitions written per lane so far
+
+
+def buffer_init(capacity: int, n_lanes: int, example: Transition) -> ReplayBuffer:
+    """An empty buffer of ``capacity`` transitions (split over lanes) shaped like ``example``."""
+    per_lane = capacity // n_lanes
+    if per_lane < 1:
+        raise ValueError(f"buffer capacity {capacity} is smaller than the {n_lanes} lanes")
+    data = jax.tree_util.tree_map(
+        lambda x: jnp.zeros((n_lanes, per_lane) + jnp.shape(x), jnp.asarray(x).dtype), example)
+    return ReplayBuffer(
+        data=data,
+        ep_start=jnp.zeros((n_lanes, per_lane), jnp.int32),
+        ep_end=jnp.full((n_lanes, per_lane), UNFINISHED, jnp.int32),
+        lane_start=jnp.zeros(n_lanes, jnp.int32),
+        head=jnp.int32(0))
+
+
+def capacity_per_lane(buffer: ReplayBuffer) -> int:
+    return buffer.ep_start.shape[1]
+
+
+def buffer_add(buffer: ReplayBuffer, transitions: Transition, max_episode_steps: int,
+               track_episodes: bool = True) -> ReplayBuffer:
+    """Append one transition per lane (leaves [L, ...]).
+
+    With ``track_episodes`` the end of a finished episode is written back over the window of
+    ``max_episode_steps`` slots from its start, so later samples can find it; without it
+    (plain SAC) only the ring is written.
+    """
+    cap = capacity_per_lane(buffer)
+    slot = buffer.head % cap
+    data = jax.tree_util.tree_map(lambda d, x: d.at[:, slot].set(x), buffer.data, transitions)
+    ep_start = buffer.ep_start.at[:, slot].set(buffer.lane_start)
+    ep_end = buffer.ep_end.at[:, slot].set(UNFINISHED)
+    done = transitions.terminated | transitions.truncated
+    if track_episodes:
+        offsets = jnp.arange(min(max_episode_steps, cap))
+        absolute = buffer.lane_start[:, None] + offsets[None]  # [L, W]
+        write = done[:, None] & (absolute <= buffer.head)
+        slots = absolute % cap
+        old = jnp.take_along_axis(ep_end, slots, axis=1)
+        new = jnp.where(write, buffer.head, old)
+        ep_end = jax.vmap(lambda row, s, v: row.at[s].set(v))(ep_end, slots, new)
+    lane_start = jnp.where(done, buffer.head + 1, buffer.lane_start)
+    return ReplayBuffer(data=data, ep_start=ep_start, ep_end=ep_end, lane_start=lane_start,
+                        head=buffer.head + 1)
+
+
+def buffer_size(buffer: ReplayBuffer) -> jax.Array:
+    """Transitions held (all lanes)."""
+    return jnp.minimum(buffer.head, capacity_per_lane(buffer)) * buffer.ep_start.shape[0]
+
+
+def _identity_compose(obs, goal):
+    return obs
+
+
+def relabel_goals(buffer: ReplayBuffer, key: jax.Array, lane: jax.Array, t: jax.Array,
+                  her: HERConfig) -> tuple[jax.Array, jax.Array]:
+    """(goals, relabeled) for the samples at absolute lane indices ``t`` of lanes ``lane``."""
+    cap = capacity_per_lane(buffer)
+    d = buffer.data
+    slot = t % cap
+    oldest = jnp.maximum(buffer.head - cap, 0)
+    start = jnp.maximum(buffer.ep_start[lane, slot], oldest)
+    stored_end = buffer.ep_end[lane, slot]
+    finished = stored_end != UNFINISHED
+    end = jnp.where(finished, stored_end, buffer.head - 1)
+    k_which, k_strategy, k_future, k_episode = jax.random.split(key, 4)
+    n = t.shape[0]
+    u_future = jax.random.uniform(k_future, (n,))
+    u_episode = jax.random.uniform(k_episode, (n,))
+    future = t + jnp.floor(u_future * (end - t + 1)).astype(jnp.int32)
+    future = jnp.minimum(future, end)
+    anywhere = start + jnp.floor(u_episode * (end - start + 1)).astype(jnp.int32)
+    anywhere = jnp.minimum(anywhere, end)
+    end_slot = end % cap
+    failed = finished & ((d.terminated[lane, end_slot] & ~d.success[lane, end_slot])
+                         | d.truncated[lane, end_slot])
+    # index of the goal source per strategy, and whether the strategy applies to the sample
+    sources = {
+        "future": (future, jnp.ones(n, bool)),
+        "final": (end, finished),
+        "episode": (anywhere, jnp.ones(n, bool)),
+        "failure": (end, failed),
+    }
+    choice = jax.random.randint(k_strategy, (n,), 0, len(her.strategies))
+    source = jnp.zeros(n, jnp.int32)
+    applies = jnp.zeros(n, bool)
+    for i, name in enumerate(her.strategies):
+        index, ok = sources[name]
+        source = jnp.where(choice == i, index, source)
+        applies = jnp.where(choice == i, ok, applies)
+    relabeled = applies & (jax.random.uniform(k_which, (n,)) < her.relabel_prob)
+    new_goal = d.achieved_goal[lane, source % cap]
+    goals = jnp.where(relabeled[:, None], new_goal, d.goal[lane, slot])
+    return goals, relabeled
+
+
+def buffer_sample(buffer: ReplayBuffer, key: jax.Array, batch_size: int,
+                  her: HERConfig | None = None,
+                  reward_fn: Callable[[jax.Array, jax.Array, Any], jax.Array] | None = None,
+                  compose: Callable[[jax.Array, jax.Array], jax.Array] = _identity_compose,
+                  mask_fn: Callable[[Any], tuple[jax.Array, jax.Array]] | None = None,
+                  ) -> Batch:
+    """A uniform batch of stored transitions, goals relabeled when ``her`` is given.
+
+    ``compose(obs, goal)`` builds the network input from the goal-free observation and the
+    (possibly relabeled) goal; ``reward_fn(achieved_goal, goal, extras)`` recomputes the
+    reward of relabeled samples; ``mask_fn(extras) -> (mask, next_mask)`` hands action
+    masks to a categorical head.
+    """
+    cap = capacity_per_lane(buffer)
+    n_lanes = buffer.ep_start.shape[0]
+    k_lane, k_t, k_her = jax.random.split(key, 3)
+    lane = jax.random.randint(k_lane, (batch_size,), 0, n_lanes)
+    oldest = jnp.maximum(buffer.head - cap, 0)
+    t = jax.random.randint(k_t, (batch_size,), oldest, jnp.maximum(buffer.head, 1))
+    slot = t % cap
+    sample = jax.tree_util.tree_map(lambda x: x[lane, slot], buffer.data)
+    goal, reward = sample.goal, sample.reward
+    if her is not None:
+        if reward_fn is None:
+            raise ValueError("hindsight relabeling needs the environment's reward_fn")
+        goal, relabeled = relabel_goals(buffer, k_her, lane, t, her)
+        recomputed = reward_fn(sample.achieved_goal, goal, sample.extras)
+        reward = jnp.where(relabeled, recomputed, reward)
+    mask = next_mask = None
+    if mask_fn is not None:
+        mask, next_mask = mask_fn(sample.extras)
+    return Batch(obs=compose(sample.obs, goal), action=sample.action, reward=reward,
+                 next_obs=compose(sample.next_obs, goal),
+                 terminated=sample.terminated.astype(jnp.float32), mask=mask,
+                 next_mask=next_mask)
