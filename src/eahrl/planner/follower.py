@@ -2,18 +2,19 @@
 
 The plan arrives as a padded waypoint polyline (:class:`FollowerState`) with a speed limit per
 waypoint and "holds": waypoints that must really be reached (a target, which the simulator
-serves within its reach radius, or the station, which must refill the battery) before progress
-may pass them. Each step the controller
+serves within its reach radius; the station, which must refill the battery; a turning point
+of the hop out of the station zone) before progress may pass them. Each step the controller
 
-1. moves past holds the simulator reports done (target served, recharge counted);
+1. moves past holds that are done (target served, recharge counted, point reached);
 2. projects the drone onto the next few segments to update its progress along the path
-   (monotone, and never beyond the current hold, so a path that doubles back after a target
-   cannot be skipped);
+   (monotone, never beyond the current hold, and never far ahead of the drone, so a path that
+   doubles back on itself cannot be skipped);
 3. picks the new speed: the cruise speed of the segment, capped so that braking at the
    profile's rate still meets every upcoming waypoint's limit, and capped further while the
    heading is still turning toward the path (a step flown off-heading strays sideways);
 4. aims at the point one step length ahead along the path (the "carrot"), so each step's
-   straight segment is a chord of the path, which the speed profile keeps close to it.
+   straight segment is a chord of the path, which the speed profile keeps close to it; off
+   the path it aims further ahead, to rejoin it at a moderate angle.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ class FollowerState:
     arc_m: jax.Array  # [W] path length from waypoint 0
     speed_limit: jax.Array  # [W] m/s when passing each waypoint
     cruise: jax.Array  # [W] m/s on the segment that ends at each waypoint
-    hold: jax.Array  # [W] int32: NO_HOLD, a target index, or STATION_HOLD
+    hold: jax.Array  # [W] int32: NO_HOLD, a target index, STATION_HOLD or POINT_HOLD
     next_hold: jax.Array  # [W] int32: the first hold after each waypoint (last one if none)
     n_waypoints: jax.Array  # int32
     progress_m: jax.Array  # float32: how far along the path the drone is
