@@ -32,7 +32,8 @@ from eahrl.sim.types import EnvParams, EnvState
 # The order is priced at ideal cruise; flying adds speed changes, turns and slow arcs. The
 # order search first allows a trip only if the charge covers its ideal energy with this
 # margin; the estimate of the flown path then has the last word (with its own, smaller
-# margin), and the order is re-planned with a wider margin if a trip does not fit.
+# margin), and the order is re-planned with a wider margin if a trip does not fit. (Flown
+# energy runs 9-14% above ideal on the presets; the flown estimate is within ~11% of it.)
 ENERGY_MARGIN_FRAC = 0.15
 ENERGY_MARGIN_WH = 0.25
 FLOWN_MARGIN_FRAC = 0.15
@@ -47,12 +48,12 @@ class Plan:
     """A mission plan, in mission coordinates (metres). For flying and for rendering."""
 
     waypoints: np.ndarray  # [P, 2]
-    hold: np.ndarray  # [P] NO_HOLD, target index or STATION_HOLD
+    hold: np.ndarray  # [P] NO_HOLD, target index, STATION_HOLD or POINT_HOLD
     speed_limit: np.ndarray  # [P] m/s
     cruise: np.ndarray  # [P] m/s on the segment ending at each waypoint
     order: list[int]  # simulator target indices in visiting order; STATION (-1): a recharge
     energy_wh: float  # planned energy (ideal cruise on every leg)
-    leg_energy_wh: list[float]
+    leg_energy_wh: list[float]  # ideal energy per flown leg (a station visit: two legs)
     length_m: float
     feasible: bool  # every trip between recharges fits its charge, with margin
     inflated_radius_m: float
