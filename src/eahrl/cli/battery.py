@@ -1,5 +1,327 @@
-"""`eahrl battery ...` commands."""
+"""`eahrl battery ...` commands: fit (Table 4 grid, grouped CV), evaluate, simulate telemetry."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
 
 import typer
 
+from eahrl.cli.energy import (
+    ColumnsOpt,
+    DataOpt,
+    FormatOpt,
+    JsonOpt,
+    command_line,
+    fail,
+    load_flights,
+)
+
 app = typer.Typer(no_args_is_help=True)
+
+DtOpt = Annotated[float, typer.Option("--dt", help="Fixed step the logs are resampled to (s).")]
+
+
+def _progress(total: int, label: str, quiet: bool):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    prog = Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        disable=quiet,
+        transient=False,
+    )
+    task = prog.add_task(label, total=total)
+    return prog, (lambda n: prog.advance(task, n)), task
+
+
+def _windows(data: Path, fmt: str | None, columns: str | None, dt: float):
+    from eahrl.battery import prepare
+
+    flights, fmt = load_flights(data, fmt, columns)
+    try:
+        return prepare(flights, dt=dt), fmt
+    except ValueError as exc:
+        fail(f"{data}: {exc}")
+
+
+@app.command()
+def fit(
+    data: DataOpt,
+    out: Annotated[
+        Path, typer.Option("--out", help="Where to write the trained model (.msgpack).")
+    ],
+    fmt: FormatOpt = None,
+    columns: ColumnsOpt = None,
+    grid: Annotated[
+        bool,
+        typer.Option(
+            "--grid/--no-grid",
+            help="Run the paper's Table 4 grid (dropout 0.2/0.5 x lr 0.01/0.001/0.0001), keep the "
+            "best; --no-grid trains the paper's chosen setting (dropout 0.5, lr 0.001) directly.",
+        ),
+    ] = True,
+    cv: Annotated[
+        bool, typer.Option("--cv/--no-cv", help="With --no-grid: still cross-validate the setting.")
+    ] = True,
+    epochs: Annotated[int, typer.Option(help="Epochs per fit (paper: 50).", min=1)] = 50,
+    folds: Annotated[int, typer.Option(help="Grouped cross-validation folds.", min=2)] = 5,
+    stride: Annotated[
+        int,
+        typer.Option(
+            help="Keep every n-th training window in cross-validation (metrics always use all "
+            "held-out windows); the final model trains on all windows.",
+            min=1,
+        ),
+    ] = 3,
+    dt: DtOpt = 1.0,
+    hidden: Annotated[
+        int,
+        typer.Option(
+            help="Units per LSTM and dense layer (paper: 128; fewer: quick checks).", min=1
+        ),
+    ] = 128,
+    seed: Annotated[
+        int, typer.Option(help="Seed of folds, initialisation, shuffling, dropout.")
+    ] = 0,
+    report: Annotated[
+        Path | None,
+        typer.Option(help="Where to write the grid/CV report (default: OUT with .json)."),
+    ] = None,
+    plot: Annotated[
+        Path | None,
+        typer.Option(help="Validation-curve figure (paper Fig. 3; default: OUT with _curves.png)."),
+    ] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Cross-validate (grouped by flight), pick the best setting, train the final model to OUT."""
+    from eahrl.battery import save
+    from eahrl.battery import train as tr
+    from eahrl.battery.plots import validation_curves
+    from eahrl.energy.calibration import write_json
+
+    w, fmt = _windows(data, fmt, columns, dt)
+    n_settings = len(tr.GRID) if grid else (1 if cv else 0)
+    total = epochs * (n_settings + 1)
+    doc: dict = {
+        "data": str(data),
+        "format": fmt,
+        "unit": w.unit,
+        "signal": w.signal_kind,
+        "dt_s": dt,
+        "window": int(w.x.shape[1]),
+        "n_flights": len(w.flight_ids),
+        "n_windows": len(w),
+        "folds": folds,
+        "epochs": epochs,
+        "cv_train_stride": stride,
+        "command": command_line(),
+    }
+    prog, advance, _ = _progress(total, "training", as_json)
+    try:
+        with prog:
+            if grid:
+                g = tr.grid_search(
+                    w, tr.GRID, folds, epochs, 128, stride, seed, advance, hidden=hidden
+                )
+                rows = g["rows"]
+                best = rows[g["best"]]
+                doc["grid_seconds"] = g["seconds"]
+            elif cv:
+                rows = [
+                    tr.cross_validate(
+                        w, 0.5, 1e-3, folds, epochs, 128, stride, seed, advance, hidden=hidden
+                    )
+                ]
+                best = rows[0]
+            else:
+                rows, best = [], {"dropout": 0.5, "learning_rate": 1e-3}
+            predictor = tr.fit_final(
+                w,
+                best["dropout"],
+                best["learning_rate"],
+                epochs,
+                128,
+                seed,
+                advance,
+                trained_on=f"{fmt}:{data.name}",
+                command=command_line(),
+                hidden=hidden,
+            )
+    except ValueError as exc:
+        fail(f"{data}: {exc}")
+    save(predictor, out)
+    doc["grid"] = [
+        {
+            k: r[k]
+            for k in (
+                "dropout",
+                "learning_rate",
+                "batch_size",
+                "mean_mse",
+                "mean_rmse",
+                "fold_rmse",
+                "seconds",
+            )
+        }
+        for r in rows
+    ]
+    doc["chosen"] = {"dropout": best["dropout"], "learning_rate": best["learning_rate"]}
+    if rows:
+        doc["cv"] = best["cv"]
+        doc["curves"] = {f"{r['dropout']}/{r['learning_rate']:g}": r["val_curve"] for r in rows}
+        doc["paper_table4"] = [
+            dict(
+                zip(
+                    ("dropout", "learning_rate", "batch_size", "mean_mse", "mean_rmse"),
+                    r,
+                    strict=True,
+                )
+            )
+            for r in tr.PAPER_TABLE4
+        ]
+    report = report or out.with_suffix(".json")
+    write_json(doc, report)
+    if rows:
+        validation_curves(rows, w.unit, plot or out.with_name(out.stem + "_curves.png"))
+    if as_json:
+        typer.echo(json.dumps(doc, indent=2))
+        return
+    _print_fit(doc, out, report)
+
+
+def _print_fit(doc: dict, out: Path, report: Path) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    unit = doc["unit"]
+    if doc["grid"]:
+        t = Table(title=f"grouped {doc['folds']}-fold CV, {doc['n_flights']} flights")
+        for c in ("dropout", "lr", "batch", f"mean MSE ({unit}²)", f"mean RMSE ({unit})", "s"):
+            t.add_column(c, justify="right")
+        for r in doc["grid"]:
+            t.add_row(
+                str(r["dropout"]),
+                f"{r['learning_rate']:g}",
+                str(r["batch_size"]),
+                f"{r['mean_mse']:.4g}",
+                f"{r['mean_rmse']:.4g}",
+                f"{r['seconds']:.0f}",
+            )
+        console.print(t)
+    if "cv" in doc:
+        cv = doc["cv"]
+        console.print(
+            f"chosen dropout {doc['chosen']['dropout']}, lr {doc['chosen']['learning_rate']:g}: "
+            f"CV next_step_rmse {cv['next_step_rmse']:.4g} {unit} "
+            f"(persistence {cv['baselines']['persistence']['next_step_rmse']:.4g}, "
+            f"linear_trend {cv['baselines']['linear_trend']['next_step_rmse']:.4g})"
+        )
+    if "grid_seconds" in doc:
+        console.print(f"grid wall time {doc['grid_seconds']:.0f} s")
+    console.print(f"wrote {out} and {report}")
+
+
+@app.command()
+def evaluate(
+    data: DataOpt,
+    fmt: FormatOpt = None,
+    columns: ColumnsOpt = None,
+    model: Annotated[
+        Path | None,
+        typer.Option(
+            help="Model file; default: the shipped model that fits the data (M100 for power)."
+        ),
+    ] = None,
+    plot: Annotated[
+        Path | None,
+        typer.Option(help="Write predicted vs measured signal per flight (paper Fig. 4)."),
+    ] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Next-step RMSE/MAE and 20-step energy error of a model, beside two naive baselines."""
+    from eahrl.battery import load, load_shipped, prepare
+    from eahrl.battery import train as tr
+    from eahrl.battery.plots import predicted_vs_measured
+
+    flights, fmt = load_flights(data, fmt, columns)
+    try:
+        if model is not None:
+            predictor = load(model)
+        elif flights[0].signal_kind == "power":
+            predictor = load_shipped("power-sim" if fmt == "sim" else "power-m100")
+        else:
+            fail(
+                f"no shipped model for {flights[0].signal_kind} data (none is shipped for the "
+                "Crazyflie licence); train one with `eahrl battery fit` and pass --model"
+            )
+        if predictor.config.signal_kind != flights[0].signal_kind:
+            fail(
+                f"model predicts {predictor.config.signal_kind}, data has {flights[0].signal_kind}"
+            )
+        w = prepare(flights, dt=predictor.config.dt, window=predictor.config.window)
+        result = tr.evaluate(predictor, w)
+    except ValueError as exc:
+        fail(str(exc))
+    pred = result.pop("predictions")
+    result["model"] = str(model) if model else "shipped"
+    if plot is not None:
+        predicted_vs_measured(w, pred, plot)
+    if as_json:
+        typer.echo(json.dumps(result, indent=2))
+        return
+    unit = result["unit"]
+    typer.echo(
+        f"{result['n_flights']} flights, {result['n_windows']} windows, signal {result['signal']}"
+    )
+    typer.echo(f"{'':14s}{'rmse':>10s}{'mae':>10s}{'20-step energy err':>20s}")
+    lines = [("model", result)] + list(result["baselines"].items())
+    for name, r in lines:
+        hz = r["horizon_energy_rel_error"]
+        typer.echo(
+            f"{name:14s}{r['next_step_rmse']:10.4g}{r['next_step_mae']:10.4g}"
+            f"{(100 * hz if hz is not None else float('nan')):19.2f}%"
+        )
+    typer.echo(f"(errors in {unit})")
+
+
+@app.command()
+def simulate(
+    out: Annotated[Path, typer.Option("--out", help="Directory to write telemetry CSVs into.")],
+    missions: Annotated[int, typer.Option(help="Missions to fly (one flight each).", min=1)] = 64,
+    seed: Annotated[int, typer.Option(help="Seed of the missions and the pilot.")] = 0,
+    scenario: Annotated[str, typer.Option(help="Scenario preset or TOML file.")] = "train",
+    per_file: Annotated[int, typer.Option(help="Flights per CSV file.", min=1)] = 16,
+    as_json: JsonOpt = False,
+) -> None:
+    """Fly seeded missions in the simulator with a stochastic pilot and write schema telemetry
+    (read back with --format sim), for training the agents' predictor."""
+    from eahrl.battery.simulate import simulate_flights
+    from eahrl.telemetry import write_csv
+
+    try:
+        flights = simulate_flights(missions, seed, scenario)
+    except ValueError as exc:
+        fail(str(exc))
+    if not flights:
+        fail("no mission flew long enough to log")
+    files = []
+    for i in range(0, len(flights), per_file):
+        path = out / f"sim_seed{seed}_{i // per_file:03d}.csv"
+        write_csv(flights[i : i + per_file], path)
+        files.append(str(path))
+    doc = {
+        "flights": len(flights),
+        "steps": int(sum(len(f) for f in flights)),
+        "files": files,
+        "command": command_line(),
+    }
+    typer.echo(
+        json.dumps(doc, indent=2)
+        if as_json
+        else f"wrote {doc['flights']} flights ({doc['steps']} steps) to {out}"
+    )

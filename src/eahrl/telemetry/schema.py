@@ -141,8 +141,12 @@ def resample(flight: Flight, dt: float) -> Flight:
     (mean power x dt) right; a point sample would alias the large sample-to-sample noise.
     Velocity is bin-averaged for the same reason (velocity differentiated from 10 ms positions
     is noisy). Position and payload are interpolated at the bin centres. Empty bins (logging
-    gaps) take the interpolated signal. The phase is the one at the bin centre.
+    gaps) take the interpolated signal. The phase is the one at the bin centre. A flight already
+    sampled every ``dt`` is returned unchanged.
     """
+    steps = np.diff(flight.time)
+    if np.allclose(steps, dt, rtol=1e-6, atol=1e-9):
+        return flight  # already on the grid (e.g. simulator logs): keep the samples exactly
     t0, t1 = flight.time[0], flight.time[-1]
     n_bins = int(np.floor((t1 - t0) / dt))
     if n_bins < 2:

@@ -1,0 +1,135 @@
+"""From schema flights to the predictor's input windows.
+
+The paper's input (section 4.1, Table 1) is the battery history, velocity, distance, time step,
+position and payload, in windows of 20 steps. Here every row of a window describes one step
+``k`` of flight: the battery reading of the step before it, and the motion of step ``k``
+itself (speed, distance flown, duration, position at its end, payload carried). The target is
+the battery reading of the last step. Why pair each step's motion with the *previous* reading:
+the last row then holds the motion the agent is about to command and the battery as it is now,
+so the same network answers "what will this action cost" (the LLC actor loss) without a second
+model, and the next-step error measured on logs is exactly the error the agent sees.
+
+All flights are resampled to a fixed step first (:func:`eahrl.telemetry.resample`); 1 s is the
+simulator's control step and keeps the M100 grid within the CPU budget (see docs).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from eahrl.telemetry import PHASES, Flight, resample
+
+FEATURES = ("battery_prev", "speed", "distance", "dt", "x", "y", "payload")
+N_FEATURES = len(FEATURES)
+SIGNAL = 0  # index of the battery channel
+
+
+def flight_rows(flight: Flight) -> tuple[np.ndarray, np.ndarray]:
+    """Rows (T-1, F) and targets (T-1,) of one fixed-step flight (row k <-> step k+1)."""
+    t = flight.time
+    dt = np.diff(t)
+    step = np.diff(flight.position[:, :2], axis=0)
+    rows = np.column_stack(
+        [
+            flight.signal[:-1],
+            flight.speed[1:],
+            np.hypot(step[:, 0], step[:, 1]),
+            dt,
+            flight.position[1:, 0] - flight.position[0, 0],
+            flight.position[1:, 1] - flight.position[0, 1],
+            flight.payload_kg[1:],
+        ]
+    ).astype(np.float32)
+    return rows, flight.signal[1:].astype(np.float32)
+
+
+@dataclass(frozen=True)
+class Windows:
+    """All windows of a data set, with the flight (group) each comes from."""
+
+    x: np.ndarray  # (N, W, F) raw (unnormalised) rows
+    y: np.ndarray  # (N,) battery reading of the window's last step
+    group: np.ndarray  # (N,) int index into flight_ids
+    start: np.ndarray  # (N,) index of the window's last row within its flight's rows
+    flight_ids: tuple[str, ...]
+    unit: str
+    signal_kind: str
+    dt: float
+    rows: tuple[np.ndarray, ...]  # per flight, for rollouts and plots
+    targets: tuple[np.ndarray, ...]
+
+    def __len__(self) -> int:
+        return int(self.y.shape[0])
+
+
+def prepare(
+    flights: list[Flight], dt: float = 1.0, window: int = 20, phase: str | None = "auto"
+) -> Windows:
+    """Resample, select the phase, cut windows (stride 1).
+
+    ``phase="auto"`` keeps only cruise when the logs mark phases (the paper's predictor covers
+    cruise only), and everything otherwise; ``None`` keeps everything.
+    """
+    if not flights:
+        raise ValueError("no flights")
+    kinds = {f.signal_kind for f in flights}
+    if len(kinds) != 1:
+        raise ValueError(f"flights mix battery signals: {sorted(kinds)}")
+    kind = kinds.pop()
+    xs, ys, gs, ss, ids, all_rows, all_targets = [], [], [], [], [], [], []
+    for f in flights:
+        r = resample(f, dt)
+        if phase == "auto" and np.any(r.phase == PHASES.index("cruise")):
+            r = r.select(r.phase == PHASES.index("cruise"))
+        elif phase not in (None, "auto"):
+            r = r.select(r.phase == PHASES.index(phase))
+        if len(r) < window + 1:
+            continue
+        rows, targets = flight_rows(r)
+        g = len(ids)
+        ids.append(f.flight_id)
+        all_rows.append(rows)
+        all_targets.append(targets)
+        idx = np.arange(window - 1, len(rows))
+        xs.append(np.stack([rows[i - window + 1 : i + 1] for i in idx]))
+        ys.append(targets[idx])
+        gs.append(np.full(len(idx), g))
+        ss.append(idx)
+    if not xs:
+        raise ValueError(f"no flight is longer than the {window}-step window at dt={dt:g} s")
+    return Windows(
+        x=np.concatenate(xs),
+        y=np.concatenate(ys),
+        group=np.concatenate(gs),
+        start=np.concatenate(ss),
+        flight_ids=tuple(ids),
+        unit=flights[0].unit,
+        signal_kind=kind,
+        dt=dt,
+        rows=tuple(all_rows),
+        targets=tuple(all_targets),
+    )
+
+
+def grouped_folds(groups: np.ndarray, n_folds: int = 5, seed: int = 0) -> list[np.ndarray]:
+    """Split flights into folds, no flight in two folds, balancing the number of windows.
+
+    Greedy: flights in random order, largest first, each into the fold with fewest windows so
+    far (sklearn's GroupKFold does the same without the shuffle). Returns, per fold, the
+    sorted group ids it holds out.
+    """
+    ids, counts = np.unique(groups, return_counts=True)
+    if len(ids) < n_folds:
+        raise ValueError(f"{len(ids)} flights cannot make {n_folds} grouped folds")
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(ids))
+    order = order[np.argsort(-counts[order], kind="stable")]
+    load = np.zeros(n_folds)
+    members: list[list[int]] = [[] for _ in range(n_folds)]
+    for i in order:
+        k = int(np.argmin(load))
+        members[k].append(int(ids[i]))
+        load[k] += counts[i]
+    return [np.array(sorted(m)) for m in members]

@@ -1,0 +1,242 @@
+"""The Bi-LSTM battery predictor (paper section 4.1, Fig. 2, Table 1) and its model file.
+
+Architecture as the paper gives it: two bidirectional LSTM layers of 128 units (the second
+returns its final states, forward and backward, concatenated), dropout, a dense layer of 128
+with ReLU, a linear output. Two choices the paper leaves open:
+
+* The linear output predicts the *change* of the battery reading over the step, added to the
+  last reading (a skip connection around the network), in units of the training set's
+  step-change spread. A battery signal moves little per step compared with its range across
+  flights (voltage above all), so learning the change is far better conditioned than learning
+  the level; the output layer itself is still the paper's linear one.
+* Dropout is applied with the mask drawn from an explicit key and a traced rate, so that the
+  settings of the hyperparameter grid run as one vmapped, jitted program (flax's ``Dropout``
+  takes its rate as a static Python float).
+
+The model file is a flax msgpack (``flax.serialization``) of ``{"config", "norm", "params"}``
+written atomically; it holds no code, loads without network, and is a few MB.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import serialization, struct
+
+from eahrl.battery.features import FEATURES, N_FEATURES, SIGNAL
+
+FORMAT_VERSION = 1
+
+
+class BiLSTM(nn.Module):
+    """Window (B, W, F) of normalised rows -> normalised step change (B,)."""
+
+    hidden: int = 128
+    dense: int = 128
+
+    @nn.compact
+    def __call__(self, x, dropout_rate=0.0, key=None):
+        fwd = nn.RNN(nn.OptimizedLSTMCell(self.hidden), name="l1_fwd")(x)
+        bwd = nn.RNN(
+            nn.OptimizedLSTMCell(self.hidden), reverse=True, keep_order=True, name="l1_bwd"
+        )(x)
+        x = jnp.concatenate([fwd, bwd], axis=-1)
+        (_, h_f), _ = nn.RNN(nn.OptimizedLSTMCell(self.hidden), return_carry=True, name="l2_fwd")(x)
+        (_, h_b), _ = nn.RNN(
+            nn.OptimizedLSTMCell(self.hidden),
+            return_carry=True,
+            reverse=True,
+            keep_order=True,
+            name="l2_bwd",
+        )(x)
+        h = jnp.concatenate([h_f, h_b], axis=-1)
+        if key is not None:
+            keep = 1.0 - dropout_rate
+            mask = jax.random.bernoulli(key, keep, h.shape)
+            h = jnp.where(mask, h / keep, 0.0)
+        h = nn.relu(nn.Dense(self.dense, name="dense")(h))
+        return nn.Dense(1, name="out")(h)[..., 0]
+
+
+@struct.dataclass
+class Norm:
+    """Input standardisation and the output's reference and scale, fitted on training windows.
+
+    The network's linear output ``o`` maps to a prediction ``ref + o * scale``, where ``ref`` is
+    the last battery reading (``residual = 1``: predict the change) or the training mean of the
+    signal (``residual = 0``: predict the level), and ``scale`` the spread of the target around
+    ``ref``. Both are pytree leaves so one compiled program serves either choice.
+    """
+
+    mean: jax.Array  # (F,)
+    std: jax.Array  # (F,)
+    residual: jax.Array  # () 1.0: reference is the last reading; 0.0: the training mean
+    base: jax.Array  # () training mean of the signal
+    scale: jax.Array  # () spread of the target around the reference
+
+    @classmethod
+    def fit(cls, x: np.ndarray, y: np.ndarray, residual: bool) -> Norm:
+        flat = x.reshape(-1, x.shape[-1]).astype(np.float64)
+        mean = flat.mean(0)
+        std = flat.std(0)
+        std = np.where(std > 1e-6 * np.maximum(np.abs(mean), 1.0), std, 1.0)
+        base = float(np.mean(y))
+        ref = x[:, -1, SIGNAL] if residual else base
+        scale = max(float(np.sqrt(np.mean((y.astype(np.float64) - ref) ** 2))), 1e-6)
+        f32 = jnp.float32
+        return cls(
+            jnp.asarray(mean, f32),
+            jnp.asarray(std, f32),
+            f32(float(residual)),
+            f32(base),
+            f32(scale),
+        )
+
+    def reference(self, x_raw):
+        return self.residual * x_raw[..., -1, SIGNAL] + (1.0 - self.residual) * self.base
+
+    def target(self, x_raw, y):
+        """Training target of the linear output for windows ``x_raw`` and readings ``y``."""
+        return (y - self.reference(x_raw)) / self.scale
+
+
+@dataclass(frozen=True)
+class Config:
+    """What a model file needs besides weights to be used correctly."""
+
+    window: int = 20
+    dt: float = 1.0
+    signal_kind: str = "power"
+    unit: str = "W"
+    hidden: int = 128
+    dense: int = 128
+    dropout: float = 0.5
+    learning_rate: float = 1e-3
+    residual: bool = True  # output predicts the change from the last reading (see Norm)
+    batch_size: int = 128
+    epochs: int = 50
+    features: tuple[str, ...] = FEATURES
+    trained_on: str = ""
+    command: str = ""
+
+    def module(self) -> BiLSTM:
+        return BiLSTM(self.hidden, self.dense)
+
+
+def apply(module: BiLSTM, params, norm: Norm, x_raw, dropout_rate=0.0, key=None):
+    """Predicted battery reading of each window's last step, in signal units."""
+    xn = (x_raw - norm.mean) / norm.std
+    out = module.apply(params, xn, dropout_rate, key)
+    return norm.reference(x_raw) + out * norm.scale
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _apply_jit(config: Config, params, norm: Norm, x_raw):
+    # One compiled program per model config (hashable); eager flax RNNs would retrace per call.
+    return apply(config.module(), params, norm, x_raw)
+
+
+@struct.dataclass
+class Predictor:
+    """A trained predictor: weights, normalisation and (static) config. A pytree, jit-friendly."""
+
+    params: dict
+    norm: Norm
+    config: Config = struct.field(pytree_node=False)
+
+    def __call__(self, x_raw):
+        """Next battery reading for windows ``x_raw`` (..., W, F) in signal units."""
+        x_raw = jnp.asarray(x_raw, jnp.float32)
+        lead = x_raw.shape[:-2]
+        flat = x_raw.reshape((-1, *x_raw.shape[-2:]))
+        if isinstance(flat, jax.core.Tracer):  # already inside someone's jit/grad/vmap
+            out = apply(self.config.module(), self.params, self.norm, flat)
+        else:
+            # Pad the batch to a power of two so varying batch sizes reuse few compilations.
+            n = flat.shape[0]
+            size = max(8, 1 << max(n - 1, 0).bit_length())
+            padded = jnp.concatenate(
+                [flat, jnp.broadcast_to(flat[:1], (size - n, *flat.shape[1:]))]
+            )
+            out = _apply_jit(self.config, self.params, self.norm, padded)[:n]
+        return out.reshape(lead)
+
+
+def init_params(config: Config, key) -> dict:
+    x = jnp.zeros((1, config.window, N_FEATURES), jnp.float32)
+    return config.module().init(key, x)
+
+
+def save(predictor: Predictor, path: str | Path) -> None:
+    """Write a model file atomically (temporary file in the same folder, then os.replace)."""
+    path = Path(path)
+    cfg = asdict(predictor.config)
+    cfg["features"] = list(cfg["features"])
+    arrays = jax.tree.map(
+        np.asarray,
+        jax.device_get(
+            {"norm": serialization.to_state_dict(predictor.norm), "params": predictor.params}
+        ),
+    )
+    doc = {"format_version": FORMAT_VERSION, "config": cfg, **arrays}
+    data = serialization.msgpack_serialize(doc)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load(path: str | Path) -> Predictor:
+    """Read a model file written by :func:`save`; one-line ValueError if it is not one."""
+    path = Path(path)
+    try:
+        doc = serialization.msgpack_restore(path.read_bytes())
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read model file ({exc.strerror or exc})") from exc
+    except Exception as exc:  # msgpack raises several types on corrupt input
+        raise ValueError(f"{path}: not a battery model file ({type(exc).__name__})") from exc
+    if not isinstance(doc, dict) or doc.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{path}: not a battery model file (format version {FORMAT_VERSION})")
+    cfg = dict(doc["config"])
+    cfg["features"] = tuple(cfg["features"])
+    config = Config(**cfg)
+    if config.features != FEATURES:
+        raise ValueError(
+            f"{path}: model expects features {config.features}, this code has {FEATURES}"
+        )
+    n = doc["norm"]
+    norm = Norm(**{k: jnp.asarray(n[k]) for k in ("mean", "std", "residual", "base", "scale")})
+    params = jax.tree.map(jnp.asarray, doc["params"])
+    return Predictor(params=params, norm=norm, config=config)
+
+
+SHIPPED = {
+    "power-m100": "battery_m100.msgpack",
+    "power-sim": "battery_sim.msgpack",
+}
+
+
+def shipped_path(name: str) -> Path:
+    """Path of a model shipped in the package (``power-m100`` or ``power-sim``)."""
+    return Path(__file__).resolve().parents[1] / "data" / SHIPPED[name]
+
+
+def load_shipped(name: str) -> Predictor:
+    path = shipped_path(name)
+    if not path.exists():
+        raise ValueError(f"shipped model {name!r} is not installed ({path.name} missing)")
+    return load(path)

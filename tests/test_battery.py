@@ -1,0 +1,210 @@
+"""Battery predictor: windows, folds, shapes, training, save/load, agent-facing functions, CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from eahrl.battery import FEATURES, load, prepare, save
+from eahrl.battery import agent as ag
+from eahrl.battery import train as tr
+from eahrl.battery.features import grouped_folds
+from eahrl.battery.model import Config, Predictor, init_params
+from eahrl.battery.model import Norm as _Norm
+from eahrl.telemetry import PHASES, Flight
+
+TINY = 8  # hidden units in tests: the paper's 128 would make the suite slow on 2 cores
+
+
+def power_flight(fid: str, n: int, seed: int, signal_kind: str = "power") -> Flight:
+    rng = np.random.default_rng(seed)
+    t = np.arange(n, dtype=float)
+    speed = np.clip(6 + 4 * np.sin(t / 15 + seed) + rng.normal(0, 0.2, n), 0, 20)
+    heading = 0.02 * t
+    vel = np.stack([speed * np.cos(heading), speed * np.sin(heading), np.zeros(n)], 1)
+    pos = np.cumsum(vel, 0)
+    payload = np.where(t < n / 2, 0.1, 0.05)
+    if signal_kind == "power":
+        signal = 120 + 0.8 * speed**2 + 200 * payload + rng.normal(0, 2, n)
+    else:
+        signal = 4.1 - 0.002 * t - 0.01 * speed + rng.normal(0, 0.002, n)
+    return Flight(
+        fid, t, pos, vel, payload, signal, signal_kind, phase=np.full(n, PHASES.index("cruise"))
+    )
+
+
+def test_windows_align_rows_and_targets() -> None:
+    f = power_flight("a", 60, 0)
+    w = prepare([f], dt=1.0, window=20)
+    assert w.x.shape == (60 - 1 - 19, 20, len(FEATURES))
+    # Row k holds the previous reading and the motion of step k; its target is reading k.
+    np.testing.assert_allclose(w.x[0, -1, 0], f.signal[19], rtol=1e-6)
+    np.testing.assert_allclose(w.y[0], f.signal[20], rtol=1e-6)
+    np.testing.assert_allclose(w.x[0, -1, 1], f.speed[20], rtol=1e-5)
+    np.testing.assert_allclose(w.x[1, :-1], w.x[0, 1:])
+
+
+def test_grouped_folds_are_disjoint_and_cover() -> None:
+    groups = np.repeat(np.arange(11), np.arange(1, 12) * 10)
+    folds = grouped_folds(groups, 5, seed=3)
+    flat = np.concatenate(folds)
+    assert sorted(flat.tolist()) == list(range(11))
+    sizes = [np.isin(groups, f).sum() for f in folds]
+    assert max(sizes) - min(sizes) <= 40
+    with pytest.raises(ValueError, match="cannot make 5 grouped folds"):
+        grouped_folds(np.arange(3), 5)
+
+
+def test_baselines_on_exact_signals() -> None:
+    x = np.zeros((2, 20, len(FEATURES)), np.float32)
+    x[0, :, 0] = np.arange(20) * 2.0 + 1
+    x[1, :, 0] = 7.0
+    b = tr.baseline_next(x)
+    np.testing.assert_allclose(b["linear_trend"], [41.0, 7.0], rtol=1e-6)
+    np.testing.assert_allclose(b["persistence"], [39.0, 7.0])
+
+
+def _tiny_predictor(seed: int = 0) -> Predictor:
+    cfg = Config(hidden=TINY, dense=TINY)
+    params = init_params(cfg, jax.random.key(seed))
+    x = (
+        np.random.default_rng(seed).normal(size=(64, 20, len(FEATURES))).astype(np.float32) * 10
+        + 100
+    )
+    y = x[:, -1, 0] + 1.0
+    return Predictor(params=params, norm=_Norm.fit(x, y, True), config=cfg)
+
+
+def test_predictor_shapes_and_jit() -> None:
+    p = _tiny_predictor()
+    x = jnp.ones((3, 5, 20, len(FEATURES)))
+    assert p(x).shape == (3, 5)
+    grad = jax.jit(jax.grad(lambda xx: p(xx).sum()))(x)
+    assert grad.shape == x.shape and np.all(np.isfinite(np.asarray(grad)))
+
+
+def test_save_load_round_trip(tmp_path: Path) -> None:
+    pred = _tiny_predictor(4)
+    w = prepare([power_flight("a", 60, 0)])
+    path = tmp_path / "m.msgpack"
+    save(pred, path)
+    back = load(path)
+    assert back.config == pred.config
+    np.testing.assert_array_equal(np.asarray(back(w.x[:17])), np.asarray(pred(w.x[:17])))
+    (tmp_path / "bad.msgpack").write_bytes(b"\x00\x01garbage")
+    with pytest.raises(ValueError, match="not a battery model file"):
+        load(tmp_path / "bad.msgpack")
+
+
+def test_training_learns_a_clear_signal() -> None:
+    flights = [power_flight(str(i), 90, i) for i in range(4)]
+    w = prepare(flights)
+    train = np.ones((1, len(w)), bool)
+    fits = tr.train_many(
+        w, train, ~train, 1e-2, 0.0, epochs=15, batch_size=32, hidden=16, residual=False
+    )
+    assert fits.train_loss[0, -1] < 0.5 * fits.train_loss[0, 0]
+
+
+def _sim():
+    from eahrl.sim import reset
+    from eahrl.sim.scenarios import load_scenario
+
+    params = load_scenario("train").to_params()
+    _, state = reset(jax.random.key(0), params)
+    return params, state
+
+
+def test_step_energy_is_differentiable_in_the_action() -> None:
+    params, state = _sim()
+    p = _tiny_predictor(1)
+    hist = ag.start_history(p, state.position, 150.0, 0.1)
+    hist = ag.push(hist, 160.0, 5.0, 5.0, 1.0, state.position + 5.0, 0.1)
+
+    def cost(a):
+        return ag.step_energy_wh(p, hist, state.replace(speed=jnp.float32(8.0)), a, params)
+
+    a = jnp.array([0.3, -0.2])
+    e, g = jax.jit(jax.value_and_grad(cost))(a)
+    assert e.shape == () and np.isfinite(float(e))
+    assert np.all(np.isfinite(np.asarray(g))) and float(jnp.abs(g[0])) > 0
+    batch = jax.jit(jax.vmap(cost))(jnp.stack([a, -a, jnp.zeros(2)]))
+    assert batch.shape == (3,)
+    np.testing.assert_allclose(batch[0], e, rtol=1e-5)
+
+
+def test_battery_needed_for_all_targets() -> None:
+    p = _tiny_predictor(2)
+    hist = ag.start_history(p, jnp.zeros(2), 150.0, 0.2)
+    targets = jnp.array([[100.0, 0.0], [200.0, 50.0], [0.0, 0.0]])
+    fn = jax.jit(ag.battery_needed_wh, static_argnames=("n_iter",))
+    need = fn(
+        p, hist, jnp.zeros(2), targets, jnp.zeros(2), 0.2, jnp.array([0.15, 0.1, 0.2]), 10.0, 0.0
+    )
+    assert need.shape == (3,)
+    assert float(need[1]) > float(need[0]) > 0 and float(need[2]) == pytest.approx(0.0, abs=1e-6)
+    more = fn(
+        p, hist, jnp.zeros(2), targets, jnp.zeros(2), 0.2, jnp.array([0.15, 0.1, 0.2]), 10.0, 0.5
+    )
+    np.testing.assert_allclose(more, need * 1.5, rtol=1e-5)
+
+
+def test_agent_functions_refuse_voltage_predictors() -> None:
+    p = _tiny_predictor()
+    p = p.replace(config=Config(hidden=TINY, dense=TINY, signal_kind="voltage", unit="V"))
+    hist = ag.start_history(p, jnp.zeros(2), 4.0, 0.0)
+    with pytest.raises(ValueError, match="need a power predictor"):
+        ag.battery_needed_wh(p, hist, jnp.zeros(2), jnp.ones((1, 2)), jnp.zeros(2), 0.0, 0.0)
+
+
+def test_cli_fit_and_evaluate(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from eahrl.cli.battery import app
+    from eahrl.telemetry import write_csv
+
+    write_csv([power_flight(str(i), 45 + 5 * i, i) for i in range(5)], tmp_path / "logs" / "a.csv")
+    runner = CliRunner()
+    out = tmp_path / "model.msgpack"
+    args = ["fit", "--data", str(tmp_path / "logs"), "--format", "sim", "--out", str(out)]
+    res = runner.invoke(
+        app, [*args, "--no-grid", "--epochs", "2", "--folds", "5", "--hidden", str(TINY), "--json"]
+    )
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.output[res.output.index("{") :])
+    assert doc["chosen"] == {"dropout": 0.5, "learning_rate": 0.001}
+    assert "next_step_rmse" in doc["cv"] and out.exists() and out.with_suffix(".json").exists()
+    cv = doc["cv"]
+    assert cv["unit"] == "W" and cv["horizon_steps"] == 20 and len(doc["grid"][0]["fold_rmse"]) == 5
+    assert set(cv["baselines"]) == {"persistence", "linear_trend"}
+    assert cv["horizon_energy_rel_error"] is not None
+    assert load(out).config.hidden == TINY
+    res = runner.invoke(
+        app,
+        [
+            "evaluate",
+            "--data",
+            str(tmp_path / "logs"),
+            "--format",
+            "sim",
+            "--model",
+            str(out),
+            "--json",
+            "--plot",
+            str(tmp_path / "fig4.png"),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    ev = json.loads(res.output)
+    assert ev["unit"] == "W" and ev["horizon_steps"] == 20
+    assert {"persistence", "linear_trend"} == set(ev["baselines"])
+    assert (tmp_path / "fig4.png").exists()
+    res = runner.invoke(
+        app, ["evaluate", "--data", str(tmp_path / "nope"), "--format", "crazyflie"]
+    )
+    assert res.exit_code == 2 and "not a directory" in res.output
