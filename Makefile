@@ -16,7 +16,7 @@ demo: $(STAMP)
 	$(BIN)/eahrl demo --out demo_out
 
 test: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff check .
 	$(BIN)/pytest -q
 
 bench: $(STAMP)

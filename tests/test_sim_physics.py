@@ -247,3 +247,13 @@ def test_missions_of_different_sizes_share_one_program():
         _, s = sim.reset(jax.random.PRNGKey(0), p)
         step(jax.random.PRNGKey(0), s, jnp.zeros(2), p)
     assert step._cache_size() == 1
+
+
+def test_safety_zone_is_checked_along_the_segment_not_only_at_its_end(params, jit_step):
+    state = constructed_state(params, position=(100.0, 100.0), speed=20.0,
+                              obstacles=[(110.0, 109.0)])
+    _, new, _, _, _, info = jit_step(jax.random.PRNGKey(0), state, jnp.array([0.0, 0.0]), params)
+    end_clearance = np.hypot(*(np.asarray(new.position) - [110.0, 109.0])) - 7.0
+    assert end_clearance > params.safety_distance_m  # both endpoints are outside the zone
+    assert float(info["min_obstacle_distance_m"]) == pytest.approx(2.0, abs=1e-3)
+    assert bool(info["in_safety_zone"])

@@ -150,5 +150,6 @@ def max_feasible_speed(params: PowerParams, mass, speed_cap, iterations: int = 2
         return jnp.where(ok, mid, lo), jnp.where(ok, hi, mid)
 
     cap_ok = within_motor_limits(params, speed_cap, mass)
-    lo, _ = jax.lax.fori_loop(0, iterations, body, (jnp.zeros_like(speed_cap * 1.0), speed_cap * 1.0))
+    cap = speed_cap * 1.0
+    lo, _ = jax.lax.fori_loop(0, iterations, body, (jnp.zeros_like(cap), cap))
     return jnp.where(cap_ok, speed_cap, lo)

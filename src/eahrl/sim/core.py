@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from eahrl.energy.power_model import electrical_power, max_feasible_speed, within_motor_limits
 from eahrl.sim import geometry, mission
-from eahrl.sim.observations import flat_observation, nearest_obstacle_clearance
+from eahrl.sim.observations import flat_observation
 from eahrl.sim.types import MAX_TARGETS, EnvParams, EnvState
 
 WH_PER_J = 1.0 / 3600.0
@@ -104,6 +104,12 @@ def commanded_motion(state: EnvState, action, params: EnvParams):
     turn_rate = dpsi / params.dt_s
     power_w = electrical_power(params.power, v_mean, mass, accel, turn_rate)
     return v1, dpsi, v_mean, power_w
+
+
+def swept_clearance(p0, p1, state: EnvState, params: EnvParams):
+    """Smallest distance (m) from the segment p0->p1 to any obstacle surface."""
+    d = geometry.point_segment_distance(state.obstacles, p0[None], p1[None])
+    return jnp.min(jnp.where(state.obstacle_mask, d, jnp.inf)) - params.obstacle_radius_m
 
 
 def _within_motor_limits(params: EnvParams, mass, v0, v_cmd, dpsi):
@@ -208,7 +214,8 @@ def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
     reward = jnp.where(frozen, 0.0, reward)
     terminated = ~frozen & terminated
     truncated = ~frozen & truncated
-    clearance = nearest_obstacle_clearance(new_state.position, new_state, params)
+    # Clearance along the whole swept segment, so a step cannot cut the safety zone unseen.
+    clearance = swept_clearance(p0, new_state.position, new_state, params)
     info = {
         "delivered": jnp.sum(new_state.served & new_state.target_mask).astype(jnp.int32),
         "newly_delivered": jnp.where(frozen, 0, jnp.sum(newly_served)).astype(jnp.int32),

@@ -42,12 +42,6 @@ def lidar(state: EnvState, params: EnvParams) -> jax.Array:
     return jnp.minimum(d, params.lidar_range_m)
 
 
-def nearest_obstacle_clearance(position, state: EnvState, params: EnvParams) -> jax.Array:
-    """Distance (m) from a point to the nearest obstacle surface (inf without obstacles)."""
-    d = jnp.linalg.norm(state.obstacles - position, axis=-1)
-    return jnp.min(jnp.where(state.obstacle_mask, d, jnp.inf)) - params.obstacle_radius_m
-
-
 def _relative_bearing(state: EnvState, points):
     delta = points - state.position
     bearing = jnp.arctan2(delta[..., 1], delta[..., 0]) - state.heading
