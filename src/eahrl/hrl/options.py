@@ -1,0 +1,68 @@
+"""Options: when a high-level decision ends, and the transition it leaves for the HLC.
+
+An option starts when the HLC picks a goal (a target or the station) and a battery budget; it
+ends on the first of: the goal reached, a collision (or leaving the area), the battery empty,
+the budget spent, T_c steps elapsed (paper 5.3: T_c = 20), or the mission ending otherwise
+(all served, step limit). The HLC's transition spans the option and carries its discounted
+summed reward (paper eq. 8): R = sum_i gamma^i r_i, bootstrapped with gamma^k at the state the
+option ended in.
+
+Groundwork for issue 5; the option loop that drives these is not built yet.
+"""
+
+from __future__ import annotations
+
+import enum
+
+import jax.numpy as jnp
+from flax import struct
+
+
+class OptionEnd(enum.IntEnum):
+    """Why an option ended (0: it has not)."""
+
+    RUNNING = 0
+    GOAL_REACHED = 1
+    COLLISION = 2
+    DEPLETED = 3
+    BUDGET_SPENT = 4
+    TIME_OUT = 5
+    MISSION_OVER = 6
+
+
+@struct.dataclass
+class OptionState:
+    goal_xy: jnp.ndarray  # [2] m
+    goal_index: jnp.ndarray  # candidate index chosen by the HLC (MAX_TARGETS: the station)
+    budget_wh: jnp.ndarray
+    start_energy_wh: jnp.ndarray  # state.energy_wh when the option began
+    steps: jnp.ndarray
+
+
+def option_end(option: OptionState, *, reached_goal, collision, depleted, energy_wh,
+               mission_done, horizon: int):
+    """The cause that ends the option after a step, by priority (RUNNING if none)."""
+    spent = energy_wh - option.start_energy_wh
+    causes = [
+        (reached_goal, OptionEnd.GOAL_REACHED),
+        (collision, OptionEnd.COLLISION),
+        (depleted, OptionEnd.DEPLETED),
+        (spent >= option.budget_wh, OptionEnd.BUDGET_SPENT),
+        (option.steps + 1 >= horizon, OptionEnd.TIME_OUT),
+        (mission_done, OptionEnd.MISSION_OVER),
+    ]
+    end = jnp.int32(OptionEnd.RUNNING)
+    for condition, cause in reversed(causes):  # the first listed wins
+        end = jnp.where(condition, jnp.int32(cause), end)
+    return end
+
+
+def option_return(rewards, valid, gamma: float):
+    """Discounted sum of an option's per-step rewards and the bootstrap discount gamma^k.
+
+    ``rewards`` and ``valid`` are [T_c] (steps after the option's end are masked out).
+    """
+    k = jnp.sum(valid)
+    powers = gamma ** jnp.arange(rewards.shape[0])
+    summed = jnp.sum(jnp.where(valid, rewards * powers, 0.0))
+    return summed, gamma**k

@@ -1,0 +1,55 @@
+"""The HLC's switching mechanism (paper 4.2.3).
+
+At first the HLC trusts the battery predictor for budgets and feasibility; it hands over to
+its own ΔB once its critic is at least as trustworthy as the predictor: the running mean of
+|δ_TD| falls below the running mean of |δ_LSTM| (both normalised by the battery capacity) and
+a minimum number of episodes has passed. Modes: ``never`` (always the predictor), ``always``
+(always the HLC's ΔB), ``adaptive`` (the rule above). The switch is one-way and its episode is
+recorded so training logs can show it.
+
+Groundwork for issue 5; the HLC that consults it is not built yet.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from flax import struct
+
+MODES = ("never", "always", "adaptive")
+
+
+@struct.dataclass
+class SwitchState:
+    td_error: jnp.ndarray  # running mean of |delta_TD| / capacity
+    predictor_error: jnp.ndarray  # running mean of |delta_LSTM| / capacity
+    switched: jnp.ndarray  # bool
+    switch_episode: jnp.ndarray  # -1 until the switch
+
+
+def init_switch(mode: str) -> SwitchState:
+    if mode not in MODES:
+        raise ValueError(f"switch mode: expected one of {', '.join(MODES)}, got {mode!r}")
+    always = mode == "always"
+    return SwitchState(td_error=jnp.float32(jnp.inf), predictor_error=jnp.float32(jnp.inf),
+                       switched=jnp.array(always),
+                       switch_episode=jnp.int32(0 if always else -1))
+
+
+def update_switch(state: SwitchState, *, mode: str, episode, td_abs, predictor_abs,
+                  capacity_wh, min_episodes: int = 1000, smoothing: float = 0.01):
+    """Fold one episode's mean |δ_TD| and |δ_LSTM| (in Wh) into the running means and apply
+    the rule. Running means are exponential with weight ``smoothing`` (the first value seeds
+    them)."""
+
+    def running(old, new):
+        new = new / capacity_wh
+        return jnp.where(jnp.isfinite(old), (1 - smoothing) * old + smoothing * new, new)
+
+    td = running(state.td_error, td_abs)
+    lstm = running(state.predictor_error, predictor_abs)
+    if mode == "adaptive":
+        now = ~state.switched & (episode >= min_episodes) & (td < lstm)
+    else:
+        now = jnp.array(False)
+    return SwitchState(td_error=td, predictor_error=lstm, switched=state.switched | now,
+                       switch_episode=jnp.where(now, jnp.int32(episode), state.switch_episode))
