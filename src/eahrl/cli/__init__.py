@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from eahrl.cli import battery, energy, sim_commands
+from eahrl.cli import battery, energy, sim_commands, train
 
 app = typer.Typer(
     name="eahrl",
@@ -14,6 +14,7 @@ app = typer.Typer(
     add_completion=False,
 )
 sim_commands.register(app)
+train.register(app)
 app.add_typer(energy.app, name="energy", help="Calibrate and check the power model on flight logs.")
 app.add_typer(battery.app, name="battery", help="Fit and evaluate the Bi-LSTM battery predictor.")
 

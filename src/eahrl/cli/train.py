@@ -1,0 +1,117 @@
+"""`eahrl train`: train an agent on a scenario, several seeds at once, resumable."""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from eahrl.cli.common import fail_cleanly
+
+
+@contextlib.contextmanager
+def _progress(total: int, unit: str, quiet: bool):
+    """A rich bar with episodes, success rate and steps per second; silent when not a TTY."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    if quiet or not sys.stderr.isatty():
+        yield lambda info: None
+        return
+    with Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), "{task.fields[stats]}", console=Console(stderr=True),
+                  transient=True) as progress:
+        task = progress.add_task(f"training ({unit})", total=total, stats="")
+
+        def update(info: dict) -> None:
+            success = info["success_rate"]
+            stats = (f"episodes {info['episodes']}  success "
+                     f"{'-' if success != success else f'{success:.0%}'}  "
+                     f"return {info['episodic_return']:.1f}  {info['steps_per_s']:.0f} steps/s")
+            progress.update(task, completed=info["episodes" if unit == "episodes" else "steps"],
+                            stats=stats)
+
+        yield update
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("train")
+    @fail_cleanly
+    def train(
+        algo: Annotated[str, typer.Option(help="sac (flat SAC) or sac_her (SAC + HER).")] = "sac",
+        scenario: Annotated[str, typer.Option(
+            "--scenario", "-s",
+            help="Preset (train, E1..E4), a TOML scenario file, or a toy: pendulum, pointgoal."
+        )] = "train",
+        episodes: Annotated[int | None, typer.Option(help="Episodes per seed.")] = None,
+        steps: Annotated[int | None, typer.Option(
+            help="Environment steps per seed (instead of, or besides, --episodes).")] = None,
+        seeds: Annotated[int, typer.Option(help="Seeds trained at once (vmapped).")] = 1,
+        seed: Annotated[int, typer.Option(help="First seed: seeds are SEED .. SEED+S-1.")] = 0,
+        out: Annotated[Path, typer.Option(help="Run directory: metrics, checkpoints, summary.")]
+        = Path("runs/train"),
+        resume: Annotated[Path | None, typer.Option(
+            help="Continue the run whose checkpoints are in this directory (same as --out).")]
+        = None,
+        eval_at: Annotated[str, typer.Option(
+            help="Comma-separated episode counts to evaluate at (besides the end).")]
+        = "2000,5000,10000",
+        eval_episodes: Annotated[int, typer.Option(help="Seeded missions per evaluation.")]
+        = 200,
+        eval_seed: Annotated[int, typer.Option(help="Seed of the first evaluation mission.")]
+        = 0,
+        checkpoint_every: Annotated[int, typer.Option(
+            help="Episodes between checkpoints (0: only at the end).")] = 500,
+        chunk_steps: Annotated[int, typer.Option(
+            help="Environment steps per jitted chunk (metrics stream between chunks).")] = 1000,
+        n_envs: Annotated[int, typer.Option(help="Environments per seed.")] = 1,
+        hidden: Annotated[str, typer.Option(help="Hidden widths, comma-separated.")] = "256,256",
+        buffer_size: Annotated[int, typer.Option(help="Replay capacity per seed.")] = 1_000_000,
+        batch_size: Annotated[int, typer.Option(help="Batch per update.")] = 64,
+        learning_rate: Annotated[float, typer.Option(help="Adam step size.")] = 3e-4,
+        learning_starts: Annotated[int, typer.Option(help="Random steps before updates.")] = 100,
+        her_strategy: Annotated[str, typer.Option(
+            help="HER strategies, comma-separated: future, final, episode, failure.")]
+        = "future",
+        n_sampled_goal: Annotated[int, typer.Option(help="HER goals per real one.")] = 4,
+        quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
+    ) -> None:
+        """Train flat SAC or SAC + HER; write OUT/metrics.csv, checkpoints and summary.json."""
+        import json
+
+        from eahrl.experiments.runner import RunSpec, run_training
+        from eahrl.experiments.train import TrainConfig
+        from eahrl.rl.algos import build_task
+        from eahrl.rl.sac import SACConfig
+
+        if episodes is None and steps is None:
+            raise ValueError("give --episodes N (or --steps N)")
+        if seeds < 1:
+            raise ValueError(f"--seeds: must be at least 1, got {seeds}")
+        if resume is not None and resume.resolve() != out.resolve():
+            if out != Path("runs/train"):
+                raise ValueError("--resume DIR continues in DIR; give the same --out or none")
+            out = resume
+        try:
+            eval_points = tuple(int(x) for x in eval_at.split(",") if x.strip())
+            widths = tuple(int(x) for x in hidden.split(",") if x.strip())
+        except ValueError:
+            raise ValueError("--eval-at and --hidden take comma-separated integers") from None
+        task = build_task(algo, scenario, eval_episodes=eval_episodes, eval_seed=eval_seed,
+                          her_strategies=tuple(s.strip() for s in her_strategy.split(",")),
+                          n_sampled_goal=n_sampled_goal)
+        sac = SACConfig(hidden=widths, buffer_size=buffer_size, batch_size=batch_size,
+                        learning_rate=learning_rate, learning_starts=learning_starts)
+        config = TrainConfig(sac=sac, n_envs=n_envs, chunk_steps=chunk_steps)
+        spec = RunSpec(algo=algo, episodes=episodes, total_steps=steps,
+                       seeds=tuple(range(seed, seed + seeds)), eval_at=eval_points,
+                       checkpoint_every=checkpoint_every)
+        unit = "episodes" if episodes is not None else "steps"
+        with _progress(episodes if episodes is not None else steps, unit, quiet) as update:
+            summary = run_training(task, config, spec, out, resume=resume is not None,
+                                   on_chunk=update)
+        typer.echo(json.dumps({"out": str(out), "across_seeds": summary["across_seeds"]},
+                              indent=2))

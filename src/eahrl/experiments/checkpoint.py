@@ -1,0 +1,120 @@
+"""Checkpoints that resume exactly: the whole runner pytree plus the driver's host state.
+
+Written with orbax-checkpoint (which writes into a temporary directory and renames it when
+complete, so a run killed mid-write leaves the previous checkpoint intact). The runner state
+is saved as its flat list of leaves, with a description of the tree and a SHA-256 digest of
+every leaf's bytes in the JSON metadata beside it, so that restoring
+
+- into a run of another configuration (the fingerprint differs), or
+- into a tree of another shape (the structure differs), or
+- from files damaged on disk (the digest differs, or orbax cannot read them)
+
+is refused with one line naming the checkpoint and the reason.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+FORMAT = "eahrl-train-checkpoint/1"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be resumed from (printed as one line by the CLI)."""
+
+
+def _leaves(state) -> tuple[list[np.ndarray], str]:
+    leaves, treedef = jax.tree_util.tree_flatten(state)
+    return [np.asarray(x) for x in jax.device_get(leaves)], str(treedef)
+
+
+def digest(leaves: list[np.ndarray]) -> str:
+    h = hashlib.sha256()
+    for x in leaves:
+        h.update(f"{x.dtype}{x.shape}".encode())
+        h.update(np.ascontiguousarray(x).tobytes())
+    return h.hexdigest()
+
+
+def _manager(directory: Path):
+    import orbax.checkpoint as ocp
+
+    # synchronous: the driver goes on only once the checkpoint is complete on disk
+    options = ocp.CheckpointManagerOptions(max_to_keep=2, enable_async_checkpointing=False)
+    return ocp.CheckpointManager(directory.resolve(), options=options,
+                                 item_names=("state", "meta"))
+
+
+def save_checkpoint(directory: Path, step: int, state: Any, meta: dict) -> None:
+    """Write checkpoint ``step`` (an increasing counter) of ``state`` with host ``meta``."""
+    import orbax.checkpoint as ocp
+
+    leaves, treedef = _leaves(state)
+    meta = dict(meta, format=FORMAT, treedef=treedef, digest=digest(leaves),
+                shapes=[[str(x.dtype), list(x.shape)] for x in leaves])
+    tree = {f"leaf_{i:05d}": x for i, x in enumerate(leaves)}
+    with _manager(directory) as manager:
+        manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(tree),
+                                                   meta=ocp.args.JsonSave(meta)), force=True)
+        manager.wait_until_finished()
+
+
+def latest_step(directory: Path) -> int | None:
+    if not directory.is_dir():
+        return None
+    with _manager(directory) as manager:
+        return manager.latest_step()
+
+
+def restore_checkpoint(directory: Path, template: Any, fingerprint: str) -> tuple[Any, dict]:
+    """The latest checkpoint in ``directory`` as a tree shaped like ``template``, and its meta.
+
+    Raises :class:`CheckpointError` (one line) when there is none, when it belongs to another
+    run, or when it is damaged.
+    """
+    import orbax.checkpoint as ocp
+
+    step = latest_step(directory)
+    if step is None:
+        raise CheckpointError(f"no checkpoint to resume from in {directory}")
+    where = f"checkpoint {directory / str(step)}"
+    template_leaves, template_def = jax.tree_util.tree_flatten(template)
+    try:
+        with _manager(directory) as manager:
+            meta = manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
+            meta = dict(meta["meta"])
+    except Exception as exc:  # orbax raises many kinds on damaged files
+        raise CheckpointError(f"{where}: unreadable metadata ({type(exc).__name__})") from None
+    if meta.get("format") != FORMAT:
+        raise CheckpointError(f"{where}: not an eahrl training checkpoint")
+    if meta.get("fingerprint") != fingerprint:
+        theirs = json.loads(meta.get("fingerprint", "{}"))
+        ours = json.loads(fingerprint)
+        differ = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
+        raise CheckpointError(f"{where}: written by a different run ({', '.join(differ)} "
+                              f"differ); resume with the same options or use a fresh --out")
+    if meta.get("treedef") != str(template_def) or len(meta["shapes"]) != len(template_leaves):
+        raise CheckpointError(f"{where}: its state has another structure than this run's")
+    abstract = {f"leaf_{i:05d}": jax.ShapeDtypeStruct(tuple(s), np.dtype(d))
+                for i, (d, s) in enumerate(meta["shapes"])}
+    for (d, s), t in zip(meta["shapes"], template_leaves, strict=True):
+        if tuple(s) != tuple(np.shape(t)) or np.dtype(d) != np.asarray(t).dtype:
+            raise CheckpointError(f"{where}: its arrays have other shapes than this run's")
+    try:
+        with _manager(directory) as manager:
+            restored = manager.restore(step, args=ocp.args.Composite(
+                state=ocp.args.StandardRestore(abstract)))["state"]
+    except Exception as exc:
+        raise CheckpointError(f"{where}: unreadable arrays ({type(exc).__name__}); "
+                              "the files are damaged") from None
+    leaves = [np.asarray(restored[f"leaf_{i:05d}"]) for i in range(len(abstract))]
+    if digest(leaves) != meta["digest"]:
+        raise CheckpointError(f"{where}: contents do not match their digest; the files are "
+                              "damaged")
+    return jax.tree_util.tree_unflatten(template_def, leaves), meta
