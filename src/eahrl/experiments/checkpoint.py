@@ -58,7 +58,9 @@ def save_checkpoint(directory: Path, step: int, state: Any, meta: dict) -> None:
     leaves, treedef = _leaves(state)
     meta = dict(meta, format=FORMAT, treedef=treedef, digest=digest(leaves),
                 shapes=[[str(x.dtype), list(x.shape)] for x in leaves])
-    tree = {f"leaf_{i:05d}": x for i, x in enumerate(leaves)}
+    # orbax refuses zero-size arrays (goal-free tasks have [0]-shaped goals): they are
+    # described in the metadata and rebuilt on restore
+    tree = {f"leaf_{i:05d}": x for i, x in enumerate(leaves) if x.size}
     with _manager(directory) as manager:
         manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(tree),
                                                    meta=ocp.args.JsonSave(meta)), force=True)
@@ -102,7 +104,7 @@ def restore_checkpoint(directory: Path, template: Any, fingerprint: str) -> tupl
     if meta.get("treedef") != str(template_def) or len(meta["shapes"]) != len(template_leaves):
         raise CheckpointError(f"{where}: its state has another structure than this run's")
     abstract = {f"leaf_{i:05d}": jax.ShapeDtypeStruct(tuple(s), np.dtype(d))
-                for i, (d, s) in enumerate(meta["shapes"])}
+                for i, (d, s) in enumerate(meta["shapes"]) if int(np.prod(s))}
     for (d, s), t in zip(meta["shapes"], template_leaves, strict=True):
         if tuple(s) != tuple(np.shape(t)) or np.dtype(d) != np.asarray(t).dtype:
             raise CheckpointError(f"{where}: its arrays have other shapes than this run's")
@@ -113,7 +115,8 @@ def restore_checkpoint(directory: Path, template: Any, fingerprint: str) -> tupl
     except Exception as exc:
         raise CheckpointError(f"{where}: unreadable arrays ({type(exc).__name__}); "
                               "the files are damaged") from None
-    leaves = [np.asarray(restored[f"leaf_{i:05d}"]) for i in range(len(abstract))]
+    leaves = [np.asarray(restored[f"leaf_{i:05d}"]) if int(np.prod(s))
+              else np.zeros(tuple(s), np.dtype(d)) for i, (d, s) in enumerate(meta["shapes"])]
     if digest(leaves) != meta["digest"]:
         raise CheckpointError(f"{where}: contents do not match their digest; the files are "
                               "damaged")

@@ -1,0 +1,147 @@
+"""The training loop: seeds by vmap, exact resume after SIGKILL, refused checkpoints, the CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from eahrl.experiments.runner import RunSpec, run_training
+from eahrl.experiments.train import TrainConfig, make_train
+from eahrl.rl.algos import build_task
+from eahrl.rl.algos.sac_flat import pendulum_task
+from eahrl.rl.sac import SACConfig
+
+SMALL = SACConfig(hidden=(16, 16), buffer_size=2000, batch_size=16, learning_starts=50)
+
+
+def test_two_vmapped_seeds_match_two_single_seed_runs():
+    trainer = make_train(TrainConfig(sac=SMALL, chunk_steps=100), pendulum_task())
+    keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)])
+    both = jax.jit(jax.vmap(lambda k: trainer.train(k, 2)))(keys)
+    single = jax.jit(lambda k: trainer.train(k, 2))
+    for i in range(2):
+        alone = single(keys[i])
+        assert int(alone.steps) == 200 and int(alone.agent.n_updates) == 151
+        jax.tree_util.tree_map(
+            lambda a, b, i=i: np.testing.assert_allclose(a[i], b, rtol=2e-4, atol=2e-5),
+            both.agent, alone.agent)
+        np.testing.assert_allclose(both.buffer.data.reward[i], alone.buffer.data.reward,
+                                   rtol=2e-4, atol=2e-5)
+
+
+def test_sim_tasks_train_and_evaluate(tmp_path):
+    config = TrainConfig(sac=SACConfig(hidden=(16,), buffer_size=1000, batch_size=8,
+                                       learning_starts=20), chunk_steps=40, n_envs=2)
+    for algo in ("sac", "sac_her"):
+        task = build_task(algo, "train", eval_episodes=3, her_strategies=("future", "failure"))
+        spec = RunSpec(algo=algo, total_steps=80, seeds=(0,), eval_at=(), checkpoint_every=0)
+        summary = run_training(task, config, spec, tmp_path / algo)
+        final = summary["per_seed"]["0"]["final"]
+        assert final["episodes"] == 3 and 0.0 <= final["success_rate"] <= 1.0
+        assert final["policy"] == algo
+        rows = (tmp_path / algo / "metrics.csv").read_text().splitlines()
+        assert len(rows) == 3 and rows[0].startswith("chunk,seed,global_step")
+
+
+def _cli(*args, env):
+    return [sys.executable, "-m", "eahrl.cli", *args] if False else [
+        sys.executable, "-c", "from eahrl.cli import main; main()", *args]
+
+
+TRAIN_ARGS = ("train", "--algo", "sac", "--scenario", "pendulum", "--steps", "3000",
+              "--hidden", "16,16", "--buffer-size", "4000", "--chunk-steps", "250",
+              "--checkpoint-every", "2", "--eval-episodes", "3", "--eval-at", "5,10",
+              "--quiet")
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """An uninterrupted run and a SIGKILLed one, side by side; then the killed one resumed."""
+    root = tmp_path_factory.mktemp("runs")
+    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(root / "jax-cache"),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+    full = subprocess.Popen(_cli(*TRAIN_ARGS, "--out", str(root / "full"), env=env), env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    killed = subprocess.Popen(_cli(*TRAIN_ARGS, "--out", str(root / "killed"), env=env),
+                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpts = root / "killed" / "checkpoints"
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and killed.poll() is None:
+        if ckpts.is_dir() and any(p.name.isdigit() and int(p.name) >= 2 for p in ckpts.iterdir()):
+            break
+        time.sleep(0.05)
+    assert killed.poll() is None, "the run ended before it could be killed"
+    killed.send_signal(signal.SIGKILL)
+    killed.wait()
+    assert not (root / "killed" / "summary.json").exists()
+    resumed = subprocess.run(_cli(*TRAIN_ARGS, "--out", str(root / "killed"), "--resume",
+                                  str(root / "killed"), env=env), env=env,
+                             capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    _, err = full.communicate(timeout=300)
+    assert full.returncode == 0, err
+    return root, env
+
+
+def test_sigkill_then_resume_gives_the_same_summary(runs):
+    root, _ = runs
+    full = (root / "full" / "summary.json").read_text()
+    assert (root / "killed" / "summary.json").read_text() == full
+    summary = json.loads(full)
+    evals = summary["per_seed"]["0"]["evaluations"]
+    assert [e["at_episodes"] for e in evals] == [5, 10]
+    assert summary["per_seed"]["0"]["steps"] == 3000
+    # metrics were cut back to the checkpoint and continued: one row per chunk
+    for name in ("full", "killed"):
+        rows = (root / name / "metrics.csv").read_text().splitlines()
+        assert len(rows) == 1 + 3000 // 250
+    assert ((root / "full" / "metrics.csv").read_text().splitlines()[1].split(",")[:5]
+            == (root / "killed" / "metrics.csv").read_text().splitlines()[1].split(",")[:5])
+
+
+def _latest(ckpts: Path) -> Path:
+    return max((p for p in ckpts.iterdir() if p.name.isdigit()), key=lambda p: int(p.name))
+
+
+def test_mismatched_checkpoint_is_refused_with_one_line(runs):
+    root, env = runs
+    args = list(TRAIN_ARGS)
+    args[args.index("--hidden") + 1] = "32,32"
+    result = subprocess.run(_cli(*args, "--resume", str(root / "full"), env=env), env=env,
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: checkpoint")
+    assert "different run" in lines[0] and "train_config" in lines[0]
+
+
+def test_corrupt_checkpoint_is_refused_with_one_line(runs):
+    root, env = runs
+    latest = _latest(root / "killed" / "checkpoints")
+    blobs = sorted((p for p in (latest / "state").rglob("*") if p.is_file()
+                    and p.stat().st_size > 1000), key=lambda p: -p.stat().st_size)
+    data = bytearray(blobs[0].read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    blobs[0].write_bytes(bytes(data))
+    result = subprocess.run(_cli(*TRAIN_ARGS, "--resume", str(root / "killed"), env=env),
+                            env=env, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: checkpoint") and "damaged" in lines[0]
+
+
+def test_resume_without_checkpoint_is_refused(tmp_path):
+    result = subprocess.run(_cli(*TRAIN_ARGS, "--resume", str(tmp_path), env=None),
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2
+    assert result.stderr.strip() == f"error: no checkpoint to resume from in {tmp_path}/checkpoints"
