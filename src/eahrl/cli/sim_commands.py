@@ -66,6 +66,9 @@ def fly_and_draw(scenario_name: str, seed: int, policy_name: str, out: Path) -> 
 def register(app: typer.Typer) -> None:
     bench = typer.Typer(no_args_is_help=True, help="Throughput benchmarks.")
     app.add_typer(bench, name="bench")
+    from eahrl.cli.train import register_bench
+
+    register_bench(bench)  # `bench sac` lives with the training commands
 
     @app.command()
     @fail_cleanly

@@ -115,3 +115,36 @@ def register(app: typer.Typer) -> None:
                                    on_chunk=update)
         typer.echo(json.dumps({"out": str(out), "across_seeds": summary["across_seeds"]},
                               indent=2))
+
+
+def register_bench(bench: typer.Typer) -> None:
+    """`eahrl bench sac` (added to the `bench` group that sim_commands creates)."""
+
+    @bench.command("sac")
+    @fail_cleanly
+    def bench_sac(
+        env: Annotated[str, typer.Option(help="Benchmark problem: pendulum.")] = "pendulum",
+        steps: Annotated[int, typer.Option(help="Environment steps per seed.")] = 20_000,
+        seeds: Annotated[int, typer.Option(help="Seeds trained at once (vmapped).")] = 1,
+        chunk_steps: Annotated[int, typer.Option(help="Steps per jitted chunk.")] = 1000,
+        as_json: Annotated[bool, typer.Option("--json", help="Print the figures as JSON.")]
+        = False,
+    ) -> None:
+        """SAC training throughput (paper hyperparameters, one update per step) and return,
+        with the bare jitted update timed in the same run."""
+        import json
+
+        from eahrl.rl.bench import run_sac_benchmark
+
+        if steps < 1 or seeds < 1:
+            raise ValueError("--steps and --seeds must be at least 1")
+        result = run_sac_benchmark(env, steps, seeds, chunk_steps)
+        if as_json:
+            typer.echo(json.dumps(result, indent=2))
+        else:
+            typer.echo(f"{result['steps_per_s']:,.0f} steps/s "
+                       f"({result['steps_per_s_excluding_compile']:,.0f} without the "
+                       f"{result['compile_s']:.1f} s compile); bare update "
+                       f"{result['bare_updates_per_s']:,.0f}/s, loop at "
+                       f"{result['loop_vs_bare_update']:.0%} of it; final return "
+                       f"{result['final_return']:.0f} ({result['device']})")
