@@ -61,3 +61,15 @@ def test_bench_env_json_fields():
     data = json.loads(result.output)
     assert {"batched_steps_per_s", "gym_steps_per_s", "batch_size", "sweep"} <= set(data)
     assert data["batch_size"] in (8, 16) and data["batched_steps_per_s"] > 0
+
+
+def test_bootstrap_interval_brackets_the_mean_and_is_reproducible():
+    import numpy as np
+
+    from eahrl.evaluation import bootstrap_ci95
+
+    values = np.random.default_rng(1).random(300) < 0.3
+    low, high = bootstrap_ci95(values)
+    assert low < values.mean() < high and high - low < 0.15
+    assert bootstrap_ci95(values) == [low, high]
+    assert bootstrap_ci95(np.ones(10)) == [1.0, 1.0]

@@ -11,7 +11,8 @@ Definitions (every algorithm and the planner are scored by the same function):
 - timeout: the step limit reached first (truncation, neither success nor failure);
 - avg_reward: mean over missions of the summed mission reward (:class:`MissionReward`);
 - energy_per_delivery_wh: energy spent over all missions / deliveries over all missions;
-- mean_path_length_m, mean_mission_time_s: over all missions (recharge time included).
+- mean_path_length_m, mean_mission_time_s: over all missions (recharge time included);
+- ci95: 95% percentile-bootstrap intervals over missions of the main means.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy import stats
 
 from eahrl.policies import Policy
 from eahrl.rollout import rollout
@@ -55,8 +57,25 @@ def mission_outcomes(final_states, infos) -> dict[str, np.ndarray]:
     }
 
 
-def summarise(outcomes: dict[str, np.ndarray]) -> dict[str, float]:
+def bootstrap_ci95(values: np.ndarray, seed: int = 0) -> list[float]:
+    """95% percentile-bootstrap interval of the mean over missions (scipy.stats.bootstrap)."""
+    values = np.asarray(values, np.float64)
+    if len(values) < 2 or np.all(values == values[0]):
+        return [float(values.mean()), float(values.mean())]
+    res = stats.bootstrap((values,), np.mean, n_resamples=2000, method="percentile",
+                          confidence_level=0.95, rng=np.random.default_rng(seed))
+    return [float(res.confidence_interval.low), float(res.confidence_interval.high)]
+
+
+def summarise(outcomes: dict[str, np.ndarray]) -> dict:
     deliveries = outcomes["delivered"].sum()
+    ci = {
+        "success_rate": bootstrap_ci95(outcomes["success"]),
+        "collision_rate": bootstrap_ci95(outcomes["collision"]),
+        "depletion_rate": bootstrap_ci95(outcomes["depleted"]),
+        "avg_reward": bootstrap_ci95(outcomes["reward"]),
+        "mean_energy_wh": bootstrap_ci95(outcomes["energy_wh"]),
+    }
     return {
         "episodes": int(len(outcomes["success"])),
         "success_rate": float(outcomes["success"].mean()),
@@ -70,6 +89,7 @@ def summarise(outcomes: dict[str, np.ndarray]) -> dict[str, float]:
         "mean_path_length_m": float(outcomes["path_length_m"].mean()),
         "mean_mission_time_s": float(outcomes["time_s"].mean()),
         "recharge_count": float(outcomes["recharges"].mean()),
+        "ci95": ci,
     }
 
 

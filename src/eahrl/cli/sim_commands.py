@@ -139,7 +139,13 @@ def register(app: typer.Typer) -> None:
             table.add_column("metric")
             table.add_column("value", justify="right")
             for k, v in result.items():
-                table.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
+                if k == "ci95":
+                    continue
+                text = f"{v:.4g}" if isinstance(v, float) else str(v)
+                if k in result["ci95"]:
+                    low, high = result["ci95"][k]
+                    text += f"  [{low:.4g}, {high:.4g}]"
+                table.add_row(k, text)
             Console().print(table)
 
     @bench.command("env")
