@@ -57,7 +57,7 @@ def test_temperature_loss_value_and_direction():
 
 def test_l2_penalty_counts_kernels_only():
     params = {"params": {"Dense_0": {"kernel": jnp.array([[1.0, 2.0]]), "bias": jnp.ones(2)}}}
-    np.testing.assert_allclose(S.l2_penalty(params, 1e-5), 1e-5 * 5.0)
+    np.testing.assert_allclose(S.l2_penalty(params, 1e-5), 0.5 * 1e-5 * 5.0)
 
 
 def test_squashing_correction_matches_the_change_of_variables():

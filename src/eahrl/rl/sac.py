@@ -11,7 +11,8 @@ crash, ``terminated``, does not bootstrap; a time-out is stored as not terminate
 the actor minimises ``alpha * log pi - min(Q1, Q2)``, the temperature follows
 ``-log_alpha * (log pi + target_entropy)`` from alpha = 0.2, and every
 ``target_update_interval`` updates the target critics move toward the critics by Polyak tau.
-Actor and critic losses carry ``l2 * sum(kernel ** 2)`` (paper Table 2). The pieces the
+Actor and critic losses carry ``l2 / 2 * sum(kernel ** 2)`` (paper Table 2; the form of
+MATLAB's L2Regularization, whose gradient ``l2 * w`` is coupled Adam weight decay). The pieces the
 update is built from (:func:`td_target`, :func:`critic_mse`, ...) are module-level functions
 so tests can pin them on hand-computed inputs.
 """
@@ -40,7 +41,7 @@ class SACConfig:
     learning_rate: float = 3e-4
     """Adam step size of actor, critics and temperature (Table 2: 3e-4 LLC/flat, 1e-4 HLC)."""
     l2: float = 1e-5
-    """L2 coefficient on the kernels of actor and critics, added to their losses (Table 2)."""
+    """L2 coefficient: l2 / 2 * sum(kernel ** 2) added to actor and critic losses (Table 2)."""
     batch_size: int = 64
     """Transitions per gradient update (Table 2)."""
     buffer_size: int = 1_000_000
@@ -187,10 +188,10 @@ def temperature_loss(log_alpha, logp, target_entropy):
 
 
 def l2_penalty(params, coefficient: float):
-    """coefficient * sum of squared kernel weights (biases are not regularised)."""
+    """coefficient / 2 * sum of squared kernel weights (biases are not regularised)."""
     leaves = jax.tree_util.tree_leaves_with_path(params)
     total = sum(jnp.sum(x ** 2) for path, x in leaves if getattr(path[-1], "key", "") == "kernel")
-    return coefficient * total
+    return 0.5 * coefficient * total
 
 
 def polyak(target, online, tau: float):

@@ -1,0 +1,37 @@
+"""Does the core learn? Problems with known answers (slow: run with ``pytest -m slow``).
+
+- the JAX Pendulum-v1 swing-up: SAC with the paper's hyperparameters averages above -250
+  over 10 deterministic episodes within 20,000 steps;
+- the point-goal task with a sparse reward: SAC + HER clearly beats SAC without it.
+"""
+
+from __future__ import annotations
+
+import jax
+import pytest
+
+from eahrl.experiments.train import TrainConfig, make_train
+from eahrl.rl.algos.sac_flat import pendulum_task
+from eahrl.rl.algos.sac_her import HERConfig, point_goal_task
+from eahrl.rl.sac import SACConfig
+
+pytestmark = pytest.mark.slow
+
+
+def _train(task, steps: int, seed: int = 0, **sac):
+    trainer = make_train(TrainConfig(sac=SACConfig(buffer_size=steps, **sac), chunk_steps=1000),
+                         task)
+    state = jax.jit(trainer.train, static_argnums=1)(jax.random.PRNGKey(seed), steps // 1000)
+    return task.evaluate(trainer.sac, state.agent.actor_params)
+
+
+def test_pendulum_swings_up_within_20000_steps():
+    result = _train(pendulum_task(eval_episodes=10), 20_000)
+    assert result["mean_return"] > -250, result
+
+
+def test_her_clearly_beats_no_her_on_sparse_goal_reaching():
+    with_her = _train(point_goal_task(her=HERConfig(("future",), 4)), 20_000)
+    without = _train(point_goal_task(her=None), 20_000)
+    assert with_her["success_rate"] >= 0.8, with_her
+    assert with_her["success_rate"] >= without["success_rate"] + 0.3, (with_her, without)
