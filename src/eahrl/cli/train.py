@@ -41,7 +41,9 @@ def register(app: typer.Typer) -> None:
     @app.command("train")
     @fail_cleanly
     def train(
-        algo: Annotated[str, typer.Option(help="sac (flat SAC) or sac_her (SAC + HER).")] = "sac",
+        algo: Annotated[str, typer.Option(
+            help="sac (flat SAC), sac_her (SAC + HER) or eahrl (the proposed hierarchy).")]
+        = "sac",
         scenario: Annotated[str, typer.Option(
             "--scenario", "-s",
             help="Preset (train, E1..E4), a TOML scenario file, or a toy: pendulum, pointgoal."
@@ -77,6 +79,17 @@ def register(app: typer.Typer) -> None:
             help="HER strategies, comma-separated: future, final, episode, failure.")]
         = "future",
         n_sampled_goal: Annotated[int, typer.Option(help="HER goals per real one.")] = 4,
+        no_predictor: Annotated[bool, typer.Option(
+            "--no-predictor", help="eahrl ablation: no B_est, no feasibility help, no λ term.")]
+        = False,
+        no_her: Annotated[bool, typer.Option(
+            "--no-her", help="eahrl ablation: LLC replay without hindsight relabeling.")]
+        = False,
+        switch: Annotated[str, typer.Option(
+            help="eahrl: budget source — never (predictor), always (HLC's ΔB), adaptive.")]
+        = "adaptive",
+        switch_min_episodes: Annotated[int, typer.Option(
+            help="eahrl: episodes before the adaptive switch may happen.")] = 1000,
         quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
     ) -> None:
         """Train flat SAC or SAC + HER; write OUT/metrics.csv, checkpoints and summary.json."""
@@ -100,6 +113,13 @@ def register(app: typer.Typer) -> None:
             widths = tuple(int(x) for x in hidden.split(",") if x.strip())
         except ValueError:
             raise ValueError("--eval-at and --hidden take comma-separated integers") from None
+        if algo == "eahrl":
+            _train_eahrl(scenario, episodes, steps, seeds, seed, out, resume, eval_points,
+                         eval_episodes, eval_seed, checkpoint_every, chunk_steps, n_envs,
+                         widths, buffer_size, batch_size, learning_rate, learning_starts,
+                         her_strategy, n_sampled_goal, no_predictor, no_her, switch,
+                         switch_min_episodes, quiet)
+            return
         task = build_task(algo, scenario, eval_episodes=eval_episodes, eval_seed=eval_seed,
                           her_strategies=tuple(s.strip() for s in her_strategy.split(",")),
                           n_sampled_goal=n_sampled_goal)
@@ -148,3 +168,40 @@ def register_bench(bench: typer.Typer) -> None:
                        f"{result['bare_updates_per_s']:,.0f}/s, loop at "
                        f"{result['loop_vs_bare_update']:.0%} of it; final return "
                        f"{result['final_return']:.0f} ({result['device']})")
+
+
+def _train_eahrl(scenario, episodes, steps, seeds, seed, out, resume, eval_points,
+                 eval_episodes, eval_seed, checkpoint_every, chunk_steps, n_envs, widths,
+                 buffer_size, batch_size, learning_rate, learning_starts, her_strategy,
+                 n_sampled_goal, no_predictor, no_her, switch, switch_min_episodes,
+                 quiet) -> None:
+    """``--algo eahrl``: the hierarchical driver (experiments/hierarchical_runner.py)."""
+    import json
+    from dataclasses import replace
+
+    from eahrl.experiments.hierarchical_runner import run_eahrl
+    from eahrl.experiments.runner import RunSpec
+    from eahrl.rl.algos.eahrl import EAHRLConfig
+    from eahrl.rl.sac import SACConfig
+    from eahrl.sim.scenarios import load_scenario
+
+    strategies = tuple(s.strip() for s in her_strategy.split(",") if s.strip())
+    if strategies == ("future",):
+        strategies = ("future", "failure")  # the method's default (paper 4.4)
+    defaults = EAHRLConfig()
+    config = EAHRLConfig(
+        llc=SACConfig(hidden=widths, buffer_size=buffer_size, batch_size=batch_size,
+                      learning_rate=learning_rate, learning_starts=learning_starts),
+        hlc=replace(defaults.hlc, hidden=widths, batch_size=batch_size),
+        use_predictor=not no_predictor, use_her=not no_her, switch_mode=switch,
+        switch_min_episodes=switch_min_episodes, her_strategies=strategies,
+        n_sampled_goal=n_sampled_goal)
+    spec = RunSpec(algo="eahrl", episodes=episodes, total_steps=steps,
+                   seeds=tuple(range(seed, seed + seeds)), eval_at=eval_points,
+                   checkpoint_every=checkpoint_every)
+    unit = "episodes" if episodes is not None else "steps"
+    with _progress(episodes if episodes is not None else steps, unit, quiet) as update:
+        summary = run_eahrl(load_scenario(scenario), config, spec, out, n_envs=n_envs,
+                            chunk_steps=chunk_steps, eval_episodes=eval_episodes,
+                            eval_seed=eval_seed, resume=resume is not None, on_chunk=update)
+    typer.echo(json.dumps({"out": str(out), "across_seeds": summary["across_seeds"]}, indent=2))

@@ -1,0 +1,686 @@
+"""The proposed method's training loop: options of T_c steps, two replay buffers, fused in jit.
+
+    trainer = HierarchicalTrainer(EAHRLConfig(), scenario.to_params(), n_envs=1, chunk_steps=1000)
+    rs = trainer.init(key)
+    rs = trainer.run_chunk(rs)                # jax.jit(jax.vmap(...)) for several seeds
+
+Each environment step of each lane:
+
+1. the LLC acts toward the current option's goal on the eq. 19 view (uniform random actions
+   before ``llc.learning_starts``) and the simulator steps;
+2. the LLC's step goes to the LLC buffer, whose "episodes" are options, so HER's ``future``
+   strategy stays within an option and ``failure`` relabels a crashed, depleted or timed-out
+   option with the point it reached (paper 4.4). The stored reward's goal-free part (time,
+   battery, safety, collision terms) sits in ``extras`` so relabeled rewards are recomputed
+   exactly;
+3. the option's end is decided by :func:`eahrl.hrl.options.option_end` (goal reached,
+   collision, depletion, budget spent, T_c steps, mission over). Its HLC transition carries
+   the discounted sum of the mission reward over the option plus the decision's eq. 17-18
+   terms at its last step (eq. 8), the HLC view at the state the option ended in, and the
+   bootstrap discount gamma^k; it is written to the HLC buffer only when the option ends;
+4. the HLC decides the next option at that state (for the transition's next budget input
+   and as the lane's next option), or, when the mission ended, at the fresh mission.
+
+Before the switch (paper 4.2.3) the LLC's budget is the predicted leg energy plus the
+feasibility margin; after it, the HLC's own ΔB. The margin adapts to the prediction error
+seen on options that reached their goal; the switch compares the budget critic's RMS TD error
+with the predictor's mean error, both over the capacity, once ``switch_min_episodes`` passed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from eahrl.hrl import feasibility, switching
+from eahrl.hrl.options import OptionEnd, OptionState, option_end
+from eahrl.hrl.rewards import HRLRewardConfig, hlc_reward, llc_reward
+from eahrl.policies import Policy
+from eahrl.rl.algos.eahrl import (
+    HLC_OBS,
+    LLC_CORE,
+    Agents,
+    EAHRLConfig,
+    action_from_budget_wh,
+    budget_obs,
+    budget_wh_from_action,
+    leg_energy_wh,
+    make_agents,
+)
+from eahrl.rl.buffer import (
+    HERConfig,
+    ReplayBuffer,
+    Transition,
+    buffer_add,
+    buffer_init,
+    relabel_goals,
+)
+from eahrl.rl.sac import Batch, SACState
+from eahrl.sim import geometry
+from eahrl.sim.core import reset, step
+from eahrl.sim.observations import N_CANDIDATES, hlc_observation, lidar
+from eahrl.sim.types import MAX_TARGETS, EnvParams, EnvState
+
+STATION = MAX_TARGETS  # candidate index of the station
+LOSS_KEYS = ("losses/llc_qf_loss", "losses/llc_actor_loss", "losses/llc_alpha",
+             "losses/hlc_qf_loss", "losses/hlc_actor_loss", "losses/hlc_alpha",
+             "losses/budget_qf_loss")
+
+
+# ---------------------------------------------------------------------------------------------
+# Views
+
+
+def llc_core(state: EnvState, params: EnvParams, option: OptionState) -> jax.Array:
+    """The goal-free part of the LLC view (what the buffer stores; goals are composed in)."""
+    spent = state.energy_wh - option.start_energy_wh
+    velocity = state.velocity() / params.max_speed_mps
+    payload = jnp.sum(jnp.where(state.served, 0.0, state.payloads_kg))
+    return jnp.concatenate([
+        state.position / params.area_m,
+        jnp.stack([jnp.sin(state.heading), jnp.cos(state.heading)]),
+        jnp.stack([velocity[0], velocity[1], 0.0]),
+        lidar(state, params) / params.lidar_range_m,
+        jnp.stack([(option.budget_wh - spent) / params.battery_wh,
+                   state.battery_wh / params.battery_wh, payload]),
+    ]).astype(jnp.float32)
+
+
+def llc_compose(core: jax.Array, goal: jax.Array) -> jax.Array:
+    """Paper eq. 19 (plus the payload): [D, sin, cos, v, lidar, budget left, battery, kg]."""
+    position, sin_h, cos_h = core[..., 0:2], core[..., 2], core[..., 3]
+    delta = goal - position
+    dist = jnp.linalg.norm(delta, axis=-1)
+    safe = jnp.maximum(dist, 1e-6)
+    sin_b = (delta[..., 1] * cos_h - delta[..., 0] * sin_h) / safe
+    cos_b = (delta[..., 0] * cos_h + delta[..., 1] * sin_h) / safe
+    return jnp.concatenate([jnp.stack([dist, sin_b, cos_b], axis=-1), core[..., 4:]], axis=-1)
+
+
+assert LLC_CORE == 17
+
+
+def reached_goal(goal_xy, p0, p1, reach_radius_m):
+    """The step's swept segment passes within the reach radius of the goal (as the simulator
+    counts a delivery)."""
+    return geometry.point_segment_distance(goal_xy, p0, p1) <= reach_radius_m
+
+
+def reached_batch(params: EnvParams, achieved_goal, goal, p0):
+    """:func:`reached_goal` on batches of goal-space points (positions / area)."""
+    a = params.area_m
+    return jax.vmap(reached_goal, in_axes=(0, 0, 0, None))(
+        goal * a, p0 * a, achieved_goal * a, params.reach_radius_m)
+
+
+def llc_reward_fn(params: EnvParams, cfg: HRLRewardConfig):
+    """Eq. 20-21 for any goal: progress and reach from positions, the rest from ``extras``."""
+    def reward(achieved_goal, goal, extras):
+        p0 = extras["p0"] * params.area_m
+        p1 = achieved_goal * params.area_m
+        g = goal * params.area_m
+        d0 = jnp.linalg.norm(g - p0, axis=-1)
+        d1 = jnp.linalg.norm(g - p1, axis=-1)
+        reached = reached_batch(params, achieved_goal, goal, extras["p0"])
+        return (cfg.progress_per_100m * (d0 - d1) / 100.0 + jnp.where(reached, cfg.r_l1, 0.0)
+                + extras["other"])
+
+    return reward
+
+
+@struct.dataclass
+class HLCView:
+    obs: jax.Array  # [HLC_OBS]
+    mask: jax.Array  # [K] bool: choosable
+    leg_wh: jax.Array  # [K] predicted energy to reach each candidate
+    need_wh: jax.Array  # [K] ... and then the station (feasibility)
+    feasible: jax.Array  # [K] bool
+
+
+def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac) -> HLCView:
+    """Paper eq. 15: the simulator's candidate rows plus B_est and the feasibility flag."""
+    obs = hlc_observation(state, params)
+    points = jnp.concatenate([state.targets, state.station[None]], axis=0)
+    payload_now = jnp.sum(jnp.where(state.served, 0.0, state.payloads_kg))
+    after = jnp.concatenate([payload_now - state.payloads_kg, payload_now[None]])
+    leg = leg_energy_wh(params, state.position, points, payload_now, cfg.cruise_speed_mps)
+    back = leg_energy_wh(params, points, state.station, after, cfg.cruise_speed_mps)
+    is_station = jnp.arange(N_CANDIDATES) == STATION
+    need = leg + jnp.where(is_station, 0.0, back)
+    feasible = feasibility.feasible_candidates(need, state.battery_wh, obs.valid, margin_frac,
+                                               is_station)
+    extra = jnp.stack([need / params.battery_wh, feasible.astype(jnp.float32)], axis=-1)
+    extra = jnp.where(obs.valid[:, None] & cfg.use_predictor, extra, 0.0)
+    rows = jnp.concatenate([obs.candidates, extra], axis=-1)
+    flat = jnp.concatenate([rows.reshape(-1), obs.globals]).astype(jnp.float32)
+    mask = obs.valid
+    if cfg.use_predictor and cfg.mask_infeasible:
+        mask = mask & feasible
+    return HLCView(obs=flat, mask=mask, leg_wh=leg, need_wh=need, feasible=feasible)
+
+
+@struct.dataclass
+class Decision:
+    """What the HLC chose and what its transition and rewards need later."""
+
+    obs: jax.Array
+    mask: jax.Array
+    k: jax.Array  # candidate index
+    budget_action: jax.Array  # [1] ΔB in [-1, 1] actually used (the predictor's, pre-switch)
+    budget_wh: jax.Array
+    leg_wh: jax.Array  # predicted energy of reaching the goal
+    need_frac: jax.Array  # B_est of the choice / capacity (eq. 17)
+    feasible: jax.Array
+    goal_xy: jax.Array
+    distance_m: jax.Array
+
+
+def decide(agents: Agents, hlc_actor, budget_actor, key, state: EnvState, params: EnvParams,
+           cfg: EAHRLConfig, switched, margin_frac, explore, deterministic: bool) -> Decision:
+    """One HLC decision (uniform over the choosable candidates and ΔB when ``explore``)."""
+    k_k, k_b, k_rk, k_rb = jax.random.split(key, 4)
+    view = hlc_view(state, params, cfg, margin_frac)
+    k_policy = agents.hlc.act(hlc_actor, view.obs, k_k, deterministic, view.mask)
+    k_random = jax.random.categorical(k_rk, jnp.where(view.mask, 0.0, -1e9))
+    k = jnp.where(explore, k_random, k_policy).astype(jnp.int32)
+    b_policy = agents.budget.act(budget_actor, budget_obs(view.obs, k), k_b, deterministic)
+    b_random = jax.random.uniform(k_rb, (1,), minval=-1.0, maxval=1.0)
+    b_action = jnp.where(explore, b_random, b_policy)
+    battery = state.battery_wh
+    # The predictor's budget: the leg with the margin, and never less than a full option of
+    # efficient cruise (else a short leg, or the last metres of one, ends the option at once).
+    cruise_step_wh = leg_energy_wh(params, jnp.zeros(2), jnp.array(
+        [cfg.cruise_speed_mps * params.dt_s, 0.0]), 0.0, cfg.cruise_speed_mps)
+    predicted = jnp.minimum(jnp.maximum(view.leg_wh[k] * (1.0 + margin_frac),
+                                        cfg.horizon * cruise_step_wh), battery)
+    budget = jnp.where(switched, budget_wh_from_action(b_action[0], battery), predicted)
+    stored = jnp.where(switched, b_action, action_from_budget_wh(predicted, battery)[None])
+    goal = jnp.concatenate([state.targets, state.station[None]], axis=0)[k]
+    return Decision(obs=view.obs, mask=view.mask, k=k, budget_action=stored, budget_wh=budget,
+                    leg_wh=view.leg_wh[k], need_frac=view.need_wh[k] / params.battery_wh,
+                    feasible=view.feasible[k], goal_xy=goal,
+                    distance_m=jnp.linalg.norm(goal - state.position))
+
+
+def fresh_option(decision: Decision, state: EnvState) -> OptionState:
+    return OptionState(goal_xy=decision.goal_xy, goal_index=decision.k,
+                       budget_wh=decision.budget_wh, start_energy_wh=state.energy_wh,
+                       steps=jnp.int32(0))
+
+
+# ---------------------------------------------------------------------------------------------
+# Replay of option-level transitions
+
+
+@struct.dataclass
+class HLCTransition:
+    obs: jax.Array
+    k: jax.Array
+    budget_action: jax.Array
+    reward: jax.Array
+    next_obs: jax.Array
+    next_k: jax.Array
+    next_mask: jax.Array
+    mask: jax.Array
+    done: jax.Array  # 1 - gamma^n (1 - terminated): see make_agents
+
+
+@struct.dataclass
+class Ring:
+    """A uniform replay ring that only takes the lanes whose ``write`` flag is set."""
+
+    data: HLCTransition  # leaves [C, ...]
+    head: jax.Array  # transitions written so far
+
+
+def ring_init(capacity: int, example: HLCTransition) -> Ring:
+    return Ring(data=jax.tree_util.tree_map(
+        lambda x: jnp.zeros((capacity,) + jnp.shape(x), jnp.asarray(x).dtype), example),
+        head=jnp.int32(0))
+
+
+def ring_add(ring: Ring, items: HLCTransition, write: jax.Array) -> Ring:
+    capacity = ring.data.reward.shape[0]
+    position = ring.head + jnp.cumsum(write) - 1
+    index = jnp.where(write, position % capacity, capacity)  # out of range: dropped
+    data = jax.tree_util.tree_map(lambda d, x: d.at[index].set(x, mode="drop"), ring.data, items)
+    return Ring(data=data, head=ring.head + jnp.sum(write).astype(jnp.int32))
+
+
+def ring_sample(ring: Ring, key, batch_size: int) -> HLCTransition:
+    capacity = ring.data.reward.shape[0]
+    index = jax.random.randint(key, (batch_size,), 0, jnp.maximum(
+        jnp.minimum(ring.head, capacity), 1))
+    return jax.tree_util.tree_map(lambda x: x[index], ring.data)
+
+
+def sample_llc(buffer: ReplayBuffer, key, batch_size: int, her: HERConfig | None,
+               reward_fn, params: EnvParams) -> Batch:
+    """A batch of LLC steps; relabeled samples get their reward *and* their termination
+    recomputed (reaching the relabeled goal ends that option, as a real arrival does)."""
+    from eahrl.rl.buffer import capacity_per_lane
+
+    cap = capacity_per_lane(buffer)
+    k_lane, k_t, k_her = jax.random.split(key, 3)
+    lane = jax.random.randint(k_lane, (batch_size,), 0, buffer.ep_start.shape[0])
+    t = jax.random.randint(k_t, (batch_size,), jnp.maximum(buffer.head - cap, 0),
+                           jnp.maximum(buffer.head, 1))
+    sample = jax.tree_util.tree_map(lambda x: x[lane, t % cap], buffer.data)
+    goal, reward, terminated = sample.goal, sample.reward, sample.terminated
+    if her is not None:
+        goal, relabeled = relabel_goals(buffer, k_her, lane, t, her)
+        reward = jnp.where(relabeled, reward_fn(sample.achieved_goal, goal, sample.extras),
+                           reward)
+        hit = reached_batch(params, sample.achieved_goal, goal, sample.extras["p0"])
+        terminated = jnp.where(relabeled, sample.extras["crash"] | hit, terminated)
+    return Batch(obs=llc_compose(sample.obs, goal), action=sample.action, reward=reward,
+                 next_obs=llc_compose(sample.next_obs, goal),
+                 terminated=terminated.astype(jnp.float32))
+
+
+# ---------------------------------------------------------------------------------------------
+# State
+
+
+@struct.dataclass
+class Lane:
+    env: EnvState
+    option: OptionState
+    decision: Decision
+    start_battery: jax.Array
+    start_distance: jax.Array
+    start_path: jax.Array
+    start_delivered: jax.Array
+    option_return: jax.Array  # discounted mission reward so far
+    discount: jax.Array  # gamma^(steps so far)
+    ep_return: jax.Array
+    ep_length: jax.Array
+    ep_pred_error: jax.Array  # sum of |predicted - flown| leg energies this episode (Wh)
+    ep_pred_count: jax.Array
+    ep_infeasible: jax.Array
+
+
+@struct.dataclass
+class Chunk:
+    episodes: jax.Array
+    successes: jax.Array
+    collisions: jax.Array
+    depletions: jax.Array
+    return_sum: jax.Array
+    length_sum: jax.Array
+    decisions: jax.Array
+    infeasible: jax.Array
+    llc_updates: jax.Array
+    hlc_updates: jax.Array
+    losses: dict
+
+
+@struct.dataclass
+class HRLState:
+    llc: SACState
+    hlc: SACState
+    budget: SACState
+    llc_buffer: ReplayBuffer
+    hlc_buffer: Ring
+    lanes: Lane
+    switch: switching.SwitchState
+    margin: feasibility.MarginState
+    td_rms: jax.Array  # budget critic's RMS TD error at the last HLC update
+    key: jax.Array
+    steps: jax.Array
+    episodes: jax.Array
+    successes: jax.Array
+    chunk: Chunk
+
+
+def _zero_chunk() -> Chunk:
+    z = lambda: jnp.zeros((), jnp.int32)  # noqa: E731 - distinct arrays (donation-safe)
+    return Chunk(episodes=z(), successes=z(), collisions=z(), depletions=z(),
+                 return_sum=jnp.zeros((), jnp.float32), length_sum=jnp.zeros((), jnp.float32),
+                 decisions=z(), infeasible=z(), llc_updates=z(), hlc_updates=z(),
+                 losses={k: jnp.zeros((), jnp.float32) for k in LOSS_KEYS})
+
+
+@dataclass(frozen=True, eq=False)
+class HierarchicalTrainer:
+    config: EAHRLConfig
+    params: EnvParams
+    n_envs: int = 1
+    chunk_steps: int = 1000
+
+    def __post_init__(self):
+        object.__setattr__(self, "agents", make_agents(self.config, self.params))
+        her = (HERConfig(self.config.her_strategies, self.config.n_sampled_goal)
+               if self.config.use_her else None)
+        object.__setattr__(self, "her", her)
+        object.__setattr__(self, "reward_fn", llc_reward_fn(self.params, self.config.rewards))
+
+    # -- lanes ----------------------------------------------------------------------------
+
+    def _start_lane(self, key, env: EnvState, rs_parts) -> Lane:
+        decision = self._decide(key, env, *rs_parts, explore=jnp.array(True))
+        return self._lane_after_decision(env, decision, ep_reset=True)
+
+    def _lane_after_decision(self, env: EnvState, decision: Decision, ep_reset: bool,
+                             lane: Lane | None = None) -> Lane:
+        zero = jnp.float32(0.0)
+        keep = (lambda name: zero) if ep_reset else (lambda name: getattr(lane, name))
+        return Lane(env=env, option=fresh_option(decision, env), decision=decision,
+                    start_battery=env.battery_wh,
+                    start_distance=jnp.linalg.norm(decision.goal_xy - env.position),
+                    start_path=env.path_length_m,
+                    start_delivered=jnp.sum(env.served & env.target_mask).astype(jnp.int32),
+                    option_return=zero, discount=jnp.float32(1.0),
+                    ep_return=keep("ep_return"), ep_length=keep("ep_length"),
+                    ep_pred_error=keep("ep_pred_error"), ep_pred_count=keep("ep_pred_count"),
+                    ep_infeasible=keep("ep_infeasible"))
+
+    def _decide(self, key, env, hlc_actor, budget_actor, switched, margin_frac, explore,
+                deterministic=False):
+        return decide(self.agents, hlc_actor, budget_actor, key, env, self.params, self.config,
+                      switched, margin_frac, explore, deterministic)
+
+    def init(self, key) -> HRLState:
+        cfg, n = self.config, self.n_envs
+        k_llc, k_hlc, k_b, k_env, k_dec, k_run = jax.random.split(key, 6)
+        agents = self.agents
+        llc, hlc, budget = agents.llc.init(k_llc), agents.hlc.init(k_hlc), agents.budget.init(k_b)
+        envs = jax.vmap(lambda k: reset(k, self.params)[1])(jax.random.split(k_env, n))
+        switch = switching.init_switch(cfg.effective_switch_mode)
+        margin = feasibility.init_margin()
+        frac = self._margin_frac(margin)
+        parts = (hlc.actor_params, budget.actor_params, switch.switched, frac)
+        lanes = jax.vmap(lambda k, e: self._start_lane(k, e, parts))(
+            jax.random.split(k_dec, n), envs)
+        one = jax.tree_util.tree_map(lambda x: x[0], lanes)
+        llc_example = self._llc_transition(one, one, jnp.zeros(2), jnp.float32(0.0),
+                                           jnp.array(False), jnp.array(False), jnp.array(False))
+        hlc_example = HLCTransition(
+            obs=jnp.zeros(HLC_OBS), k=jnp.int32(0), budget_action=jnp.zeros(1),
+            reward=jnp.float32(0.0), next_obs=jnp.zeros(HLC_OBS), next_k=jnp.int32(0),
+            next_mask=jnp.zeros(N_CANDIDATES, bool), mask=jnp.zeros(N_CANDIDATES, bool),
+            done=jnp.float32(0.0))
+        return HRLState(
+            llc=llc, hlc=hlc, budget=budget,
+            llc_buffer=buffer_init(cfg.llc.buffer_size, n, llc_example),
+            hlc_buffer=ring_init(cfg.hlc_buffer_size, hlc_example), lanes=lanes,
+            switch=switch, margin=margin, td_rms=jnp.float32(jnp.inf), key=k_run,
+            steps=jnp.int32(0), episodes=jnp.int32(0), successes=jnp.int32(0),
+            chunk=_zero_chunk())
+
+    def _margin_frac(self, margin):
+        return feasibility.margin_fraction(margin, floor=self.config.margin_floor,
+                                           adaptive=self.config.adaptive_margin)
+
+    def _llc_transition(self, before: Lane, after: Lane, action, other, crash, reached,
+                        ended) -> Transition:
+        p = self.params
+        terminated = reached | crash
+        return Transition(
+            obs=llc_core(before.env, p, before.option), action=action,
+            reward=jnp.float32(0.0), next_obs=llc_core(after.env, p, after.option),
+            terminated=terminated, truncated=ended & ~terminated, success=reached,
+            achieved_goal=after.env.position / p.area_m, goal=before.option.goal_xy / p.area_m,
+            extras={"p0": before.env.position / p.area_m, "other": jnp.float32(other),
+                    "crash": crash})
+
+    def _lane_step(self, lane: Lane, key, llc_actor, hlc_actor, budget_actor, switched,
+                   margin_frac, explore_llc, explore_hlc):
+        """One lane: LLC act + sim step + rewards + option end + the next decision (pre-reset
+        state). Returns the advanced lane and what the seed-level step stores."""
+        cfg, p, rcfg = self.config, self.params, self.config.rewards
+        k_act, k_rand, k_step, k_dec = jax.random.split(key, 4)
+        env, option, d = lane.env, lane.option, lane.decision
+        goal = option.goal_xy / p.area_m
+        inp = llc_compose(llc_core(env, p, option), goal)
+        action = jnp.where(explore_llc,
+                           jax.random.uniform(k_rand, (2,), minval=-1.0, maxval=1.0),
+                           self.agents.llc.act(llc_actor, inp, k_act))
+        _, env1, r_mission, terminated, truncated, info = step(k_step, env, action, p)
+        reached = reached_goal(option.goal_xy, env.position, env1.position, p.reach_radius_m)
+        crash = info["collision"] | info["depleted"]
+        # Eq. 21: B_est is the charge the predictor expects at this point of the leg.
+        progress = jnp.clip(1.0 - jnp.linalg.norm(option.goal_xy - env1.position)
+                            / jnp.maximum(lane.start_distance, 1e-6), 0.0, 1.0)
+        other = llc_reward(rcfg, distance_before_m=0.0, distance_after_m=0.0, reached=False,
+                           battery_wh=env1.battery_wh,
+                           battery_at_goal_wh=lane.start_battery - option.budget_wh,
+                           predicted_battery_wh=lane.start_battery - d.leg_wh * progress,
+                           capacity_wh=p.battery_wh, in_safety_zone=info["in_safety_zone"],
+                           collision=crash)
+        mission_done = terminated | truncated
+        end = option_end(option, reached_goal=reached, collision=info["collision"],
+                         depleted=info["depleted"], energy_wh=env1.energy_wh,
+                         mission_done=mission_done, horizon=cfg.horizon)
+        ended = end != OptionEnd.RUNNING
+        stepped = lane.replace(env=env1, option=option.replace(steps=option.steps + 1))
+        llc_t = self._llc_transition(lane, stepped, action, other, crash, reached, ended)
+
+        # The HLC's option return (eq. 8): mission reward each step, decision terms at the end.
+        gamma = cfg.hlc.gamma
+        delivered = jnp.sum(env1.served & env1.target_mask).astype(jnp.int32)
+        r_decision = hlc_reward(
+            rcfg, chose_station=d.k == STATION, feasible=d.feasible, distance_m=d.distance_m,
+            predicted_frac=d.need_frac, travelled_m=env1.path_length_m - lane.start_path,
+            deliveries=delivered - lane.start_delivered, mission_success=info["is_success"],
+            recharges_so_far=env1.recharge_count, battery_frac=lane.start_battery / p.battery_wh)
+        option_return = lane.option_return + lane.discount * (
+            r_mission + jnp.where(ended, r_decision, 0.0))
+        discount = lane.discount * gamma
+
+        next_d = self._decide(k_dec, env1, hlc_actor, budget_actor, switched, margin_frac,
+                              explore_hlc)
+        hlc_t = HLCTransition(
+            obs=d.obs, k=d.k, budget_action=d.budget_action, reward=option_return,
+            next_obs=next_d.obs, next_k=next_d.k, next_mask=next_d.mask, mask=d.mask,
+            done=1.0 - discount * (1.0 - terminated.astype(jnp.float32)))
+
+        spent = env1.energy_wh - option.start_energy_wh
+        # Legs that reached their goal score the predictor; legs shorter than a few reach
+        # radii (the station picked while standing on it) say nothing about it.
+        scored = (end == OptionEnd.GOAL_REACHED) & (
+            lane.start_distance > 4.0 * p.reach_radius_m)
+        lane = stepped.replace(
+            option_return=option_return, discount=discount,
+            ep_return=lane.ep_return + r_mission, ep_length=lane.ep_length + 1,
+            ep_pred_error=lane.ep_pred_error + jnp.where(scored, jnp.abs(d.leg_wh - spent), 0.0),
+            ep_pred_count=lane.ep_pred_count + scored)
+        # The next option, unless the mission ended (then the seed step resets the lane).
+        renewed = self._lane_after_decision(env1, next_d, ep_reset=False, lane=lane)
+        renewed = renewed.replace(ep_infeasible=lane.ep_infeasible + ~next_d.feasible)
+        lane = jax.tree_util.tree_map(lambda n, o: jnp.where(ended, n, o), renewed, lane)
+        out = {"llc": llc_t, "hlc": hlc_t, "ended": ended, "mission_done": mission_done,
+               "success": info["is_success"], "collision": info["collision"],
+               "depleted": info["depleted"], "scored": scored, "predicted": d.leg_wh,
+               "flown": spent, "infeasible_pick": ended & ~next_d.feasible}
+        return lane, out
+
+    # -- updates --------------------------------------------------------------------------
+
+    def _llc_update(self, agent: SACState, buffer, key):
+        batch = sample_llc(buffer, key, self.config.llc.batch_size, self.her, self.reward_fn,
+                           self.params)
+        k = jax.random.fold_in(key, 1)
+        agent, info = self.agents.llc.update(agent, batch, k)
+        return agent, info
+
+    def _hlc_update(self, hlc: SACState, budget: SACState, ring: Ring, key):
+        k_s, k_h, k_b = jax.random.split(key, 3)
+        t = ring_sample(ring, k_s, self.config.hlc.batch_size)
+        batch = Batch(obs=t.obs, action=t.k, reward=t.reward, next_obs=t.next_obs,
+                      terminated=t.done, mask=t.mask, next_mask=t.next_mask)
+        hlc, info_h = self.agents.hlc.update(hlc, batch, k_h)
+        b_batch = Batch(obs=budget_obs(t.obs, t.k), action=t.budget_action, reward=t.reward,
+                        next_obs=budget_obs(t.next_obs, t.next_k), terminated=t.done)
+        budget, info_b = self.agents.budget.update(budget, b_batch, k_b)
+        return hlc, budget, info_h, info_b
+
+    # -- one seed-level step --------------------------------------------------------------
+
+    def _step(self, rs: HRLState, _):
+        cfg, n, p = self.config, self.n_envs, self.params
+        key, k_lanes, k_reset, k_dec, k_llc, k_hlc = jax.random.split(rs.key, 6)
+        explore_llc = rs.steps < cfg.llc.learning_starts
+        explore_hlc = rs.hlc_buffer.head < cfg.hlc_learning_starts
+        frac = self._margin_frac(rs.margin)
+        switched = rs.switch.switched
+        lanes, out = jax.vmap(self._lane_step, in_axes=(0, 0) + (None,) * 7)(
+            rs.lanes, jax.random.split(k_lanes, n), rs.llc.actor_params, rs.hlc.actor_params,
+            rs.budget.actor_params, switched, frac, explore_llc, explore_hlc)
+        llc_t = out["llc"]
+        llc_t = llc_t.replace(reward=self.reward_fn(llc_t.achieved_goal, llc_t.goal,
+                                                    llc_t.extras))
+        llc_buffer = buffer_add(rs.llc_buffer, llc_t, cfg.horizon, track_episodes=True)
+        hlc_buffer = ring_add(rs.hlc_buffer, out["hlc"], out["ended"])
+        done = out["mission_done"]
+
+        # Fold finished legs and episodes into the margin and the switch (lane by lane).
+        def fold(carry, x):
+            margin, switch, episodes = carry
+            lane_done, scored, predicted, flown, err, count = x
+            margin = jax.tree_util.tree_map(
+                lambda a, b: jnp.where(scored, a, b),
+                feasibility.update_margin(margin, predicted, flown), margin)
+            folded = switching.update_switch(
+                switch, mode=cfg.effective_switch_mode, episode=episodes, td_abs=rs.td_rms,
+                predictor_abs=err / jnp.maximum(count, 1), capacity_wh=p.battery_wh,
+                min_episodes=cfg.switch_min_episodes)
+            use = lane_done & (count > 0) & jnp.isfinite(rs.td_rms)
+            switch = jax.tree_util.tree_map(lambda a, b: jnp.where(use, a, b), folded, switch)
+            return (margin, switch, episodes + lane_done), None
+
+        (margin, switch, _), _ = jax.lax.scan(
+            fold, (rs.margin, rs.switch, rs.episodes),
+            (done, out["scored"], out["predicted"], out["flown"], lanes.ep_pred_error,
+             lanes.ep_pred_count))
+
+        chunk = rs.chunk
+        finished = jnp.sum(done).astype(jnp.int32)
+        won = jnp.sum(done & out["success"]).astype(jnp.int32)
+        chunk = chunk.replace(
+            episodes=chunk.episodes + finished, successes=chunk.successes + won,
+            collisions=chunk.collisions + jnp.sum(out["collision"]),
+            depletions=chunk.depletions + jnp.sum(out["depleted"]),
+            return_sum=chunk.return_sum + jnp.sum(jnp.where(done, lanes.ep_return, 0.0)),
+            length_sum=chunk.length_sum + jnp.sum(jnp.where(done, lanes.ep_length, 0.0)),
+            decisions=chunk.decisions + jnp.sum(out["ended"]),
+            infeasible=chunk.infeasible + jnp.sum(out["infeasible_pick"] & ~done))
+
+        # Fresh missions (and their first decisions) in the lanes that finished.
+        parts = (rs.hlc.actor_params, rs.budget.actor_params, switch.switched,
+                 self._margin_frac(margin))
+
+        def fresh(lanes):
+            envs = jax.vmap(lambda k: reset(k, p)[1])(jax.random.split(k_reset, n))
+            new = jax.vmap(lambda k, e: self._start_lane(k, e, parts))(
+                jax.random.split(k_dec, n), envs)
+            return jax.tree_util.tree_map(
+                lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (b.ndim - 1)), a, b),
+                new, lanes)
+
+        lanes = jax.lax.cond(jnp.any(done), fresh, lambda lanes: lanes, lanes)
+        steps = rs.steps + 1
+
+        losses = dict(chunk.losses)
+        llc_on = steps >= cfg.llc.learning_starts
+
+        def llc_branch(agent):
+            agent, info = self._llc_update(agent, llc_buffer, k_llc)
+            return agent, (info["losses/qf_loss"], info["losses/actor_loss"],
+                           info["losses/alpha"])
+
+        zero3 = (jnp.float32(0.0),) * 3
+        llc, l_info = jax.lax.cond(llc_on, llc_branch, lambda a: (a, zero3), rs.llc)
+        for name, v in zip(LOSS_KEYS[:3], l_info, strict=True):
+            losses[name] = losses[name] + v
+
+        hlc_on = (hlc_buffer.head >= cfg.hlc.batch_size) & (steps % cfg.hlc_updates_every == 0)
+
+        def hlc_branch(args):
+            hlc, budget = args
+            hlc, budget, ih, ib = self._hlc_update(hlc, budget, hlc_buffer, k_hlc)
+            return hlc, budget, (ih["losses/qf_loss"], ih["losses/actor_loss"],
+                                 ih["losses/alpha"], ib["losses/qf_loss"])
+
+        zero4 = (jnp.float32(0.0),) * 4
+        hlc, budget, h_info = jax.lax.cond(hlc_on, hlc_branch, lambda a: (*a, zero4),
+                                           (rs.hlc, rs.budget))
+        for name, v in zip(LOSS_KEYS[3:], h_info, strict=True):
+            losses[name] = losses[name] + v
+        # critic_mse sums 0.5 * mean(delta^2) over two critics: about mean(delta^2) itself.
+        td_rms = jnp.where(hlc_on, jnp.sqrt(h_info[3]), rs.td_rms)
+        chunk = chunk.replace(llc_updates=chunk.llc_updates + llc_on,
+                              hlc_updates=chunk.hlc_updates + hlc_on, losses=losses)
+        rs = HRLState(llc=llc, hlc=hlc, budget=budget, llc_buffer=llc_buffer,
+                      hlc_buffer=hlc_buffer, lanes=lanes, switch=switch, margin=margin,
+                      td_rms=td_rms, key=key, steps=steps, episodes=rs.episodes + finished,
+                      successes=rs.successes + won, chunk=chunk)
+        return rs, None
+
+    def run_chunk(self, rs: HRLState) -> HRLState:
+        rs = rs.replace(chunk=_zero_chunk())
+        rs, _ = jax.lax.scan(self._step, rs, None, length=self.chunk_steps)
+        return rs
+
+    # -- the trained agent ----------------------------------------------------------------
+
+    def policy(self, rs: HRLState, name: str = "eahrl") -> Policy:
+        """The agent of one (unbatched) seed as a Policy, deterministic at both levels."""
+        return hierarchical_policy(self.agents, self.config, rs.llc.actor_params,
+                                   rs.hlc.actor_params, rs.budget.actor_params,
+                                   rs.switch.switched, self._margin_frac(rs.margin), name)
+
+
+# ---------------------------------------------------------------------------------------------
+# Policy
+
+
+@struct.dataclass
+class PolicyState:
+    option: OptionState  # steps: steps flown in the option
+    decision: Decision
+    prev_position: jax.Array
+    started: jax.Array
+    decisions: jax.Array
+    infeasible: jax.Array
+
+
+def hierarchical_policy(agents: Agents, cfg: EAHRLConfig, llc_actor, hlc_actor, budget_actor,
+                        switched, margin_frac, name: str = "eahrl") -> Policy:
+    """Both levels as one :class:`Policy`: the HLC re-decides when the option ends (same
+    :func:`option_end` causes as in training, checked on the state the step left)."""
+
+    @jax.jit
+    def init(key, state, params):
+        d = decide(agents, hlc_actor, budget_actor, key, state, params, cfg, switched,
+                   margin_frac, jnp.array(False), True)
+        return PolicyState(option=fresh_option(d, state), decision=d,
+                           prev_position=state.position, started=jnp.array(False),
+                           decisions=jnp.int32(0), infeasible=jnp.int32(0))
+
+    def act(key, ps: PolicyState, state, params):
+        reached = reached_goal(ps.option.goal_xy, ps.prev_position, state.position,
+                               params.reach_radius_m)
+        # option_end tests ``steps + 1 >= horizon`` on the count before the step.
+        end = option_end(ps.option.replace(steps=ps.option.steps - 1), reached_goal=reached,
+                         collision=False, depleted=False, energy_wh=state.energy_wh,
+                         mission_done=False, horizon=cfg.horizon)
+        renew = ~ps.started | (end != OptionEnd.RUNNING)
+        d_new = decide(agents, hlc_actor, budget_actor, key, state, params, cfg, switched,
+                       margin_frac, jnp.array(False), True)
+        d = jax.tree_util.tree_map(lambda a, b: jnp.where(renew, a, b), d_new, ps.decision)
+        option = jax.tree_util.tree_map(lambda a, b: jnp.where(renew, a, b),
+                                        fresh_option(d_new, state), ps.option)
+        inp = llc_compose(llc_core(state, params, option), option.goal_xy / params.area_m)
+        action = agents.llc.act(llc_actor, inp, key, deterministic=True)
+        ps = PolicyState(option=option.replace(steps=option.steps + 1), decision=d,
+                         prev_position=state.position, started=jnp.array(True),
+                         decisions=ps.decisions + renew,
+                         infeasible=ps.infeasible + (renew & ~d_new.feasible))
+        return action, ps
+
+    return Policy(name, init, act)
+

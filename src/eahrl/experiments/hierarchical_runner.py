@@ -1,0 +1,244 @@
+"""The host side of an ``eahrl`` run: seeds vmapped, metrics.csv, evaluations, checkpoints.
+
+    summary = run_eahrl(scenario, EAHRLConfig(), RunSpec(algo="eahrl", episodes=2000), out,
+                        n_envs=1, chunk_steps=1000)
+
+It follows the flat driver (:mod:`eahrl.experiments.runner`): the same :class:`RunSpec`, one
+row per seed and chunk in ``OUT/metrics.csv`` (``charts/...``, ``losses/...``, plus the HLC's
+decisions, infeasible picks, the switch episode and the margin), evaluations at the
+``eval_at`` episode counts and at the end through :func:`eahrl.evaluation.evaluate` (the same
+figures as the planner's), orbax checkpoints of the whole training state, ``summary.json``
+and ``OUT/config.json`` (scenario and agent configuration, so :func:`load_policy` can rebuild
+the agent from the directory alone). It is a separate driver because the hierarchical state
+(two levels, two buffers, the switch) is not the flat :class:`RunnerState`.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from eahrl import io
+from eahrl.experiments.checkpoint import latest_step, restore_checkpoint, save_checkpoint
+from eahrl.experiments.hierarchical import LOSS_KEYS, HierarchicalTrainer, HRLState
+from eahrl.experiments.runner import RunSpec, _clean, _truncate_csv, across_seeds
+from eahrl.hrl.rewards import HRLRewardConfig
+from eahrl.policies import Policy
+from eahrl.rl.algos.eahrl import EAHRLConfig
+from eahrl.rl.sac import SACConfig
+from eahrl.sim.scenarios import Scenario, from_dict
+
+COLUMNS = ("chunk", "seed", "global_step", "episodes", "charts/episodes_in_chunk",
+           "charts/episodic_return", "charts/episodic_length", "charts/success_rate",
+           "charts/collision_rate", "charts/depletion_rate", "charts/hlc_decisions",
+           "charts/hlc_infeasible_picks", "charts/switched", "charts/switch_episode",
+           "charts/margin", "charts/llc_updates", "charts/hlc_updates", *LOSS_KEYS,
+           "charts/steps_per_s")
+
+
+def config_to_dict(config: EAHRLConfig) -> dict:
+    return _clean(asdict(config))
+
+
+def config_from_dict(data: dict) -> EAHRLConfig:
+    def sac(d):
+        return SACConfig(**dict(d, hidden=tuple(d["hidden"])))
+
+    data = dict(data)
+    return EAHRLConfig(**dict(data, llc=sac(data["llc"]), hlc=sac(data["hlc"]),
+                              rewards=HRLRewardConfig(**data["rewards"]),
+                              her_strategies=tuple(data["her_strategies"])))
+
+
+def _row(chunk, i: int) -> dict:
+    c = jax.tree_util.tree_map(lambda x: np.asarray(x)[i], chunk)
+    episodes = int(c.episodes)
+    llc, hlc = int(c.llc_updates), int(c.hlc_updates)
+
+    def per_episode(x):
+        return float(x) / episodes if episodes else float("nan")
+
+    row = {"charts/episodes_in_chunk": episodes,
+           "charts/episodic_return": per_episode(c.return_sum),
+           "charts/episodic_length": per_episode(c.length_sum),
+           "charts/success_rate": per_episode(c.successes),
+           "charts/collision_rate": per_episode(c.collisions),
+           "charts/depletion_rate": per_episode(c.depletions),
+           "charts/hlc_decisions": int(c.decisions),
+           "charts/hlc_infeasible_picks": int(c.infeasible),
+           "charts/llc_updates": llc, "charts/hlc_updates": hlc}
+    for k in LOSS_KEYS:
+        n = llc if "llc" in k else hlc
+        row[k] = float(c.losses[k]) / n if n else float("nan")
+    return row
+
+
+def _seed(tree, i: int):
+    return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
+def evaluate_seed(trainer: HierarchicalTrainer, rs: HRLState, scenario: Scenario,
+                  episodes: int, seed: int) -> dict:
+    from eahrl.evaluation import evaluate
+
+    return evaluate(trainer.policy(rs), scenario, episodes=episodes, seed=seed)
+
+
+def run_eahrl(scenario: Scenario, config: EAHRLConfig, spec: RunSpec, out: Path,
+              n_envs: int = 1, chunk_steps: int = 1000, eval_episodes: int = 200,
+              eval_seed: int = 0, resume: bool = False,
+              on_chunk: Callable[[dict], None] | None = None) -> dict:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_dir, metrics_path = out / "checkpoints", out / "metrics.csv"
+    trainer = HierarchicalTrainer(config, scenario.to_params(), n_envs=n_envs,
+                                  chunk_steps=chunk_steps)
+    describe = {"algo": spec.algo, "scenario": scenario.to_dict(),
+                "config": config_to_dict(config), "n_envs": n_envs, "chunk_steps": chunk_steps,
+                "eval_episodes": eval_episodes, "eval_seed": eval_seed}
+    fingerprint = json.dumps(_clean(dict(describe, episodes=spec.episodes,
+                                         total_steps=spec.total_steps, seeds=list(spec.seeds),
+                                         eval_at=list(spec.eval_at))), sort_keys=True)
+    io.write_json(out / "config.json", dict(describe, fingerprint=fingerprint,
+                                            seeds=list(spec.seeds)))
+    keys = jax.numpy.stack([jax.random.PRNGKey(s) for s in spec.seeds])
+    # One seed runs unbatched (its lax.conds skip the HLC updates and resets they guard);
+    # under vmap a cond runs both branches, so several seeds cost more per seed.
+    if len(spec.seeds) == 1:
+        init = jax.jit(lambda k: jax.tree_util.tree_map(lambda x: x[None], trainer.init(k[0])))
+        chunk_fn = jax.jit(lambda s: jax.tree_util.tree_map(
+            lambda x: x[None], trainer.run_chunk(_seed(s, 0))), donate_argnums=0)
+    else:
+        init = jax.jit(jax.vmap(trainer.init))
+        chunk_fn = jax.jit(jax.vmap(trainer.run_chunk), donate_argnums=0)
+    host = {"chunk": 0, "rows": 0, "checkpoint": 0, "evaluations": {}, "finals": {},
+            "last_checkpoint_episodes": 0}
+    state = init(keys)
+    if resume:
+        state, meta = restore_checkpoint(ckpt_dir, jax.device_get(state), fingerprint)
+        state = jax.device_put(state)
+        host = meta["host"]
+        _truncate_csv(metrics_path, host["rows"])
+    elif metrics_path.exists():
+        metrics_path.unlink()
+
+    started = time.perf_counter()
+    n_seeds = len(spec.seeds)
+    while len(host["finals"]) < n_seeds:
+        t0 = time.perf_counter()
+        state = chunk_fn(state)
+        episodes = np.asarray(jax.device_get(state.episodes))
+        steps = np.asarray(jax.device_get(state.steps))
+        chunk = jax.device_get(state.chunk)
+        sps = chunk_steps * n_envs / (time.perf_counter() - t0)
+        host["chunk"] += 1
+        rows = []
+        for i, seed in enumerate(spec.seeds):
+            if str(seed) in host["finals"]:
+                continue
+            row = {"chunk": host["chunk"], "seed": seed, "global_step": int(steps[i]) * n_envs,
+                   "episodes": int(episodes[i]), "charts/steps_per_s": sps,
+                   "charts/switched": bool(np.asarray(state.switch.switched)[i]),
+                   "charts/switch_episode": int(np.asarray(state.switch.switch_episode)[i]),
+                   "charts/margin": float(trainer._margin_frac(_seed(state.margin, i)))}
+            row.update(_row(chunk, i))
+            rows.append(row)
+            _evaluate_due(trainer, state, i, seed, int(episodes[i]), int(steps[i]) * n_envs,
+                          spec, host, scenario, eval_episodes, eval_seed)
+        _append(metrics_path, rows)
+        host["rows"] += len(rows)
+        if on_chunk:
+            done = [r for r in rows if r["charts/episodes_in_chunk"]]
+            on_chunk({"episodes": int(np.min(episodes)), "steps": int(steps[0]) * n_envs,
+                      "steps_per_s": sps * n_seeds,
+                      "success_rate": (float(np.mean([r["charts/success_rate"] for r in done]))
+                                       if done else float("nan")),
+                      "episodic_return": (float(np.mean([r["charts/episodic_return"]
+                                                         for r in done]))
+                                          if done else float("nan"))})
+        _checkpoint_if_due(ckpt_dir, state, host, spec, int(np.min(episodes)),
+                           len(host["finals"]) == n_seeds, fingerprint)
+
+    per_seed = {}
+    for seed in spec.seeds:
+        final = host["finals"][str(seed)]
+        per_seed[str(seed)] = {"final": final["metrics"], "episodes": final["episodes"],
+                               "steps": final["steps"],
+                               "switch_episode": final["switch_episode"],
+                               "evaluations": host["evaluations"].get(str(seed), [])}
+    summary = _clean({"algo": spec.algo, "task": f"eahrl/{scenario.name}",
+                      "task_config": describe, "seeds": list(spec.seeds),
+                      "episodes": spec.episodes, "total_steps": spec.total_steps,
+                      "per_seed": per_seed,
+                      "across_seeds": across_seeds([host["finals"][str(s)]["metrics"]
+                                                    for s in spec.seeds])})
+    io.write_json(out / "summary.json", summary)
+    io.write_json(out / "timing.json", {"wall_s": time.perf_counter() - started,
+                                        "resumed": resume})
+    return summary
+
+
+def _checkpoint_if_due(ckpt_dir: Path, state, host: dict, spec: RunSpec, slowest: int,
+                       finished: bool, fingerprint: str) -> None:
+    """Every ``checkpoint_every`` episodes of the slowest seed, and at the end."""
+    every = spec.checkpoint_every
+    if finished or (every and slowest // every > host["last_checkpoint_episodes"] // every):
+        host["checkpoint"] += 1
+        host["last_checkpoint_episodes"] = slowest
+        save_checkpoint(ckpt_dir, host["checkpoint"], state,
+                        {"fingerprint": fingerprint, "host": host})
+
+
+def _evaluate_due(trainer, state, i, seed, episodes, steps, spec: RunSpec, host, scenario,
+                  eval_episodes, eval_seed) -> None:
+    done_points = {e["at_episodes"] for e in host["evaluations"].get(str(seed), [])}
+    finished = spec.finished(episodes, steps // trainer.n_envs)
+    due = [p for p in spec.eval_at if p <= episodes and p not in done_points
+           and (spec.episodes is None or p < spec.episodes)]
+    if not due and not finished:
+        return
+    rs = _seed(state, i)
+    metrics = _clean(evaluate_seed(trainer, rs, scenario, eval_episodes, eval_seed))
+    for point in due:
+        host["evaluations"].setdefault(str(seed), []).append(
+            {"at_episodes": point, "episodes": episodes, "steps": steps, "metrics": metrics})
+    if finished:
+        host["finals"][str(seed)] = {"episodes": episodes, "steps": steps, "metrics": metrics,
+                                     "switch_episode": int(rs.switch.switch_episode)}
+
+
+def _append(path: Path, rows: list[dict]) -> None:
+    header = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(COLUMNS), extrasaction="ignore")
+        if header:
+            writer.writeheader()
+        writer.writerows(rows)
+
+
+def load_policy(run_dir: Path, seed_index: int = 0) -> tuple[Policy, Scenario]:
+    """The trained agent of a run directory (its latest checkpoint) as a Policy, and the
+    scenario it was trained on."""
+    run_dir = Path(run_dir)
+    describe = json.loads((run_dir / "config.json").read_text())
+    scenario = from_dict(describe["scenario"], source=str(run_dir / "config.json"))
+    config = config_from_dict(describe["config"])
+    trainer = HierarchicalTrainer(config, scenario.to_params(), n_envs=describe["n_envs"],
+                                  chunk_steps=describe["chunk_steps"])
+    ckpt_dir = run_dir / "checkpoints"
+    step = latest_step(ckpt_dir)
+    if step is None:
+        raise ValueError(f"{run_dir}: no checkpoint to load")
+    fingerprint, n_seeds = describe["fingerprint"], len(describe["seeds"])
+    template = jax.eval_shape(jax.vmap(trainer.init),
+                              jax.numpy.zeros((n_seeds, 2), jax.numpy.uint32))
+    template = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), template)
+    state, _ = restore_checkpoint(ckpt_dir, template, fingerprint)
+    return trainer.policy(_seed(state, seed_index)), scenario

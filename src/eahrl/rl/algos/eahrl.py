@@ -1,0 +1,241 @@
+"""``eahrl``: the proposed energy-aware hierarchy (paper 4.2-4.4) as layers over the SAC core.
+
+Two levels, both :class:`eahrl.rl.sac.SAC` underneath:
+
+- **HLC** (paper 4.3.1): a masked categorical SAC over the candidates (every target slot, then
+  the station) whose actor and twin critics are *one* MLP applied to each candidate's row
+  ``[candidate features, B_est, feasible, globals]`` (:class:`CandidateSAC`), so the same
+  weights act on 3, 4, 5 or 7 targets; plus a one-dimensional squashed-Gaussian SAC for the
+  battery budget ΔB given the chosen candidate's row (:func:`budget_obs`). The hybrid action
+  (T, ΔB) of eq. 16 is thus factored into a discrete choice and a continuous budget
+  conditioned on it, each trained on the same option-level transitions.
+- **LLC** (paper 4.3.2): goal-conditioned continuous SAC over (speed change, yaw change) on
+  the eq. 19 view, whose actor loss adds ``λ · energy(action)`` (eq. 13;
+  :class:`EnergyAwareSAC`). The energy of an action is the simulator's physical power model
+  over the next step (:func:`step_energy_from_obs`).
+
+Why the physical model and not the Bi-LSTM: no trained predictor is shipped with the package
+yet (``eahrl.battery.model.load_shipped`` finds no file), and one Bi-LSTM pass per sample per
+update would dominate a CPU training step. The stand-in is the same function the simulator
+integrates, evaluated on straight legs at a cruise speed for B_est (no obstacles, no turns,
+hence the margin) and on the commanded motion for the per-step cost. Swapping in the predictor
+means replacing :func:`leg_energy_wh` and :func:`step_energy_from_obs`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from eahrl.energy.power_model import electrical_power
+from eahrl.hrl.rewards import HRLRewardConfig
+from eahrl.rl.sac import (
+    MLP,
+    SAC,
+    SACConfig,
+    SACState,
+    TwinQ,
+    actor_objective_continuous,
+    l2_penalty,
+)
+from eahrl.sim.observations import CANDIDATE_FEATURES, HLC_GLOBAL_FEATURES, N_CANDIDATES
+from eahrl.sim.types import EnvParams
+
+WH_PER_J = 1.0 / 3600.0
+HLC_ROW = CANDIDATE_FEATURES + 2  # + B_est / capacity, feasible flag
+HLC_OBS = N_CANDIDATES * HLC_ROW + HLC_GLOBAL_FEATURES
+BUDGET_OBS = HLC_ROW + HLC_GLOBAL_FEATURES
+# LLC: goal-free core stored in the buffer, and the eq. 19 input composed with a goal.
+LLC_CORE = 2 + 2 + 3 + 7 + 3  # position/area, heading (sin, cos), v, lidar, budget, battery, kg
+LLC_INPUT = 3 + 3 + 7 + 3  # D, bearing (sin, cos), v, lidar, budget, battery, payload kg
+
+
+@dataclass(frozen=True)
+class EAHRLConfig:
+    """Hyperparameters of the proposed method. SAC defaults are the paper's Table 2."""
+
+    llc: SACConfig = field(default_factory=lambda: SACConfig(learning_rate=3e-4))
+    """LLC SAC (Table 2: lr 3e-4)."""
+    hlc: SACConfig = field(default_factory=lambda: SACConfig(learning_rate=1e-4))
+    """HLC SAC, both heads (Table 2: lr 1e-4). Its ``gamma`` is the per-step discount."""
+    rewards: HRLRewardConfig = field(default_factory=HRLRewardConfig)
+    """R_H*, R_L*, w1, w2 (hrl/rewards.py)."""
+    horizon: int = 20
+    """T_c: LLC steps per option at most (paper 5.3)."""
+    energy_lambda: float = 10.0
+    """λ of eq. 13, per Wh of predicted step energy (a step costs ~0.04-0.16 Wh)."""
+    use_predictor: bool = True
+    """False: the --no-predictor ablation (no B_est, no feasibility mask, no λ term)."""
+    use_her: bool = True
+    """False: the --no-her ablation (LLC replay without relabeling)."""
+    switch_mode: str = "adaptive"
+    """never | always | adaptive (paper 4.2.3). --no-predictor forces always."""
+    switch_min_episodes: int = 1000
+    """Episodes before the adaptive switch may happen (paper: 1000)."""
+    mask_infeasible: bool = True
+    """Remove infeasible targets from the HLC's choice (they still cost R_H2 if chosen)."""
+    margin_floor: float = 0.15
+    """Fixed part of the feasibility margin (hrl/feasibility.py)."""
+    adaptive_margin: bool = True
+    """Grow the margin with the predictor's observed relative error."""
+    cruise_speed_mps: float = 10.0
+    """Speed of the straight legs B_est is computed for (about the energy-optimal per metre)."""
+    her_strategies: tuple[str, ...] = ("future", "failure")
+    """LLC relabeling: future within the option, plus paper 4.4's failure relabeling."""
+    n_sampled_goal: int = 4
+    """HER: relabeled samples per real one."""
+    hlc_updates_every: int = 8
+    """Environment steps between HLC updates: about one update per option, as options span
+    several steps (and an update scores nine candidate rows per sample)."""
+    hlc_buffer_size: int = 100_000
+    """HLC replay capacity in options, per seed."""
+    hlc_learning_starts: int = 200
+    """Options with uniformly random HLC choices before the HLC acts on its policy."""
+
+    def __post_init__(self):
+        if self.switch_mode not in ("never", "always", "adaptive"):
+            raise ValueError(f"switch_mode: never, always or adaptive, got {self.switch_mode!r}")
+        if self.horizon < 1:
+            raise ValueError("horizon must be at least 1")
+
+    @property
+    def effective_switch_mode(self) -> str:
+        # Without a predictor there is nothing to trust before the switch.
+        return self.switch_mode if self.use_predictor else "always"
+
+    @property
+    def effective_lambda(self) -> float:
+        return self.energy_lambda if self.use_predictor else 0.0
+
+
+# ---------------------------------------------------------------------------------------------
+# HLC: one network per candidate row
+
+
+def candidate_rows(obs: jax.Array) -> jax.Array:
+    """[..., HLC_OBS] -> [..., K, HLC_ROW + G]: each candidate's row with the globals."""
+    k_part = obs[..., : N_CANDIDATES * HLC_ROW]
+    rows = k_part.reshape(k_part.shape[:-1] + (N_CANDIDATES, HLC_ROW))
+    g = obs[..., N_CANDIDATES * HLC_ROW:]
+    g = jnp.broadcast_to(g[..., None, :], rows.shape[:-1] + g.shape[-1:])
+    return jnp.concatenate([rows, g], axis=-1)
+
+
+class CandidateActor(nn.Module):
+    """Logit of each candidate from its own row: permutation-equivariant, any K."""
+
+    hidden: Sequence[int]
+
+    @nn.compact
+    def __call__(self, obs):
+        return MLP(self.hidden, 1)(candidate_rows(obs))[..., 0]
+
+
+class CandidateTwinQ(nn.Module):
+    """Q(s, k) of both critics, one shared MLP per candidate row: [2, ..., K]."""
+
+    hidden: Sequence[int]
+
+    @nn.compact
+    def __call__(self, obs):
+        return TwinQ(self.hidden, 1)(candidate_rows(obs))
+
+
+@dataclass(frozen=True)
+class CandidateSAC(SAC):
+    """The masked categorical SAC of the core with candidate-shared networks."""
+
+    def __post_init__(self):
+        if self.n_actions != N_CANDIDATES or self.obs_dim != HLC_OBS:
+            raise ValueError(f"CandidateSAC: n_actions {N_CANDIDATES}, obs_dim {HLC_OBS}")
+        hidden = tuple(self.config.hidden)
+        object.__setattr__(self, "_nets", (CandidateActor(hidden), CandidateTwinQ(hidden)))
+
+
+def budget_obs(obs: jax.Array, k: jax.Array) -> jax.Array:
+    """The budget head's input: the chosen candidate's row and the globals."""
+    rows = candidate_rows(obs)  # [..., K, R + G]
+    return jnp.take_along_axis(rows, k[..., None, None].astype(jnp.int32), axis=-2)[..., 0, :]
+
+
+def budget_wh_from_action(action: jax.Array, battery_wh: jax.Array) -> jax.Array:
+    """ΔB in [-1, 1] -> a budget between 0 and the whole current charge."""
+    return 0.5 * (action + 1.0) * battery_wh
+
+
+def action_from_budget_wh(budget_wh: jax.Array, battery_wh: jax.Array) -> jax.Array:
+    """Inverse of :func:`budget_wh_from_action`, kept inside tanh's open range."""
+    return jnp.clip(2.0 * budget_wh / jnp.maximum(battery_wh, 1e-6) - 1.0, -0.999, 0.999)
+
+
+# ---------------------------------------------------------------------------------------------
+# Energy: the stand-in for the predictor (see the module docstring)
+
+
+def leg_energy_wh(params: EnvParams, start, end, payload_kg, cruise_speed_mps: float):
+    """Energy (Wh) of flying straight from ``start`` to ``end`` at cruise speed."""
+    mass = params.power.airframe_mass_kg + payload_kg
+    v = jnp.float32(cruise_speed_mps)
+    dist = jnp.linalg.norm(jnp.asarray(end) - jnp.asarray(start), axis=-1)
+    return electrical_power(params.power, v, mass) * dist / v * WH_PER_J
+
+
+def step_energy_from_obs(params: EnvParams, llc_input: jax.Array, action: jax.Array):
+    """Energy (Wh) of ``action`` over the next step from the LLC's own input, differentiably.
+
+    Speed is |v| of the input, the payload its last feature; the motion is the simulator's
+    (:func:`eahrl.sim.core.commanded_motion`) without the motor-limit scaling, which only
+    binds near full speed where the cost is already steep.
+    """
+    v0 = jnp.linalg.norm(llc_input[..., 3:5], axis=-1) * params.max_speed_mps
+    mass = params.power.airframe_mass_kg + llc_input[..., -1]
+    v1 = jnp.clip(v0 + action[..., 0] * params.max_accel_mps2 * params.dt_s, 0.0,
+                  params.max_speed_mps)
+    turn = action[..., 1] * params.max_yaw_rate_rps
+    power = electrical_power(params.power, 0.5 * (v0 + v1), mass,
+                             (v1 - v0) / params.dt_s, turn)
+    return power * params.dt_s * WH_PER_J
+
+
+@dataclass(frozen=True)
+class EnergyAwareSAC(SAC):
+    """Continuous SAC whose actor loss is eq. 13: α log π - min Q + λ · energy(a)."""
+
+    energy_cost: Callable[[jax.Array, jax.Array], jax.Array] | None = None
+    energy_lambda: float = 0.0
+
+    def actor_loss(self, actor_params, state: SACState, batch, key):
+        action, logp = self._sample(actor_params, batch.obs, key)
+        q = self._q(state.critic_params, batch.obs, action)
+        objective = actor_objective_continuous(q, logp, jnp.exp(state.log_alpha))
+        if self.energy_cost is not None and self.energy_lambda:
+            objective = objective + self.energy_lambda * jnp.mean(
+                self.energy_cost(batch.obs, action))
+        return objective + l2_penalty(actor_params, self.config.l2), logp
+
+
+@dataclass(frozen=True, eq=False)  # hashed by identity: closes over jitted code
+class Agents:
+    """The three SAC instances of the method."""
+
+    hlc: CandidateSAC
+    budget: SAC
+    llc: EnergyAwareSAC
+
+
+def make_agents(config: EAHRLConfig, params: EnvParams) -> Agents:
+    # The HLC's transitions span k steps and bootstrap with gamma^k (eq. 8). The core's
+    # target is r + gamma (1 - d) V'; with its gamma set to 1 and d stored as
+    # 1 - gamma^k (1 - terminated) (see experiments/hierarchical.py) it is exactly the
+    # semi-MDP target r + gamma^k (1 - terminated) V', with no change to the core.
+    hlc_core = replace(config.hlc, gamma=1.0)
+    return Agents(
+        hlc=CandidateSAC(hlc_core, obs_dim=HLC_OBS, n_actions=N_CANDIDATES),
+        budget=SAC(hlc_core, obs_dim=BUDGET_OBS, action_dim=1),
+        llc=EnergyAwareSAC(config.llc, obs_dim=LLC_INPUT, action_dim=2,
+                           energy_cost=lambda obs, a: step_energy_from_obs(params, obs, a),
+                           energy_lambda=config.effective_lambda))

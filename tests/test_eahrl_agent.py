@@ -1,0 +1,230 @@
+"""The proposed agent's pieces on constructed inputs: HLC transitions, masking, λ, HER."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from eahrl.experiments.hierarchical import (
+    STATION,
+    HierarchicalTrainer,
+    decide,
+    hlc_view,
+    reached_batch,
+    sample_llc,
+)
+from eahrl.hrl.options import OptionEnd, option_end
+from eahrl.rl.algos.eahrl import (
+    BUDGET_OBS,
+    HLC_OBS,
+    CandidateSAC,
+    EAHRLConfig,
+    EnergyAwareSAC,
+    budget_obs,
+    make_agents,
+    step_energy_from_obs,
+)
+from eahrl.rl.buffer import HERConfig, Transition, buffer_add, buffer_init
+from eahrl.rl.sac import SACConfig
+from eahrl.sim.core import reset, step
+from eahrl.sim.observations import N_CANDIDATES
+from eahrl.sim.scenarios import Scenario
+
+SMALL = SACConfig(hidden=(16, 16), buffer_size=2000, batch_size=8, learning_starts=0)
+SCENARIO = Scenario(name="easy", n_obstacles=0, n_targets=2, payloads_g=(25.0, 25.0),
+                    initial_charge=1.0)
+PARAMS = SCENARIO.to_params()
+
+
+def small_config(**kw) -> EAHRLConfig:
+    return EAHRLConfig(llc=SMALL, hlc=SMALL, hlc_buffer_size=100, **kw)
+
+
+def test_candidate_scores_are_shared_and_order_free():
+    sac = CandidateSAC(SMALL, obs_dim=HLC_OBS, n_actions=N_CANDIDATES)
+    state = sac.init(jax.random.PRNGKey(0))
+    obs = jax.random.normal(jax.random.PRNGKey(1), (HLC_OBS,))
+    logits = sac.actor.apply(state.actor_params, obs)
+    rows = obs[: N_CANDIDATES * 9].reshape(N_CANDIDATES, 9)
+    swapped = jnp.concatenate([rows[jnp.array([1, 0, *range(2, N_CANDIDATES)])].reshape(-1),
+                               obs[N_CANDIDATES * 9:]])
+    logits_swapped = sac.actor.apply(state.actor_params, swapped)
+    np.testing.assert_allclose(logits_swapped[0], logits[1], rtol=1e-5)
+    np.testing.assert_allclose(logits_swapped[1], logits[0], rtol=1e-5)
+    q = sac.critic.apply(state.critic_params, obs)
+    assert q.shape == (2, N_CANDIDATES)
+    assert budget_obs(obs, jnp.int32(3)).shape == (BUDGET_OBS,)
+
+
+def _low_battery_state(frac: float):
+    _, state = reset(jax.random.PRNGKey(3), PARAMS)
+    return state.replace(battery_wh=jnp.float32(frac * PARAMS.battery_wh))
+
+
+def test_feasibility_masks_targets_beyond_the_battery_and_never_the_station():
+    cfg = small_config()
+    full = hlc_view(_low_battery_state(1.0), PARAMS, cfg, 0.15)
+    assert bool(full.mask[0]) and bool(full.mask[1]) and bool(full.mask[STATION])
+    low = hlc_view(_low_battery_state(0.02), PARAMS, cfg, 0.15)
+    assert not bool(low.mask[0]) and not bool(low.mask[1]) and bool(low.mask[STATION])
+    assert not bool(low.feasible[0])
+    # padding slots are never choosable
+    assert not bool(np.any(np.asarray(full.mask[2:STATION])))
+    # the policy never picks a masked candidate, even exploring
+    agents = make_agents(cfg, PARAMS)
+    hlc = agents.hlc.init(jax.random.PRNGKey(0))
+    budget = agents.budget.init(jax.random.PRNGKey(1))
+    for explore in (True, False):
+        def pick(key, explore=explore):
+            return decide(agents, hlc.actor_params, budget.actor_params, key,
+                          _low_battery_state(0.02), PARAMS, cfg, False, 0.15,
+                          jnp.array(explore), False).k
+
+        picks = jax.vmap(pick)(jax.random.split(jax.random.PRNGKey(2), 64))
+        assert set(np.asarray(picks).tolist()) == {STATION}
+    # ablation: no predictor, no B_est column, no feasibility help
+    blind = hlc_view(_low_battery_state(0.02), PARAMS, small_config(use_predictor=False), 0.15)
+    assert bool(blind.mask[0]) and bool(blind.mask[1])
+    rows = np.asarray(blind.obs[: N_CANDIDATES * 9]).reshape(N_CANDIDATES, 9)
+    assert np.all(rows[:, 7:] == 0.0)
+
+
+def test_hlc_transition_spans_the_option_with_discounted_reward_and_next_state():
+    cfg = small_config(horizon=5)
+    trainer = HierarchicalTrainer(cfg, PARAMS, n_envs=1, chunk_steps=1)
+    rs = trainer.init(jax.random.PRNGKey(0))
+    lane = jax.tree_util.tree_map(lambda x: x[0], rs.lanes)
+    # a target, so the option runs to the horizon (it cannot be reached in five steps)
+    d = lane.decision.replace(k=jnp.int32(0), goal_xy=lane.env.targets[0])
+    lane = lane.replace(decision=d, option=lane.option.replace(goal_xy=d.goal_xy,
+                                                               goal_index=d.k))
+    lane = lane.replace(option=lane.option.replace(budget_wh=jnp.float32(100.0)))
+    args = (rs.llc.actor_params, rs.hlc.actor_params, rs.budget.actor_params, jnp.array(False),
+            jnp.float32(0.15), jnp.array(False), jnp.array(False))
+    start_env = lane.env
+    actions, outs = [], []
+    for i in range(cfg.horizon):
+        lane, out = trainer._lane_step(lane, jax.random.PRNGKey(10 + i), *args)
+        actions.append(out["llc"].action)
+        outs.append(out)
+    assert [bool(o["ended"]) for o in outs] == [False] * 4 + [True]
+    # replay the same actions: the option's return is eq. 8 plus the decision terms at its end
+    env, rewards = start_env, []
+    for a in actions:
+        _, env, r, *_ = step(jax.random.PRNGKey(0), env, a, PARAMS)
+        rewards.append(float(r))
+    t = outs[-1]["hlc"]
+    gamma = cfg.hlc.gamma
+    summed = sum(gamma**i * r for i, r in enumerate(rewards))
+    from eahrl.hrl.rewards import hlc_reward
+
+    r_dec = float(hlc_reward(
+        cfg.rewards, chose_station=False, feasible=d.feasible, distance_m=d.distance_m,
+        predicted_frac=d.need_frac, travelled_m=env.path_length_m - start_env.path_length_m,
+        deliveries=0, mission_success=False, recharges_so_far=0,
+        battery_frac=start_env.battery_wh / PARAMS.battery_wh))
+    np.testing.assert_allclose(float(t.reward), summed + gamma**4 * r_dec, rtol=1e-5)
+    np.testing.assert_allclose(float(t.done), 1.0 - gamma**5, rtol=1e-5)
+    np.testing.assert_allclose(t.next_obs, hlc_view(env, PARAMS, cfg, 0.15).obs, atol=1e-5)
+    np.testing.assert_allclose(t.obs, d.obs)
+    assert int(t.k) == 0
+    # the lane now flies the next option from where the last one ended
+    assert int(lane.option.steps) == 0
+    np.testing.assert_allclose(lane.env.position, env.position, atol=1e-5)
+
+
+def test_option_end_cause_priority_in_the_loop_terms():
+    trainer = HierarchicalTrainer(small_config(), PARAMS)
+    rs = trainer.init(jax.random.PRNGKey(0))
+    option = jax.tree_util.tree_map(lambda x: x[0], rs.lanes.option)
+    spent = option.start_energy_wh + option.budget_wh
+    end = option_end(option, reached_goal=False, collision=False, depleted=False,
+                     energy_wh=spent, mission_done=False, horizon=20)
+    assert int(end) == OptionEnd.BUDGET_SPENT
+
+
+def _llc_input(speed_mps: float) -> jnp.ndarray:
+    inp = jnp.zeros(16).at[3].set(speed_mps / PARAMS.max_speed_mps)
+    return inp.at[-1].set(0.05)
+
+
+@pytest.mark.parametrize("speed", [2.0, 16.0])
+def test_energy_term_moves_the_speed_toward_the_energy_optimal_one(speed):
+    """On a constant critic only entropy and λ·energy shape the actor: with λ the chosen
+    speed change points at the minimum-power speed (below it: speed up; above: slow down)."""
+    grid = jnp.linspace(0.0, 20.0, 201)
+    power = jax.vmap(lambda v: step_energy_from_obs(PARAMS, _llc_input(float(0)).at[3].set(
+        v / PARAMS.max_speed_mps), jnp.zeros(2)))(grid)
+    v_opt = float(grid[jnp.argmin(power)])
+    assert 2.0 < v_opt < 16.0
+
+    def chosen_speed_change(lam: float) -> float:
+        sac = EnergyAwareSAC(SACConfig(hidden=(32, 32), init_alpha=0.01, l2=0.0), obs_dim=16,
+                             action_dim=2, energy_cost=lambda o, a: step_energy_from_obs(
+                                 PARAMS, o, a), energy_lambda=lam)
+        state = sac.init(jax.random.PRNGKey(0))
+        # the constructed critic: zero weights, so Q(s, a) = 0 for every action
+        state = state.replace(critic_params=jax.tree_util.tree_map(jnp.zeros_like,
+                                                                   state.critic_params))
+        obs = jnp.broadcast_to(_llc_input(speed), (64, 16))
+        from eahrl.rl.sac import Batch
+
+        batch = Batch(obs=obs, action=jnp.zeros((64, 2)), reward=jnp.zeros(64), next_obs=obs,
+                      terminated=jnp.zeros(64))
+        opt = optax.adam(3e-3)
+        params, opt_state = state.actor_params, opt.init(state.actor_params)
+
+        @jax.jit
+        def one(params, opt_state, key):
+            grad = jax.grad(lambda p: sac.actor_loss(p, state, batch, key)[0])(params)
+            updates, opt_state = opt.update(grad, opt_state, params)
+            return optax.apply_updates(params, updates), opt_state
+
+        for i in range(300):
+            params, opt_state = one(params, opt_state, jax.random.PRNGKey(i))
+        return float(sac.act(params, obs[:1], jax.random.PRNGKey(0), deterministic=True)[0, 0])
+
+    with_lambda = chosen_speed_change(10.0)
+    without = chosen_speed_change(0.0)
+    direction = np.sign(v_opt - speed)
+    assert direction * with_lambda > 0.1  # a push toward the optimum
+    assert direction * with_lambda > direction * without + 0.1
+
+
+def test_failure_relabeling_of_a_crashed_option_makes_the_crash_point_the_goal():
+    trainer = HierarchicalTrainer(small_config(her_strategies=("failure",), n_sampled_goal=1000),
+                                  PARAMS)
+    goal = jnp.array([0.9, 0.9])
+    positions = jnp.array([[0.1, 0.1], [0.12, 0.1], [0.14, 0.1]])
+
+    def t(i, crash):
+        p0 = positions[i - 1] if i else jnp.array([0.08, 0.1])
+        return Transition(
+            obs=jnp.zeros(17).at[0:2].set(p0), action=jnp.zeros(2), reward=jnp.float32(-1.0),
+            next_obs=jnp.zeros(17).at[0:2].set(positions[i]), terminated=jnp.array(crash),
+            truncated=jnp.array(False), success=jnp.array(False),
+            achieved_goal=positions[i], goal=goal,
+            extras={"p0": p0, "other": jnp.float32(-20.0 if crash else -0.05),
+                    "crash": jnp.array(crash)})
+
+    buf = buffer_init(100, 1, t(0, False))
+    for i in range(3):
+        one = jax.tree_util.tree_map(lambda x: x[None], t(i, i == 2))
+        buf = buffer_add(buf, one, 20, track_episodes=True)
+    batch = sample_llc(buf, jax.random.PRNGKey(0), 256, HERConfig(("failure",), 1000),
+                       trainer.reward_fn, PARAMS)
+    # every sample's goal is now the crash point: the distance left after each step is that
+    # step's distance to it, and only the crashing step reaches it
+    left = np.asarray(batch.next_obs[:, 0])
+    np.testing.assert_allclose(np.sort(np.unique(left.round(4))), [0.0, 0.02, 0.04], atol=1e-4)
+    last = left < 1e-3
+    terminated, rewards = np.asarray(batch.terminated), np.asarray(batch.reward)
+    assert np.all(terminated[last] == 1.0) and np.all(terminated[~last] == 0.0)
+    r_l1 = trainer.config.rewards.r_l1
+    assert np.all(rewards[last] > r_l1 - 20.0 - 0.1)  # reach reward on top of the crash terms
+    assert np.all(rewards[~last] < 0.5)  # earlier steps: progress and the step cost only
+    hit = reached_batch(PARAMS, positions[2:3], positions[2:3], positions[1:2])
+    assert bool(hit[0])
