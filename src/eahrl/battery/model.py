@@ -20,8 +20,6 @@ written atomically; it holds no code, loads without network, and is a few MB.
 from __future__ import annotations
 
 import functools
-import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -32,6 +30,7 @@ import numpy as np
 from flax import serialization, struct
 
 from eahrl.battery.features import FEATURES, N_FEATURES, SIGNAL
+from eahrl.io import atomic_path
 
 FORMAT_VERSION = 1
 
@@ -188,16 +187,8 @@ def save(predictor: Predictor, path: str | Path) -> None:
     )
     doc = {"format_version": FORMAT_VERSION, "config": cfg, **arrays}
     data = serialization.msgpack_serialize(doc)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
 
 
 def load(path: str | Path) -> Predictor:

@@ -20,6 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
 from eahrl.battery.features import SIGNAL, Windows, grouped_folds
 from eahrl.battery.model import Config, Norm, Predictor, apply, init_params
@@ -148,9 +150,20 @@ def train_many(
     lrs = jnp.asarray(np.broadcast_to(learning_rates, (k,)), jnp.float32)
     rates = jnp.asarray(np.broadcast_to(dropouts, (k,)), jnp.float32)
     args = [jnp.asarray(a) for a in (tidx, tw, vidx, vw)]
+    epoch_keys = keys[k:]
+    devices = jax.devices()
+    if len(devices) > 1 and k % len(devices) == 0:
+        # Several CPU devices (jax_num_cpu_devices): split the stacked fits between them, so
+        # each core runs its own share; the windows are replicated.
+        mesh = Mesh(np.array(devices), ("fits",))
+        split, whole = NamedSharding(mesh, P("fits")), NamedSharding(mesh, P())
+        params, opt, norms, lrs, rates, epoch_keys, args = jax.device_put(
+            (params, opt, norms, lrs, rates, epoch_keys, args), split
+        )
+        x_all, y_all = jax.device_put((x_all, y_all), whole)
     tl, vl = [], []
     for e in range(epochs):
-        ekeys = jax.vmap(lambda kk, e=e: jax.random.fold_in(kk, e))(keys[k:])
+        ekeys = jax.vmap(lambda kk, e=e: jax.random.fold_in(kk, e))(epoch_keys)
         params, opt, loss, vmse = epoch_fn(
             params, opt, ekeys, lrs, rates, norms, *args, x_all, y_all
         )
@@ -297,10 +310,9 @@ def fold_masks(w: Windows, n_folds: int, seed: int) -> tuple[np.ndarray, np.ndar
     return ~val, val
 
 
-def cross_validate(
+def cross_validate_many(
     w: Windows,
-    dropout: float,
-    learning_rate: float,
+    settings: list[tuple[float, float]],
     n_folds: int = 5,
     epochs: int = 50,
     batch_size: int = 128,
@@ -310,15 +322,18 @@ def cross_validate(
     horizon: bool = True,
     residual: bool = True,
     hidden: int = 128,
-) -> dict:
-    """Grouped k-fold CV of one setting: per-fold and mean MSE/RMSE, curves, pooled metrics."""
+) -> list[dict]:
+    """Grouped k-fold CV of several (dropout, learning rate) settings, all folds of all of them
+    trained as one stacked program. Per setting: per-fold and mean MSE/RMSE, mean validation
+    curve, and pooled out-of-fold metrics beside the baselines."""
     train, val = fold_masks(w, n_folds, seed)
+    n = len(settings)
     fits = train_many(
         w,
-        train,
-        val,
-        learning_rate,
-        dropout,
+        np.concatenate([train] * n),
+        np.concatenate([val] * n),
+        np.repeat([lr for _, lr in settings], n_folds),
+        np.repeat([d for d, _ in settings], n_folds),
         epochs,
         batch_size,
         stride,
@@ -328,40 +343,46 @@ def cross_validate(
         dense=hidden,
         residual=residual,
     )
-    cfg = _config(w, dropout, learning_rate, batch_size, epochs, residual, hidden)
-    oof = np.full(len(w), np.nan)
-    fold_mse, fold_rmse = [], []
-    preds = [fits.predictor(k, cfg) for k in range(n_folds)]
-    for k in range(n_folds):
-        idx = np.nonzero(val[k])[0]
-        p = np.concatenate(
-            [np.asarray(preds[k](w.x[idx[i : i + 4096]])) for i in range(0, len(idx), 4096)]
-        )
-        oof[idx] = p
-        mse = float(np.mean((p - w.y[idx]) ** 2))
-        fold_mse.append(mse)
-        fold_rmse.append(float(np.sqrt(mse)))
     group_fold = {int(g): k for k in range(n_folds) for g in np.unique(w.group[val[k]])}
-    hz = (
-        horizon_metrics(
-            w, range(len(w.flight_ids)), lambda g: (group_fold[g], preds[group_fold[g]])
+    rows = []
+    for s, (dropout, learning_rate) in enumerate(settings):
+        cfg = _config(w, dropout, learning_rate, batch_size, epochs, residual, hidden)
+        preds = [fits.predictor(s * n_folds + k, cfg) for k in range(n_folds)]
+        oof = np.full(len(w), np.nan)
+        fold_mse = []
+        for k in range(n_folds):
+            idx = np.nonzero(val[k])[0]
+            oof[idx] = np.asarray(preds[k](w.x[idx]))
+            fold_mse.append(float(np.mean((oof[idx] - w.y[idx]) ** 2)))
+        hz = (
+            horizon_metrics(
+                w, range(len(w.flight_ids)), lambda g, p=preds: (group_fold[g], p[group_fold[g]])
+            )
+            if horizon
+            else {}
         )
-        if horizon
-        else {}
-    )
-    return {
-        "dropout": dropout,
-        "learning_rate": learning_rate,
-        "batch_size": batch_size,
-        "mean_mse": float(np.mean(fold_mse)),
-        "mean_rmse": float(np.mean(fold_rmse)),
-        "fold_mse": fold_mse,
-        "fold_rmse": fold_rmse,
-        "val_curve": fits.val_mse.mean(0).tolist(),
-        "train_curve": fits.train_loss.mean(0).tolist(),
-        "seconds": fits.seconds,
-        "cv": metrics(w, np.ones(len(w), bool), oof, hz),
-    }
+        sl = slice(s * n_folds, (s + 1) * n_folds)
+        rows.append(
+            {
+                "dropout": float(dropout),
+                "learning_rate": float(learning_rate),
+                "batch_size": batch_size,
+                "mean_mse": float(np.mean(fold_mse)),
+                "mean_rmse": float(np.mean(np.sqrt(fold_mse))),
+                "fold_mse": fold_mse,
+                "fold_rmse": np.sqrt(fold_mse).tolist(),
+                "val_curve": fits.val_mse[sl].mean(0).tolist(),
+                "train_curve": fits.train_loss[sl].mean(0).tolist(),
+                "seconds": fits.seconds / n,
+                "cv": metrics(w, np.ones(len(w), bool), oof, hz),
+            }
+        )
+    return rows
+
+
+def cross_validate(w: Windows, dropout: float, learning_rate: float, **kw) -> dict:
+    """Grouped k-fold CV of one setting (see :func:`cross_validate_many`)."""
+    return cross_validate_many(w, [(dropout, learning_rate)], **kw)[0]
 
 
 def grid_search(
@@ -375,15 +396,31 @@ def grid_search(
     progress: Progress | None = None,
     residual: bool = True,
     hidden: int = 128,
+    per_run: int | None = None,
 ) -> dict:
-    """The Table 4 grid: CV of every (dropout, learning rate); best = lowest mean MSE."""
+    """The Table 4 grid: CV of every (dropout, learning rate); best = lowest mean MSE.
+
+    Settings train ``per_run`` at a time (default: one per device, so each CPU device gets
+    whole settings; see :func:`train_many` for the sharding).
+    """
     t0 = time.perf_counter()
-    rows = [
-        cross_validate(
-            w, d, lr, n_folds, epochs, batch_size, stride, seed, progress, True, residual, hidden
+    per_run = per_run or len(jax.devices())
+    grid = list(grid)
+    rows = []
+    for i in range(0, len(grid), per_run):
+        rows += cross_validate_many(
+            w,
+            grid[i : i + per_run],
+            n_folds,
+            epochs,
+            batch_size,
+            stride,
+            seed,
+            progress,
+            True,
+            residual,
+            hidden,
         )
-        for d, lr in grid
-    ]
     best = min(range(len(rows)), key=lambda i: rows[i]["mean_mse"])
     return {"rows": rows, "best": best, "seconds": time.perf_counter() - t0}
 

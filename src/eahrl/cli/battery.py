@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
+from eahrl.cli.common import progress_bar
 from eahrl.cli.energy import (
     ColumnsOpt,
     DataOpt,
@@ -23,19 +25,18 @@ app = typer.Typer(no_args_is_help=True)
 DtOpt = Annotated[float, typer.Option("--dt", help="Fixed step the logs are resampled to (s).")]
 
 
-def _progress(total: int, label: str, quiet: bool):
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+def use_all_cpu_cores() -> int:
+    """Expose every CPU core as a JAX device, so the stacked fits split across cores (XLA runs
+    these small recurrent matmuls on one thread per device). Only possible before JAX has run
+    anything in this process (importing ``eahrl`` does run JAX today), otherwise it keeps what
+    there is; ``JAX_NUM_CPU_DEVICES=N`` in the environment always works. Returns the count."""
+    import jax
 
-    prog = Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        disable=quiet,
-        transient=False,
-    )
-    task = prog.add_task(label, total=total)
-    return prog, (lambda n: prog.advance(task, n)), task
+    try:
+        jax.config.update("jax_num_cpu_devices", os.cpu_count() or 1)
+    except RuntimeError:
+        pass
+    return len(jax.devices())
 
 
 def _windows(data: Path, fmt: str | None, columns: str | None, dt: float):
@@ -67,6 +68,13 @@ def fit(
     cv: Annotated[
         bool, typer.Option("--cv/--no-cv", help="With --no-grid: still cross-validate the setting.")
     ] = True,
+    final: Annotated[
+        bool,
+        typer.Option(
+            "--final/--no-final",
+            help="Train and write the final model; --no-final writes only the CV report.",
+        ),
+    ] = True,
     epochs: Annotated[int, typer.Option(help="Epochs per fit (paper: 50).", min=1)] = 50,
     folds: Annotated[int, typer.Option(help="Grouped cross-validation folds.", min=2)] = 5,
     stride: Annotated[
@@ -76,7 +84,7 @@ def fit(
             "held-out windows); the final model trains on all windows.",
             min=1,
         ),
-    ] = 3,
+    ] = 1,
     dt: DtOpt = 1.0,
     hidden: Annotated[
         int,
@@ -103,9 +111,10 @@ def fit(
     from eahrl.battery.plots import validation_curves
     from eahrl.energy.calibration import write_json
 
+    n_devices = use_all_cpu_cores()
     w, fmt = _windows(data, fmt, columns, dt)
     n_settings = len(tr.GRID) if grid else (1 if cv else 0)
-    total = epochs * (n_settings + 1)
+    total = epochs * (n_settings + int(final))
     doc: dict = {
         "data": str(data),
         "format": fmt,
@@ -118,11 +127,11 @@ def fit(
         "folds": folds,
         "epochs": epochs,
         "cv_train_stride": stride,
+        "devices": n_devices,
         "command": command_line(),
     }
-    prog, advance, _ = _progress(total, "training", as_json)
     try:
-        with prog:
+        with progress_bar("training", total, quiet=as_json) as advance:
             if grid:
                 g = tr.grid_search(
                     w, tr.GRID, folds, epochs, 128, stride, seed, advance, hidden=hidden
@@ -139,21 +148,27 @@ def fit(
                 best = rows[0]
             else:
                 rows, best = [], {"dropout": 0.5, "learning_rate": 1e-3}
-            predictor = tr.fit_final(
-                w,
-                best["dropout"],
-                best["learning_rate"],
-                epochs,
-                128,
-                seed,
-                advance,
-                trained_on=f"{fmt}:{data.name}",
-                command=command_line(),
-                hidden=hidden,
+            predictor = (
+                None
+                if not final
+                else tr.fit_final(
+                    w,
+                    best["dropout"],
+                    best["learning_rate"],
+                    epochs,
+                    128,
+                    seed,
+                    advance,
+                    trained_on=f"{fmt}:{data.name}",
+                    command=command_line(),
+                    hidden=hidden,
+                )
             )
     except ValueError as exc:
         fail(f"{data}: {exc}")
-    save(predictor, out)
+    if predictor is not None:
+        save(predictor, out)
+    doc["model"] = str(out) if predictor is not None else None
     doc["grid"] = [
         {
             k: r[k]
@@ -222,8 +237,14 @@ def _print_fit(doc: dict, out: Path, report: Path) -> None:
             f"linear_trend {cv['baselines']['linear_trend']['next_step_rmse']:.4g})"
         )
     if "grid_seconds" in doc:
-        console.print(f"grid wall time {doc['grid_seconds']:.0f} s")
-    console.print(f"wrote {out} and {report}")
+        console.print(f"grid wall time {doc['grid_seconds']:.0f} s on {doc['devices']} device(s)")
+    cores = os.cpu_count() or 1
+    if doc["devices"] == 1 and cores > 1:
+        console.print(
+            f"tip: JAX_NUM_CPU_DEVICES={cores} eahrl battery fit ... splits the fits across "
+            f"{cores} cores"
+        )
+    console.print(f"wrote {doc['model'] + ' and ' if doc['model'] else ''}{report}")
 
 
 @app.command()

@@ -41,9 +41,6 @@ Sci. Data 8, 155, whose authors fitted the same data with vehicle mass 3.71 kg a
 
 from __future__ import annotations
 
-import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -52,6 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.optimize import least_squares
 
+from eahrl import io as eahrl_io
 from eahrl.energy.power_model import PowerParams, electrical_power
 from eahrl.telemetry import PHASES, Flight, resample
 
@@ -330,19 +328,8 @@ def scaled_document(calibration: dict, command: str) -> dict:
 
 
 def write_json(doc: dict, path: str | Path) -> None:
-    """Write JSON atomically (temporary file in the same folder, then ``os.replace``)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(doc, fh, indent=2)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Write JSON atomically (see :mod:`eahrl.io`)."""
+    eahrl_io.write_json(path, doc)
 
 
 def plot_power(
@@ -394,9 +381,6 @@ def plot_power(
     hi = max(float(np.percentile(b.power, 99)) for b in bins)
     ax.set_ylim(lo - 20, hi + 20)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=120)
+    with eahrl_io.atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120, format=Path(path).suffix.lstrip(".") or "png")
     plt.close(fig)
-    os.replace(tmp, path)

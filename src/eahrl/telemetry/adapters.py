@@ -19,13 +19,12 @@ Sources:
 from __future__ import annotations
 
 import csv
-import os
-import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
 
+from eahrl.io import atomic_path
 from eahrl.telemetry.schema import (
     PHASES,
     SIGNAL_UNITS,
@@ -438,7 +437,7 @@ def load_sim(path: str | Path) -> list[Flight]:
 
 
 def write_csv(flights: list[Flight], path: str | Path) -> None:
-    """Write flights to one schema CSV, atomically (temporary file, then ``os.replace``)."""
+    """Write flights to one schema CSV, atomically (:func:`eahrl.io.atomic_path`)."""
     path = Path(path)
     if not flights:
         raise TelemetryError(f"{path}: no flights to write")
@@ -451,21 +450,13 @@ def write_csv(flights: list[Flight], path: str | Path) -> None:
         for k in ("time", "x", "y", "z", "vx", "vy", "vz", "payload", flights[0].signal_kind)
     ]
     names += ["phase", "flight"]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            writer = csv.writer(fh)
-            writer.writerow(names)
-            for f in flights:
-                block = np.column_stack([f.time, f.position, f.velocity, f.payload_kg, f.signal])
-                for row, ph in zip(block, f.phase, strict=True):
-                    writer.writerow([f"{v:.6g}" for v in row] + [PHASES[int(ph)], f.flight_id])
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(names)
+        for f in flights:
+            block = np.column_stack([f.time, f.position, f.velocity, f.payload_kg, f.signal])
+            for row, ph in zip(block, f.phase, strict=True):
+                writer.writerow([f"{v:.6g}" for v in row] + [PHASES[int(ph)], f.flight_id])
 
 
 FORMATS = ("m100", "crazyflie", "csv", "sim")
