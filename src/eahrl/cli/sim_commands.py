@@ -119,6 +119,9 @@ def register(app: typer.Typer) -> None:
         episodes: Annotated[int, typer.Option(help="Number of seeded missions.")] = 200,
         seed: Annotated[int, typer.Option(help="Seed of the first mission.")] = 0,
         as_json: Annotated[bool, typer.Option("--json", help="Print the figures as JSON.")] = False,
+        checkpoint: Annotated[Path | None, typer.Option(
+            help="A trained agent instead of --policy: an `eahrl train --algo eahrl` --out "
+                 "directory (its latest checkpoint, first seed).")] = None,
     ) -> None:
         """Fly a fixed set of seeded missions and report success, collision, depletion,
         reward, energy per delivery, path length and mission time."""
@@ -126,7 +129,13 @@ def register(app: typer.Typer) -> None:
         from eahrl.sim.scenarios import load_scenario
 
         scen = load_scenario(scenario)
-        pol = _policy(policy)
+        if checkpoint is not None:
+            from eahrl.experiments.hierarchical_runner import load_policy
+
+            pol, _ = load_policy(checkpoint)
+            policy = pol.name
+        else:
+            pol = _policy(policy)
         with progress_bar(f"{policy} on {scen.name}", episodes, quiet=as_json) as advance:
             result = run_evaluation(pol, scen, episodes, seed, progress=advance)
         if as_json:

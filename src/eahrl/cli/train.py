@@ -42,7 +42,8 @@ def register(app: typer.Typer) -> None:
     @fail_cleanly
     def train(
         algo: Annotated[str, typer.Option(
-            help="sac (flat SAC), sac_her (SAC + HER) or eahrl (the proposed hierarchy).")]
+            help="sac (flat SAC), sac_her (SAC + HER), eahrl (the proposed hierarchy) or hac "
+                 "(HAC with SAC).")]
         = "sac",
         scenario: Annotated[str, typer.Option(
             "--scenario", "-s",
@@ -113,12 +114,12 @@ def register(app: typer.Typer) -> None:
             widths = tuple(int(x) for x in hidden.split(",") if x.strip())
         except ValueError:
             raise ValueError("--eval-at and --hidden take comma-separated integers") from None
-        if algo == "eahrl":
-            _train_eahrl(scenario, episodes, steps, seeds, seed, out, resume, eval_points,
-                         eval_episodes, eval_seed, checkpoint_every, chunk_steps, n_envs,
-                         widths, buffer_size, batch_size, learning_rate, learning_starts,
-                         her_strategy, n_sampled_goal, no_predictor, no_her, switch,
-                         switch_min_episodes, quiet)
+        if algo in ("eahrl", "hac"):
+            _train_hierarchical(algo, scenario, episodes, steps, seeds, seed, out, resume,
+                                eval_points, eval_episodes, eval_seed, checkpoint_every,
+                                chunk_steps, n_envs, widths, buffer_size, batch_size,
+                                learning_rate, learning_starts, her_strategy, n_sampled_goal,
+                                no_predictor, no_her, switch, switch_min_episodes, quiet)
             return
         task = build_task(algo, scenario, eval_episodes=eval_episodes, eval_seed=eval_seed,
                           her_strategies=tuple(s.strip() for s in her_strategy.split(",")),
@@ -170,15 +171,16 @@ def register_bench(bench: typer.Typer) -> None:
                        f"{result['final_return']:.0f} ({result['device']})")
 
 
-def _train_eahrl(scenario, episodes, steps, seeds, seed, out, resume, eval_points,
-                 eval_episodes, eval_seed, checkpoint_every, chunk_steps, n_envs, widths,
-                 buffer_size, batch_size, learning_rate, learning_starts, her_strategy,
-                 n_sampled_goal, no_predictor, no_her, switch, switch_min_episodes,
-                 quiet) -> None:
-    """``--algo eahrl``: the hierarchical driver (experiments/hierarchical_runner.py)."""
+def _train_hierarchical(algo, scenario, episodes, steps, seeds, seed, out, resume,
+                        eval_points, eval_episodes, eval_seed, checkpoint_every, chunk_steps,
+                        n_envs, widths, buffer_size, batch_size, learning_rate,
+                        learning_starts, her_strategy, n_sampled_goal, no_predictor, no_her,
+                        switch, switch_min_episodes, quiet) -> None:
+    """``--algo eahrl|hac``: the hierarchical driver (experiments/hierarchical_runner.py)."""
     import json
     from dataclasses import replace
 
+    from eahrl.experiments.hac import HACConfig
     from eahrl.experiments.hierarchical_runner import run_eahrl
     from eahrl.experiments.runner import RunSpec
     from eahrl.rl.algos.eahrl import EAHRLConfig
@@ -188,15 +190,21 @@ def _train_eahrl(scenario, episodes, steps, seeds, seed, out, resume, eval_point
     strategies = tuple(s.strip() for s in her_strategy.split(",") if s.strip())
     if strategies == ("future",):
         strategies = ("future", "failure")  # the method's default (paper 4.4)
+    low = SACConfig(hidden=widths, buffer_size=buffer_size, batch_size=batch_size,
+                    learning_rate=learning_rate, learning_starts=learning_starts)
     defaults = EAHRLConfig()
-    config = EAHRLConfig(
-        llc=SACConfig(hidden=widths, buffer_size=buffer_size, batch_size=batch_size,
-                      learning_rate=learning_rate, learning_starts=learning_starts),
-        hlc=replace(defaults.hlc, hidden=widths, batch_size=batch_size),
-        use_predictor=not no_predictor, use_her=not no_her, switch_mode=switch,
-        switch_min_episodes=switch_min_episodes, her_strategies=strategies,
-        n_sampled_goal=n_sampled_goal)
-    spec = RunSpec(algo="eahrl", episodes=episodes, total_steps=steps,
+    high = replace(defaults.hlc, hidden=widths, batch_size=batch_size)
+    if algo == "hac":
+        config = HACConfig(low=low, high=replace(low, learning_starts=0),
+                           n_sampled_goal=n_sampled_goal)
+        n_envs = 1
+    else:
+        config = EAHRLConfig(
+            llc=low, hlc=high,
+            use_predictor=not no_predictor, use_her=not no_her, switch_mode=switch,
+            switch_min_episodes=switch_min_episodes, her_strategies=strategies,
+            n_sampled_goal=n_sampled_goal)
+    spec = RunSpec(algo=algo, episodes=episodes, total_steps=steps,
                    seeds=tuple(range(seed, seed + seeds)), eval_at=eval_points,
                    checkpoint_every=checkpoint_every)
     unit = "episodes" if episodes is not None else "steps"

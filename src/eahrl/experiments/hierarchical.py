@@ -30,6 +30,7 @@ with the predictor's mean error, both over the capacity, once ``switch_min_episo
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -232,35 +233,41 @@ class HLCTransition:
 class Ring:
     """A uniform replay ring that only takes the lanes whose ``write`` flag is set."""
 
-    data: HLCTransition  # leaves [C, ...]
+    data: Any  # a pytree of transitions, leaves [C, ...]
     head: jax.Array  # transitions written so far
 
 
-def ring_init(capacity: int, example: HLCTransition) -> Ring:
+def _ring_capacity(ring: Ring) -> int:
+    return jax.tree_util.tree_leaves(ring.data)[0].shape[0]
+
+
+def ring_init(capacity: int, example: Any) -> Ring:
     return Ring(data=jax.tree_util.tree_map(
         lambda x: jnp.zeros((capacity,) + jnp.shape(x), jnp.asarray(x).dtype), example),
         head=jnp.int32(0))
 
 
-def ring_add(ring: Ring, items: HLCTransition, write: jax.Array) -> Ring:
-    capacity = ring.data.reward.shape[0]
+def ring_add(ring: Ring, items: Any, write: jax.Array) -> Ring:
+    capacity = _ring_capacity(ring)
     position = ring.head + jnp.cumsum(write) - 1
     index = jnp.where(write, position % capacity, capacity)  # out of range: dropped
     data = jax.tree_util.tree_map(lambda d, x: d.at[index].set(x, mode="drop"), ring.data, items)
     return Ring(data=data, head=ring.head + jnp.sum(write).astype(jnp.int32))
 
 
-def ring_sample(ring: Ring, key, batch_size: int) -> HLCTransition:
-    capacity = ring.data.reward.shape[0]
+def ring_sample(ring: Ring, key, batch_size: int) -> Any:
+    capacity = _ring_capacity(ring)
     index = jax.random.randint(key, (batch_size,), 0, jnp.maximum(
         jnp.minimum(ring.head, capacity), 1))
     return jax.tree_util.tree_map(lambda x: x[index], ring.data)
 
 
 def sample_llc(buffer: ReplayBuffer, key, batch_size: int, her: HERConfig | None,
-               reward_fn, params: EnvParams) -> Batch:
-    """A batch of LLC steps; relabeled samples get their reward *and* their termination
-    recomputed (reaching the relabeled goal ends that option, as a real arrival does)."""
+               reward_fn, params: EnvParams, compose=None) -> Batch:
+    """A batch of goal-conditioned steps; relabeled samples get their reward *and* their
+    termination recomputed (reaching the relabeled goal ends that option, as a real arrival
+    does). ``extras`` must hold ``p0`` (position / area before the step) and ``crash``."""
+    compose = llc_compose if compose is None else compose
     from eahrl.rl.buffer import capacity_per_lane
 
     cap = capacity_per_lane(buffer)
@@ -276,8 +283,8 @@ def sample_llc(buffer: ReplayBuffer, key, batch_size: int, her: HERConfig | None
                            reward)
         hit = reached_batch(params, sample.achieved_goal, goal, sample.extras["p0"])
         terminated = jnp.where(relabeled, sample.extras["crash"] | hit, terminated)
-    return Batch(obs=llc_compose(sample.obs, goal), action=sample.action, reward=reward,
-                 next_obs=llc_compose(sample.next_obs, goal),
+    return Batch(obs=compose(sample.obs, goal), action=sample.action, reward=reward,
+                 next_obs=compose(sample.next_obs, goal),
                  terminated=terminated.astype(jnp.float32))
 
 
@@ -627,11 +634,52 @@ class HierarchicalTrainer:
 
     # -- the trained agent ----------------------------------------------------------------
 
+    def host_row(self, state: HRLState, i: int, chunk: Chunk) -> dict:
+        """Seed ``i``'s metrics.csv row for a chunk (``state`` batched over seeds; only its
+        small leaves are read, never the buffers)."""
+        switch = jax.tree_util.tree_map(lambda x: x[i], state.switch)
+        margin = jax.tree_util.tree_map(lambda x: x[i], state.margin)
+        llc, hlc = int(chunk.llc_updates), int(chunk.hlc_updates)
+        row = mission_row(chunk)
+        row.update({
+               "charts/hlc_decisions": int(chunk.decisions),
+               "charts/hlc_infeasible_picks": int(chunk.infeasible),
+               "charts/switched": bool(switch.switched),
+               "charts/switch_episode": int(switch.switch_episode),
+               "charts/margin": float(self._margin_frac(margin)),
+               "charts/llc_updates": llc, "charts/hlc_updates": hlc})
+        row.update(loss_means(chunk.losses, LOSS_KEYS, "llc", llc, hlc))
+        return row
+
     def policy(self, rs: HRLState, name: str = "eahrl") -> Policy:
         """The agent of one (unbatched) seed as a Policy, deterministic at both levels."""
         return hierarchical_policy(self.agents, self.config, rs.llc.actor_params,
                                    rs.hlc.actor_params, rs.budget.actor_params,
                                    rs.switch.switched, self._margin_frac(rs.margin), name)
+
+
+def mission_row(chunk) -> dict:
+    """Per-episode means of a chunk's mission counters (any chunk with those fields)."""
+    episodes = int(chunk.episodes)
+
+    def per_episode(x):
+        return float(x) / episodes if episodes else float("nan")
+
+    return {"charts/episodes_in_chunk": episodes,
+            "charts/episodic_return": per_episode(chunk.return_sum),
+            "charts/episodic_length": per_episode(chunk.length_sum),
+            "charts/success_rate": per_episode(chunk.successes),
+            "charts/collision_rate": per_episode(chunk.collisions),
+            "charts/depletion_rate": per_episode(chunk.depletions)}
+
+
+def loss_means(losses: dict, keys, low_tag: str, n_low: int, n_high: int) -> dict:
+    """Chunk sums of losses over the number of updates of their level."""
+    out = {}
+    for k in keys:
+        n = n_low if low_tag in k else n_high
+        out[k] = float(losses[k]) / n if n else float("nan")
+    return out
 
 
 # ---------------------------------------------------------------------------------------------

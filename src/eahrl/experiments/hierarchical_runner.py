@@ -26,8 +26,10 @@ import jax
 import numpy as np
 
 from eahrl import io
+from eahrl.experiments import hac
 from eahrl.experiments.checkpoint import latest_step, restore_checkpoint, save_checkpoint
-from eahrl.experiments.hierarchical import LOSS_KEYS, HierarchicalTrainer, HRLState
+from eahrl.experiments.hac import HACConfig, HACTrainer
+from eahrl.experiments.hierarchical import LOSS_KEYS, HierarchicalTrainer
 from eahrl.experiments.runner import RunSpec, _clean, _truncate_csv, across_seeds
 from eahrl.hrl.rewards import HRLRewardConfig
 from eahrl.policies import Policy
@@ -39,7 +41,8 @@ COLUMNS = ("chunk", "seed", "global_step", "episodes", "charts/episodes_in_chunk
            "charts/episodic_return", "charts/episodic_length", "charts/success_rate",
            "charts/collision_rate", "charts/depletion_rate", "charts/hlc_decisions",
            "charts/hlc_infeasible_picks", "charts/switched", "charts/switch_episode",
-           "charts/margin", "charts/llc_updates", "charts/hlc_updates", *LOSS_KEYS,
+           "charts/margin", "charts/hac_windows", "charts/hac_failed_tests",
+           "charts/llc_updates", "charts/hlc_updates", *LOSS_KEYS, *hac.LOSS_KEYS,
            "charts/steps_per_s")
 
 
@@ -47,59 +50,49 @@ def config_to_dict(config: EAHRLConfig) -> dict:
     return _clean(asdict(config))
 
 
-def config_from_dict(data: dict) -> EAHRLConfig:
+def config_from_dict(data: dict, algo: str = "eahrl") -> EAHRLConfig | HACConfig:
     def sac(d):
         return SACConfig(**dict(d, hidden=tuple(d["hidden"])))
 
     data = dict(data)
+    if algo == "hac":
+        return HACConfig(**dict(data, low=sac(data["low"]), high=sac(data["high"]),
+                                rewards=HRLRewardConfig(**data["rewards"])))
     return EAHRLConfig(**dict(data, llc=sac(data["llc"]), hlc=sac(data["hlc"]),
                               rewards=HRLRewardConfig(**data["rewards"]),
                               her_strategies=tuple(data["her_strategies"])))
 
 
-def _row(chunk, i: int) -> dict:
-    c = jax.tree_util.tree_map(lambda x: np.asarray(x)[i], chunk)
-    episodes = int(c.episodes)
-    llc, hlc = int(c.llc_updates), int(c.hlc_updates)
-
-    def per_episode(x):
-        return float(x) / episodes if episodes else float("nan")
-
-    row = {"charts/episodes_in_chunk": episodes,
-           "charts/episodic_return": per_episode(c.return_sum),
-           "charts/episodic_length": per_episode(c.length_sum),
-           "charts/success_rate": per_episode(c.successes),
-           "charts/collision_rate": per_episode(c.collisions),
-           "charts/depletion_rate": per_episode(c.depletions),
-           "charts/hlc_decisions": int(c.decisions),
-           "charts/hlc_infeasible_picks": int(c.infeasible),
-           "charts/llc_updates": llc, "charts/hlc_updates": hlc}
-    for k in LOSS_KEYS:
-        n = llc if "llc" in k else hlc
-        row[k] = float(c.losses[k]) / n if n else float("nan")
-    return row
-
-
 def _seed(tree, i: int):
-    return jax.tree_util.tree_map(lambda x: x[i], tree)
+    return jax.tree_util.tree_map(lambda x: np.asarray(x)[i] if isinstance(x, np.ndarray)
+                                  else x[i], tree)
 
 
-def evaluate_seed(trainer: HierarchicalTrainer, rs: HRLState, scenario: Scenario,
+def evaluate_seed(trainer, rs, scenario: Scenario,
                   episodes: int, seed: int) -> dict:
     from eahrl.evaluation import evaluate
 
     return evaluate(trainer.policy(rs), scenario, episodes=episodes, seed=seed)
 
 
-def run_eahrl(scenario: Scenario, config: EAHRLConfig, spec: RunSpec, out: Path,
+def make_trainer(algo: str, scenario: Scenario, config, n_envs: int, chunk_steps: int):
+    if algo == "eahrl":
+        return HierarchicalTrainer(config, scenario.to_params(), n_envs=n_envs,
+                                   chunk_steps=chunk_steps)
+    if algo == "hac":
+        return HACTrainer(config, scenario.to_params(), n_envs=n_envs, chunk_steps=chunk_steps)
+    raise ValueError(f"hierarchical driver: unknown algo {algo!r} (eahrl, hac)")
+
+
+def run_eahrl(scenario: Scenario, config: EAHRLConfig | HACConfig, spec: RunSpec, out: Path,
               n_envs: int = 1, chunk_steps: int = 1000, eval_episodes: int = 200,
               eval_seed: int = 0, resume: bool = False,
               on_chunk: Callable[[dict], None] | None = None) -> dict:
+    """Train ``spec.algo`` (``eahrl`` or ``hac``) with ``config``; see the module docstring."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_dir, metrics_path = out / "checkpoints", out / "metrics.csv"
-    trainer = HierarchicalTrainer(config, scenario.to_params(), n_envs=n_envs,
-                                  chunk_steps=chunk_steps)
+    trainer = make_trainer(spec.algo, scenario, config, n_envs, chunk_steps)
     describe = {"algo": spec.algo, "scenario": scenario.to_dict(),
                 "config": config_to_dict(config), "n_envs": n_envs, "chunk_steps": chunk_steps,
                 "eval_episodes": eval_episodes, "eval_seed": eval_seed}
@@ -144,11 +137,8 @@ def run_eahrl(scenario: Scenario, config: EAHRLConfig, spec: RunSpec, out: Path,
             if str(seed) in host["finals"]:
                 continue
             row = {"chunk": host["chunk"], "seed": seed, "global_step": int(steps[i]) * n_envs,
-                   "episodes": int(episodes[i]), "charts/steps_per_s": sps,
-                   "charts/switched": bool(np.asarray(state.switch.switched)[i]),
-                   "charts/switch_episode": int(np.asarray(state.switch.switch_episode)[i]),
-                   "charts/margin": float(trainer._margin_frac(_seed(state.margin, i)))}
-            row.update(_row(chunk, i))
+                   "episodes": int(episodes[i]), "charts/steps_per_s": sps}
+            row.update(trainer.host_row(state, i, _seed(chunk, i)))
             rows.append(row)
             _evaluate_due(trainer, state, i, seed, int(episodes[i]), int(steps[i]) * n_envs,
                           spec, host, scenario, eval_episodes, eval_seed)
@@ -171,7 +161,7 @@ def run_eahrl(scenario: Scenario, config: EAHRLConfig, spec: RunSpec, out: Path,
         final = host["finals"][str(seed)]
         per_seed[str(seed)] = {"final": final["metrics"], "episodes": final["episodes"],
                                "steps": final["steps"],
-                               "switch_episode": final["switch_episode"],
+                               "switch_episode": final.get("switch_episode"),
                                "evaluations": host["evaluations"].get(str(seed), [])}
     summary = _clean({"algo": spec.algo, "task": f"eahrl/{scenario.name}",
                       "task_config": describe, "seeds": list(spec.seeds),
@@ -210,8 +200,9 @@ def _evaluate_due(trainer, state, i, seed, episodes, steps, spec: RunSpec, host,
         host["evaluations"].setdefault(str(seed), []).append(
             {"at_episodes": point, "episodes": episodes, "steps": steps, "metrics": metrics})
     if finished:
-        host["finals"][str(seed)] = {"episodes": episodes, "steps": steps, "metrics": metrics,
-                                     "switch_episode": int(rs.switch.switch_episode)}
+        host["finals"][str(seed)] = {"episodes": episodes, "steps": steps, "metrics": metrics}
+        if hasattr(rs, "switch"):
+            host["finals"][str(seed)]["switch_episode"] = int(rs.switch.switch_episode)
 
 
 def _append(path: Path, rows: list[dict]) -> None:
@@ -229,9 +220,9 @@ def load_policy(run_dir: Path, seed_index: int = 0) -> tuple[Policy, Scenario]:
     run_dir = Path(run_dir)
     describe = json.loads((run_dir / "config.json").read_text())
     scenario = from_dict(describe["scenario"], source=str(run_dir / "config.json"))
-    config = config_from_dict(describe["config"])
-    trainer = HierarchicalTrainer(config, scenario.to_params(), n_envs=describe["n_envs"],
-                                  chunk_steps=describe["chunk_steps"])
+    algo = describe.get("algo", "eahrl")
+    config = config_from_dict(describe["config"], algo)
+    trainer = make_trainer(algo, scenario, config, describe["n_envs"], describe["chunk_steps"])
     ckpt_dir = run_dir / "checkpoints"
     step = latest_step(ckpt_dir)
     if step is None:
