@@ -375,14 +375,15 @@ def cross_validate_many(
                 "train_curve": fits.train_loss[sl].mean(0).tolist(),
                 "seconds": fits.seconds / n,
                 "cv": metrics(w, np.ones(len(w), bool), oof, hz),
+                "oof": oof,  # out-of-fold predictions (numpy; dropped from JSON reports)
             }
         )
     return rows
 
 
-def cross_validate(w: Windows, dropout: float, learning_rate: float, **kw) -> dict:
-    """Grouped k-fold CV of one setting (see :func:`cross_validate_many`)."""
-    return cross_validate_many(w, [(dropout, learning_rate)], **kw)[0]
+def cross_validate(w: Windows, dropout: float, learning_rate: float, *args, **kw) -> dict:
+    """Grouped k-fold CV of one setting (arguments as :func:`cross_validate_many`)."""
+    return cross_validate_many(w, [(dropout, learning_rate)], *args, **kw)[0]
 
 
 def grid_search(

@@ -86,6 +86,14 @@ def fit(
         ),
     ] = 1,
     dt: DtOpt = 1.0,
+    dropout: Annotated[
+        float,
+        typer.Option(help="With --no-grid: dropout rate (paper's choice 0.5).", min=0, max=0.95),
+    ] = 0.5,
+    learning_rate: Annotated[
+        float,
+        typer.Option(help="With --no-grid: Adam learning rate (paper's choice 0.001).", min=0),
+    ] = 1e-3,
     hidden: Annotated[
         int,
         typer.Option(
@@ -103,12 +111,19 @@ def fit(
         Path | None,
         typer.Option(help="Validation-curve figure (paper Fig. 3; default: OUT with _curves.png)."),
     ] = None,
+    cv_plot: Annotated[
+        Path | None,
+        typer.Option(
+            help="Out-of-fold predicted vs measured signal of the chosen setting (paper Fig. 4; "
+            "default: OUT with _cv_fig4.png)."
+        ),
+    ] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Cross-validate (grouped by flight), pick the best setting, train the final model to OUT."""
     from eahrl.battery import save
     from eahrl.battery import train as tr
-    from eahrl.battery.plots import validation_curves
+    from eahrl.battery.plots import predicted_vs_measured, validation_curves
     from eahrl.energy.calibration import write_json
 
     n_devices = use_all_cpu_cores()
@@ -142,12 +157,21 @@ def fit(
             elif cv:
                 rows = [
                     tr.cross_validate(
-                        w, 0.5, 1e-3, folds, epochs, 128, stride, seed, advance, hidden=hidden
+                        w,
+                        dropout,
+                        learning_rate,
+                        folds,
+                        epochs,
+                        128,
+                        stride,
+                        seed,
+                        advance,
+                        hidden=hidden,
                     )
                 ]
                 best = rows[0]
             else:
-                rows, best = [], {"dropout": 0.5, "learning_rate": 1e-3}
+                rows, best = [], {"dropout": dropout, "learning_rate": learning_rate}
             predictor = (
                 None
                 if not final
@@ -202,6 +226,7 @@ def fit(
     write_json(doc, report)
     if rows:
         validation_curves(rows, w.unit, plot or out.with_name(out.stem + "_curves.png"))
+        predicted_vs_measured(w, best["oof"], cv_plot or out.with_name(out.stem + "_cv_fig4.png"))
     if as_json:
         typer.echo(json.dumps(doc, indent=2))
         return
