@@ -23,8 +23,11 @@ def _policy(name: str):
     return get_policy(name)
 
 
-def fly_and_draw(scenario_name: str, seed: int, policy_name: str, out: Path) -> dict:
-    """Fly mission `seed` of a scenario and write its figure; return the mission's figures."""
+def fly_and_draw(scenario_name: str, seed: int, policy_name: str, out: Path,
+                 checkpoint: Path | None = None) -> dict:
+    """Fly mission `seed` of a scenario and write its figure; return the mission's figures.
+    With ``checkpoint`` (a hierarchical training run) its agent flies, and the dotted line
+    joins the upper level's choices in order."""
     import jax
     import numpy as np
 
@@ -36,7 +39,13 @@ def fly_and_draw(scenario_name: str, seed: int, policy_name: str, out: Path) -> 
 
     scenario = load_scenario(scenario_name)
     params = scenario.to_params()
-    policy = _policy(policy_name)
+    if checkpoint is not None:
+        from eahrl.experiments.hierarchical_runner import load_policy
+
+        policy, _ = load_policy(checkpoint)
+        policy_name = policy.name
+    else:
+        policy = _policy(policy_name)
     keys = mission_keys(seed, 1)
     final, infos = rollout(policy, params, keys)
     first = jax.tree.map(lambda x: x[0], jax.jit(batched_reset)(keys, params)[1])
@@ -51,6 +60,10 @@ def fly_and_draw(scenario_name: str, seed: int, policy_name: str, out: Path) -> 
         from eahrl.planner import plan_mission
 
         waypoints = plan_mission(first, params).waypoints
+    elif checkpoint is not None:
+        from eahrl.experiments.hierarchical_runner import upper_choices
+
+        waypoints = upper_choices(policy, params, keys[0])
     summary = summarise(mission_outcomes(final, infos))
     outcome = ("success" if summary["success_rate"] else "collision" if summary["collision_rate"]
                else "battery depleted" if summary["depletion_rate"] else "timeout")
@@ -102,10 +115,13 @@ def register(app: typer.Typer) -> None:
         policy: PolicyOpt = "planner",
         out: Annotated[Path, typer.Option(help="PNG to write.")] = Path("mission.png"),
         as_json: Annotated[bool, typer.Option("--json", help="Print the figures as JSON.")] = False,
+        checkpoint: Annotated[Path | None, typer.Option(
+            help="A trained hierarchical agent instead of --policy (an `eahrl train --algo "
+                 "eahrl|hac` --out directory); its upper level's choices are marked.")] = None,
     ) -> None:
         """Draw one flown mission: obstacles, targets, station, the path coloured by battery,
         and the battery-over-time curve beside it."""
-        summary = fly_and_draw(scenario, seed, policy, out)
+        summary = fly_and_draw(scenario, seed, policy, out, checkpoint)
         if as_json:
             typer.echo(json.dumps(summary, indent=2))
         else:

@@ -233,3 +233,25 @@ def load_policy(run_dir: Path, seed_index: int = 0) -> tuple[Policy, Scenario]:
     template = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), template)
     state, _ = restore_checkpoint(ckpt_dir, template, fingerprint)
     return trainer.policy(_seed(state, seed_index)), scenario
+
+
+def upper_choices(policy: Policy, params, reset_key) -> np.ndarray:
+    """The goals the upper level chose while flying one mission, in order ([n, 2] m): the
+    HLC's targets and station visits for ``eahrl``, the subgoals for ``hac``. Both policies act
+    deterministically, so this is the mission ``rollout`` flies for the same reset key."""
+    from eahrl.sim.core import reset, step
+
+    state = reset(reset_key, params)[1]
+    ps = jax.jit(policy.init)(reset_key, state, params)
+    act, advance = jax.jit(policy.act), jax.jit(step)
+    goals = [np.asarray(state.position)]
+    for t in range(int(params.max_steps)):
+        key = jax.random.PRNGKey(t)
+        action, ps = act(key, ps, state, params)
+        goal = np.asarray(ps.decision.goal_xy if hasattr(ps, "decision") else ps.subgoal)
+        if not np.allclose(goal, goals[-1]):
+            goals.append(goal)
+        _, state, *_ = advance(key, state, action, params)
+        if bool(state.done):
+            break
+    return np.stack(goals)
