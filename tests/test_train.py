@@ -39,23 +39,22 @@ def test_two_vmapped_seeds_match_two_single_seed_runs():
                                    rtol=2e-4, atol=2e-5)
 
 
-def test_sim_tasks_train_and_evaluate(tmp_path):
+@pytest.mark.parametrize("algo", ["sac_her", pytest.param("sac", marks=pytest.mark.slow)])
+def test_sim_tasks_train_and_evaluate(tmp_path, algo):
     config = TrainConfig(sac=SACConfig(hidden=(16,), buffer_size=1000, batch_size=8,
                                        learning_starts=20), chunk_steps=40, n_envs=2)
-    for algo in ("sac", "sac_her"):
-        task = build_task(algo, "train", eval_episodes=3, her_strategies=("future", "failure"))
-        spec = RunSpec(algo=algo, total_steps=80, seeds=(0,), eval_at=(), checkpoint_every=0)
-        summary = run_training(task, config, spec, tmp_path / algo)
-        final = summary["per_seed"]["0"]["final"]
-        assert final["episodes"] == 3 and 0.0 <= final["success_rate"] <= 1.0
-        assert final["policy"] == algo
-        rows = (tmp_path / algo / "metrics.csv").read_text().splitlines()
-        assert len(rows) == 3 and rows[0].startswith("chunk,seed,global_step")
+    task = build_task(algo, "train", eval_episodes=3, her_strategies=("future", "failure"))
+    spec = RunSpec(algo=algo, total_steps=80, seeds=(0,), eval_at=(), checkpoint_every=0)
+    summary = run_training(task, config, spec, tmp_path / algo)
+    final = summary["per_seed"]["0"]["final"]
+    assert final["episodes"] == 3 and 0.0 <= final["success_rate"] <= 1.0
+    assert final["policy"] == algo
+    rows = (tmp_path / algo / "metrics.csv").read_text().splitlines()
+    assert len(rows) == 3 and rows[0].startswith("chunk,seed,global_step")
 
 
 def _cli(*args, env):
-    return [sys.executable, "-m", "eahrl.cli", *args] if False else [
-        sys.executable, "-c", "from eahrl.cli import main; main()", *args]
+    return [sys.executable, "-c", "from eahrl.cli import main; main()", *args]
 
 
 TRAIN_ARGS = ("train", "--algo", "sac", "--scenario", "pendulum", "--steps", "3000",
@@ -70,7 +69,8 @@ def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("runs")
     env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(root / "jax-cache"),
                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
-    full = subprocess.Popen(_cli(*TRAIN_ARGS, "--out", str(root / "full"), env=env), env=env,
+    full = subprocess.Popen(_cli(*TRAIN_ARGS, "--out", str(root / "full"), "--tensorboard",
+                                 env=env), env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     killed = subprocess.Popen(_cli(*TRAIN_ARGS, "--out", str(root / "killed"), env=env),
                               env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -101,6 +101,7 @@ def test_sigkill_then_resume_gives_the_same_summary(runs):
     evals = summary["per_seed"]["0"]["evaluations"]
     assert [e["at_episodes"] for e in evals] == [5, 10]
     assert summary["per_seed"]["0"]["steps"] == 3000
+    assert list((root / "full" / "tensorboard" / "seed_0").glob("events.out.tfevents.*"))
     # metrics were cut back to the checkpoint and continued: one row per chunk
     for name in ("full", "killed"):
         rows = (root / name / "metrics.csv").read_text().splitlines()

@@ -37,6 +37,34 @@ def _progress(total: int, unit: str, quiet: bool):
         yield update
 
 
+@contextlib.contextmanager
+def _tensorboard(out: Path, enabled: bool):
+    """A sink for metrics rows: TensorBoard scalars per seed under OUT/tensorboard/seed_S."""
+    if not enabled:
+        yield None
+        return
+    try:
+        from tensorboardX import SummaryWriter
+    except ImportError:
+        raise ValueError("--tensorboard needs tensorboardX: pip install tensorboardX") from None
+    writers: dict[int, SummaryWriter] = {}
+
+    def write(rows: list[dict]) -> None:
+        for row in rows:
+            seed = row["seed"]
+            if seed not in writers:
+                writers[seed] = SummaryWriter(str(out / "tensorboard" / f"seed_{seed}"))
+            for key, value in row.items():
+                if "/" in key and value == value:  # namespaced figures; NaN means none
+                    writers[seed].add_scalar(key, value, row["global_step"])
+
+    try:
+        yield write
+    finally:
+        for w in writers.values():
+            w.close()
+
+
 def register(app: typer.Typer) -> None:
     @app.command("train")
     @fail_cleanly
@@ -91,6 +119,9 @@ def register(app: typer.Typer) -> None:
         = "adaptive",
         switch_min_episodes: Annotated[int, typer.Option(
             help="eahrl: episodes before the adaptive switch may happen.")] = 1000,
+        tensorboard: Annotated[bool, typer.Option(
+            help="Also write the metrics as TensorBoard events to OUT/tensorboard "
+                 "(needs tensorboardX).")] = False,
         quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
     ) -> None:
         """Train flat SAC or SAC + HER; write OUT/metrics.csv, checkpoints and summary.json."""
@@ -131,9 +162,10 @@ def register(app: typer.Typer) -> None:
                        seeds=tuple(range(seed, seed + seeds)), eval_at=eval_points,
                        checkpoint_every=checkpoint_every)
         unit = "episodes" if episodes is not None else "steps"
-        with _progress(episodes if episodes is not None else steps, unit, quiet) as update:
+        with _progress(episodes if episodes is not None else steps, unit, quiet) as update, \
+                _tensorboard(out, tensorboard) as on_rows:
             summary = run_training(task, config, spec, out, resume=resume is not None,
-                                   on_chunk=update)
+                                   on_chunk=update, on_rows=on_rows)
         typer.echo(json.dumps({"out": str(out), "across_seeds": summary["across_seeds"]},
                               indent=2))
 

@@ -32,7 +32,12 @@ import jax
 import numpy as np
 
 from eahrl import io
-from eahrl.experiments.checkpoint import restore_checkpoint, save_checkpoint
+from eahrl.experiments.checkpoint import (
+    CheckpointError,
+    latest_step,
+    restore_checkpoint,
+    save_checkpoint,
+)
 from eahrl.experiments.task import Task
 from eahrl.experiments.train import (
     LOSS_KEYS,
@@ -120,8 +125,13 @@ def _truncate_csv(path: Path, rows: int) -> None:
 
 
 def run_training(task: Task, config: TrainConfig, spec: RunSpec, out: Path,
-                 resume: bool = False, on_chunk: Callable[[dict], None] | None = None) -> dict:
-    """Train ``spec.seeds`` together; write metrics, checkpoints and ``summary.json`` to out."""
+                 resume: bool = False, on_chunk: Callable[[dict], None] | None = None,
+                 on_rows: Callable[[list[dict]], None] | None = None) -> dict:
+    """Train ``spec.seeds`` together; write metrics, checkpoints and ``summary.json`` to out.
+
+    ``on_chunk`` gets a dict of progress figures after each chunk, ``on_rows`` the chunk's
+    new metrics rows (one per seed still running), e.g. for TensorBoard.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_dir = out / "checkpoints"
@@ -139,6 +149,8 @@ def run_training(task: Task, config: TrainConfig, spec: RunSpec, out: Path,
         chunk_fn = jax.jit(jax.vmap(trainer.run_chunk), donate_argnums=0)
     print_ = fingerprint(task, config, spec)
 
+    if resume and latest_step(ckpt_dir) is None:  # before any compilation
+        raise CheckpointError(f"no checkpoint to resume from in {ckpt_dir}")
     host = {"chunk": 0, "rows": 0, "checkpoint": 0, "evaluations": {}, "finals": {},
             "last_checkpoint_episodes": 0}
     state: RunnerState = init(keys)
@@ -152,7 +164,8 @@ def run_training(task: Task, config: TrainConfig, spec: RunSpec, out: Path,
         metrics_path.unlink()
 
     started = time.perf_counter()
-    steps_at_start = None
+    steps = np.asarray(jax.device_get(state.steps))
+    steps_at_start = int(steps[0])
     while len(host["finals"]) < n_seeds:
         t0 = time.perf_counter()
         state = chunk_fn(state)
@@ -161,8 +174,6 @@ def run_training(task: Task, config: TrainConfig, spec: RunSpec, out: Path,
         steps = np.asarray(jax.device_get(state.steps))
         elapsed = time.perf_counter() - t0
         host["chunk"] += 1
-        if steps_at_start is None:
-            steps_at_start = int(steps[0]) - config.chunk_steps
         sps = config.chunk_steps * config.n_envs / elapsed
         new_rows = []
         for i, seed in enumerate(spec.seeds):
@@ -176,6 +187,8 @@ def run_training(task: Task, config: TrainConfig, spec: RunSpec, out: Path,
             _evaluate_due(task, trainer, state, i, seed, int(episodes[i]), int(steps[i]),
                           spec, host, config)
         _append_rows(metrics_path, new_rows)
+        if on_rows:
+            on_rows(new_rows)
         host["rows"] += len(new_rows)
         if on_chunk:
             done = [r for r in new_rows if r["charts/episodes_in_chunk"]]
