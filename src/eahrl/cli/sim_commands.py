@@ -154,6 +154,11 @@ def register(app: typer.Typer) -> None:
             pol = _policy(policy)
         with progress_bar(f"{policy} on {scen.name}", episodes, quiet=as_json) as advance:
             result = run_evaluation(pol, scen, episodes, seed, progress=advance)
+        if checkpoint is not None and pol.name == "eahrl":
+            from eahrl.evaluation import mission_keys
+            from eahrl.experiments.hierarchical_runner import hlc_pick_stats
+
+            result.update(hlc_pick_stats(pol, scen.to_params(), mission_keys(seed, episodes)))
         if as_json:
             typer.echo(json.dumps(result, indent=2))
         else:

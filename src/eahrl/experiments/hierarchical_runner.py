@@ -23,6 +23,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from eahrl import io
@@ -70,9 +71,13 @@ def _seed(tree, i: int):
 
 def evaluate_seed(trainer, rs, scenario: Scenario,
                   episodes: int, seed: int) -> dict:
-    from eahrl.evaluation import evaluate
+    from eahrl.evaluation import evaluate, mission_keys
 
-    return evaluate(trainer.policy(rs), scenario, episodes=episodes, seed=seed)
+    policy = trainer.policy(rs)
+    result = evaluate(policy, scenario, episodes=episodes, seed=seed)
+    if isinstance(trainer, HierarchicalTrainer):
+        result.update(hlc_pick_stats(policy, scenario.to_params(), mission_keys(seed, episodes)))
+    return result
 
 
 def make_trainer(algo: str, scenario: Scenario, config, n_envs: int, chunk_steps: int):
@@ -255,3 +260,32 @@ def upper_choices(policy: Policy, params, reset_key) -> np.ndarray:
         if bool(state.done):
             break
     return np.stack(goals)
+
+
+def hlc_pick_stats(policy: Policy, params, keys) -> dict:
+    """How often the HLC of an ``eahrl`` policy picked an infeasible target, over the missions
+    of ``keys`` (steps after a mission's end are not counted)."""
+    from eahrl.sim.core import reset, step
+
+    states = jax.vmap(lambda k: reset(k, params)[1])(keys)
+    ps = jax.vmap(policy.init, in_axes=(0, 0, None))(keys, states, params)
+
+    @jax.jit
+    def fly(ps, states):
+        def body(carry, t):
+            ps, s = carry
+            key = jax.random.PRNGKey(t)
+            action, new = jax.vmap(policy.act, in_axes=(None, 0, 0, None))(key, ps, s, params)
+            new = jax.tree_util.tree_map(
+                lambda a, b: jnp.where(s.done.reshape(s.done.shape + (1,) * (a.ndim - 1)), b, a),
+                new, ps)
+            s = jax.vmap(step, in_axes=(None, 0, 0, None))(key, s, action, params)[1]
+            return (new, s), None
+
+        (ps, _), _ = jax.lax.scan(body, (ps, states), jnp.arange(int(params.max_steps)))
+        return ps
+
+    ps = jax.device_get(fly(ps, states))
+    decisions, infeasible = int(np.sum(ps.decisions)), int(np.sum(ps.infeasible))
+    return {"hlc_decisions": decisions, "hlc_infeasible_picks": infeasible,
+            "hlc_infeasible_pick_rate": infeasible / decisions if decisions else float("nan")}
