@@ -13,8 +13,12 @@ gradient update per environment step, 100 random steps first. Throughput is envi
 steps per second of wall time with compilation included; the return is the mean of 10
 deterministic episodes after training.
 
+Every agent gets one compute thread (torch.set_num_threads(1), XLA's single-threaded CPU
+client): updates this small do not gain from a second thread, and on this loaded 2-core
+machine SB3 with torch's default two threads ran at 2.5 steps/s against 47 with one.
+
 ``--parallel N`` instead starts N eahrl benchmarks at once and compares their summed
-throughput with one alone (each XLA process pinned to one thread).
+throughput with one alone.
 """
 
 from __future__ import annotations
@@ -58,8 +62,14 @@ def adam_l2(learning_rate, weight_decay: float = L2):
     return optax.chain(optax.add_decayed_weights(weight_decay), optax.adam(learning_rate))
 
 
+SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+
+
 def run_peer(which: str, steps: int) -> dict:
     import gymnasium as gym
+    import torch
+
+    torch.set_num_threads(1)
 
     env = gym.make("Pendulum-v1")
     if which == "sbx":
@@ -99,8 +109,7 @@ def ours_result(proc: subprocess.Popen) -> dict:
 
 
 def parallel(eahrl: str, steps: int, n: int) -> dict:
-    env = dict(os.environ, XLA_FLAGS="--xla_cpu_multi_thread_eigen=false "
-               "intra_op_parallelism_threads=1")
+    env = dict(os.environ, XLA_FLAGS=SINGLE_THREAD_XLA)
     alone = ours_result(run_ours(eahrl, steps, env))
     procs = [run_ours(eahrl, steps, env) for _ in range(n)]
     together = [ours_result(p) for p in procs]
@@ -130,11 +139,15 @@ def main() -> None:
         import stable_baselines3  # noqa: F401
     except ImportError:
         raise SystemExit("install sbx-rl and stable-baselines3 to run the peers") from None
-    results = [ours_result(run_ours(args.eahrl, args.steps))]
+    env = dict(os.environ, XLA_FLAGS=SINGLE_THREAD_XLA)
+    results = [ours_result(run_ours(args.eahrl, args.steps, env))]
+    print(json.dumps(results[-1]), file=sys.stderr)
     for which in ("sbx", "sb3"):
         out = subprocess.run([sys.executable, __file__, "--only", which, "--steps",
-                              str(args.steps)], capture_output=True, text=True, check=True)
+                              str(args.steps)], capture_output=True, text=True, check=True,
+                             env=env)
         results.append(json.loads(out.stdout.strip().splitlines()[-1]))
+        print(json.dumps(results[-1]), file=sys.stderr)
     ours = results[0]["steps_per_s"]
     for r in results:
         r["eahrl_speedup"] = ours / r["steps_per_s"]
