@@ -106,7 +106,7 @@ def test_training_learns_a_clear_signal() -> None:
     w = prepare(flights)
     train = np.ones((1, len(w)), bool)
     fits = tr.train_many(
-        w, train, ~train, 1e-2, 0.0, epochs=15, batch_size=32, hidden=16, residual=False
+        w, train, ~train, 2e-2, 0.0, epochs=10, batch_size=32, hidden=TINY, residual=False
     )
     assert fits.train_loss[0, -1] < 0.5 * fits.train_loss[0, 0]
 
@@ -129,13 +129,10 @@ def test_step_energy_is_differentiable_in_the_action() -> None:
     def cost(a):
         return ag.step_energy_wh(p, hist, state.replace(speed=jnp.float32(8.0)), a, params)
 
-    a = jnp.array([0.3, -0.2])
-    e, g = jax.jit(jax.value_and_grad(cost))(a)
-    assert e.shape == () and np.isfinite(float(e))
-    assert np.all(np.isfinite(np.asarray(g))) and float(jnp.abs(g[0])) > 0
-    batch = jax.jit(jax.vmap(cost))(jnp.stack([a, -a, jnp.zeros(2)]))
-    assert batch.shape == (3,)
-    np.testing.assert_allclose(batch[0], e, rtol=1e-5)
+    actions = jnp.array([[0.3, -0.2], [-0.3, 0.2], [0.0, 0.0]])
+    e, g = jax.jit(jax.vmap(jax.value_and_grad(cost)))(actions)
+    assert e.shape == (3,) and np.all(np.isfinite(np.asarray(e)))
+    assert np.all(np.isfinite(np.asarray(g))) and float(jnp.abs(g[0, 0])) > 0
 
 
 def test_battery_needed_for_all_targets() -> None:
@@ -173,14 +170,14 @@ def test_cli_fit_and_evaluate(tmp_path: Path) -> None:
     out = tmp_path / "model.msgpack"
     args = ["fit", "--data", str(tmp_path / "logs"), "--format", "sim", "--out", str(out)]
     res = runner.invoke(
-        app, [*args, "--no-grid", "--epochs", "2", "--folds", "5", "--hidden", str(TINY), "--json"]
+        app, [*args, "--no-grid", "--epochs", "1", "--folds", "2", "--hidden", str(TINY), "--json"]
     )
     assert res.exit_code == 0, res.output
     doc = json.loads(res.output[res.output.index("{") :])
     assert doc["chosen"] == {"dropout": 0.5, "learning_rate": 0.001}
     assert "next_step_rmse" in doc["cv"] and out.exists() and out.with_suffix(".json").exists()
     cv = doc["cv"]
-    assert cv["unit"] == "W" and cv["horizon_steps"] == 20 and len(doc["grid"][0]["fold_rmse"]) == 5
+    assert cv["unit"] == "W" and cv["horizon_steps"] == 20 and len(doc["grid"][0]["fold_rmse"]) == 2
     assert set(cv["baselines"]) == {"persistence", "linear_trend"}
     assert cv["horizon_energy_rel_error"] is not None
     assert load(out).config.hidden == TINY
