@@ -12,6 +12,7 @@ from eahrl.experiments.hierarchical import (
     STATION,
     HierarchicalTrainer,
     decide,
+    fresh_option,
     hlc_view,
     reached_batch,
     sample_llc,
@@ -77,14 +78,18 @@ def test_feasibility_masks_targets_beyond_the_battery_and_never_the_station():
     agents = make_agents(cfg, PARAMS)
     hlc = agents.hlc.init(jax.random.PRNGKey(0))
     budget = agents.budget.init(jax.random.PRNGKey(1))
-    for explore in (True, False):
-        def pick(key, explore=explore):
-            return decide(agents, hlc.actor_params, budget.actor_params, key,
-                          _low_battery_state(0.02), PARAMS, cfg, False, 0.15,
-                          jnp.array(explore), False).k
+    state = _low_battery_state(0.02)
 
-        picks = jax.vmap(pick)(jax.random.split(jax.random.PRNGKey(2), 64))
-        assert set(np.asarray(picks).tolist()) == {STATION}
+    @jax.jit
+    def picks(explore):
+        def pick(key):
+            return decide(agents, hlc.actor_params, budget.actor_params, key, state, PARAMS,
+                          cfg, False, 0.15, explore, False).k
+
+        return jax.vmap(pick)(jax.random.split(jax.random.PRNGKey(2), 64))
+
+    for explore in (True, False):
+        assert set(np.asarray(picks(jnp.array(explore))).tolist()) == {STATION}
     # ablation: no predictor, no B_est column, no feasibility help
     blind = hlc_view(_low_battery_state(0.02), PARAMS, small_config(use_predictor=False), 0.15)
     assert bool(blind.mask[0]) and bool(blind.mask[1])
@@ -95,7 +100,9 @@ def test_feasibility_masks_targets_beyond_the_battery_and_never_the_station():
 def test_hlc_transition_spans_the_option_with_discounted_reward_and_next_state():
     cfg = small_config(horizon=5)
     trainer = HierarchicalTrainer(cfg, PARAMS, n_envs=1, chunk_steps=1)
-    rs = trainer.init(jax.random.PRNGKey(0))
+    rs = jax.jit(trainer.init)(jax.random.PRNGKey(0))
+    lane_step = jax.jit(trainer._lane_step)
+    sim_step = jax.jit(step, static_argnums=())
     lane = jax.tree_util.tree_map(lambda x: x[0], rs.lanes)
     # a target, so the option runs to the horizon (it cannot be reached in five steps)
     d = lane.decision.replace(k=jnp.int32(0), goal_xy=lane.env.targets[0])
@@ -107,14 +114,14 @@ def test_hlc_transition_spans_the_option_with_discounted_reward_and_next_state()
     start_env = lane.env
     actions, outs = [], []
     for i in range(cfg.horizon):
-        lane, out = trainer._lane_step(lane, jax.random.PRNGKey(10 + i), *args)
+        lane, out = lane_step(lane, jax.random.PRNGKey(10 + i), *args)
         actions.append(out["llc"].action)
         outs.append(out)
     assert [bool(o["ended"]) for o in outs] == [False] * 4 + [True]
     # replay the same actions: the option's return is eq. 8 plus the decision terms at its end
     env, rewards = start_env, []
     for a in actions:
-        _, env, r, *_ = step(jax.random.PRNGKey(0), env, a, PARAMS)
+        _, env, r, *_ = sim_step(jax.random.PRNGKey(0), env, a, PARAMS)
         rewards.append(float(r))
     t = outs[-1]["hlc"]
     gamma = cfg.hlc.gamma
@@ -136,13 +143,19 @@ def test_hlc_transition_spans_the_option_with_discounted_reward_and_next_state()
     np.testing.assert_allclose(lane.env.position, env.position, atol=1e-5)
 
 
-def test_option_end_cause_priority_in_the_loop_terms():
-    trainer = HierarchicalTrainer(small_config(), PARAMS)
-    rs = trainer.init(jax.random.PRNGKey(0))
-    option = jax.tree_util.tree_map(lambda x: x[0], rs.lanes.option)
-    spent = option.start_energy_wh + option.budget_wh
+def test_an_option_ends_when_its_budget_is_spent():
+    _, env = reset(jax.random.PRNGKey(0), PARAMS)
+    cfg = small_config()
+    agents = make_agents(cfg, PARAMS)
+    hlc, budget = agents.hlc.init(jax.random.PRNGKey(0)), agents.budget.init(jax.random.PRNGKey(1))
+    d = jax.jit(lambda s: decide(agents, hlc.actor_params, budget.actor_params,
+                                 jax.random.PRNGKey(1), s, PARAMS, cfg, False, 0.15,
+                                 jnp.array(True), False))
+    option = fresh_option(d(env), env)
+    assert float(option.budget_wh) > 0.0  # the predictor's budget, at least an option of cruise
     end = option_end(option, reached_goal=False, collision=False, depleted=False,
-                     energy_wh=spent, mission_done=False, horizon=20)
+                     energy_wh=option.start_energy_wh + option.budget_wh, mission_done=False,
+                     horizon=20)
     assert int(end) == OptionEnd.BUDGET_SPENT
 
 

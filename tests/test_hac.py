@@ -15,17 +15,22 @@ PARAMS = Scenario(name="easy", n_obstacles=0, n_targets=2, payloads_g=(25.0, 25.
                   initial_charge=1.0).to_params()
 
 
+CFG = HACConfig(low=SMALL, high=SMALL, horizon=5, high_buffer_size=100)
+TRAINER = HACTrainer(CFG, PARAMS, chunk_steps=1)
+_init = jax.jit(TRAINER.init)
+_step = jax.jit(TRAINER._step)  # one compiled step serves both tests
+
+
 def _window_end(testing: bool):
-    cfg = HACConfig(low=SMALL, high=SMALL, horizon=5, high_buffer_size=100)
-    trainer = HACTrainer(cfg, PARAMS, chunk_steps=1)
-    rs = trainer.init(jax.random.PRNGKey(0))
+    cfg = CFG
+    rs = _init(jax.random.PRNGKey(0))
     lane = rs.lane
     # a subgoal far away that one step cannot reach, on the last step of its window
     subgoal = jnp.clip(lane.env.position + 150.0, 0.0, PARAMS.area_m)
     lane = lane.replace(subgoal=subgoal, action=jnp.array([0.7, -0.2]), steps=jnp.int32(4),
                         testing=jnp.array(testing))
     before = lane.env.position
-    rs, _ = trainer._step(rs.replace(lane=lane), None)
+    rs, _ = _step(rs.replace(lane=lane), None)
     return cfg, rs, before
 
 

@@ -136,7 +136,7 @@ def register(app: typer.Typer) -> None:
         seed: Annotated[int, typer.Option(help="Seed of the first mission.")] = 0,
         as_json: Annotated[bool, typer.Option("--json", help="Print the figures as JSON.")] = False,
         checkpoint: Annotated[Path | None, typer.Option(
-            help="A trained agent instead of --policy: an `eahrl train --algo eahrl` --out "
+            help="A trained agent instead of --policy: an `eahrl train --algo eahrl|hac` --out "
                  "directory (its latest checkpoint, first seed).")] = None,
     ) -> None:
         """Fly a fixed set of seeded missions and report success, collision, depletion,

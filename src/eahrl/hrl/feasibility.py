@@ -6,7 +6,7 @@ episodes; here the margin adapts to the predictor's observed errors — a runnin
 relative error on the legs actually flown, times a factor — and never drops below a fixed
 floor, which alone is the ``fixed`` option.
 
-Groundwork for issue 5; the HLC that consults it is not built yet.
+Used by the HLC view in :mod:`eahrl.experiments.hierarchical` (``hlc_view``).
 """
 
 from __future__ import annotations

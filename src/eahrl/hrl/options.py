@@ -7,7 +7,7 @@ the budget spent, T_c steps elapsed (paper 5.3: T_c = 20), or the mission ending
 summed reward (paper eq. 8): R = sum_i gamma^i r_i, bootstrapped with gamma^k at the state the
 option ended in.
 
-Groundwork for issue 5; the option loop that drives these is not built yet.
+Driven by the option loop in :mod:`eahrl.experiments.hierarchical`.
 """
 
 from __future__ import annotations

@@ -5,8 +5,8 @@ with its unit, chosen here and kept fixed across algorithms where a term is shar
 enter in units of 100 m and battery quantities as fractions of the capacity, so the terms are
 of comparable size.
 
-Groundwork for issue 5 (the proposed HRL agent): these are pure functions of the quantities
-the option loop tracks; the agent that calls them is not built yet.
+These are pure functions of the quantities the option loop tracks; the loop that calls them is
+:mod:`eahrl.experiments.hierarchical` (HAC's lower level shares ``llc_reward``).
 """
 
 from __future__ import annotations

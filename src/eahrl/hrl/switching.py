@@ -7,7 +7,7 @@ a minimum number of episodes has passed. Modes: ``never`` (always the predictor)
 (always the HLC's ΔB), ``adaptive`` (the rule above). The switch is one-way and its episode is
 recorded so training logs can show it.
 
-Groundwork for issue 5; the HLC that consults it is not built yet.
+Applied per finished episode by :mod:`eahrl.experiments.hierarchical`.
 """
 
 from __future__ import annotations
