@@ -170,7 +170,7 @@ def test_temperature_update_starts_at_0_2_and_follows_the_entropy(discrete):
 def test_fixed_temperature_stays():
     sac = SAC(SACConfig(hidden=(8,), autotune_alpha=False), 3, action_dim=1)
     state = sac.init(jax.random.PRNGKey(0))
-    new, _ = sac.update(state, _batch(jax.random.PRNGKey(1)), jax.random.PRNGKey(2))
+    new, _ = jax.jit(sac.update)(state, _batch(jax.random.PRNGKey(1)), jax.random.PRNGKey(2))
     assert float(new.log_alpha) == float(state.log_alpha)
 
 
