@@ -71,17 +71,19 @@ def reset(key: jax.Array, params: EnvParams):
     return flat_observation(state, params), state
 
 
+def _unserved_distances(position, state: EnvState, served):
+    """Distance from a point to each active, unserved target (inf elsewhere)."""
+    d = jnp.linalg.norm(state.targets - position, axis=-1)
+    return jnp.where(state.target_mask & ~served, d, jnp.inf)
+
+
 def nearest_unserved(state: EnvState, served):
     """Index of the closest active, unserved target (0 when none is left)."""
-    d = jnp.linalg.norm(state.targets - state.position, axis=-1)
-    d = jnp.where(state.target_mask & ~served, d, jnp.inf)
-    return jnp.argmin(d).astype(jnp.int32)
+    return jnp.argmin(_unserved_distances(state.position, state, served)).astype(jnp.int32)
 
 
 def _distance_to_nearest_unserved(position, state: EnvState):
-    d = jnp.linalg.norm(state.targets - position, axis=-1)
-    d = jnp.where(state.target_mask & ~state.served, d, jnp.inf)
-    nearest = jnp.min(d)
+    nearest = jnp.min(_unserved_distances(position, state, state.served))
     return jnp.where(jnp.isfinite(nearest), nearest, 0.0)
 
 
