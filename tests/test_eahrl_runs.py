@@ -3,6 +3,8 @@ same missions exactly as the run's own final evaluation. Slow: ``pytest -m slow`
 
 from __future__ import annotations
 
+import csv
+
 import pytest
 
 from eahrl.evaluation import evaluate
@@ -33,3 +35,37 @@ def test_run_directory_round_trips_through_load_policy(tmp_path):
                 "mean_energy_wh"):
         assert again[key] == final[key], key
     assert final["hlc_decisions"] >= 3
+
+
+class _Crash(RuntimeError):
+    pass
+
+
+def test_interrupted_run_resumes_to_the_same_summary(tmp_path):
+    """A run that dies after a checkpoint and is resumed ends exactly where an uninterrupted
+    run ends (the SIGKILL version for the flat agents is tests/test_train.py)."""
+    config = EAHRLConfig(llc=TINY, hlc=TINY, hlc_buffer_size=200, hlc_learning_starts=5)
+    spec = RunSpec(algo="eahrl", total_steps=200, seeds=(0,), eval_at=(), checkpoint_every=1)
+    whole = run_eahrl(SHORT, config, spec, tmp_path / "whole", chunk_steps=50, eval_episodes=3)
+
+    chunks = []
+
+    def die_at_third_chunk(progress):
+        chunks.append(progress)
+        if len(chunks) == 3:  # after chunk 2's checkpoint, before chunk 3's
+            raise _Crash
+
+    with pytest.raises(_Crash):
+        run_eahrl(SHORT, config, spec, tmp_path / "cut", chunk_steps=50, eval_episodes=3,
+                  on_chunk=die_at_third_chunk)
+    assert not (tmp_path / "cut" / "summary.json").exists()
+    resumed = run_eahrl(SHORT, config, spec, tmp_path / "cut", chunk_steps=50, eval_episodes=3,
+                        resume=True)
+    assert resumed == whole
+
+    def rows(run):  # wall-clock throughput is the one column that may differ
+        with (tmp_path / run / "metrics.csv").open() as f:
+            return [{k: v for k, v in r.items() if k != "charts/steps_per_s"}
+                    for r in csv.DictReader(f)]
+
+    assert rows("cut") == rows("whole") and len(rows("whole")) == 4

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -148,3 +149,46 @@ def test_margin_adapts_to_predictor_errors():
     assert float(state.relative_error) == pytest.approx(0.2, abs=0.01)
     assert float(margin_fraction(state)) == pytest.approx(0.4, abs=0.02)
     assert float(margin_fraction(state, adaptive=False)) == pytest.approx(0.15)
+
+
+# -- cruise-power tables (how the agents ask the predictor) -----------------------------------
+
+
+def test_cruise_power_table_interpolates_and_has_a_speed_gradient():
+    from eahrl.energy.power_model import electrical_power
+    from eahrl.hrl.cruise_power import cruise_power
+    from eahrl.sim.scenarios import load_scenario
+
+    params = load_scenario("train").to_params()
+    table = cruise_power("physics", params)
+    v, kg = table.speeds_mps[5], table.payloads_kg[3]
+    exact = electrical_power(params.power, v, params.power.airframe_mass_kg + kg)
+    np.testing.assert_allclose(float(table(v, kg)), float(exact), rtol=1e-5)
+    # between grid points: between the neighbours, and linear in speed
+    mid = 0.5 * (table.speeds_mps[5] + table.speeds_mps[6])
+    lo, hi = float(table(table.speeds_mps[5], kg)), float(table(table.speeds_mps[6], kg))
+    np.testing.assert_allclose(float(table(mid, kg)), 0.5 * (lo + hi), rtol=1e-5)
+    slope = float(jax.grad(lambda s: table(s, kg))(mid))
+    np.testing.assert_allclose(slope, (hi - lo) / float(table.speeds_mps[6] - table.speeds_mps[5]),
+                               rtol=1e-4)
+    # a leg's energy is power x time
+    leg = float(table.leg_energy_wh(jnp.zeros(2), jnp.array([300.0, 400.0]), kg, 10.0))
+    np.testing.assert_allclose(leg, float(table(10.0, kg)) * 50.0 / 3600.0, rtol=1e-5)
+    with pytest.raises(ValueError, match="energy source"):
+        cruise_power("oracle", params)
+
+
+def test_lstm_cruise_power_follows_the_physics_it_was_trained_on():
+    """The shipped simulator-trained predictor, asked for steady cruise, stays near the power
+    model that generated its training flights (its held-out next-step error is ~12 W)."""
+    from eahrl.hrl.cruise_power import cruise_power
+    from eahrl.sim.scenarios import load_scenario
+
+    params = load_scenario("train").to_params()
+    lstm, physics = cruise_power("lstm", params), cruise_power("physics", params)
+    cruise = (lstm.speeds_mps >= 4.0) & (lstm.speeds_mps <= 15.0)
+    rel = np.abs(np.asarray(lstm.power_w - physics.power_w)) / np.asarray(physics.power_w)
+    assert np.all(np.isfinite(np.asarray(lstm.power_w)))
+    assert float(np.median(rel[np.asarray(cruise)])) < 0.1
+    # more payload costs more at cruise speed, as in the physics
+    assert float(lstm(10.0, lstm.payloads_kg[-1])) > float(lstm(10.0, 0.0))

@@ -15,16 +15,17 @@ Each environment step of each lane:
    exactly;
 3. the option's end is decided by :func:`eahrl.hrl.options.option_end` (goal reached,
    collision, depletion, budget spent, T_c steps, mission over). Its HLC transition carries
-   the discounted sum of the mission reward over the option plus the decision's eq. 17-18
-   terms at its last step (eq. 8), the HLC view at the state the option ended in, and the
+   the discounted sum of the mission reward over the option (less its delivery bonus:
+   deliveries count once, through R_H3) plus the decision's eq. 17-18 terms at its last step
+   (eq. 8), the HLC view at the state the option ended in, and the
    bootstrap discount gamma^k; it is written to the HLC buffer only when the option ends;
 4. the HLC decides the next option at that state (for the transition's next budget input
    and as the lane's next option), or, when the mission ended, at the fresh mission.
 
 Before the switch (paper 4.2.3) the LLC's budget is the predicted leg energy plus the
 feasibility margin; after it, the HLC's own ΔB. The margin adapts to the prediction error
-seen on options that reached their goal; the switch compares the budget critic's RMS TD error
-with the predictor's mean error, both over the capacity, once ``switch_min_episodes`` passed.
+seen on options that reached their goal; the switch compares the budget critic's relative RMS
+TD error with the predictor's relative leg error once ``switch_min_episodes`` passed.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from eahrl.hrl import feasibility, switching
+from eahrl.hrl.cruise_power import CruisePower, cruise_power
 from eahrl.hrl.options import OptionEnd, OptionState, option_end
 from eahrl.hrl.rewards import HRLRewardConfig, hlc_reward, llc_reward
 from eahrl.policies import Policy
@@ -48,7 +50,6 @@ from eahrl.rl.algos.eahrl import (
     action_from_budget_wh,
     budget_obs,
     budget_wh_from_action,
-    leg_energy_wh,
     make_agents,
 )
 from eahrl.rl.buffer import (
@@ -141,14 +142,17 @@ class HLCView:
     feasible: jax.Array  # [K] bool
 
 
-def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac) -> HLCView:
-    """Paper eq. 15: the simulator's candidate rows plus B_est and the feasibility flag."""
+def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,
+             energy: CruisePower | None = None) -> HLCView:
+    """Paper eq. 15: the simulator's candidate rows plus B_est and the feasibility flag.
+    ``energy`` is the agents' cruise-power table (built from ``cfg`` when not given)."""
+    energy = cruise_power(cfg.energy_source, params) if energy is None else energy
     obs = hlc_observation(state, params)
     points = jnp.concatenate([state.targets, state.station[None]], axis=0)
     payload_now = jnp.sum(jnp.where(state.served, 0.0, state.payloads_kg))
     after = jnp.concatenate([payload_now - state.payloads_kg, payload_now[None]])
-    leg = leg_energy_wh(params, state.position, points, payload_now, cfg.cruise_speed_mps)
-    back = leg_energy_wh(params, points, state.station, after, cfg.cruise_speed_mps)
+    leg = energy.leg_energy_wh(state.position, points, payload_now, cfg.cruise_speed_mps)
+    back = energy.leg_energy_wh(points, state.station, after, cfg.cruise_speed_mps)
     is_station = jnp.arange(N_CANDIDATES) == STATION
     need = leg + jnp.where(is_station, 0.0, back)
     feasible = feasibility.feasible_candidates(need, state.battery_wh, obs.valid, margin_frac,
@@ -183,7 +187,7 @@ def decide(agents: Agents, hlc_actor, budget_actor, key, state: EnvState, params
            cfg: EAHRLConfig, switched, margin_frac, explore, deterministic: bool) -> Decision:
     """One HLC decision (uniform over the choosable candidates and ΔB when ``explore``)."""
     k_k, k_b, k_rk, k_rb = jax.random.split(key, 4)
-    view = hlc_view(state, params, cfg, margin_frac)
+    view = hlc_view(state, params, cfg, margin_frac, agents.energy)
     k_policy = agents.hlc.act(hlc_actor, view.obs, k_k, deterministic, view.mask)
     k_random = jax.random.categorical(k_rk, jnp.where(view.mask, 0.0, -1e9))
     k = jnp.where(explore, k_random, k_policy).astype(jnp.int32)
@@ -193,7 +197,7 @@ def decide(agents: Agents, hlc_actor, budget_actor, key, state: EnvState, params
     battery = state.battery_wh
     # The predictor's budget: the leg with the margin, and never less than a full option of
     # efficient cruise (else a short leg, or the last metres of one, ends the option at once).
-    cruise_step_wh = leg_energy_wh(params, jnp.zeros(2), jnp.array(
+    cruise_step_wh = agents.energy.leg_energy_wh(jnp.zeros(2), jnp.array(
         [cfg.cruise_speed_mps * params.dt_s, 0.0]), 0.0, cfg.cruise_speed_mps)
     predicted = jnp.minimum(jnp.maximum(view.leg_wh[k] * (1.0 + margin_frac),
                                         cfg.horizon * cruise_step_wh), battery)
@@ -301,11 +305,11 @@ class Lane:
     start_distance: jax.Array
     start_path: jax.Array
     start_delivered: jax.Array
-    option_return: jax.Array  # discounted mission reward so far
+    option_return: jax.Array  # discounted HLC reward so far
     discount: jax.Array  # gamma^(steps so far)
     ep_return: jax.Array
     ep_length: jax.Array
-    ep_pred_error: jax.Array  # sum of |predicted - flown| leg energies this episode (Wh)
+    ep_pred_error: jax.Array  # sum of |predicted - flown| / flown over scored legs
     ep_pred_count: jax.Array
     ep_infeasible: jax.Array
 
@@ -335,7 +339,7 @@ class HRLState:
     lanes: Lane
     switch: switching.SwitchState
     margin: feasibility.MarginState
-    td_rms: jax.Array  # budget critic's RMS TD error at the last HLC update
+    td_rms: jax.Array  # budget critic's RMS TD error / (|Q| + 1) at the last HLC update
     key: jax.Array
     steps: jax.Array
     episodes: jax.Array
@@ -466,16 +470,20 @@ class HierarchicalTrainer:
         stepped = lane.replace(env=env1, option=option.replace(steps=option.steps + 1))
         llc_t = self._llc_transition(lane, stepped, action, other, crash, reached, ended)
 
-        # The HLC's option return (eq. 8): mission reward each step, decision terms at the end.
+        # The HLC's option return (eq. 8): the shared mission reward each step, less its
+        # delivery bonus (deliveries count once, through R_H3 of eq. 18), and the decision's
+        # eq. 17-18 terms at the option's last step.
         gamma = cfg.hlc.gamma
         delivered = jnp.sum(env1.served & env1.target_mask).astype(jnp.int32)
+        new_now = delivered - jnp.sum(env.served & env.target_mask).astype(jnp.int32)
+        r_extrinsic = r_mission - p.reward.delivery * new_now
         r_decision = hlc_reward(
             rcfg, chose_station=d.k == STATION, feasible=d.feasible, distance_m=d.distance_m,
             predicted_frac=d.need_frac, travelled_m=env1.path_length_m - lane.start_path,
             deliveries=delivered - lane.start_delivered, mission_success=info["is_success"],
             recharges_so_far=env1.recharge_count, battery_frac=lane.start_battery / p.battery_wh)
         option_return = lane.option_return + lane.discount * (
-            r_mission + jnp.where(ended, r_decision, 0.0))
+            r_extrinsic + jnp.where(ended, r_decision, 0.0))
         discount = lane.discount * gamma
 
         next_d = self._decide(k_dec, env1, hlc_actor, budget_actor, switched, margin_frac,
@@ -493,7 +501,8 @@ class HierarchicalTrainer:
         lane = stepped.replace(
             option_return=option_return, discount=discount,
             ep_return=lane.ep_return + r_mission, ep_length=lane.ep_length + 1,
-            ep_pred_error=lane.ep_pred_error + jnp.where(scored, jnp.abs(d.leg_wh - spent), 0.0),
+            ep_pred_error=lane.ep_pred_error + jnp.where(
+                scored, jnp.abs(d.leg_wh - spent) / jnp.maximum(spent, 1e-3), 0.0),
             ep_pred_count=lane.ep_pred_count + scored)
         # The next option, unless the mission ended (then the seed step resets the lane).
         renewed = self._lane_after_decision(env1, next_d, ep_reset=False, lane=lane)
@@ -553,7 +562,7 @@ class HierarchicalTrainer:
                 feasibility.update_margin(margin, predicted, flown), margin)
             folded = switching.update_switch(
                 switch, mode=cfg.effective_switch_mode, episode=episodes, td_abs=rs.td_rms,
-                predictor_abs=err / jnp.maximum(count, 1), capacity_wh=p.battery_wh,
+                predictor_abs=err / jnp.maximum(count, 1),
                 min_episodes=cfg.switch_min_episodes)
             use = lane_done & (count > 0) & jnp.isfinite(rs.td_rms)
             switch = jax.tree_util.tree_map(lambda a, b: jnp.where(use, a, b), folded, switch)
@@ -610,15 +619,18 @@ class HierarchicalTrainer:
             hlc, budget = args
             hlc, budget, ih, ib = self._hlc_update(hlc, budget, hlc_buffer, k_hlc)
             return hlc, budget, (ih["losses/qf_loss"], ih["losses/actor_loss"],
-                                 ih["losses/alpha"], ib["losses/qf_loss"])
+                                 ih["losses/alpha"], ib["losses/qf_loss"],
+                                 ib["losses/qf_values"])
 
-        zero4 = (jnp.float32(0.0),) * 4
-        hlc, budget, h_info = jax.lax.cond(hlc_on, hlc_branch, lambda a: (*a, zero4),
+        zero5 = (jnp.float32(0.0),) * 5
+        hlc, budget, h_info = jax.lax.cond(hlc_on, hlc_branch, lambda a: (*a, zero5),
                                            (rs.hlc, rs.budget))
-        for name, v in zip(LOSS_KEYS[3:], h_info, strict=True):
+        for name, v in zip(LOSS_KEYS[3:], h_info[:4], strict=True):
             losses[name] = losses[name] + v
         # critic_mse sums 0.5 * mean(delta^2) over two critics: about mean(delta^2) itself.
-        td_rms = jnp.where(hlc_on, jnp.sqrt(h_info[3]), rs.td_rms)
+        # Relative to the size of the values, so that it compares with the predictor's
+        # relative error (hrl/switching.py).
+        td_rms = jnp.where(hlc_on, jnp.sqrt(h_info[3]) / (jnp.abs(h_info[4]) + 1.0), rs.td_rms)
         chunk = chunk.replace(llc_updates=chunk.llc_updates + llc_on,
                               hlc_updates=chunk.hlc_updates + hlc_on, losses=losses)
         rs = HRLState(llc=llc, hlc=hlc, budget=budget, llc_buffer=llc_buffer,

@@ -11,15 +11,15 @@ Two levels, both :class:`eahrl.rl.sac.SAC` underneath:
   conditioned on it, each trained on the same option-level transitions.
 - **LLC** (paper 4.3.2): goal-conditioned continuous SAC over (speed change, yaw change) on
   the eq. 19 view, whose actor loss adds ``λ · energy(action)`` (eq. 13;
-  :class:`EnergyAwareSAC`). The energy of an action is the simulator's physical power model
-  over the next step (:func:`step_energy_from_obs`).
+  :class:`EnergyAwareSAC`).
 
-Why the physical model and not the Bi-LSTM: no trained predictor is shipped with the package
-yet (``eahrl.battery.model.load_shipped`` finds no file), and one Bi-LSTM pass per sample per
-update would dominate a CPU training step. The stand-in is the same function the simulator
-integrates, evaluated on straight legs at a cruise speed for B_est (no obstacles, no turns,
-hence the margin) and on the commanded motion for the per-step cost. Swapping in the predictor
-means replacing :func:`leg_energy_wh` and :func:`step_energy_from_obs`.
+Where the energies come from (``EAHRLConfig.energy_source``): ``"lstm"`` (default) is the
+shipped Bi-LSTM predictor trained on simulator telemetry, asked once per airframe for its
+steady cruise power over a grid of speeds and payloads (:mod:`eahrl.hrl.cruise_power` says
+why a table and not a network pass per sample); ``"physics"`` fills the same table from the
+simulator's own power model. B_est of a candidate is the table's power at the cruise speed
+times the straight legs' flight time; the energy of an action is the table's power at the
+step's mean commanded speed times the step.
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 
 from eahrl.energy.power_model import electrical_power
+from eahrl.hrl.cruise_power import SOURCES, CruisePower, cruise_power
 from eahrl.hrl.rewards import HRLRewardConfig
 from eahrl.rl.sac import (
     MLP,
@@ -84,6 +85,9 @@ class EAHRLConfig:
     """Grow the margin with the predictor's observed relative error."""
     cruise_speed_mps: float = 10.0
     """Speed of the straight legs B_est is computed for (about the energy-optimal per metre)."""
+    energy_source: str = "lstm"
+    """Who answers the energy questions: lstm (the shipped Bi-LSTM predictor) or physics (the
+    simulator's power model); see :mod:`eahrl.hrl.cruise_power`."""
     her_strategies: tuple[str, ...] = ("future", "failure")
     """LLC relabeling: future within the option, plus paper 4.4's failure relabeling."""
     n_sampled_goal: int = 4
@@ -99,6 +103,8 @@ class EAHRLConfig:
     def __post_init__(self):
         if self.switch_mode not in ("never", "always", "adaptive"):
             raise ValueError(f"switch_mode: never, always or adaptive, got {self.switch_mode!r}")
+        if self.energy_source not in SOURCES:
+            raise ValueError(f"energy_source: lstm or physics, got {self.energy_source!r}")
         if self.horizon < 1:
             raise ValueError("horizon must be at least 1")
 
@@ -173,31 +179,30 @@ def action_from_budget_wh(budget_wh: jax.Array, battery_wh: jax.Array) -> jax.Ar
 
 
 # ---------------------------------------------------------------------------------------------
-# Energy: the stand-in for the predictor (see the module docstring)
+# Energy of an action (the λ term of eq. 13)
 
 
-def leg_energy_wh(params: EnvParams, start, end, payload_kg, cruise_speed_mps: float):
-    """Energy (Wh) of flying straight from ``start`` to ``end`` at cruise speed."""
-    mass = params.power.airframe_mass_kg + payload_kg
-    v = jnp.float32(cruise_speed_mps)
-    dist = jnp.linalg.norm(jnp.asarray(end) - jnp.asarray(start), axis=-1)
-    return electrical_power(params.power, v, mass) * dist / v * WH_PER_J
-
-
-def step_energy_from_obs(params: EnvParams, llc_input: jax.Array, action: jax.Array):
+def step_energy_from_obs(params: EnvParams, llc_input: jax.Array, action: jax.Array,
+                         energy: CruisePower | None = None):
     """Energy (Wh) of ``action`` over the next step from the LLC's own input, differentiably.
 
     Speed is |v| of the input, the payload its last feature; the motion is the simulator's
     (:func:`eahrl.sim.core.commanded_motion`) without the motor-limit scaling, which only
-    binds near full speed where the cost is already steep.
+    binds near full speed where the cost is already steep. With ``energy`` (a cruise-power
+    table) the power is the table's at the step's mean speed, which is all the predictor can
+    see; without it, the physical model's with the step's acceleration and turn.
     """
     v0 = jnp.linalg.norm(llc_input[..., 3:5], axis=-1) * params.max_speed_mps
-    mass = params.power.airframe_mass_kg + llc_input[..., -1]
+    payload = llc_input[..., -1]
     v1 = jnp.clip(v0 + action[..., 0] * params.max_accel_mps2 * params.dt_s, 0.0,
                   params.max_speed_mps)
-    turn = action[..., 1] * params.max_yaw_rate_rps
-    power = electrical_power(params.power, 0.5 * (v0 + v1), mass,
-                             (v1 - v0) / params.dt_s, turn)
+    if energy is not None:
+        power = energy(0.5 * (v0 + v1), payload)
+    else:
+        turn = action[..., 1] * params.max_yaw_rate_rps
+        power = electrical_power(params.power, 0.5 * (v0 + v1),
+                                 params.power.airframe_mass_kg + payload,
+                                 (v1 - v0) / params.dt_s, turn)
     return power * params.dt_s * WH_PER_J
 
 
@@ -225,6 +230,8 @@ class Agents:
     hlc: CandidateSAC
     budget: SAC
     llc: EnergyAwareSAC
+    energy: CruisePower
+    """Steady cruise power for B_est (from ``config.energy_source``)."""
 
 
 def make_agents(config: EAHRLConfig, params: EnvParams) -> Agents:
@@ -233,9 +240,13 @@ def make_agents(config: EAHRLConfig, params: EnvParams) -> Agents:
     # 1 - gamma^k (1 - terminated) (see experiments/hierarchical.py) it is exactly the
     # semi-MDP target r + gamma^k (1 - terminated) V', with no change to the core.
     hlc_core = replace(config.hlc, gamma=1.0)
+    energy = cruise_power(config.energy_source, params)
+    step_table = energy if config.energy_source == "lstm" else None
     return Agents(
         hlc=CandidateSAC(hlc_core, obs_dim=HLC_OBS, n_actions=N_CANDIDATES),
         budget=SAC(hlc_core, obs_dim=BUDGET_OBS, action_dim=1),
         llc=EnergyAwareSAC(config.llc, obs_dim=LLC_INPUT, action_dim=2,
-                           energy_cost=lambda obs, a: step_energy_from_obs(params, obs, a),
-                           energy_lambda=config.effective_lambda))
+                           energy_cost=lambda obs, a: step_energy_from_obs(params, obs, a,
+                                                                            step_table),
+                           energy_lambda=config.effective_lambda),
+        energy=energy)
