@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from eahrl.cli import battery, energy, sim_commands, train
+from eahrl.cli import battery, energy, reproduce, sim_commands, train
 
 app = typer.Typer(
     name="eahrl",
@@ -15,6 +15,7 @@ app = typer.Typer(
 )
 sim_commands.register(app)
 train.register(app)
+reproduce.register(app)
 app.add_typer(energy.app, name="energy", help="Calibrate and check the power model on flight logs.")
 app.add_typer(battery.app, name="battery", help="Fit and evaluate the Bi-LSTM battery predictor.")
 

@@ -17,17 +17,38 @@ PolicyOpt = Annotated[str, typer.Option(
     "--policy", "-p", help="Who flies: planner (classical reference) or random.")]
 
 
+PretrainedOpt = Annotated[str | None, typer.Option(
+    help="A shipped trained agent by name (e.g. eahrl), or an `eahrl export-agent` folder, "
+         "instead of --policy.")]
+
+
 def _policy(name: str):
     from eahrl.policies import get_policy
 
     return get_policy(name)
 
 
+def _agent(policy_name: str, checkpoint: Path | None, pretrained: str | None):
+    """Who flies: a training run's agent, a shipped agent, or a named policy."""
+    if checkpoint is not None and pretrained is not None:
+        raise ValueError("give --checkpoint or --pretrained, not both")
+    if checkpoint is not None:
+        from eahrl.experiments.agents import load_agent
+
+        return load_agent(checkpoint)[0]
+    if pretrained is not None:
+        from eahrl.experiments.agents import load_pretrained
+
+        return load_pretrained(pretrained)[0]
+    return _policy(policy_name)
+
+
 def fly_and_draw(scenario_name: str, seed: int, policy_name: str, out: Path,
-                 checkpoint: Path | None = None) -> dict:
+                 checkpoint: Path | None = None, policy=None) -> dict:
     """Fly mission `seed` of a scenario and write its figure; return the mission's figures.
-    With ``checkpoint`` (a hierarchical training run) its agent flies, and the dotted line
-    joins the upper level's choices in order."""
+    With ``checkpoint`` (any training run directory) or ``policy`` (a Policy object) a
+    trained agent flies; for eahrl and hac agents the dotted line joins the upper level's
+    choices in order."""
     import jax
     import numpy as np
 
@@ -40,9 +61,10 @@ def fly_and_draw(scenario_name: str, seed: int, policy_name: str, out: Path,
     scenario = load_scenario(scenario_name)
     params = scenario.to_params()
     if checkpoint is not None:
-        from eahrl.experiments.hierarchical_runner import load_policy
+        from eahrl.experiments.agents import load_agent
 
-        policy, _ = load_policy(checkpoint)
+        policy, _ = load_agent(checkpoint)
+    if policy is not None:
         policy_name = policy.name
     else:
         policy = _policy(policy_name)
@@ -60,7 +82,7 @@ def fly_and_draw(scenario_name: str, seed: int, policy_name: str, out: Path,
         from eahrl.planner import plan_mission
 
         waypoints = plan_mission(first, params).waypoints
-    elif checkpoint is not None:
+    elif policy.name in ("eahrl", "hac"):  # the policies whose state holds the upper goal
         from eahrl.experiments.hierarchical_runner import upper_choices
 
         waypoints = upper_choices(policy, params, keys[0])
@@ -88,22 +110,36 @@ def register(app: typer.Typer) -> None:
     def demo(
         out: Annotated[Path, typer.Option(help="Folder for the figure and metrics.")] = Path(
             "demo_out"),
-        scenario: ScenarioOpt = "E3",
-        seed: Annotated[int, typer.Option(help="Mission seed.")] = 0,
+        scenario: ScenarioOpt = "E1",
+        seed: Annotated[int | None, typer.Option(
+            help="Mission seed (default: a freshly drawn one, printed and saved).")] = None,
+        pretrained: Annotated[str, typer.Option(
+            help="Shipped agent that flies (name or exported folder).")] = "eahrl",
     ) -> None:
-        """Fly one mission with the classical planner and write its figure and metrics.
+        """Fly the shipped proposed agent through a freshly drawn mission of a test
+        environment and write the mission figure and its metrics.
 
-        Until trained agents ship, the demo's pilot is the planner (shortest obstacle-free
-        paths, energy-optimal order); the figure shows the map, the path coloured by battery
-        and the battery over time.
+        If no such agent is shipped, the classical planner flies instead (shortest
+        obstacle-free paths, energy-optimal order) and the demo says so.
         """
+        import secrets
+
+        from eahrl.experiments.agents import resolve_pretrained
         from eahrl.io import write_json
 
         start = time.perf_counter()
-        summary = fly_and_draw(scenario, seed, "planner", out / "mission.png")
+        if seed is None:
+            seed = secrets.randbelow(2**31)  # a new mission each time; --seed replays it
+        try:
+            policy = _agent("planner", None, str(resolve_pretrained(pretrained)))
+        except ValueError as exc:
+            typer.echo(f"{exc}; the planner flies instead", err=True)
+            policy = _policy("planner")
+        summary = fly_and_draw(scenario, seed, policy.name, out / "mission.png", policy=policy)
         summary["wall_time_s"] = round(time.perf_counter() - start, 2)
+        summary["pretrained"] = pretrained if policy.name != "planner" else None
         write_json(out / "metrics.json", summary)
-        typer.echo(f"{summary['scenario']} seed {seed}: {summary['outcome']}, "
+        typer.echo(f"{summary['scenario']} seed {seed}, {policy.name}: {summary['outcome']}, "
                    f"{summary['mean_energy_wh']:.2f} Wh, {summary['mean_path_length_m']:.0f} m; "
                    f"wrote {out / 'mission.png'} and {out / 'metrics.json'}")
 
@@ -116,12 +152,14 @@ def register(app: typer.Typer) -> None:
         out: Annotated[Path, typer.Option(help="PNG to write.")] = Path("mission.png"),
         as_json: Annotated[bool, typer.Option("--json", help="Print the figures as JSON.")] = False,
         checkpoint: Annotated[Path | None, typer.Option(
-            help="A trained hierarchical agent instead of --policy (an `eahrl train --algo "
-                 "eahrl|hac` --out directory); its upper level's choices are marked.")] = None,
+            help="A trained agent instead of --policy (an `eahrl train` --out directory; "
+                 "eahrl and hac agents get their upper level's choices marked).")] = None,
+        pretrained: PretrainedOpt = None,
     ) -> None:
         """Draw one flown mission: obstacles, targets, station, the path coloured by battery,
         and the battery-over-time curve beside it."""
-        summary = fly_and_draw(scenario, seed, policy, out, checkpoint)
+        pilot = _agent(policy, checkpoint, pretrained)
+        summary = fly_and_draw(scenario, seed, pilot.name, out, policy=pilot)
         if as_json:
             typer.echo(json.dumps(summary, indent=2))
         else:
@@ -136,8 +174,9 @@ def register(app: typer.Typer) -> None:
         seed: Annotated[int, typer.Option(help="Seed of the first mission.")] = 0,
         as_json: Annotated[bool, typer.Option("--json", help="Print the figures as JSON.")] = False,
         checkpoint: Annotated[Path | None, typer.Option(
-            help="A trained agent instead of --policy: an `eahrl train --algo eahrl|hac` --out "
-                 "directory (its latest checkpoint, first seed).")] = None,
+            help="A trained agent instead of --policy: an `eahrl train` --out directory of "
+                 "any algorithm (its latest checkpoint, first seed).")] = None,
+        pretrained: PretrainedOpt = None,
     ) -> None:
         """Fly a fixed set of seeded missions and report success, collision, depletion,
         reward, energy per delivery, path length and mission time."""
@@ -145,16 +184,11 @@ def register(app: typer.Typer) -> None:
         from eahrl.sim.scenarios import load_scenario
 
         scen = load_scenario(scenario)
-        if checkpoint is not None:
-            from eahrl.experiments.hierarchical_runner import load_policy
-
-            pol, _ = load_policy(checkpoint)
-            policy = pol.name
-        else:
-            pol = _policy(policy)
+        pol = _agent(policy, checkpoint, pretrained)
+        policy = pol.name
         with progress_bar(f"{policy} on {scen.name}", episodes, quiet=as_json) as advance:
             result = run_evaluation(pol, scen, episodes, seed, progress=advance)
-        if checkpoint is not None and pol.name == "eahrl":
+        if pol.name == "eahrl":
             from eahrl.evaluation import mission_keys
             from eahrl.experiments.hierarchical_runner import hlc_pick_stats
 

@@ -1,0 +1,73 @@
+"""`eahrl reproduce` (the paper's tables and figures) and `eahrl export-agent`."""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from eahrl.cli.common import fail_cleanly
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("reproduce")
+    @fail_cleanly
+    def reproduce(
+        budget: Annotated[str, typer.Option(
+            help="smoke (minutes, CI), small (a CPU-sized run) or paper (10,000 episodes, "
+                 "the paper's protocol).")] = "smoke",
+        out: Annotated[Path, typer.Option(help="Output folder (runs, evaluations, tables, "
+                                               "figures, report.md).")] = Path("results"),
+        seeds: Annotated[int | None, typer.Option(
+            help="Seeds per algorithm (default: the budget's, 3 for small and paper).")] = None,
+        ablations: Annotated[bool, typer.Option(
+            "--ablations", help="Also train the proposed method without its predictor, HER "
+                                "and switching.")] = False,
+        backend: Annotated[str, typer.Option(
+            help="local (this machine) or ray (Ray tasks; needs `pip install eahrl[ray]`).")]
+        = "local",
+        address: Annotated[str | None, typer.Option(
+            help="Ray cluster address (default: start a local Ray instance).")] = None,
+        jobs: Annotated[int, typer.Option(
+            help="Independent runs at once (processes, or CPUs of a local Ray instance).")]
+        = 1,
+    ) -> None:
+        """Train the four algorithms on the `train` scenario, evaluate every final agent and
+        the planner on E1-E4, and write Tables 5 and 6, the figures and report.md.
+
+        Resumable: run the same command again after an interruption; finished runs and
+        evaluations are kept.
+        """
+        import json
+
+        from eahrl.experiments.reproduce import run_reproduce
+
+        command = shlex.join(["eahrl", *sys.argv[1:]]) if sys.argv[1:2] == ["reproduce"] \
+            else None
+        result = run_reproduce(budget, out, seeds=seeds, ablations=ablations, backend=backend,
+                               address=address, jobs=jobs, command=command,
+                               log=lambda line: typer.echo(line, err=True))
+        typer.echo(json.dumps({"out": result["out"], "wall_s": round(result["wall_s"], 1),
+                               "written": result["written"]}, indent=2))
+
+    @app.command("export-agent")
+    @fail_cleanly
+    def export_agent(
+        checkpoint: Annotated[Path, typer.Option(
+            help="A training run directory (`eahrl train --out`, any algorithm).")],
+        name: Annotated[str, typer.Option(help="Name to load it by (--pretrained NAME).")],
+        seed_index: Annotated[int, typer.Option(help="Which of the run's seeds.")] = 0,
+        agents_dir: Annotated[Path | None, typer.Option(
+            help="Where to write (default: the package's shipped agents, "
+                 "src/eahrl/data/agents).")] = None,
+    ) -> None:
+        """Write the acting part of a trained agent (actor parameters and config, no replay
+        buffer) so that `--pretrained NAME` loads it with no training run around."""
+        from eahrl.experiments.agents import export_agent as export
+
+        folder = export(checkpoint, name, seed_index, agents_dir)
+        size = sum(p.stat().st_size for p in folder.iterdir())
+        typer.echo(f"wrote {folder} ({size / 1024:.0f} KiB)")

@@ -1,0 +1,477 @@
+"""Tables, figures and ``report.md`` of a reproduction, rebuilt from its files alone.
+
+Everything here reads ``OUT/runs/*/seed*/{summary.json,metrics.csv}`` and
+``OUT/eval/**.json`` (see :mod:`eahrl.experiments.reproduce`), so the tables of a reproduction
+can be regenerated, and they are the same whichever backend trained the agents.
+
+Across seeds each cell is the mean of the per-seed values with a 95% percentile-bootstrap
+interval over seeds (:func:`eahrl.evaluation.bootstrap_ci95`, fixed resampling seed); with 3
+seeds that interval is coarse, which the tables say by giving the number of seeds. The
+planner has one value per environment; its interval is the bootstrap over its missions.
+"""
+
+from __future__ import annotations
+
+import csv
+import io as _io
+import json
+import math
+import os
+import platform
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from eahrl import io
+
+LABELS = {"eahrl": "Proposed HRL", "hac": "HAC+SAC", "sac": "SAC", "sac_her": "SAC+HER",
+          "planner": "Planner", "eahrl_no_predictor": "HRL w/o predictor",
+          "eahrl_no_her": "HRL w/o HER", "eahrl_no_switch": "HRL w/o switching"}
+COLORS = {"eahrl": "tab:red", "hac": "tab:blue", "sac": "tab:green", "sac_her": "tab:orange",
+          "eahrl_no_predictor": "tab:purple", "eahrl_no_her": "tab:brown",
+          "eahrl_no_switch": "tab:pink", "planner": "tab:gray"}
+
+# Paper Table 5 (percent), by algorithm: {metric: {episodes: value}}.
+PAPER_TABLE5 = {
+    "eahrl": {"success_rate": {2000: 62.5, 5000: 83.1, 10000: 92.4},
+              "collision_rate": {2000: 22.8, 5000: 11.7, 10000: 5.2}},
+    "hac": {"success_rate": {2000: 56.8, 5000: 72.3, 10000: 84.7},
+            "collision_rate": {2000: 27.1, 5000: 15.4, 10000: 8.1}},
+    "sac": {"success_rate": {2000: 40.1, 5000: 54.2, 10000: 62.2},
+            "collision_rate": {2000: 31.4, 5000: 19.2, 10000: 13.5}},
+    "sac_her": {"success_rate": {2000: 52.4, 5000: 68.4, 10000: 79.3},
+                "collision_rate": {2000: 24.2, 5000: 17.4, 10000: 9.3}},
+}
+# Paper Table 6: success and collision rate (percent) and average reward, per environment.
+PAPER_TABLE6 = {
+    "success_rate": {"eahrl": (90.1, 95.3, 93.6, 89.4), "sac": (59.2, 64.1, 61.7, 55.4),
+                     "hac": (81.1, 85.5, 82.2, 76.6), "sac_her": (75.4, 82.2, 79.7, 71.2)},
+    "collision_rate": {"eahrl": (8.1, 3.5, 3.8, 6.4), "sac": (24.6, 16.4, 17.2, 22.1),
+                       "hac": (9.4, 5.2, 5.8, 8.2), "sac_her": (12.3, 5.6, 5.8, 6.1)},
+    "avg_reward": {"eahrl": (26.7, 28.43, 46.48, 62.32), "sac": (15.90, 18.21, 30.78, 38.51),
+                   "hac": (24.33, 25.61, 41.50, 56.62), "sac_her": (21.37, 23.25, 39.15, 54.14)},
+}
+TABLE5_METRICS = ("success_rate", "collision_rate")
+TABLE6_METRICS = ("success_rate", "collision_rate", "depletion_rate", "avg_reward",
+                  "energy_per_delivery_wh", "energy_vs_planner")
+PERCENT = {"success_rate", "collision_rate", "depletion_rate"}
+METRIC_LABELS = {"success_rate": "success (%)", "collision_rate": "collision (%)",
+                 "depletion_rate": "depletion (%)", "avg_reward": "average reward",
+                 "energy_per_delivery_wh": "energy per delivery (Wh)",
+                 "energy_vs_planner": "energy / planner's"}
+
+
+def _finite(values) -> list[float]:
+    return [float(v) for v in values if v is not None and math.isfinite(float(v))]
+
+
+def seed_stats(values) -> dict:
+    """Mean and 95% bootstrap interval over seeds of the finite values (NaN when none)."""
+    from eahrl.evaluation import bootstrap_ci95
+
+    finite = _finite(values)
+    if not finite:
+        return {"mean": float("nan"), "ci_low": float("nan"), "ci_high": float("nan"),
+                "n": 0}
+    low, high = bootstrap_ci95(np.asarray(finite))
+    return {"mean": float(np.mean(finite)), "ci_low": low, "ci_high": high, "n": len(finite)}
+
+
+def _fmt(value: float, percent: bool) -> str:
+    if value is None or not math.isfinite(value):
+        return "n/a"
+    return f"{100 * value:.1f}" if percent else f"{value:.3g}"
+
+
+def _cell(stats: dict, percent: bool) -> str:
+    if not stats["n"]:
+        return "n/a"
+    text = _fmt(stats["mean"], percent)
+    if stats["ci_high"] != stats["ci_low"] or stats["n"] > 1:
+        text += f" [{_fmt(stats['ci_low'], percent)}, {_fmt(stats['ci_high'], percent)}]"
+    return text
+
+
+def _csv_number(value) -> str:
+    return "nan" if value is None or not math.isfinite(value) else f"{value:.6g}"
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    buffer = _io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=list(rows[0]), lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    io.write_text(path, buffer.getvalue())
+
+
+def _md_table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(" --- " for _ in header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+# --- reading a reproduction ------------------------------------------------------------------
+
+
+def load_runs(out: Path, plan) -> dict:
+    """{algo: {seed: {"summary": dict, "metrics": [rows]}}} of the finished runs."""
+    from eahrl.experiments.reproduce import run_dir
+
+    runs = {}
+    for algo in plan.algos:
+        for seed in plan.seeds:
+            directory = run_dir(out, algo, seed)
+            summary_path = directory / "summary.json"
+            if not summary_path.exists():
+                raise ValueError(f"{directory}: no summary.json (the run did not finish)")
+            with (directory / "metrics.csv").open() as f:
+                rows = list(csv.DictReader(f))
+            runs.setdefault(algo, {})[seed] = {"summary": json.loads(summary_path.read_text()),
+                                               "metrics": rows}
+    return runs
+
+
+def load_evals(out: Path, plan) -> dict:
+    """{algo: {seed or None: {env: result}}}, the planner under seed None."""
+    from eahrl.experiments.reproduce import TEST_ENVS, eval_dir
+
+    evals = {}
+    for algo, seeds in [(a, plan.seeds) for a in plan.algos] + [("planner", (None,))]:
+        for seed in seeds:
+            for env in TEST_ENVS:
+                path = eval_dir(out, algo, seed) / f"{env}.json"
+                if not path.exists():
+                    raise ValueError(f"{path}: missing (the evaluation did not finish)")
+                evals.setdefault(algo, {}).setdefault(seed, {})[env] = json.loads(
+                    path.read_text())
+    return evals
+
+
+# --- Table 5 ---------------------------------------------------------------------------------
+
+
+def evaluation_points(summary: dict) -> dict[int, dict]:
+    """{episodes: metrics} of one seed: the evaluations during training and the final one."""
+    (per_seed,) = summary["per_seed"].values()
+    points = {e["at_episodes"]: e["metrics"] for e in per_seed["evaluations"]}
+    points[summary["episodes"]] = per_seed["final"]
+    return points
+
+
+def table5(out: Path, plan, runs: dict) -> dict:
+    from eahrl.experiments.reproduce import paper_point
+
+    points = list(plan.budget.eval_at) + [plan.budget.episodes]
+    rows, md_rows = [], []
+    for metric in TABLE5_METRICS:
+        for point in points:
+            paper_at = paper_point(point, plan.budget.episodes)
+            md = [f"{METRIC_LABELS[metric]} after {point} episodes", str(paper_at)]
+            for algo in plan.algos:
+                values = [evaluation_points(runs[algo][s]["summary"]).get(point, {}).get(metric)
+                          for s in plan.seeds]
+                st = seed_stats(values)
+                paper = PAPER_TABLE5.get(algo, {}).get(metric, {}).get(paper_at)
+                rows.append({"metric": metric, "episodes": point, "paper_episodes": paper_at,
+                             "algo": algo, "mean": _csv_number(st["mean"]),
+                             "ci95_low": _csv_number(st["ci_low"]),
+                             "ci95_high": _csv_number(st["ci_high"]), "n_seeds": st["n"],
+                             "paper": "n/a" if paper is None else f"{paper:g}"})
+                md += [_cell(st, True), "n/a" if paper is None else f"{paper:g}"]
+            md_rows.append(md)
+    header = ["metric (train scenario)", "paper's column"]
+    for algo in plan.algos:
+        header += [f"{LABELS[algo]} (ours)", "paper"]
+    _write_csv(out / "table5.csv", rows)
+    text = (f"# Table 5: success and collision rate during training\n\n"
+            f"{plan.budget.train_eval_missions} seeded missions of the `train` scenario per "
+            f"evaluation; mean over {len(plan.seeds)} seeds with a 95% bootstrap interval over "
+            f"seeds, in percent. The paper's column is the one at the same fraction of its "
+            f"10,000-episode run.\n\n" + _md_table(header, md_rows))
+    io.write_text(out / "table5.md", text)
+    return {"csv": rows, "md": text}
+
+
+# --- Table 6 ---------------------------------------------------------------------------------
+
+
+def _per_seed_values(evals: dict, algo: str, env: str, metric: str, planner_energy: float):
+    values = []
+    for result in evals[algo].values():
+        r = result[env]
+        if metric == "energy_vs_planner":
+            e = r.get("energy_per_delivery_wh")
+            values.append(e / planner_energy if e is not None and planner_energy else None)
+        else:
+            values.append(r.get(metric))
+    return values
+
+
+def table6(out: Path, plan, evals: dict) -> dict:
+    from eahrl.experiments.reproduce import TEST_ENVS
+
+    algos = list(plan.algos) + ["planner"]
+    rows, md_rows = [], []
+    for metric in TABLE6_METRICS:
+        for j, env in enumerate(TEST_ENVS):
+            planner = evals["planner"][None][env]
+            planner_energy = planner.get("energy_per_delivery_wh")
+            md = [METRIC_LABELS[metric], env]
+            for algo in algos:
+                if algo == "planner":
+                    value = 1.0 if metric == "energy_vs_planner" else planner.get(metric)
+                    ci = planner.get("ci95", {}).get(metric, [value, value])
+                    st = {"mean": value if value is not None else float("nan"),
+                          "ci_low": ci[0], "ci_high": ci[1], "n": 0 if value is None else 1}
+                else:
+                    st = seed_stats(_per_seed_values(evals, algo, env, metric, planner_energy))
+                paper_row = PAPER_TABLE6.get(metric, {}).get(algo)
+                paper = None if paper_row is None else paper_row[j]
+                rows.append({"metric": metric, "env": env, "algo": algo,
+                             "mean": _csv_number(st["mean"]),
+                             "ci95_low": _csv_number(st["ci_low"]),
+                             "ci95_high": _csv_number(st["ci_high"]), "n_seeds": st["n"],
+                             "paper": "n/a" if paper is None else f"{paper:g}"})
+                md += [_cell(st, metric in PERCENT)]
+                if algo != "planner":
+                    md += ["n/a" if paper is None else f"{paper:g}"]
+            md_rows.append(md)
+    header = ["metric", "env"]
+    for algo in algos:
+        header += [f"{LABELS[algo]} (ours)"] + (["paper"] if algo != "planner" else [])
+    _write_csv(out / "table6.csv", rows)
+    missions = plan.budget.test_missions
+    text = (f"# Table 6: the test environments\n\n"
+            f"{missions} seeded missions per environment (seeds {0}..{missions - 1}, the same "
+            f"for every agent and the planner); agents: mean over {len(plan.seeds)} seeds with "
+            f"a 95% bootstrap interval over seeds; planner: its value with the bootstrap "
+            f"interval over missions. Rates in percent. `n/a`: the paper gives no such number, "
+            f"or the agent delivered nothing (no energy per delivery). The paper reports no "
+            f"depletion or energy columns, and its average reward uses its own reward scale.\n\n"
+            + _md_table(header, md_rows))
+    io.write_text(out / "table6.md", text)
+    return {"csv": rows, "md": text}
+
+
+# --- figures ---------------------------------------------------------------------------------
+
+
+def _curve(rows: list[dict], column: str) -> tuple[np.ndarray, np.ndarray]:
+    x, y = [], []
+    for r in rows:
+        value = r.get(column)
+        if value in (None, "", "nan") or int(float(r["charts/episodes_in_chunk"] or 0)) == 0:
+            continue
+        x.append(float(r["episodes"]))
+        y.append(float(value))
+    return np.asarray(x), np.asarray(y)
+
+
+def _band(ax, plan, runs: dict, column: str) -> None:
+    """Mean over seeds (on a common episode grid) with a min-max band."""
+    for algo in plan.algos:
+        curves = [_curve(runs[algo][s]["metrics"], column) for s in plan.seeds]
+        curves = [c for c in curves if len(c[0])]
+        if not curves:
+            continue
+        grid = np.linspace(0, max(c[0].max() for c in curves), 100)
+        ys = np.stack([np.interp(grid, x, y) for x, y in curves])
+        color = COLORS.get(algo)
+        ax.plot(grid, ys.mean(0), color=color, label=LABELS[algo])
+        ax.fill_between(grid, ys.min(0), ys.max(0), color=color, alpha=0.2)
+    ax.set_xlabel("training episodes")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+
+
+def _save(fig, path: Path) -> str:
+    from eahrl.viz.mission_plot import save_figure
+
+    save_figure(fig, path)
+    return path.name
+
+
+def training_figures(out: Path, plan, runs: dict) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    for name, column, ylabel in (
+            ("fig5_reward.png", "charts/episodic_return", "average episode reward"),
+            ("fig6_success.png", "charts/success_rate", "success rate (training episodes)")):
+        fig, ax = plt.subplots(figsize=(7, 4.2))
+        _band(ax, plan, runs, column)
+        ax.set_ylabel(ylabel)
+        ax.set_title(f"{ylabel} over training, band: min-max over {len(plan.seeds)} seeds",
+                     fontsize=10)
+        written.append(_save(fig, out / name))
+    # Energy per delivery is measured on the evaluation missions (metrics.csv has no energy),
+    # so Fig. 7 has one point per evaluation.
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    points = list(plan.budget.eval_at) + [plan.budget.episodes]
+    for algo in plan.algos:
+        stats = [seed_stats([evaluation_points(runs[algo][s]["summary"]).get(p, {})
+                             .get("energy_per_delivery_wh") for s in plan.seeds])
+                 for p in points]
+        mean = np.array([s["mean"] for s in stats])
+        ax.errorbar(points, mean, yerr=[mean - [s["ci_low"] for s in stats],
+                                        np.array([s["ci_high"] for s in stats]) - mean],
+                    marker="o", capsize=3, color=COLORS.get(algo), label=LABELS[algo])
+    ax.set_xlabel("training episodes")
+    ax.set_ylabel("energy per delivery (Wh), train scenario")
+    ax.set_title("energy efficiency over training (evaluation missions; missing: no delivery)",
+                 fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    written.append(_save(fig, out / "fig7_energy.png"))
+    return written
+
+
+def energy_figure(out: Path, plan, evals: dict) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from eahrl.experiments.reproduce import TEST_ENVS
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    width = 0.8 / len(plan.algos)
+    for k, algo in enumerate(plan.algos):
+        means, lows, highs = [], [], []
+        for env in TEST_ENVS:
+            planner = evals["planner"][None][env].get("energy_per_delivery_wh")
+            st = seed_stats(_per_seed_values(evals, algo, env, "energy_vs_planner", planner))
+            means.append(st["mean"])
+            lows.append(st["mean"] - st["ci_low"])
+            highs.append(st["ci_high"] - st["mean"])
+        x = np.arange(len(TEST_ENVS)) + (k - (len(plan.algos) - 1) / 2) * width
+        ax.bar(x, np.nan_to_num(means), width, yerr=[np.nan_to_num(lows), np.nan_to_num(highs)],
+               color=COLORS.get(algo), label=LABELS[algo], capsize=2)
+        for xi, m in zip(x, means, strict=True):
+            if not math.isfinite(m):
+                ax.text(xi, 0.02, "n/a", ha="center", fontsize=7, rotation=90)
+    ax.axhline(1.0, color="k", lw=1, ls="--", label="planner")
+    ax.axhline(1.25, color="k", lw=0.8, ls=":", label="1.25 x planner (issue 6 bound)")
+    ax.set_xticks(np.arange(len(TEST_ENVS)), TEST_ENVS)
+    ax.set_ylabel("energy per delivery / planner's")
+    ax.set_title("energy of each algorithm relative to the planner", fontsize=10)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3, axis="y")
+    return _save(fig, out / "energy_vs_planner.png")
+
+
+def mission_figures(out: Path, plan, log) -> list[str]:
+    """Figs. 8-11: one mission (seed TEST_SEED) of each test environment flown by the
+    proposed agent of the first seed. Kept when present: flying needs a compilation."""
+    from eahrl.cli.sim_commands import fly_and_draw
+    from eahrl.experiments.agents import load_agent
+    from eahrl.experiments.reproduce import TEST_ENVS, TEST_SEED, run_dir
+
+    algo = "eahrl" if "eahrl" in plan.algos else plan.algos[0]
+    written, policy = [], None
+    for number, env in zip(range(8, 12), TEST_ENVS, strict=True):
+        name = f"fig{number}_mission_{env}.png"
+        path, meta = out / name, out / f"fig{number}_mission_{env}.json"
+        if not (path.exists() and meta.exists()):
+            if policy is None:
+                policy, _ = load_agent(run_dir(out, algo, plan.seeds[0]))
+            result = fly_and_draw(env, TEST_SEED, algo, path, policy=policy)
+            io.write_json(meta, _clean_json(result))
+            log(f"  {name}: {result['outcome']}")
+        written.append(name)
+    return written
+
+
+def _clean_json(value):
+    from eahrl.experiments.runner import _clean
+
+    return _clean(value)
+
+
+# --- report ----------------------------------------------------------------------------------
+
+
+def versions() -> dict:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": sys.version.split()[0]}
+    for name in ("eahrl", "jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "numpy",
+                 "scipy", "matplotlib", "ray"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            continue
+    return out
+
+
+def machine() -> dict:
+    import jax
+
+    return {"platform": platform.platform(), "processor": platform.processor() or
+            platform.machine(), "cpu_count": os.cpu_count(),
+            "jax_devices": [str(d) for d in jax.devices()],
+            "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
+
+
+def _unit_walls(out: Path, plan) -> dict:
+    from eahrl.experiments.reproduce import run_dir
+
+    walls = {}
+    for algo in plan.algos:
+        for seed in plan.seeds:
+            timing = run_dir(out, algo, seed) / "timing.json"
+            if timing.exists():
+                walls[f"{algo}/seed{seed}"] = json.loads(timing.read_text())["wall_s"]
+    return walls
+
+
+def write_all(out: Path, plan, units: list[dict], command: str | None, backend: str,
+              jobs: int, wall_s: float, log) -> list[str]:
+    from dataclasses import asdict
+
+    from eahrl.experiments.reproduce import TEST_ENVS, train_command
+
+    runs, evals = load_runs(out, plan), load_evals(out, plan)
+    t5, t6 = table5(out, plan, runs), table6(out, plan, evals)
+    figures = training_figures(out, plan, runs) + [energy_figure(out, plan, evals)]
+    missions = mission_figures(out, plan, log)
+    walls = _unit_walls(out, plan)
+    done = {u["status"] for u in units}
+    budget = asdict(plan.budget)
+    budget_rows = [[k, str(v)] for k, v in budget.items()]
+    command = command or (f"eahrl reproduce --budget {plan.budget_name} --out {out} "
+                          f"--seeds {len(plan.seeds)}")
+    lines = [
+        "# Reproduction report", "",
+        f"Command: `{command}`", "",
+        f"Budget `{plan.budget_name}`; algorithms: {', '.join(plan.algos)}; seeds: "
+        f"{', '.join(map(str, plan.seeds))}; test environments: {', '.join(TEST_ENVS)}; "
+        f"backend `{backend}`, {jobs} job(s).", "",
+        f"Wall time of this invocation: {wall_s:.0f} s (units this time: "
+        f"{', '.join(sorted(done))}). Training wall time per run, as recorded by the last "
+        f"process that ran it (s): "
+        + ", ".join(f"{k} {v:.0f}" for k, v in walls.items()) + ".", "",
+        "Each run is an ordinary `eahrl train` run directory; the first one is, e.g.:", "",
+        "    " + " ".join(train_command(plan.algos[0], plan.seeds[0], plan.budget, out)), "",
+        "## Budget", "", _md_table(["setting", "value"], budget_rows),
+        "## Table 5 (training)", "", t5["md"].split("\n", 2)[2],
+        "## Table 6 (test environments)", "", t6["md"].split("\n", 2)[2],
+        "## Figures", "",
+        "- Fig. 5, average reward over training: ![](fig5_reward.png)",
+        "- Fig. 6, success rate over training: ![](fig6_success.png)",
+        "- Fig. 7, energy per delivery over training: ![](fig7_energy.png)",
+        "- Energy relative to the planner: ![](energy_vs_planner.png)",
+    ] + [f"- Fig. {8 + i}, a mission of {env} flown by the proposed agent (seed "
+         f"{plan.seeds[0]}): ![]({m})" for i, (env, m) in enumerate(zip(TEST_ENVS, missions,
+                                                                       strict=True))] + [
+        "", "## Software and machine", "",
+        _md_table(["package", "version"], [[k, v] for k, v in versions().items()]),
+        _md_table(["machine", "value"], [[k, str(v)] for k, v in machine().items()]),
+    ]
+    io.write_text(out / "report.md", "\n".join(lines) + "\n")
+    return ["table5.md", "table5.csv", "table6.md", "table6.csv", *figures, *missions,
+            "report.md"]
