@@ -159,16 +159,25 @@ def evaluation_points(summary: dict) -> dict[int, dict]:
     return points
 
 
+def algo_points(plan, algo: str) -> list[int]:
+    """The episode counts at which ``algo`` was evaluated (its budget may differ per algo)."""
+    settings = plan.budget.settings(algo)
+    return list(settings["eval_at"]) + [settings["episodes"]]
+
+
 def table5(out: Path, plan, runs: dict) -> dict:
     from eahrl.experiments.reproduce import paper_point
 
-    points = list(plan.budget.eval_at) + [plan.budget.episodes]
     rows, md_rows = [], []
+    default = algo_points(plan, "sac")
     for metric in TABLE5_METRICS:
-        for point in points:
-            paper_at = paper_point(point, plan.budget.episodes)
-            md = [f"{METRIC_LABELS[metric]} after {point} episodes", str(paper_at)]
+        for k, _ in enumerate(default):
+            paper_at = None
+            md = []
             for algo in plan.algos:
+                points = algo_points(plan, algo)
+                point = points[min(k, len(points) - 1)]
+                paper_at = paper_point(point, points[-1])
                 values = [evaluation_points(runs[algo][s]["summary"]).get(point, {}).get(metric)
                           for s in plan.seeds]
                 st = seed_stats(values)
@@ -178,8 +187,10 @@ def table5(out: Path, plan, runs: dict) -> dict:
                              "ci95_low": _csv_number(st["ci_low"]),
                              "ci95_high": _csv_number(st["ci_high"]), "n_seeds": st["n"],
                              "paper": "n/a" if paper is None else f"{paper:g}"})
-                md += [_cell(st, True), "n/a" if paper is None else f"{paper:g}"]
-            md_rows.append(md)
+                at = "" if point == default[k] else f" (at {point})"
+                md += [_cell(st, True) + at, "n/a" if paper is None else f"{paper:g}"]
+            md_rows.append([f"{METRIC_LABELS[metric]} after {default[k]} episodes",
+                            str(paper_at), *md])
     header = ["metric (train scenario)", "paper's column"]
     for algo in plan.algos:
         header += [f"{LABELS[algo]} (ours)", "paper"]
@@ -188,7 +199,8 @@ def table5(out: Path, plan, runs: dict) -> dict:
             f"{plan.budget.train_eval_missions} seeded missions of the `train` scenario per "
             f"evaluation; mean over {len(plan.seeds)} seeds with a 95% bootstrap interval over "
             f"seeds, in percent. The paper's column is the one at the same fraction of its "
-            f"10,000-episode run.\n\n" + _md_table(header, md_rows))
+            f"10,000-episode run; an algorithm trained for another number of episodes says "
+            f"where it was evaluated.\n\n" + _md_table(header, md_rows))
     io.write_text(out / "table5.md", text)
     return {"csv": rows, "md": text}
 
@@ -311,8 +323,8 @@ def training_figures(out: Path, plan, runs: dict) -> list[str]:
     # Energy per delivery is measured on the evaluation missions (metrics.csv has no energy),
     # so Fig. 7 has one point per evaluation.
     fig, ax = plt.subplots(figsize=(7, 4.2))
-    points = list(plan.budget.eval_at) + [plan.budget.episodes]
     for algo in plan.algos:
+        points = algo_points(plan, algo)
         stats = [seed_stats([evaluation_points(runs[algo][s]["summary"]).get(p, {})
                              .get("energy_per_delivery_wh") for s in plan.seeds])
                  for p in points]

@@ -187,10 +187,12 @@ def train_unit(out: str, algo: str, seed: int, budget_name: str) -> dict:
     unit_path = directory / "unit.json"
     if unit_path.exists():
         previous = json.loads(unit_path.read_text())
-        if {k: previous.get(k) for k in ("budget", "algo", "seed", "settings")} != \
-                {k: unit[k] for k in ("budget", "algo", "seed", "settings")}:
-            raise ValueError(f"{directory} was made with other settings "
-                             f"(budget {previous.get('budget')!r}); use a fresh --out")
+        theirs = dict(previous.get("settings") or {}, budget=previous.get("budget"))
+        ours = dict(unit["settings"], budget=budget_name)
+        differ = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
+        if differ:
+            raise ValueError(f"{directory} was made with other settings ({', '.join(differ)} "
+                             f"differ); use a fresh --out or the same budget")
         if (directory / "summary.json").exists():
             return {"unit": f"train {algo} seed {seed}", "status": "kept"}
     from eahrl.experiments.checkpoint import latest_step
@@ -306,6 +308,20 @@ def _log_result(log, i: int, n: int, result: dict) -> None:
     log(f"[{i}/{n}] {result['unit']}: {result['status']}{wall}")
 
 
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    import socket
+
+    hostport = address.split("://", 1)[-1]
+    host, _, port = hostport.rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"--address: expected HOST:PORT or ray://HOST:PORT, got {address!r}")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ValueError(f"--address {address}: no Ray cluster reachable "
+                         f"({exc.strerror or type(exc).__name__})") from None
+
+
 def start_ray(address: str | None, jobs: int) -> None:
     """``ray.init`` on a local instance (address None) or an existing cluster; one-line
     errors for a missing ray or an unreachable address."""
@@ -313,9 +329,9 @@ def start_ray(address: str | None, jobs: int) -> None:
         import ray
     except ImportError:
         raise ValueError("--backend ray needs Ray: pip install 'eahrl[ray]'") from None
-    kwargs = {"include_dashboard": False, "log_to_driver": False,
-              "runtime_env": {"env_vars": {"JAX_PLATFORMS": os.environ.get("JAX_PLATFORMS",
-                                                                          "")}}}
+    if address not in (None, "auto", "local"):
+        _check_reachable(address)  # ray.init itself retries an unreachable address for minutes
+    kwargs = {"include_dashboard": False, "log_to_driver": False}
     if address is None:
         kwargs["num_cpus"] = jobs if jobs > 1 else None
     try:
@@ -368,11 +384,11 @@ def run_reproduce(budget_name: str, out: Path, seeds: int | None = None,
     if address is not None and backend != "ray":
         raise ValueError("--address is for --backend ray")
     plan = make_plan(budget_name, seeds, ablations)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     if backend == "ray":
         start_ray(address, jobs)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
 
     def run(calls):
         return _run_ray(calls, log) if backend == "ray" else _run_local(calls, jobs, log)
