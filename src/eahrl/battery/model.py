@@ -137,10 +137,11 @@ def apply(module: BiLSTM, params, norm: Norm, x_raw, dropout_rate=0.0, key=None)
     return norm.reference(x_raw) + out * norm.scale
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def _apply_jit(config: Config, params, norm: Norm, x_raw):
-    # One compiled program per model config (hashable); eager flax RNNs would retrace per call.
-    return apply(config.module(), params, norm, x_raw)
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _apply_jit(hidden: int, dense: int, params, norm: Norm, x_raw):
+    # Keyed on the layer sizes only, not on the whole Config: the grid's settings differ in
+    # dropout and learning rate, which do not change the program, and must not recompile it.
+    return apply(BiLSTM(hidden, dense), params, norm, x_raw)
 
 
 @struct.dataclass
@@ -165,13 +166,27 @@ class Predictor:
             padded = jnp.concatenate(
                 [flat, jnp.broadcast_to(flat[:1], (size - n, *flat.shape[1:]))]
             )
-            out = _apply_jit(self.config, self.params, self.norm, padded)[:n]
+            cfg = self.config
+            out = _apply_jit(cfg.hidden, cfg.dense, self.params, self.norm, padded)[:n]
         return out.reshape(lead)
 
 
 def init_params(config: Config, key) -> dict:
-    x = jnp.zeros((1, config.window, N_FEATURES), jnp.float32)
-    return config.module().init(key, x)
+    many = _init_many(config.window, config.hidden, config.dense, jnp.asarray(key)[None])
+    return jax.tree.map(lambda a: a[0], many)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2))
+def _init_many(window: int, hidden: int, dense: int, keys) -> dict:
+    # Jitted and vmapped over keys: flax's eager init of an RNN traces and compiles its scans
+    # on every call (seconds each), which for the grid's 30 models was minutes of CPU.
+    x = jnp.zeros((1, window, N_FEATURES), jnp.float32)
+    return jax.vmap(lambda k: BiLSTM(hidden, dense).init(k, x))(keys)
+
+
+def init_params_many(config: Config, keys) -> dict:
+    """Initial weights of ``len(keys)`` models, stacked on a leading axis (one compile)."""
+    return _init_many(config.window, config.hidden, config.dense, keys)
 
 
 def save(predictor: Predictor, path: str | Path) -> None:

@@ -24,7 +24,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from eahrl.battery.features import SIGNAL, Windows, grouped_folds
-from eahrl.battery.model import Config, Norm, Predictor, apply, init_params
+from eahrl.battery.model import BiLSTM, Config, Norm, Predictor, apply, init_params_many
 
 #: The paper's Table 4 grid, completed to the full 2 x 3 product the issue asks for.
 GRID = tuple((d, lr) for d in (0.2, 0.5) for lr in (0.01, 0.001, 0.0001))
@@ -138,7 +138,7 @@ def train_many(
     cfg = Config(hidden=hidden, dense=dense)
     module = cfg.module()
     keys = jax.random.split(jax.random.key(seed), 2 * k)
-    params = _stack([init_params(cfg, keys[i]) for i in range(k)])
+    params = init_params_many(cfg, keys[:k])
     n_batches = tidx.shape[1] // batch_size
     cache_key = (k, tidx.shape, vidx.shape, w.x.shape, batch_size, hidden, dense)
     if cache_key not in _cache:
@@ -150,7 +150,11 @@ def train_many(
     lrs = jnp.asarray(np.broadcast_to(learning_rates, (k,)), jnp.float32)
     rates = jnp.asarray(np.broadcast_to(dropouts, (k,)), jnp.float32)
     args = [jnp.asarray(a) for a in (tidx, tw, vidx, vw)]
-    epoch_keys = keys[k:]
+    # Every epoch's keys at once (one dispatch instead of an eager vmap per epoch).
+    all_keys = jax.vmap(lambda e: jax.vmap(lambda kk: jax.random.fold_in(kk, e))(keys[k:]))(
+        jnp.arange(epochs)
+    )
+    epoch_keys = list(all_keys)
     devices = jax.devices()
     if len(devices) > 1 and k % len(devices) == 0:
         # Several CPU devices (jax_num_cpu_devices): split the stacked fits between them, so
@@ -163,9 +167,8 @@ def train_many(
         x_all, y_all = jax.device_put((x_all, y_all), whole)
     tl, vl = [], []
     for e in range(epochs):
-        ekeys = jax.vmap(lambda kk, e=e: jax.random.fold_in(kk, e))(epoch_keys)
         params, opt, loss, vmse = epoch_fn(
-            params, opt, ekeys, lrs, rates, norms, *args, x_all, y_all
+            params, opt, epoch_keys[e], lrs, rates, norms, *args, x_all, y_all
         )
         tl.append(np.asarray(loss))
         vl.append(np.asarray(vmse))
@@ -207,11 +210,11 @@ def _horizon_starts(w: Windows, groups, horizon: int) -> list[tuple[int, int]]:
     return out
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def _rollout(config: Config, params, norm: Norm, seqs):
-    win = config.window
+@functools.partial(jax.jit, static_argnums=(0, 1, 2))
+def _rollout(win: int, hidden: int, dense: int, params, norm: Norm, seqs):
+    # Static on the sizes only (not the Config), so the grid's settings share one program.
     horizon = seqs.shape[1] - win + 1
-    module = config.module()
+    module = BiLSTM(hidden, dense)
 
     def body(buf, h):
         window = jax.lax.dynamic_slice_in_dim(buf, h, win, axis=1)
@@ -231,7 +234,9 @@ def rollout(predictor: Predictor, seqs: np.ndarray) -> np.ndarray:
     n = seqs.shape[0]
     size = max(8, 1 << max(n - 1, 0).bit_length())  # few distinct shapes, few compilations
     seqs = np.concatenate([seqs, np.repeat(seqs[:1], size - n, 0)]).astype(np.float32)
-    return np.asarray(_rollout(predictor.config, predictor.params, predictor.norm, seqs))[:n]
+    cfg = predictor.config
+    out = _rollout(cfg.window, cfg.hidden, cfg.dense, predictor.params, predictor.norm, seqs)
+    return np.asarray(out)[:n]
 
 
 def horizon_metrics(w: Windows, groups, predictor_for_group, horizon: int = HORIZON) -> dict:
