@@ -1,40 +1,65 @@
 """SAC on Pendulum side by side: eahrl's JAX loop, SBX and Stable-Baselines3, one run.
 
-    python benchmarks/sac_peers.py --steps 20000 --eahrl .venv/bin/eahrl [--json]
-    python benchmarks/sac_peers.py --parallel 2 --steps 5000 --eahrl .venv/bin/eahrl
+    /tmp/peers/bin/python benchmarks/sac_peers.py --steps 20000 --repeats 2 \\
+        --eahrl .venv/bin/eahrl --parallel 2 --out results/sac_peers.json
+    .venv/bin/python benchmarks/sac_peers.py --plot results/sac_peers.json \\
+        --figure docs/figures/sac_pendulum_curve.png
 
 Run it with a Python that has ``sbx-rl`` and ``stable-baselines3`` installed (they are not
 eahrl dependencies; e.g. a separate venv); eahrl itself runs as ``eahrl bench sac --json``
-through the ``--eahrl`` executable. Each agent trains in its own process, one after the
-other, with the paper's hyperparameters (Table 2: two hidden layers of 256, ReLU, Adam 3e-4,
-L2 1e-5 as coupled weight decay, batch 64, gamma 0.99, tau 0.005, target update every 5
-updates (SBX has no such option: it updates every step), alpha from 0.2, auto-tuned), one
-gradient update per environment step, 100 random steps first. Throughput is environment
-steps per second of wall time with compilation included; the return is the mean of 10
-deterministic episodes after training.
+through the ``--eahrl`` executable. Each agent trains in its own process with the paper's
+hyperparameters (Table 2: two hidden layers of 256, ReLU, Adam 3e-4, L2 1e-5 as coupled
+weight decay, batch 64, gamma 0.99, tau 0.005, target update every 5 updates (SBX has no
+such option: it updates every step), alpha from 0.2, auto-tuned), one gradient update per
+environment step, 100 random steps first. Throughput is environment steps per second of wall
+time with compilation included (and, for eahrl, also without); the return is the mean of 10
+deterministic episodes after training; the curve is the mean return of the training episodes
+finished in each 1000 steps.
 
-Every agent gets one compute thread (torch.set_num_threads(1), XLA's single-threaded CPU
-client): updates this small do not gain from a second thread, and on this loaded 2-core
-machine SB3 with torch's default two threads ran at 2.5 steps/s against 47 with one.
+Fairness on a shared machine: the agents run one after the other, in the order eahrl, SBX,
+SB3 on even repeats and reversed on odd ones, so a load that drifts during the run biases no
+agent systematically; each run records the 1-minute load average before and after it and
+the CPU seconds it used. Every agent gets one compute thread (torch.set_num_threads(1),
+XLA's single-threaded CPU client): updates this small do not gain from a second thread, and
+on a loaded 2-core machine SB3 with torch's default two threads ran at 2.5 steps/s against
+47 with one.
 
-``--parallel N`` instead starts N eahrl benchmarks at once and compares their summed
-throughput with one alone.
+``--parallel N`` then starts one eahrl benchmark alone and N at once (each pinned to its own
+core with ``taskset`` when there are enough cores) and compares their summed throughput.
+The JSON is rewritten after every run, so a run stopped early keeps what it measured.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
+import resource
+import shutil
+import statistics
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 HYPER = dict(learning_rate=3e-4, learning_starts=100, batch_size=64, tau=0.005, gamma=0.99,
              train_freq=1, gradient_steps=1, ent_coef="auto_0.2")
 NET = [256, 256]
 L2 = 1e-5
 EVAL_SEEDS = range(10_000, 10_010)
+CURVE_EVERY = 1000  # steps per point of the training curve (eahrl's chunk)
+AGENTS = ("eahrl", "sbx", "sb3")
+SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _eahrl_io():
+    """eahrl.io loaded from its file: the peers' venv has no eahrl (nor its dependencies)."""
+    spec = importlib.util.spec_from_file_location("eahrl_io", ROOT / "src" / "eahrl" / "io.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def _evaluate(model, env_id: str = "Pendulum-v1") -> float:
@@ -62,14 +87,36 @@ def adam_l2(learning_rate, weight_decay: float = L2):
     return optax.chain(optax.add_decayed_weights(weight_decay), optax.adam(learning_rate))
 
 
-SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+def binned_curve(episodes: list[tuple[int, float]], steps: int) -> list[list[float]]:
+    """[[step, mean return of the episodes that ended in (step - CURVE_EVERY, step]]], as eahrl's
+    per-chunk training returns; bins without a finished episode are left out."""
+    curve = []
+    for end in range(CURVE_EVERY, steps + 1, CURVE_EVERY):
+        inside = [r for t, r in episodes if end - CURVE_EVERY < t <= end]
+        if inside:
+            curve.append([end, sum(inside) / len(inside)])
+    return curve
 
 
 def run_peer(which: str, steps: int) -> dict:
     import gymnasium as gym
     import torch
+    from stable_baselines3.common.callbacks import BaseCallback
 
     torch.set_num_threads(1)
+
+    class Episodes(BaseCallback):
+        """(step, return) of every finished training episode (SB3's Monitor fills ``episode``)."""
+
+        def __init__(self):
+            super().__init__()
+            self.episodes: list[tuple[int, float]] = []
+
+        def _on_step(self) -> bool:
+            for info in self.locals.get("infos", []):
+                if "episode" in info:
+                    self.episodes.append((self.num_timesteps, float(info["episode"]["r"])))
+            return True
 
     env = gym.make("Pendulum-v1")
     if which == "sbx":
@@ -84,80 +131,238 @@ def run_peer(which: str, steps: int) -> dict:
                     target_update_interval=5,
                     policy_kwargs=dict(net_arch=NET, optimizer_kwargs={"weight_decay": L2}),
                     **HYPER)
+    callback = Episodes()
     t0 = time.perf_counter()
-    model.learn(total_timesteps=steps)
+    model.learn(total_timesteps=steps, callback=callback)
     wall = time.perf_counter() - t0
     return {"agent": which, "steps": steps, "steps_per_s": steps / wall, "wall_s": wall,
-            "final_return": _evaluate(model)}
+            "final_return": _evaluate(model),
+            "training_curve": binned_curve(callback.episodes, steps)}
 
 
-def run_ours(eahrl: str, steps: int, env: dict | None = None) -> subprocess.Popen:
-    return subprocess.Popen([eahrl, "bench", "sac", "--env", "pendulum", "--steps", str(steps),
-                             "--json"], stdout=subprocess.PIPE, text=True, env=env)
+def _single_thread_env() -> dict:
+    return dict(os.environ, XLA_FLAGS=SINGLE_THREAD_XLA, OMP_NUM_THREADS="1",
+                MKL_NUM_THREADS="1")
 
 
-def ours_result(proc: subprocess.Popen) -> dict:
-    out, _ = proc.communicate()
-    if proc.returncode:
-        raise SystemExit(f"eahrl bench sac failed with status {proc.returncode}")
+def _ours_cmd(eahrl: str, steps: int) -> list[str]:
+    return [eahrl, "bench", "sac", "--env", "pendulum", "--steps", str(steps), "--json"]
+
+
+def _ours_row(out: str) -> dict:
     r = json.loads(out)
     return {"agent": "eahrl", "steps": r["steps"], "steps_per_s": r["steps_per_s"],
             "steps_per_s_excluding_compile": r["steps_per_s_excluding_compile"],
+            "compile_s": r["compile_s"],
             "bare_updates_per_s": r["bare_updates_per_s"],
-            "loop_vs_bare_update": r["loop_vs_bare_update"], "wall_s": r["compile_s"] + r[
-                "train_s"], "final_return": r["final_return"]}
+            "bare_updates_per_s_before_after": r["bare_updates_per_s_before_after"],
+            "loop_vs_bare_update": r["loop_vs_bare_update"],
+            "wall_s": r["compile_s"] + r["train_s"], "final_return": r["final_return"],
+            "training_curve": r["training_curve"]}
+
+
+def run_one(agent: str, steps: int, eahrl: str) -> dict:
+    """One agent in its own process; adds the load average around it and its CPU seconds."""
+    if agent == "eahrl":
+        cmd = _ours_cmd(eahrl, steps)
+    else:
+        cmd = [sys.executable, __file__, "--only", agent, "--steps", str(steps)]
+    load_before = os.getloadavg()[0]
+    cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    out = subprocess.run(cmd, capture_output=True, text=True, env=_single_thread_env())
+    if out.returncode:
+        raise SystemExit(f"{agent} failed with status {out.returncode}: "
+                         f"{out.stderr.strip().splitlines()[-1:]}")
+    cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    text = out.stdout.strip()
+    row = _ours_row(text) if agent == "eahrl" else json.loads(text.splitlines()[-1])
+    row.update(load_before=load_before, load_after=os.getloadavg()[0],
+               cpu_s=(cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime))
+    return row
 
 
 def parallel(eahrl: str, steps: int, n: int) -> dict:
-    env = dict(os.environ, XLA_FLAGS=SINGLE_THREAD_XLA)
-    alone = ours_result(run_ours(eahrl, steps, env))
-    procs = [run_ours(eahrl, steps, env) for _ in range(n)]
-    together = [ours_result(p) for p in procs]
+    """One eahrl benchmark alone, then ``n`` at once; pinned one core each where possible."""
+    env = _single_thread_env()
+    cores = sorted(os.sched_getaffinity(0))
+    pin = shutil.which("taskset") is not None and len(cores) >= n
+
+    def start(i: int | None) -> subprocess.Popen:
+        cmd = _ours_cmd(eahrl, steps)
+        if pin and i is not None:
+            cmd = ["taskset", "-c", str(cores[i]), *cmd]
+        return subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
+
+    def finish(procs) -> list[dict]:
+        rows = []
+        for p in procs:
+            out, _ = p.communicate()
+            if p.returncode:
+                raise SystemExit(f"eahrl bench sac failed with status {p.returncode}")
+            rows.append(_ours_row(out))
+        return rows
+
+    load_alone = os.getloadavg()[0]
+    t0 = time.perf_counter()
+    alone = finish([start(0)])[0]
+    wall_alone = time.perf_counter() - t0
+    load_together = os.getloadavg()[0]
+    t0 = time.perf_counter()
+    together = finish([start(i) for i in range(n)])
+    wall_together = time.perf_counter() - t0
+    rate = alone["steps_per_s_excluding_compile"]
     total = sum(r["steps_per_s_excluding_compile"] for r in together)
-    return {"processes": n, "one_alone_steps_per_s": alone["steps_per_s_excluding_compile"],
-            "together_steps_per_s": total,
-            "speedup": total / alone["steps_per_s_excluding_compile"],
-            "per_process": [r["steps_per_s_excluding_compile"] for r in together]}
+    return {"processes": n, "steps": steps, "pinned": pin,
+            "load_before_alone": load_alone, "load_before_together": load_together,
+            "load_after": os.getloadavg()[0],
+            "one_alone_steps_per_s": rate,
+            "together_steps_per_s": total, "speedup": total / rate,
+            "per_process": [r["steps_per_s_excluding_compile"] for r in together],
+            # whole processes (compile, bare-update timing and evaluation included)
+            "wall_alone_s": wall_alone, "wall_together_s": wall_together,
+            "speedup_whole_process": n * wall_alone / wall_together}
+
+
+def summarize(runs: list[dict]) -> dict:
+    out = {}
+    for agent in AGENTS:
+        mine = [r for r in runs if r["agent"] == agent]
+        if not mine:
+            continue
+        rates = [r["steps_per_s"] for r in mine]
+        out[agent] = {"runs": len(mine), "steps_per_s_median": statistics.median(rates),
+                      "steps_per_s_all": rates,
+                      "final_return_mean": statistics.fmean(r["final_return"] for r in mine),
+                      "final_return_all": [r["final_return"] for r in mine]}
+        if agent == "eahrl":
+            excl = [r["steps_per_s_excluding_compile"] for r in mine]
+            out[agent]["steps_per_s_excluding_compile_median"] = statistics.median(excl)
+            out[agent]["bare_updates_per_s_median"] = statistics.median(
+                r["bare_updates_per_s"] for r in mine)
+            out[agent]["loop_vs_bare_update_all"] = [r["loop_vs_bare_update"] for r in mine]
+    if "eahrl" in out:
+        for peer in ("sbx", "sb3"):
+            if peer in out:
+                ours, theirs = out["eahrl"], out[peer]
+                out[f"eahrl_over_{peer}"] = ours["steps_per_s_median"] / theirs[
+                    "steps_per_s_median"]
+                out[f"eahrl_excluding_compile_over_{peer}"] = ours[
+                    "steps_per_s_excluding_compile_median"] / theirs["steps_per_s_median"]
+                # the same ratio per repeat: the agents of one repeat ran back to back
+                out[f"eahrl_over_{peer}_per_repeat"] = [
+                    a["steps_per_s"] / b["steps_per_s"]
+                    for a, b in zip([r for r in runs if r["agent"] == "eahrl"],
+                                    [r for r in runs if r["agent"] == peer], strict=False)]
+    return out
+
+
+def plot(json_path: str, figure: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    data = json.loads(Path(json_path).read_text())
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    colors = {"eahrl": "tab:blue", "sbx": "tab:orange", "sb3": "tab:green"}
+    labels = {"eahrl": "eahrl (JAX, fused loop)", "sbx": "SBX", "sb3": "Stable-Baselines3"}
+    seen = set()
+    for r in data["runs"]:
+        curve = r.get("training_curve") or []
+        if not curve:
+            continue
+        steps, returns = zip(*curve, strict=True)
+        label = None if r["agent"] in seen else labels[r["agent"]]
+        seen.add(r["agent"])
+        ax.plot(steps, returns, color=colors[r["agent"]], alpha=0.8, label=label)
+    ax.axhline(-250, color="grey", ls=":", lw=1, label="-250 (issue 4 bar)")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("training episode return\n(mean per 1000 steps)")
+    ax.set_title(f"SAC on Pendulum-v1, paper hyperparameters, seed 0 "
+                 f"({data['repeats']} run(s) each)", fontsize=9)
+    ax.legend(fontsize=8, loc="lower right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    io = _eahrl_io()
+    with io.atomic_path(figure) as tmp:
+        fig.savefig(tmp, dpi=120, format=Path(figure).suffix.lstrip(".") or "png")
+    print(f"wrote {figure}")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20_000)
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="runs of each agent, in alternating order")
     parser.add_argument("--eahrl", default="eahrl", help="the eahrl executable")
-    parser.add_argument("--json", action="store_true")
-    parser.add_argument("--parallel", type=int, default=0)
+    parser.add_argument("--agents", default=",".join(AGENTS),
+                        help="comma-separated subset of eahrl,sbx,sb3")
+    parser.add_argument("--parallel", type=int, default=0,
+                        help="also time N eahrl runs at once against one alone")
+    parser.add_argument("--parallel-steps", type=int, default=5000)
+    parser.add_argument("--out", help="write the JSON here (rewritten after every run)")
+    parser.add_argument("--plot", metavar="JSON", help="draw the training curves of a JSON")
+    parser.add_argument("--figure", default="docs/figures/sac_pendulum_curve.png")
     parser.add_argument("--only", choices=("sbx", "sb3"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.only:  # a child process: one peer alone
         print(json.dumps(run_peer(args.only, args.steps)))
         return
+    if args.plot:
+        plot(args.plot, args.figure)
+        return
+    agents = [a for a in args.agents.split(",") if a]
+    unknown = sorted(set(agents) - set(AGENTS))
+    if unknown or args.steps < CURVE_EVERY or args.repeats < 1:
+        raise SystemExit(f"bad arguments: agents {unknown or agents}, --steps >= "
+                         f"{CURVE_EVERY}, --repeats >= 1")
+    if set(agents) & {"sbx", "sb3"}:
+        try:
+            import sbx  # noqa: F401
+            import stable_baselines3  # noqa: F401
+        except ImportError:
+            raise SystemExit("install sbx-rl and stable-baselines3 to run the peers") from None
+    io = _eahrl_io()
+    result = {"command": " ".join([Path(sys.executable).name, *sys.argv]),
+              "steps": args.steps, "repeats": args.repeats, "cpus": os.cpu_count(),
+              "load_average_start": os.getloadavg(), "runs": []}
+
+    def save():
+        result["summary"] = summarize(result["runs"])
+        result["load_average_end"] = os.getloadavg()
+        if args.out:
+            io.write_json(args.out, result)
+
+    for repeat in range(args.repeats):
+        for agent in agents if repeat % 2 == 0 else agents[::-1]:
+            row = run_one(agent, args.steps, args.eahrl)
+            row["repeat"] = repeat
+            result["runs"].append(row)
+            print(json.dumps({k: v for k, v in row.items() if k != "training_curve"}),
+                  file=sys.stderr)
+            save()
     if args.parallel:
-        print(json.dumps(parallel(args.eahrl, args.steps, args.parallel), indent=2))
-        return
-    try:
-        import sbx  # noqa: F401
-        import stable_baselines3  # noqa: F401
-    except ImportError:
-        raise SystemExit("install sbx-rl and stable-baselines3 to run the peers") from None
-    env = dict(os.environ, XLA_FLAGS=SINGLE_THREAD_XLA)
-    results = [ours_result(run_ours(args.eahrl, args.steps, env))]
-    print(json.dumps(results[-1]), file=sys.stderr)
-    for which in ("sbx", "sb3"):
-        out = subprocess.run([sys.executable, __file__, "--only", which, "--steps",
-                              str(args.steps)], capture_output=True, text=True, check=True,
-                             env=env)
-        results.append(json.loads(out.stdout.strip().splitlines()[-1]))
-        print(json.dumps(results[-1]), file=sys.stderr)
-    ours = results[0]["steps_per_s"]
-    for r in results:
-        r["eahrl_speedup"] = ours / r["steps_per_s"]
-    if args.json:
-        print(json.dumps(results, indent=2))
-        return
-    print(f"{'agent':8} {'steps/s':>9} {'eahrl x':>8} {'return':>8}")
-    for r in results:
-        print(f"{r['agent']:8} {r['steps_per_s']:9.0f} {r['eahrl_speedup']:8.2f} "
-              f"{r['final_return']:8.0f}")
+        result["parallel"] = parallel(args.eahrl, args.parallel_steps, args.parallel)
+        print(json.dumps(result["parallel"]), file=sys.stderr)
+        save()
+    s = result["summary"]
+    print(f"{'agent':8} {'steps/s':>9} {'eahrl x':>8} {'return':>8}   (medians of "
+          f"{args.repeats} run(s), load {result['load_average_start'][0]:.1f} -> "
+          f"{result['load_average_end'][0]:.1f})")
+    for agent in agents:
+        ratio = 1.0 if agent == "eahrl" else s.get(f"eahrl_over_{agent}", float("nan"))
+        print(f"{agent:8} {s[agent]['steps_per_s_median']:9.0f} {ratio:8.2f} "
+              f"{s[agent]['final_return_mean']:8.0f}")
+    if "eahrl" in s:
+        e = s["eahrl"]
+        print(f"eahrl without compile {e['steps_per_s_excluding_compile_median']:.0f} steps/s; "
+              f"bare update {e['bare_updates_per_s_median']:.0f}/s; loop/bare "
+              + ", ".join(f"{x:.0%}" for x in e["loop_vs_bare_update_all"]))
+    if args.parallel:
+        p = result["parallel"]
+        print(f"{p['processes']} processes at once: {p['together_steps_per_s']:.0f} steps/s "
+              f"against {p['one_alone_steps_per_s']:.0f} alone ({p['speedup']:.2f}x; whole "
+              f"processes {p['speedup_whole_process']:.2f}x)")
 
 
 if __name__ == "__main__":

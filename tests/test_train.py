@@ -146,3 +146,22 @@ def test_resume_without_checkpoint_is_refused(tmp_path):
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 2
     assert result.stderr.strip() == f"error: no checkpoint to resume from in {tmp_path}/checkpoints"
+
+
+def test_sac_benchmark_reports_throughput_bare_update_and_curve():
+    from eahrl.rl.bench import run_sac_benchmark
+
+    r = run_sac_benchmark("pendulum", steps=200, chunk_steps=100, sac=SMALL)
+    assert r["steps"] == 200 and r["steps_per_s"] > 0
+    # compilation is inside the first figure only, so excluding it can only be faster
+    assert r["steps_per_s_excluding_compile"] > r["steps_per_s"]
+    before, after = r["bare_updates_per_s_before_after"]
+    assert r["bare_updates_per_s"] == pytest.approx(0.5 * (before + after))
+    assert r["loop_vs_bare_update"] == pytest.approx(
+        r["steps_per_s_excluding_compile"] / r["bare_updates_per_s"])
+    # the first 200-step episode ends in the second chunk: the first has no point (not a 0)
+    assert [s for s, _ in r["training_curve"]] == [200]
+    assert r["training_curve"][0][1] == r["last_training_return"] < 0
+    assert len(r["load_average_start_end"]) == 2
+    with pytest.raises(ValueError, match="unknown env"):
+        run_sac_benchmark("cartpole", steps=100)
