@@ -101,6 +101,46 @@ def test_save_load_round_trip(tmp_path: Path) -> None:
         load(tmp_path / "bad.msgpack")
 
 
+def test_relative_history_and_dropped_features_inputs(tmp_path: Path) -> None:
+    w = prepare([power_flight("a", 60, 0)])
+    x = w.x[:5]
+    norm = _Norm.fit(w.x, w.y, True, relative=True, drop=("x", "y"))
+    got = np.asarray(norm.inputs(jnp.asarray(x)))
+    # Earlier rows: battery as the difference from the last reading, in rel_scale units.
+    want = (x[:, :-1, 0] - x[:, -1:, 0]) / float(norm.rel_scale)
+    np.testing.assert_allclose(got[:, :-1, 0], want, rtol=1e-5, atol=1e-6)
+    # The last row keeps the standardised level, so the network still sees it.
+    lvl = (x[:, -1, 0] - float(norm.mean[0])) / float(norm.std[0])
+    np.testing.assert_allclose(got[:, -1, 0], lvl, rtol=1e-5, atol=1e-6)
+    drop = [FEATURES.index("x"), FEATURES.index("y")]
+    assert np.all(got[..., drop] == 0) and np.all(got[..., FEATURES.index("speed")] != 0)
+    # The default (what older model files were trained with) is plain standardisation.
+    plain = _Norm.fit(w.x, w.y, True)
+    np.testing.assert_allclose(
+        np.asarray(plain.inputs(jnp.asarray(x))),
+        (x - np.asarray(plain.mean)) / np.asarray(plain.std),
+        rtol=1e-5,
+        atol=1e-6,
+    )
+    cfg = Config(hidden=TINY, dense=TINY, relative_history=True, dropped=("x", "y"))
+    pred = Predictor(params=init_params(cfg, jax.random.key(0)), norm=norm, config=cfg)
+    save(pred, tmp_path / "rel.msgpack")
+    back = load(tmp_path / "rel.msgpack")
+    assert back.config == cfg and float(back.norm.relative) == 1.0
+    np.testing.assert_array_equal(np.asarray(back(x)), np.asarray(pred(x)))
+
+
+def test_shipped_models_load_and_predict() -> None:
+    from eahrl.battery import load_shipped
+
+    w = prepare([power_flight("a", 60, 0)])
+    for name in ("power-sim", "power-m100"):
+        p = load_shipped(name)
+        assert p.config.features == FEATURES and float(p.norm.relative) == 0.0
+        pred = np.asarray(p(w.x[:8]))
+        assert pred.shape == (8,) and np.all(np.isfinite(pred))
+
+
 def test_training_learns_a_clear_signal() -> None:
     flights = [power_flight(str(i), 90, i) for i in range(4)]
     w = prepare(flights)

@@ -72,7 +72,15 @@ class Norm:
     The network's linear output ``o`` maps to a prediction ``ref + o * scale``, where ``ref`` is
     the last battery reading (``residual = 1``: predict the change) or the training mean of the
     signal (``residual = 0``: predict the level), and ``scale`` the spread of the target around
-    ``ref``. Both are pytree leaves so one compiled program serves either choice.
+    ``ref``. Two input options, for data whose per-step changes are tiny next to the level's
+    spread across flights (the Crazyflie voltage: ~0.03 V steps on a 3.5-4.2 V range):
+    ``relative = 1`` gives the battery channel of every row but the last as its difference from
+    the last reading, in units of ``rel_scale`` (the level itself stays in the last row), so a
+    trend over the window is an O(1) input and not a 0.1-sigma ripple on the level; ``keep``
+    multiplies the standardised inputs (0 drops a feature, e.g. positions, which identify a
+    flight and let the network memorise it). All are pytree leaves, so one compiled program
+    serves every choice; model files written before these options load with ``keep = 1``,
+    ``relative = 0`` (what they were trained with).
     """
 
     mean: jax.Array  # (F,)
@@ -80,9 +88,19 @@ class Norm:
     residual: jax.Array  # () 1.0: reference is the last reading; 0.0: the training mean
     base: jax.Array  # () training mean of the signal
     scale: jax.Array  # () spread of the target around the reference
+    keep: jax.Array = struct.field(default_factory=lambda: jnp.ones(N_FEATURES, jnp.float32))
+    relative: jax.Array = struct.field(default_factory=lambda: jnp.float32(0.0))
+    rel_scale: jax.Array = struct.field(default_factory=lambda: jnp.float32(1.0))
 
     @classmethod
-    def fit(cls, x: np.ndarray, y: np.ndarray, residual: bool) -> Norm:
+    def fit(
+        cls,
+        x: np.ndarray,
+        y: np.ndarray,
+        residual: bool,
+        relative: bool = False,
+        drop: tuple[str, ...] = (),
+    ) -> Norm:
         flat = x.reshape(-1, x.shape[-1]).astype(np.float64)
         mean = flat.mean(0)
         std = flat.std(0)
@@ -90,6 +108,9 @@ class Norm:
         base = float(np.mean(y))
         ref = x[:, -1, SIGNAL] if residual else base
         scale = max(float(np.sqrt(np.mean((y.astype(np.float64) - ref) ** 2))), 1e-6)
+        dev = x[:, :-1, SIGNAL].astype(np.float64) - x[:, -1:, SIGNAL]
+        rel_scale = max(float(np.sqrt(np.mean(dev**2))), 1e-6) if dev.size else 1.0
+        keep = np.array([0.0 if f in drop else 1.0 for f in FEATURES])
         f32 = jnp.float32
         return cls(
             jnp.asarray(mean, f32),
@@ -97,7 +118,21 @@ class Norm:
             f32(float(residual)),
             f32(base),
             f32(scale),
+            jnp.asarray(keep, f32),
+            f32(float(relative)),
+            f32(rel_scale),
         )
+
+    def inputs(self, x_raw):
+        """The network's input for raw windows (..., W, F)."""
+        xn = (x_raw - self.mean) / self.std
+        sig = x_raw[..., SIGNAL]
+        rel = (sig - sig[..., -1:]) / self.rel_scale
+        earlier = jnp.arange(x_raw.shape[-2]) < x_raw.shape[-2] - 1
+        ch = jnp.where(
+            earlier, self.relative * rel + (1.0 - self.relative) * xn[..., SIGNAL], xn[..., SIGNAL]
+        )
+        return xn.at[..., SIGNAL].set(ch) * self.keep
 
     def reference(self, x_raw):
         return self.residual * x_raw[..., -1, SIGNAL] + (1.0 - self.residual) * self.base
@@ -120,6 +155,8 @@ class Config:
     dropout: float = 0.5
     learning_rate: float = 1e-3
     residual: bool = True  # output predicts the change from the last reading (see Norm)
+    relative_history: bool = False  # battery history as differences from the last reading
+    dropped: tuple[str, ...] = ()  # features zeroed at the input (see Norm.keep)
     batch_size: int = 128
     epochs: int = 50
     features: tuple[str, ...] = FEATURES
@@ -132,8 +169,7 @@ class Config:
 
 def apply(module: BiLSTM, params, norm: Norm, x_raw, dropout_rate=0.0, key=None):
     """Predicted battery reading of each window's last step, in signal units."""
-    xn = (x_raw - norm.mean) / norm.std
-    out = module.apply(params, xn, dropout_rate, key)
+    out = module.apply(params, norm.inputs(x_raw), dropout_rate, key)
     return norm.reference(x_raw) + out * norm.scale
 
 
@@ -194,6 +230,7 @@ def save(predictor: Predictor, path: str | Path) -> None:
     path = Path(path)
     cfg = asdict(predictor.config)
     cfg["features"] = list(cfg["features"])
+    cfg["dropped"] = list(cfg["dropped"])
     arrays = jax.tree.map(
         np.asarray,
         jax.device_get(
@@ -219,13 +256,14 @@ def load(path: str | Path) -> Predictor:
         raise ValueError(f"{path}: not a battery model file (format version {FORMAT_VERSION})")
     cfg = dict(doc["config"])
     cfg["features"] = tuple(cfg["features"])
+    cfg["dropped"] = tuple(cfg.get("dropped", ()))
     config = Config(**cfg)
     if config.features != FEATURES:
         raise ValueError(
             f"{path}: model expects features {config.features}, this code has {FEATURES}"
         )
     n = doc["norm"]
-    norm = Norm(**{k: jnp.asarray(n[k]) for k in ("mean", "std", "residual", "base", "scale")})
+    norm = Norm(**{k: jnp.asarray(v) for k, v in n.items() if k in Norm.__dataclass_fields__})
     params = jax.tree.map(jnp.asarray, doc["params"])
     return Predictor(params=params, norm=norm, config=config)
 

@@ -74,7 +74,7 @@ def _make_epoch(module, batch_size: int, n_batches: int):
             target = norm.target(xb, yb)
 
             def loss_fn(q):
-                d = module.apply(q, (xb - norm.mean) / norm.std, rate, k)
+                d = module.apply(q, norm.inputs(xb), rate, k)
                 return jnp.sum(w * (d - target) ** 2) / jnp.maximum(jnp.sum(w), 1.0)
 
             loss, g = jax.value_and_grad(loss_fn)(p)
@@ -123,6 +123,8 @@ def train_many(
     hidden: int = 128,
     dense: int = 128,
     residual: bool = True,
+    relative: bool = False,
+    drop: tuple[str, ...] = (),
     _cache: dict = {},  # noqa: B006 - compiled epochs, keyed by shapes
 ) -> TrainedFits:
     """Train one model per row of ``train_masks`` (bool, (K, N)) at once."""
@@ -133,7 +135,10 @@ def train_many(
     vidx, vw = _pad([np.nonzero(m & thin)[0] for m in val_masks], 1)
     res = np.broadcast_to(residual, (k,))
     norms = _stack(
-        [Norm.fit(w.x[m], w.y[m], bool(r)) for m, r in zip(train_masks, res, strict=True)]
+        [
+            Norm.fit(w.x[m], w.y[m], bool(r), relative, drop)
+            for m, r in zip(train_masks, res, strict=True)
+        ]
     )
     cfg = Config(hidden=hidden, dense=dense)
     module = cfg.module()
@@ -327,6 +332,8 @@ def cross_validate_many(
     horizon: bool = True,
     residual: bool = True,
     hidden: int = 128,
+    relative: bool = False,
+    drop: tuple[str, ...] = (),
 ) -> list[dict]:
     """Grouped k-fold CV of several (dropout, learning rate) settings, all folds of all of them
     trained as one stacked program. Per setting: per-fold and mean MSE/RMSE, mean validation
@@ -347,11 +354,14 @@ def cross_validate_many(
         hidden=hidden,
         dense=hidden,
         residual=residual,
+        relative=relative,
+        drop=drop,
     )
     group_fold = {int(g): k for k in range(n_folds) for g in np.unique(w.group[val[k]])}
     rows = []
     for s, (dropout, learning_rate) in enumerate(settings):
         cfg = _config(w, dropout, learning_rate, batch_size, epochs, residual, hidden)
+        cfg = replace(cfg, relative_history=relative, dropped=tuple(drop))
         preds = [fits.predictor(s * n_folds + k, cfg) for k in range(n_folds)]
         oof = np.full(len(w), np.nan)
         fold_mse = []
@@ -403,6 +413,8 @@ def grid_search(
     residual: bool = True,
     hidden: int = 128,
     per_run: int | None = None,
+    relative: bool = False,
+    drop: tuple[str, ...] = (),
 ) -> dict:
     """The Table 4 grid: CV of every (dropout, learning rate); best = lowest mean MSE.
 
@@ -426,6 +438,8 @@ def grid_search(
             True,
             residual,
             hidden,
+            relative,
+            drop,
         )
     best = min(range(len(rows)), key=lambda i: rows[i]["mean_mse"])
     return {"rows": rows, "best": best, "seconds": time.perf_counter() - t0}
@@ -443,6 +457,8 @@ def fit_final(
     command: str = "",
     residual: bool = True,
     hidden: int = 128,
+    relative: bool = False,
+    drop: tuple[str, ...] = (),
 ) -> Predictor:
     """Train the model that is written to disk, on every window (stride 1)."""
     train = np.ones((1, len(w)), bool)
@@ -461,8 +477,11 @@ def fit_final(
         hidden=hidden,
         dense=hidden,
         residual=residual,
+        relative=relative,
+        drop=drop,
     )
     cfg = _config(w, dropout, learning_rate, batch_size, epochs, residual, hidden)
+    cfg = replace(cfg, relative_history=relative, dropped=tuple(drop))
     return fits.predictor(0, replace(cfg, trained_on=trained_on, command=command))
 
 

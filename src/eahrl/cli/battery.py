@@ -103,6 +103,21 @@ def fit(
     seed: Annotated[
         int, typer.Option(help="Seed of folds, initialisation, shuffling, dropout.")
     ] = 0,
+    relative_history: Annotated[
+        bool,
+        typer.Option(
+            "--relative-history/--level-history",
+            help="Give the network the battery history as differences from the last reading "
+            "(for signals whose steps are tiny next to their level, e.g. voltage).",
+        ),
+    ] = False,
+    drop_feature: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--drop-feature",
+            help="Zero this input feature (repeatable), e.g. --drop-feature x --drop-feature y.",
+        ),
+    ] = None,
     report: Annotated[
         Path | None,
         typer.Option(help="Where to write the grid/CV report (default: OUT with .json)."),
@@ -127,6 +142,13 @@ def fit(
     from eahrl.energy.calibration import write_json
 
     n_devices = use_all_cpu_cores()
+    from eahrl.battery.features import FEATURES
+
+    drop = tuple(drop_feature or ())
+    for f in drop:
+        if f not in FEATURES:
+            fail(f"--drop-feature {f!r}: not a feature (one of {', '.join(FEATURES)})")
+    inputs = {"relative": relative_history, "drop": drop}
     w, fmt = _windows(data, fmt, columns, dt)
     n_settings = len(tr.GRID) if grid else (1 if cv else 0)
     total = epochs * (n_settings + int(final))
@@ -143,13 +165,15 @@ def fit(
         "epochs": epochs,
         "cv_train_stride": stride,
         "devices": n_devices,
+        "relative_history": relative_history,
+        "dropped_features": list(drop),
         "command": command_line(),
     }
     try:
         with progress_bar("training", total, quiet=as_json) as advance:
             if grid:
                 g = tr.grid_search(
-                    w, tr.GRID, folds, epochs, 128, stride, seed, advance, hidden=hidden
+                    w, tr.GRID, folds, epochs, 128, stride, seed, advance, hidden=hidden, **inputs
                 )
                 rows = g["rows"]
                 best = rows[g["best"]]
@@ -167,6 +191,7 @@ def fit(
                         seed,
                         advance,
                         hidden=hidden,
+                        **inputs,
                     )
                 ]
                 best = rows[0]
@@ -186,6 +211,7 @@ def fit(
                     trained_on=f"{fmt}:{data.name}",
                     command=command_line(),
                     hidden=hidden,
+                    **inputs,
                 )
             )
     except ValueError as exc:
