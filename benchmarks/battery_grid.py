@@ -1,11 +1,13 @@
 """Wall time of the battery predictor's Table 4 grid (6 settings x grouped 5-fold CV x 50 epochs).
 
-    python benchmarks/battery_grid.py --data ../shared/data/m100 [--stride 1] [--epochs 50] [--json]
+    python benchmarks/battery_grid.py --data ../shared/data/m100 --json \
+        --out results/battery_grid.json
 
 Runs exactly what ``eahrl battery fit`` runs for the grid (same code path, same defaults), with
 every CPU core exposed as a JAX device, and prints the wall time, the devices, the data size
 and the grid's result. Compilation is included (a user pays it too). Speed is measured here,
-never asserted in tests.
+never asserted in tests. The load average at the start and the end is recorded beside the
+wall time: on a shared machine it says how much of the wall time was someone else's.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 
 
@@ -25,6 +28,7 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=50)
     ap.add_argument("--dt", type=float, default=1.0)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--out", default=None, help="also write the JSON document here (atomically)")
     args = ap.parse_args()
 
     import jax
@@ -39,9 +43,11 @@ def main() -> None:
     from eahrl.telemetry import load
 
     w = prepare(load(args.data, args.format), dt=args.dt)
+    load_start = os.getloadavg()
     t0 = time.perf_counter()
     grid = tr.grid_search(w, tr.GRID, 5, args.epochs, 128, args.stride, 0)
     wall = time.perf_counter() - t0
+    load_end = os.getloadavg()
     best = grid["rows"][grid["best"]]
     doc = {
         "benchmark": "battery_grid",
@@ -58,7 +64,18 @@ def main() -> None:
         "machine": platform.processor() or platform.machine(),
         "best": {"dropout": best["dropout"], "learning_rate": best["learning_rate"]},
         "best_cv_next_step_rmse": best["cv"]["next_step_rmse"],
+        "load_average_start": [round(v, 2) for v in load_start],
+        "load_average_end": [round(v, 2) for v in load_end],
+        "table": [
+            {k: r[k] for k in ("dropout", "learning_rate", "batch_size", "mean_mse", "mean_rmse")}
+            for r in grid["rows"]
+        ],
+        "command": "python " + " ".join(sys.argv),
     }
+    if args.out:
+        from eahrl.io import write_json
+
+        write_json(args.out, doc)
     if args.json:
         print(json.dumps(doc, indent=2))
     else:
