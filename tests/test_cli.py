@@ -73,3 +73,25 @@ def test_bootstrap_interval_brackets_the_mean_and_is_reproducible():
     assert low < values.mean() < high and high - low < 0.15
     assert bootstrap_ci95(values) == [low, high]
     assert bootstrap_ci95(np.ones(10)) == [1.0, 1.0]
+
+
+def test_demo_without_a_shipped_agent_says_so_and_flies_the_planner(tmp_path):
+    result = runner.invoke(app, ["demo", "--pretrained", "no_such_agent", "--out",
+                                 str(tmp_path), "--scenario", "E2", "--seed", "4"])
+    assert result.exit_code == 0, result.output
+    notices = [line for line in result.output.splitlines() if "planner flies instead" in line]
+    assert len(notices) == 1, result.output
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["policy"] == "planner" and metrics["seed"] == 4 and metrics["scenario"] == "E2"
+    assert metrics["pretrained"] is None
+    assert (tmp_path / "mission.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_demo_draws_a_fresh_mission_each_time(tmp_path):
+    seeds = set()
+    for i in range(2):
+        result = runner.invoke(app, ["demo", "--pretrained", "no_such_agent", "--out",
+                                     str(tmp_path / str(i))])
+        assert result.exit_code == 0, result.output
+        seeds.add(json.loads((tmp_path / str(i) / "metrics.json").read_text())["seed"])
+    assert len(seeds) == 2

@@ -125,6 +125,7 @@ def register(app: typer.Typer) -> None:
         import secrets
 
         from eahrl.experiments.agents import resolve_pretrained
+        from eahrl.experiments.reproduce import json_safe
         from eahrl.io import write_json
 
         start = time.perf_counter()
@@ -138,7 +139,7 @@ def register(app: typer.Typer) -> None:
         summary = fly_and_draw(scenario, seed, policy.name, out / "mission.png", policy=policy)
         summary["wall_time_s"] = round(time.perf_counter() - start, 2)
         summary["pretrained"] = pretrained if policy.name != "planner" else None
-        write_json(out / "metrics.json", summary)
+        write_json(out / "metrics.json", json_safe(summary))
         typer.echo(f"{summary['scenario']} seed {seed}, {policy.name}: {summary['outcome']}, "
                    f"{summary['mean_energy_wh']:.2f} Wh, {summary['mean_path_length_m']:.0f} m; "
                    f"wrote {out / 'mission.png'} and {out / 'metrics.json'}")
