@@ -3,8 +3,12 @@
 The goal it chases in a multi-target mission is the simulator's *current goal*
 (:func:`eahrl.sim.observations.current_goal`): the nearest unserved survivor, chosen at reset
 and re-chosen each time the current one is served, the same ``desired_goal`` the Gymnasium
-face exposes. Its reward is that face's sparse ``compute_reward``: 0 when the drone ends the
-step within the reach radius of the goal, else -1 (recomputed for relabeled goals). A mission
+face exposes. Its reward is sparse: 1 when the drone ends the step within the reach radius of
+the goal, else 0 (recomputed for relabeled goals). That is the Gymnasium face's
+``compute_reward`` (0 / -1) shifted by one, and the shift matters here: a crash ends the
+episode, and with -1 per step ending early *saves* penalties, so the agent learns to crash (the
+first reproduction measured 100 % collisions on E1-E4). With 0 / 1 a crash forfeits the goal's
+reward instead. A mission
 still ends on success (all served), collision, depletion or the step limit, and the agent is
 scored on the mission metrics by :func:`eahrl.evaluation.evaluate` like every other one.
 
@@ -54,11 +58,16 @@ def compose_goal(core: jax.Array, goal: jax.Array) -> jax.Array:
     return jnp.concatenate([core, goal, jnp.stack([dist, sin_b, cos_b], axis=-1)], axis=-1)
 
 
-def goal_reward(params: EnvParams):
+GOAL_REACHED, GOAL_MISSED = 1.0, 0.0  # the mission task's sparse reward (module docstring)
+
+
+def goal_reward(params: EnvParams, reached: float = GOAL_REACHED_REWARD,
+                missed: float = GOAL_STEP_REWARD):
+    """Sparse goal reward: ``reached`` within the reach radius, else ``missed`` (defaults:
+    the Gymnasium face's 0 / -1)."""
     def reward(achieved_goal, goal, extras=None):
         gap = jnp.linalg.norm(achieved_goal - goal, axis=-1) * params.area_m
-        return jnp.where(gap <= params.reach_radius_m, GOAL_REACHED_REWARD,
-                         GOAL_STEP_REWARD).astype(jnp.float32)
+        return jnp.where(gap <= params.reach_radius_m, reached, missed).astype(jnp.float32)
 
     return reward
 
@@ -67,7 +76,7 @@ def her_task(scenario: Scenario, her: HERConfig | None = None, eval_episodes: in
              eval_seed: int = 0) -> Task:
     params = scenario.to_params()
     her = her or HERConfig()
-    reward_fn = goal_reward(params)
+    reward_fn = goal_reward(params, GOAL_REACHED, GOAL_MISSED)
 
     def sim_step(key, state, action):
         _, goal = goals(state, params)
@@ -82,7 +91,7 @@ def her_task(scenario: Scenario, her: HERConfig | None = None, eval_episodes: in
         reward_fn=reward_fn, her=her,
         evaluate=sim_evaluator(scenario, "sac_her", her_observe, compose_goal, eval_episodes,
                                eval_seed),
-        describe={"scenario": scenario.to_dict(), "reward": "goal (0 reached / -1)",
+        describe={"scenario": scenario.to_dict(), "reward": "goal (1 reached / 0)",
                   "her": {"strategies": list(her.strategies),
                           "n_sampled_goal": her.n_sampled_goal},
                   "eval_episodes": eval_episodes, "eval_seed": eval_seed})
