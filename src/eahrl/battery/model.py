@@ -208,21 +208,22 @@ class Predictor:
 
 
 def init_params(config: Config, key) -> dict:
-    many = _init_many(config.window, config.hidden, config.dense, jnp.asarray(key)[None])
-    return jax.tree.map(lambda a: a[0], many)
+    return _init_one(config.window, config.hidden, config.dense, key)
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 2))
-def _init_many(window: int, hidden: int, dense: int, keys) -> dict:
-    # Jitted and vmapped over keys: flax's eager init of an RNN traces and compiles its scans
-    # on every call (seconds each), which for the grid's 30 models was minutes of CPU.
+def _init_one(window: int, hidden: int, dense: int, key) -> dict:
+    # Jitted: flax's eager init of an RNN traces and compiles its scans on every call (seconds
+    # each), which for the grid's 30 models was minutes of CPU. Not vmapped over keys: the
+    # batched QR of the orthogonal recurrent initialiser hangs on XLA CPU at 128 units.
     x = jnp.zeros((1, window, N_FEATURES), jnp.float32)
-    return jax.vmap(lambda k: BiLSTM(hidden, dense).init(k, x))(keys)
+    return BiLSTM(hidden, dense).init(key, x)
 
 
 def init_params_many(config: Config, keys) -> dict:
     """Initial weights of ``len(keys)`` models, stacked on a leading axis (one compile)."""
-    return _init_many(config.window, config.hidden, config.dense, keys)
+    trees = [init_params(config, k) for k in keys]
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
 
 
 def save(predictor: Predictor, path: str | Path) -> None:

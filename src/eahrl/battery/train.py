@@ -150,7 +150,7 @@ def train_many(
         _cache.clear()
         _cache[cache_key] = _make_epoch(module, batch_size, n_batches)
     epoch_fn, adam = _cache[cache_key]
-    opt = jax.vmap(adam.init)(params)
+    opt = jax.jit(jax.vmap(adam.init))(params)
     x_all, y_all = jnp.asarray(w.x), jnp.asarray(w.y)
     lrs = jnp.asarray(np.broadcast_to(learning_rates, (k,)), jnp.float32)
     rates = jnp.asarray(np.broadcast_to(dropouts, (k,)), jnp.float32)
