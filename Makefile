@@ -17,7 +17,9 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/pytest -q
+	# Two workers, one test file each: the suite is bound by XLA compilation, which is
+	# single-threaded, so two processes use both cores.
+	$(BIN)/pytest -q -n 2 --dist loadfile
 
 bench: $(STAMP)
 	$(BIN)/eahrl bench env --json
