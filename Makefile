@@ -15,10 +15,10 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/eahrl demo --out demo_out
 
+# Two pytest workers, one test file each: the suite is bound by XLA compilation, which is
+# single-threaded, so two processes use both cores.
 test: $(STAMP)
 	$(BIN)/ruff check .
-	# Two workers, one test file each: the suite is bound by XLA compilation, which is
-	# single-threaded, so two processes use both cores.
 	$(BIN)/pytest -q -n 2 --dist loadfile
 
 bench: $(STAMP)
