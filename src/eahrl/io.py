@@ -1,9 +1,11 @@
-"""Atomic file writes: a crash mid-write never leaves a half-written file in place."""
+"""Atomic file writes (a crash mid-write never leaves a half-written file in place) and the
+strict-JSON rule every results file follows."""
 
 from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import tempfile
 from collections.abc import Iterator
@@ -37,3 +39,16 @@ def write_text(path: str | Path, text: str) -> Path:
 
 def write_json(path: str | Path, data) -> Path:
     return write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
+
+
+def json_safe(value):
+    """Strict JSON: NaN and inf become null, NumPy scalars plain numbers, tuples lists."""
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    if hasattr(value, "item") and getattr(value, "shape", None) == ():  # NumPy / JAX scalar
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value

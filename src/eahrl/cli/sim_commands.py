@@ -125,8 +125,7 @@ def register(app: typer.Typer) -> None:
         import secrets
 
         from eahrl.experiments.agents import resolve_pretrained
-        from eahrl.experiments.reproduce import json_safe
-        from eahrl.io import write_json
+        from eahrl.io import json_safe, write_json
 
         start = time.perf_counter()
         if seed is None:

@@ -31,7 +31,7 @@ from eahrl.experiments import hac
 from eahrl.experiments.checkpoint import latest_step, restore_checkpoint, save_checkpoint
 from eahrl.experiments.hac import HACConfig, HACTrainer
 from eahrl.experiments.hierarchical import LOSS_KEYS, HierarchicalTrainer
-from eahrl.experiments.runner import RunSpec, _clean, _truncate_csv, across_seeds
+from eahrl.experiments.runner import RunSpec, across_seeds, truncate_csv
 from eahrl.hrl.rewards import HRLRewardConfig
 from eahrl.policies import Policy
 from eahrl.rl.algos.eahrl import EAHRLConfig
@@ -48,7 +48,7 @@ COLUMNS = ("chunk", "seed", "global_step", "episodes", "charts/episodes_in_chunk
 
 
 def config_to_dict(config: EAHRLConfig) -> dict:
-    return _clean(asdict(config))
+    return io.json_safe(asdict(config))
 
 
 def config_from_dict(data: dict, algo: str = "eahrl") -> EAHRLConfig | HACConfig:
@@ -101,7 +101,7 @@ def run_eahrl(scenario: Scenario, config: EAHRLConfig | HACConfig, spec: RunSpec
     describe = {"algo": spec.algo, "scenario": scenario.to_dict(),
                 "config": config_to_dict(config), "n_envs": n_envs, "chunk_steps": chunk_steps,
                 "eval_episodes": eval_episodes, "eval_seed": eval_seed}
-    fingerprint = json.dumps(_clean(dict(describe, episodes=spec.episodes,
+    fingerprint = json.dumps(io.json_safe(dict(describe, episodes=spec.episodes,
                                          total_steps=spec.total_steps, seeds=list(spec.seeds),
                                          eval_at=list(spec.eval_at))), sort_keys=True)
     io.write_json(out / "config.json", dict(describe, fingerprint=fingerprint,
@@ -123,7 +123,7 @@ def run_eahrl(scenario: Scenario, config: EAHRLConfig | HACConfig, spec: RunSpec
         state, meta = restore_checkpoint(ckpt_dir, jax.device_get(state), fingerprint)
         state = jax.device_put(state)
         host = meta["host"]
-        _truncate_csv(metrics_path, host["rows"])
+        truncate_csv(metrics_path, host["rows"])
     elif metrics_path.exists():
         metrics_path.unlink()
 
@@ -168,7 +168,7 @@ def run_eahrl(scenario: Scenario, config: EAHRLConfig | HACConfig, spec: RunSpec
                                "steps": final["steps"],
                                "switch_episode": final.get("switch_episode"),
                                "evaluations": host["evaluations"].get(str(seed), [])}
-    summary = _clean({"algo": spec.algo, "task": f"eahrl/{scenario.name}",
+    summary = io.json_safe({"algo": spec.algo, "task": f"eahrl/{scenario.name}",
                       "task_config": describe, "seeds": list(spec.seeds),
                       "episodes": spec.episodes, "total_steps": spec.total_steps,
                       "per_seed": per_seed,
@@ -200,7 +200,7 @@ def _evaluate_due(trainer, state, i, seed, episodes, steps, spec: RunSpec, host,
     if not due and not finished:
         return
     rs = _seed(state, i)
-    metrics = _clean(evaluate_seed(trainer, rs, scenario, eval_episodes, eval_seed))
+    metrics = io.json_safe(evaluate_seed(trainer, rs, scenario, eval_episodes, eval_seed))
     for point in due:
         host["evaluations"].setdefault(str(seed), []).append(
             {"at_episodes": point, "episodes": episodes, "steps": steps, "metrics": metrics})

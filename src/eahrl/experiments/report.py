@@ -381,7 +381,7 @@ def mission_figures(out: Path, plan, log) -> list[str]:
     proposed agent of the first seed. Kept when present: flying needs a compilation."""
     from eahrl.cli.sim_commands import fly_and_draw
     from eahrl.experiments.agents import load_agent
-    from eahrl.experiments.reproduce import TEST_ENVS, TEST_SEED, json_safe, run_dir
+    from eahrl.experiments.reproduce import TEST_ENVS, TEST_SEED, run_dir
 
     algo = "eahrl" if "eahrl" in plan.algos else plan.algos[0]
     written, policy = [], None
@@ -392,7 +392,7 @@ def mission_figures(out: Path, plan, log) -> list[str]:
             if policy is None:
                 policy, _ = load_agent(run_dir(out, algo, plan.seeds[0]))
             result = fly_and_draw(env, TEST_SEED, algo, path, policy=policy)
-            io.write_json(meta, json_safe(result))
+            io.write_json(meta, io.json_safe(result))
             log(f"  {name}: {result['outcome']}")
         written.append(name)
     return written

@@ -257,15 +257,8 @@ def eval_unit(out: str, algo: str, seed: int | None, budget_name: str) -> dict:
         result = evaluate(policy, load_scenario(env), budget.test_missions, seed=TEST_SEED)
         result.update(algo=algo, train_seed=seed, run_dir=None if source is None
                       else str(source.relative_to(out)))
-        io.write_json(folder / f"{env}.json", json_safe(result))
+        io.write_json(folder / f"{env}.json", io.json_safe(result))
     return {"unit": name, "status": "evaluated", "wall_s": time.perf_counter() - started}
-
-
-def json_safe(value):
-    """NaN and inf as null, NumPy scalars as numbers: strict JSON (the runners' rule)."""
-    from eahrl.experiments.runner import _clean
-
-    return _clean(value)
 
 
 # --- backends --------------------------------------------------------------------------------

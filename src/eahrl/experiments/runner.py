@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -80,26 +79,13 @@ class RunSpec:
                 or (self.total_steps is not None and steps >= self.total_steps))
 
 
-def _clean(value):
-    """JSON-safe: NaN and inf become null, NumPy scalars plain numbers."""
-    if isinstance(value, dict):
-        return {str(k): _clean(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_clean(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def fingerprint(task: Task, config: TrainConfig, spec: RunSpec) -> str:
     """What must match for a checkpoint to be resumed by this run."""
-    return json.dumps(_clean({"algo": spec.algo, "task": task.name, "task_config": task.describe,
-                              "train_config": asdict(config), "episodes": spec.episodes,
-                              "total_steps": spec.total_steps, "seeds": list(spec.seeds),
-                              "eval_at": list(spec.eval_at),
-                              "checkpoint_every": spec.checkpoint_every}), sort_keys=True)
+    return json.dumps(io.json_safe({
+        "algo": spec.algo, "task": task.name, "task_config": task.describe,
+        "train_config": asdict(config), "episodes": spec.episodes,
+        "total_steps": spec.total_steps, "seeds": list(spec.seeds), "eval_at": list(spec.eval_at),
+        "checkpoint_every": spec.checkpoint_every}), sort_keys=True)
 
 
 def across_seeds(finals: list[dict]) -> dict:
@@ -117,7 +103,7 @@ def _seed_slice(tree, i: int):
     return jax.tree_util.tree_map(lambda x: x[i], tree)
 
 
-def _truncate_csv(path: Path, rows: int) -> None:
+def truncate_csv(path: Path, rows: int) -> None:
     if not path.exists():
         return
     lines = path.read_text().splitlines(keepends=True)
@@ -159,7 +145,7 @@ def run_training(task: Task, config: TrainConfig, spec: RunSpec, out: Path,
         state, meta = restore_checkpoint(ckpt_dir, template, print_)
         state = jax.device_put(state)
         host = meta["host"]
-        _truncate_csv(metrics_path, host["rows"])
+        truncate_csv(metrics_path, host["rows"])
     elif metrics_path.exists():
         metrics_path.unlink()
 
@@ -216,7 +202,7 @@ def run_training(task: Task, config: TrainConfig, spec: RunSpec, out: Path,
         per_seed[str(seed)] = {"final": final["metrics"], "episodes": final["episodes"],
                                "steps": final["steps"],
                                "evaluations": host["evaluations"].get(str(seed), [])}
-    summary = _clean({
+    summary = io.json_safe({
         "algo": spec.algo, "task": task.name, "task_config": task.describe,
         "seeds": list(spec.seeds), "episodes": spec.episodes, "total_steps": spec.total_steps,
         "train_config": asdict(config), "per_seed": per_seed,
@@ -245,10 +231,10 @@ def _evaluate_due(task: Task, trainer, state, i: int, seed: int, episodes: int, 
     for point in due:
         host["evaluations"].setdefault(str(seed), []).append(
             {"at_episodes": point, "episodes": episodes, "steps": steps * config.n_envs,
-             "metrics": _clean(metrics)})
+             "metrics": io.json_safe(metrics)})
     if finished:
         host["finals"][str(seed)] = {"episodes": episodes, "steps": steps * config.n_envs,
-                                     "metrics": _clean(metrics)}
+                                     "metrics": io.json_safe(metrics)}
 
 
 def _append_rows(path: Path, rows: list[dict]) -> None:

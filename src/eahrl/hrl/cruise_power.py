@@ -2,9 +2,10 @@
 
 The HLC needs B_est for every candidate at every decision, and the LLC's actor loss (eq. 13)
 needs the energy of an action for every sample of every update. Asking the Bi-LSTM directly
-costs ~70 ms per decision on a CPU (9 candidates × 2 legs × a fixed point of 8 network passes,
-:func:`eahrl.battery.agent.battery_needed_wh`) and under ``vmap`` every lane pays it every
-step; that would multiply the cost of training several times.
+costs ~40 ms per decision on this 2-core CPU (9 candidates × 2 legs × a fixed point of 8
+network passes, :func:`eahrl.battery.agent.battery_needed_wh`;
+``benchmarks/predictor_queries.py``) and under ``vmap`` every lane pays it every step; that
+would multiply the cost of training several times.
 
 What the agents ask is narrower than what the network can answer: the power of flying straight
 at a steady speed with a given payload. That is the predictor's fixed point on a window of
