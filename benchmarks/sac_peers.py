@@ -11,10 +11,14 @@ through the ``--eahrl`` executable. Each agent trains in its own process with th
 hyperparameters (Table 2: two hidden layers of 256, ReLU, Adam 3e-4, L2 1e-5 as coupled
 weight decay, batch 64, gamma 0.99, tau 0.005, target update every 5 updates (SBX has no
 such option: it updates every step), alpha from 0.2, auto-tuned), one gradient update per
-environment step, 100 random steps first. Throughput is environment steps per second of wall
-time with compilation included (and, for eahrl, also without); the return is the mean of 10
-deterministic episodes after training; the curve is the mean return of the training episodes
-finished in each 1000 steps.
+environment step, 100 random steps first. Repeat ``k`` trains seed ``k`` of every agent.
+Throughput is environment steps per second of wall time with compilation included (and, for
+eahrl, also without). The return is the mean of 50 deterministic episodes after training on
+Gymnasium's Pendulum-v1 from ``reset(seed=10000 + i)``, the same 50 starts for every agent
+(eahrl's actor is run on Gymnasium's env for this: ``eahrl bench sac --gym-eval-episodes``);
+the start decides much of a pendulum episode's return, so 10 episodes from different starts
+were not comparable. The curve is the mean return of the training episodes finished in each
+1000 steps.
 
 Fairness on a shared machine: the agents run one after the other, in the order eahrl, SBX,
 SB3 on even repeats and reversed on odd ones, so a load that drifts during the run biases no
@@ -47,7 +51,7 @@ HYPER = dict(learning_rate=3e-4, learning_starts=100, batch_size=64, tau=0.005, 
              train_freq=1, gradient_steps=1, ent_coef="auto_0.2")
 NET = [256, 256]
 L2 = 1e-5
-EVAL_SEEDS = range(10_000, 10_010)
+EVAL_SEEDS = range(10_000, 10_050)  # eahrl's GYM_EVAL_SEED onward
 CURVE_EVERY = 1000  # steps per point of the training curve (eahrl's chunk)
 AGENTS = ("eahrl", "sbx", "sb3")
 SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
@@ -98,7 +102,7 @@ def binned_curve(episodes: list[tuple[int, float]], steps: int) -> list[list[flo
     return curve
 
 
-def run_peer(which: str, steps: int) -> dict:
+def run_peer(which: str, steps: int, seed: int) -> dict:
     import gymnasium as gym
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
@@ -122,12 +126,12 @@ def run_peer(which: str, steps: int) -> dict:
     if which == "sbx":
         from sbx import SAC
 
-        model = SAC("MlpPolicy", env, buffer_size=steps, seed=0, verbose=0,
+        model = SAC("MlpPolicy", env, buffer_size=steps, seed=seed, verbose=0,
                     policy_kwargs=dict(net_arch=NET, optimizer_class=adam_l2), **HYPER)
     else:
         from stable_baselines3 import SAC
 
-        model = SAC("MlpPolicy", env, buffer_size=steps, seed=0, verbose=0, device="cpu",
+        model = SAC("MlpPolicy", env, buffer_size=steps, seed=seed, verbose=0, device="cpu",
                     target_update_interval=5,
                     policy_kwargs=dict(net_arch=NET, optimizer_kwargs={"weight_decay": L2}),
                     **HYPER)
@@ -135,7 +139,8 @@ def run_peer(which: str, steps: int) -> dict:
     t0 = time.perf_counter()
     model.learn(total_timesteps=steps, callback=callback)
     wall = time.perf_counter() - t0
-    return {"agent": which, "steps": steps, "steps_per_s": steps / wall, "wall_s": wall,
+    return {"agent": which, "steps": steps, "seed": seed, "steps_per_s": steps / wall,
+            "wall_s": wall,
             "final_return": _evaluate(model),
             "training_curve": binned_curve(callback.episodes, steps)}
 
@@ -145,28 +150,36 @@ def _single_thread_env() -> dict:
                 MKL_NUM_THREADS="1")
 
 
-def _ours_cmd(eahrl: str, steps: int) -> list[str]:
-    return [eahrl, "bench", "sac", "--env", "pendulum", "--steps", str(steps), "--json"]
+def _ours_cmd(eahrl: str, steps: int, seed: int = 0, evaluate: bool = True) -> list[str]:
+    return [eahrl, "bench", "sac", "--env", "pendulum", "--steps", str(steps), "--seed",
+            str(seed), "--gym-eval-episodes", str(len(EVAL_SEEDS) if evaluate else 0), "--json"]
 
 
 def _ours_row(out: str) -> dict:
     r = json.loads(out)
-    return {"agent": "eahrl", "steps": r["steps"], "steps_per_s": r["steps_per_s"],
+    gym = r.get("gym_eval") or {}
+    return {"agent": "eahrl", "steps": r["steps"], "seed": r["seed"],
+            "steps_per_s": r["steps_per_s"],
             "steps_per_s_excluding_compile": r["steps_per_s_excluding_compile"],
             "compile_s": r["compile_s"],
             "bare_updates_per_s": r["bare_updates_per_s"],
-            "bare_updates_per_s_before_after": r["bare_updates_per_s_before_after"],
+            "bare_updates_per_s_min_max": r["bare_updates_per_s_min_max"],
+            "loop_updates_per_s": r["loop_updates_per_s"],
             "loop_vs_bare_update": r["loop_vs_bare_update"],
-            "wall_s": r["compile_s"] + r["train_s"], "final_return": r["final_return"],
+            "loop_vs_bare_update_median_pair": r["loop_vs_bare_update_median_pair"],
+            "wall_s": r["compile_s"] + r["train_s"],
+            "final_return": gym.get("mean_return"),
+            "final_return_jax_pendulum": r["final_return"],
             "training_curve": r["training_curve"]}
 
 
-def run_one(agent: str, steps: int, eahrl: str) -> dict:
+def run_one(agent: str, steps: int, eahrl: str, seed: int) -> dict:
     """One agent in its own process; adds the load average around it and its CPU seconds."""
     if agent == "eahrl":
-        cmd = _ours_cmd(eahrl, steps)
+        cmd = _ours_cmd(eahrl, steps, seed)
     else:
-        cmd = [sys.executable, __file__, "--only", agent, "--steps", str(steps)]
+        cmd = [sys.executable, __file__, "--only", agent, "--steps", str(steps), "--seed",
+               str(seed)]
     load_before = os.getloadavg()[0]
     cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     out = subprocess.run(cmd, capture_output=True, text=True, env=_single_thread_env())
@@ -188,7 +201,7 @@ def parallel(eahrl: str, steps: int, n: int) -> dict:
     pin = shutil.which("taskset") is not None and len(cores) >= n
 
     def start(i: int | None) -> subprocess.Popen:
-        cmd = _ours_cmd(eahrl, steps)
+        cmd = _ours_cmd(eahrl, steps, evaluate=False)
         if pin and i is not None:
             cmd = ["taskset", "-c", str(cores[i]), *cmd]
         return subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
@@ -240,6 +253,8 @@ def summarize(runs: list[dict]) -> dict:
             out[agent]["bare_updates_per_s_median"] = statistics.median(
                 r["bare_updates_per_s"] for r in mine)
             out[agent]["loop_vs_bare_update_all"] = [r["loop_vs_bare_update"] for r in mine]
+            out[agent]["loop_vs_bare_update_median_pair_all"] = [
+                r["loop_vs_bare_update_median_pair"] for r in mine]
     if "eahrl" in out:
         for peer in ("sbx", "sb3"):
             if peer in out:
@@ -278,8 +293,8 @@ def plot(json_path: str, figure: str) -> None:
     ax.axhline(-250, color="grey", ls=":", lw=1, label="-250 (issue 4 bar)")
     ax.set_xlabel("environment steps")
     ax.set_ylabel("training episode return\n(mean per 1000 steps)")
-    ax.set_title(f"SAC on Pendulum-v1, paper hyperparameters, seed 0 "
-                 f"({data['repeats']} run(s) each)", fontsize=9)
+    ax.set_title(f"SAC on Pendulum-v1, paper hyperparameters, seeds 0-{data['repeats'] - 1}"
+                 f" (one run each)", fontsize=9)
     ax.legend(fontsize=8, loc="lower right")
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -304,9 +319,10 @@ def main() -> None:
     parser.add_argument("--plot", metavar="JSON", help="draw the training curves of a JSON")
     parser.add_argument("--figure", default="docs/figures/sac_pendulum_curve.png")
     parser.add_argument("--only", choices=("sbx", "sb3"), help=argparse.SUPPRESS)
+    parser.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.only:  # a child process: one peer alone
-        print(json.dumps(run_peer(args.only, args.steps)))
+        print(json.dumps(run_peer(args.only, args.steps, args.seed)))
         return
     if args.plot:
         plot(args.plot, args.figure)
@@ -335,7 +351,7 @@ def main() -> None:
 
     for repeat in range(args.repeats):
         for agent in agents if repeat % 2 == 0 else agents[::-1]:
-            row = run_one(agent, args.steps, args.eahrl)
+            row = run_one(agent, args.steps, args.eahrl, seed=repeat)
             row["repeat"] = repeat
             result["runs"].append(row)
             print(json.dumps({k: v for k, v in row.items() if k != "training_curve"}),
@@ -356,8 +372,10 @@ def main() -> None:
     if "eahrl" in s:
         e = s["eahrl"]
         print(f"eahrl without compile {e['steps_per_s_excluding_compile_median']:.0f} steps/s; "
-              f"bare update {e['bare_updates_per_s_median']:.0f}/s; loop/bare "
-              + ", ".join(f"{x:.0%}" for x in e["loop_vs_bare_update_all"]))
+              f"bare update {e['bare_updates_per_s_median']:.0f}/s (timed between the loop's "
+              f"chunks); loop/bare " + ", ".join(f"{x:.0%}" for x in e["loop_vs_bare_update_all"])
+              + " (median chunk pair " + ", ".join(
+                  f"{x:.0%}" for x in e["loop_vs_bare_update_median_pair_all"]) + ")")
     if args.parallel:
         p = result["parallel"]
         print(f"{p['processes']} processes at once: {p['together_steps_per_s']:.0f} steps/s "

@@ -155,13 +155,43 @@ def test_sac_benchmark_reports_throughput_bare_update_and_curve():
     assert r["steps"] == 200 and r["steps_per_s"] > 0
     # compilation is inside the first figure only, so excluding it can only be faster
     assert r["steps_per_s_excluding_compile"] > r["steps_per_s"]
-    before, after = r["bare_updates_per_s_before_after"]
-    assert r["bare_updates_per_s"] == pytest.approx(0.5 * (before + after))
+    # the bare update is timed after each chunk; its rate is the total over those blocks
+    slowest, fastest = r["bare_updates_per_s_min_max"]
+    assert slowest <= r["bare_updates_per_s"] <= fastest
+    # the loop's share counts the updates it ran: none in the first learning_starts steps
+    updates = 200 - SMALL.learning_starts + 1
+    assert r["loop_updates_per_s"] == pytest.approx(updates / r["train_s"])
     assert r["loop_vs_bare_update"] == pytest.approx(
-        r["steps_per_s_excluding_compile"] / r["bare_updates_per_s"])
+        r["loop_updates_per_s"] / r["bare_updates_per_s"])
+    assert r["gym_eval"] is None and r["seed"] == 0
     # the first 200-step episode ends in the second chunk: the first has no point (not a 0)
     assert [s for s, _ in r["training_curve"]] == [200]
     assert r["training_curve"][0][1] == r["last_training_return"] < 0
     assert len(r["load_average_start_end"]) == 2
     with pytest.raises(ValueError, match="unknown env"):
         run_sac_benchmark("cartpole", steps=100)
+
+
+def test_gymnasium_pendulum_scores_the_actor_from_the_peers_starts():
+    import gymnasium as gym
+
+    from eahrl.rl.bench import gymnasium_pendulum_returns
+    from eahrl.rl.sac import SAC
+
+    sac = SAC(SMALL, obs_dim=3, action_dim=1)
+    params = sac.init(jax.random.PRNGKey(0))
+    returns = gymnasium_pendulum_returns(sac, params.actor_params, episodes=2)
+    # an untrained actor from the two starts: one return per episode, each the sum of 200
+    # Pendulum costs in [-16.27, 0]
+    assert len(returns) == 2 and all(-16.28 * 200 <= r <= 0 for r in returns)
+    # the same starts as gymnasium's reset(seed=10000 + i): replaying the first episode by hand
+    env = gym.make("Pendulum-v1")
+    obs, _ = env.reset(seed=10_000)
+    act = jax.jit(lambda o: sac.act(params.actor_params, o, jax.random.PRNGKey(0),
+                                    deterministic=True))
+    total, done = 0.0, False
+    while not done:
+        obs, reward, terminated, truncated, _ = env.step(2.0 * np.asarray(act(obs)))
+        total += float(reward)
+        done = terminated or truncated
+    assert returns[0] == pytest.approx(total)

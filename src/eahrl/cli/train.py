@@ -180,18 +180,25 @@ def register_bench(bench: typer.Typer) -> None:
         steps: Annotated[int, typer.Option(help="Environment steps per seed.")] = 20_000,
         seeds: Annotated[int, typer.Option(help="Seeds trained at once (vmapped).")] = 1,
         chunk_steps: Annotated[int, typer.Option(help="Steps per jitted chunk.")] = 1000,
+        seed: Annotated[int, typer.Option(help="First seed (seeds are seed, seed+1, ...).")]
+        = 0,
+        gym_eval_episodes: Annotated[int, typer.Option(
+            help="Also score the trained actor on Gymnasium's Pendulum-v1 from reset(seed="
+                 "10000 + i), i < N: the peers' evaluation in benchmarks/sac_peers.py; 0 "
+                 "skips it.")] = 0,
         as_json: Annotated[bool, typer.Option("--json", help="Print the figures as JSON.")]
         = False,
     ) -> None:
         """SAC training throughput (paper hyperparameters, one update per step) and return,
-        with the bare jitted update timed in the same run."""
+        with the bare jitted update timed between the loop's chunks."""
         import json
 
         from eahrl.rl.bench import run_sac_benchmark
 
-        if steps < 1 or seeds < 1:
-            raise ValueError("--steps and --seeds must be at least 1")
-        result = run_sac_benchmark(env, steps, seeds, chunk_steps)
+        if steps < 1 or seeds < 1 or gym_eval_episodes < 0:
+            raise ValueError("--steps and --seeds must be at least 1, --gym-eval-episodes >= 0")
+        result = run_sac_benchmark(env, steps, seeds, chunk_steps, seed=seed,
+                                   gym_eval_episodes=gym_eval_episodes)
         if as_json:
             typer.echo(json.dumps(result, indent=2))
         else:

@@ -9,10 +9,12 @@ One run measures, side by side on the same machine and process:
 - the final return: mean return of deterministic episodes after training, per seed;
 - the training curve: the mean return of the episodes finished in each chunk.
 
-The bare update is timed once before and once after the loop and the loop's share is taken
-against their mean: on a machine shared with other jobs the load moves during a run, and
-bracketing the loop keeps one timing from seeing a lighter or heavier machine than the other.
-The load average (1 min) is recorded at the start and the end for the same reason.
+The bare update is timed between the loop's chunks, a block of 1000 updates after each chunk
+of 1000 steps, and both rates are totals over the run (work done / time spent): on a shared
+virtual machine the speed of a core drifts by 10-20 % within a minute, and interleaving lets
+the loop and its ceiling see the same machine. The loop's share counts the updates it really
+ran (none during the first ``learning_starts`` steps). The load average (1 min) is recorded at
+the start and the end.
 """
 
 from __future__ import annotations
@@ -67,6 +69,7 @@ def bare_update_program(trainer, n_updates: int = 1000) -> Callable[[], float]:
             best = min(best, time.perf_counter() - t0)
         return n_updates / best
 
+    rate.n_updates = n_updates
     return rate
 
 
@@ -75,9 +78,39 @@ def bare_update_rate(trainer, n_updates: int = 1000, repeats: int = 3) -> float:
     return bare_update_program(trainer, n_updates)(repeats)
 
 
+GYM_EVAL_SEED = 10_000  # benchmarks/sac_peers.py scores the peers from the same resets
+
+
+def gymnasium_pendulum_returns(sac, actor_params, episodes: int,
+                               first_seed: int = GYM_EVAL_SEED) -> list[float]:
+    """Returns of deterministic episodes on Gymnasium's own Pendulum-v1 (the peers' env).
+
+    The initial state of a pendulum episode decides much of its return (a start hanging
+    down costs a swing-up), so agents are compared from the same ``reset(seed=...)`` states.
+    """
+    import gymnasium as gym
+
+    act = jax.jit(lambda p, o: sac.act(p, o, jax.random.PRNGKey(0), deterministic=True))
+    env = gym.make("Pendulum-v1")
+    max_torque = float(env.action_space.high[0])
+    returns = []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=first_seed + i)
+        done, total = False, 0.0
+        while not done:
+            action = np.asarray(act(actor_params, jnp.asarray(obs, jnp.float32)))
+            obs, reward, terminated, truncated, _ = env.step(max_torque * action)
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    env.close()
+    return returns
+
+
 def run_sac_benchmark(env: str = "pendulum", steps: int = 20_000, seeds: int = 1,
                       chunk_steps: int = 1000, sac: SACConfig | None = None,
-                      progress: Callable[[int], None] | None = None) -> dict:
+                      progress: Callable[[int], None] | None = None, seed: int = 0,
+                      gym_eval_episodes: int = 0) -> dict:
     if env not in ENVS:
         raise ValueError(f"unknown env {env!r} (known: {', '.join(ENVS)})")
     if steps < chunk_steps:
@@ -87,11 +120,11 @@ def run_sac_benchmark(env: str = "pendulum", steps: int = 20_000, seeds: int = 1
     sac = sac or SACConfig(buffer_size=max(steps, 1000))
     task = pendulum_task(eval_episodes=10)
     trainer = make_train(TrainConfig(sac=sac, chunk_steps=chunk_steps), task)
-    keys = jnp.stack([jax.random.PRNGKey(s) for s in range(seeds)])
+    keys = jnp.stack([jax.random.PRNGKey(seed + s) for s in range(seeds)])
 
     load_start = os.getloadavg()[0]
-    bare_rate = bare_update_program(trainer)
-    bare_before = bare_rate()
+    bare_rate = bare_update_program(trainer, n_updates=chunk_steps * sac.updates_per_step or 1)
+    bare_s = []  # seconds of each bare block, one after every chunk
     t_start = time.perf_counter()
     if seeds == 1:
         init = jax.jit(lambda k: trainer.init(k[0]))
@@ -103,40 +136,56 @@ def run_sac_benchmark(env: str = "pendulum", steps: int = 20_000, seeds: int = 1
     compiled = jax.jit(chunk, donate_argnums=0).lower(state).compile()
     t_compiled = time.perf_counter()
     curve = []  # (steps, mean return of the episodes of all seeds that ended in the chunk)
+    chunk_s, chunk_updates = [], []  # wall seconds and updates (per seed) of each chunk
     for i in range(steps // chunk_steps):
-        state = compiled(state)
+        t0 = time.perf_counter()
+        state = jax.block_until_ready(compiled(state))
+        chunk_s.append(time.perf_counter() - t0)
         c = jax.device_get(state.chunk)
+        chunk_updates.append(int(np.sum(c.updates)) / seeds)
         episodes = int(np.sum(c.episodes))
         if episodes:  # a chunk shorter than an episode may end none: no point, not a 0
             curve.append([(i + 1) * chunk_steps, float(np.sum(c.return_sum)) / episodes])
+        bare_s.append(bare_rate.n_updates / bare_rate(1))
         if progress:
             progress(chunk_steps)
-    jax.block_until_ready(state)
-    t_end = time.perf_counter()
+    train_s = float(np.sum(chunk_s))
+    t_end = t_compiled + train_s  # the loop's own time: the bare blocks between are not in it
 
     actors = state.agent.actor_params
-    final = []
+    final, final_gym = [], []
     for i in range(seeds):
         actor = actors if seeds == 1 else jax.tree_util.tree_map(lambda x, i=i: x[i], actors)
         final.append(task.evaluate(trainer.sac, actor)["mean_return"])
-    bare_after = bare_rate()
-    bare = 0.5 * (bare_before + bare_after)
+        if gym_eval_episodes:
+            final_gym.append(float(np.mean(gymnasium_pendulum_returns(
+                trainer.sac, actor, gym_eval_episodes))))
     total_steps = steps * seeds
-    loop_rate = total_steps / (t_end - t_compiled)
-    updates_per_step = sac.updates_per_step
+    loop_rate = total_steps / train_s
+    bare = bare_rate.n_updates * len(bare_s) / float(np.sum(bare_s))
+    loop_updates_rate = sum(chunk_updates) / train_s  # per seed, as the bare update is one seed's
+    pair_shares = [(u / c) / (bare_rate.n_updates / b)
+                   for u, c, b in zip(chunk_updates, chunk_s, bare_s, strict=True)]
     return {
         "env": env, "steps": steps, "seeds": seeds, "chunk_steps": chunk_steps,
         "steps_per_s": total_steps / (t_end - t_start),
         "steps_per_s_excluding_compile": loop_rate,
         "compile_s": t_compiled - t_start,
-        "train_s": t_end - t_compiled,
+        "train_s": train_s,
         "bare_updates_per_s": bare,
-        "bare_updates_per_s_before_after": [bare_before, bare_after],
-        "loop_vs_bare_update": loop_rate * updates_per_step / (bare * seeds),
+        "bare_updates_per_s_min_max": [bare_rate.n_updates / max(bare_s),
+                                       bare_rate.n_updates / min(bare_s)],
+        "loop_updates_per_s": loop_updates_rate,
+        "loop_vs_bare_update": loop_updates_rate / bare,
+        "loop_vs_bare_update_median_pair": float(np.median(pair_shares)),
         "update_flops": update_flops(trainer.sac.obs_dim, trainer.sac.action_dim, sac.hidden,
                                      sac.batch_size),
         "final_return": float(np.mean(final)),
         "final_return_per_seed": [float(r) for r in final],
+        "seed": seed,
+        "gym_eval": ({"episodes": gym_eval_episodes, "first_seed": GYM_EVAL_SEED,
+                      "mean_return": float(np.mean(final_gym)), "per_seed": final_gym}
+                     if gym_eval_episodes else None),
         "last_training_return": curve[-1][1] if curve else None,
         "training_curve": curve,
         "hyperparameters": {"hidden": list(sac.hidden), "batch_size": sac.batch_size,

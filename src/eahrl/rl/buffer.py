@@ -205,7 +205,10 @@ def buffer_sample(buffer: ReplayBuffer, key: jax.Array, batch_size: int,
     cap = capacity_per_lane(buffer)
     n_lanes = buffer.ep_start.shape[0]
     k_lane, k_t, k_her = jax.random.split(key, 3)
-    lane = jax.random.randint(k_lane, (batch_size,), 0, n_lanes)
+    if n_lanes == 1:  # the same zeros randint would give, without hashing for them
+        lane = jnp.zeros(batch_size, jnp.int32)
+    else:
+        lane = jax.random.randint(k_lane, (batch_size,), 0, n_lanes)
     oldest = jnp.maximum(buffer.head - cap, 0)
     t = jax.random.randint(k_t, (batch_size,), oldest, jnp.maximum(buffer.head, 1))
     slot = t % cap
