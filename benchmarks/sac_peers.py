@@ -12,13 +12,14 @@ hyperparameters (Table 2: two hidden layers of 256, ReLU, Adam 3e-4, L2 1e-5 as 
 weight decay, batch 64, gamma 0.99, tau 0.005, target update every 5 updates (SBX has no
 such option: it updates every step), alpha from 0.2, auto-tuned), one gradient update per
 environment step, 100 random steps first. Repeat ``k`` trains seed ``k`` of every agent.
-Throughput is environment steps per second of wall time with compilation included (and, for
-eahrl, also without). The return is the mean of 50 deterministic episodes after training on
-Gymnasium's Pendulum-v1 from ``reset(seed=10000 + i)``, the same 50 starts for every agent
-(eahrl's actor is run on Gymnasium's env for this: ``eahrl bench sac --gym-eval-episodes``);
-the start decides much of a pendulum episode's return, so 10 episodes from different starts
-were not comparable. The curve is the mean return of the training episodes finished in each
-1000 steps.
+Throughput is environment steps per second of wall time from building the agent (networks,
+optimisers, replay buffer) to the end of training, compilation included (and, for eahrl, also
+without); the peers' ``learn`` alone is recorded too (``steps_per_s_learn_only``). The
+return is the mean of 50 deterministic episodes after training on Gymnasium's Pendulum-v1
+from ``reset(seed=10000 + i)``, the same 50 starts for every agent (eahrl's actor is run on
+Gymnasium's env for this: ``eahrl bench sac --gym-eval-episodes``); the start decides much
+of a pendulum episode's return, so 10 episodes from different starts were not comparable.
+The curve is the mean return of the training episodes finished in each 1000 steps.
 
 Fairness on a shared machine: the agents run one after the other, in the order eahrl, SBX,
 SB3 on even repeats and reversed on odd ones, so a load that drifts during the run biases no
@@ -124,23 +125,30 @@ def run_peer(which: str, steps: int, seed: int) -> dict:
 
     env = gym.make("Pendulum-v1")
     if which == "sbx":
+        import jax
         from sbx import SAC
 
+        jax.block_until_ready(jax.numpy.zeros(1))  # backend up before the clock, as for eahrl
+    else:
+        from stable_baselines3 import SAC
+    # the clock runs from building the agent (networks, optimisers, replay buffer; SBX compiles
+    # its initialisation here, 2.8 s) to the end of training, as eahrl's runs from its init
+    t0 = time.perf_counter()
+    if which == "sbx":
         model = SAC("MlpPolicy", env, buffer_size=steps, seed=seed, verbose=0,
                     policy_kwargs=dict(net_arch=NET, optimizer_class=adam_l2), **HYPER)
     else:
-        from stable_baselines3 import SAC
-
         model = SAC("MlpPolicy", env, buffer_size=steps, seed=seed, verbose=0, device="cpu",
                     target_update_interval=5,
                     policy_kwargs=dict(net_arch=NET, optimizer_kwargs={"weight_decay": L2}),
                     **HYPER)
     callback = Episodes()
-    t0 = time.perf_counter()
+    t1 = time.perf_counter()
     model.learn(total_timesteps=steps, callback=callback)
     wall = time.perf_counter() - t0
     return {"agent": which, "steps": steps, "seed": seed, "steps_per_s": steps / wall,
-            "wall_s": wall,
+            "wall_s": wall, "construct_s": t1 - t0,
+            "steps_per_s_learn_only": steps / (wall - (t1 - t0)),
             "final_return": _evaluate(model),
             "training_curve": binned_curve(callback.episodes, steps)}
 
