@@ -55,6 +55,10 @@ L2 = 1e-5
 EVAL_SEEDS = range(10_000, 10_050)  # eahrl's GYM_EVAL_SEED onward
 CURVE_EVERY = 1000  # steps per point of the training curve (eahrl's chunk)
 AGENTS = ("eahrl", "sbx", "sb3")
+# eahrl with its target critics moved every update, as SBX (no interval option) and SB3 (its
+# interval counts gradient steps inside one ``train`` call, always 0 with gradient_steps=1)
+# really run: the like-for-like return comparison; not in the default set
+SAME_AS_PEERS = "eahrl_targets_every_update"
 SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -158,9 +162,11 @@ def _single_thread_env() -> dict:
                 MKL_NUM_THREADS="1")
 
 
-def _ours_cmd(eahrl: str, steps: int, seed: int = 0, evaluate: bool = True) -> list[str]:
+def _ours_cmd(eahrl: str, steps: int, seed: int = 0, evaluate: bool = True,
+              target_update_interval: int = 5) -> list[str]:
     return [eahrl, "bench", "sac", "--env", "pendulum", "--steps", str(steps), "--seed",
-            str(seed), "--gym-eval-episodes", str(len(EVAL_SEEDS) if evaluate else 0), "--json"]
+            str(seed), "--gym-eval-episodes", str(len(EVAL_SEEDS) if evaluate else 0),
+            "--target-update-interval", str(target_update_interval), "--json"]
 
 
 def _ours_row(out: str) -> dict:
@@ -183,8 +189,8 @@ def _ours_row(out: str) -> dict:
 
 def run_one(agent: str, steps: int, eahrl: str, seed: int) -> dict:
     """One agent in its own process; adds the load average around it and its CPU seconds."""
-    if agent == "eahrl":
-        cmd = _ours_cmd(eahrl, steps, seed)
+    if agent in ("eahrl", SAME_AS_PEERS):
+        cmd = _ours_cmd(eahrl, steps, seed, target_update_interval=5 if agent == "eahrl" else 1)
     else:
         cmd = [sys.executable, __file__, "--only", agent, "--steps", str(steps), "--seed",
                str(seed)]
@@ -196,7 +202,10 @@ def run_one(agent: str, steps: int, eahrl: str, seed: int) -> dict:
                          f"{out.stderr.strip().splitlines()[-1:]}")
     cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     text = out.stdout.strip()
-    row = _ours_row(text) if agent == "eahrl" else json.loads(text.splitlines()[-1])
+    if agent in ("eahrl", SAME_AS_PEERS):
+        row = dict(_ours_row(text), agent=agent)
+    else:
+        row = json.loads(text.splitlines()[-1])
     row.update(load_before=load_before, load_after=os.getloadavg()[0],
                cpu_s=(cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime))
     return row
@@ -246,7 +255,7 @@ def parallel(eahrl: str, steps: int, n: int) -> dict:
 
 def summarize(runs: list[dict]) -> dict:
     out = {}
-    for agent in AGENTS:
+    for agent in (*AGENTS, SAME_AS_PEERS):
         mine = [r for r in runs if r["agent"] == agent]
         if not mine:
             continue
@@ -255,7 +264,7 @@ def summarize(runs: list[dict]) -> dict:
                       "steps_per_s_all": rates,
                       "final_return_mean": statistics.fmean(r["final_return"] for r in mine),
                       "final_return_all": [r["final_return"] for r in mine]}
-        if agent == "eahrl":
+        if agent in ("eahrl", SAME_AS_PEERS):
             excl = [r["steps_per_s_excluding_compile"] for r in mine]
             out[agent]["steps_per_s_excluding_compile_median"] = statistics.median(excl)
             out[agent]["bare_updates_per_s_median"] = statistics.median(
@@ -287,8 +296,10 @@ def plot(json_path: str, figure: str) -> None:
 
     data = json.loads(Path(json_path).read_text())
     fig, ax = plt.subplots(figsize=(6, 3.6))
-    colors = {"eahrl": "tab:blue", "sbx": "tab:orange", "sb3": "tab:green"}
-    labels = {"eahrl": "eahrl (JAX, fused loop)", "sbx": "SBX", "sb3": "Stable-Baselines3"}
+    colors = {"eahrl": "tab:blue", "sbx": "tab:orange", "sb3": "tab:green",
+              SAME_AS_PEERS: "tab:purple"}
+    labels = {"eahrl": "eahrl (JAX, fused loop)", "sbx": "SBX", "sb3": "Stable-Baselines3",
+              SAME_AS_PEERS: "eahrl, targets every update"}
     seen = set()
     for r in data["runs"]:
         curve = r.get("training_curve") or []
@@ -301,8 +312,8 @@ def plot(json_path: str, figure: str) -> None:
     ax.axhline(-250, color="grey", ls=":", lw=1, label="-250 (issue 4 bar)")
     ax.set_xlabel("environment steps")
     ax.set_ylabel("training episode return\n(mean per 1000 steps)")
-    ax.set_title(f"SAC on Pendulum-v1, paper hyperparameters, seeds 0-{data['repeats'] - 1}"
-                 f" (one run each)", fontsize=9)
+    ax.set_title(f"SAC on Pendulum-v1, seeds 0-{data['repeats'] - 1} (one run each)",
+                 fontsize=9)
     ax.legend(fontsize=8, loc="lower right")
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -336,7 +347,7 @@ def main() -> None:
         plot(args.plot, args.figure)
         return
     agents = [a for a in args.agents.split(",") if a]
-    unknown = sorted(set(agents) - set(AGENTS))
+    unknown = sorted(set(agents) - {*AGENTS, SAME_AS_PEERS})
     if unknown or args.steps < CURVE_EVERY or args.repeats < 1:
         raise SystemExit(f"bad arguments: agents {unknown or agents}, --steps >= "
                          f"{CURVE_EVERY}, --repeats >= 1")
@@ -374,7 +385,8 @@ def main() -> None:
           f"{args.repeats} run(s), load {result['load_average_start'][0]:.1f} -> "
           f"{result['load_average_end'][0]:.1f})")
     for agent in agents:
-        ratio = 1.0 if agent == "eahrl" else s.get(f"eahrl_over_{agent}", float("nan"))
+        ratio = {"eahrl": 1.0, SAME_AS_PEERS: float("nan")}.get(
+            agent, s.get(f"eahrl_over_{agent}", float("nan")))
         print(f"{agent:8} {s[agent]['steps_per_s_median']:9.0f} {ratio:8.2f} "
               f"{s[agent]['final_return_mean']:8.0f}")
     if "eahrl" in s:

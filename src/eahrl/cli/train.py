@@ -182,6 +182,9 @@ def register_bench(bench: typer.Typer) -> None:
         chunk_steps: Annotated[int, typer.Option(help="Steps per jitted chunk.")] = 1000,
         seed: Annotated[int, typer.Option(help="First seed (seeds are seed, seed+1, ...).")]
         = 0,
+        target_update_interval: Annotated[int, typer.Option(
+            help="Updates between target-critic moves (paper Table 2: 5; SBX and SB3 as "
+                 "configured in benchmarks/sac_peers.py move them every update).")] = 5,
         gym_eval_episodes: Annotated[int, typer.Option(
             help="Also score the trained actor on Gymnasium's Pendulum-v1 from reset(seed="
                  "10000 + i), i < N: the peers' evaluation in benchmarks/sac_peers.py; 0 "
@@ -195,9 +198,13 @@ def register_bench(bench: typer.Typer) -> None:
 
         from eahrl.rl.bench import run_sac_benchmark
 
-        if steps < 1 or seeds < 1 or gym_eval_episodes < 0:
-            raise ValueError("--steps and --seeds must be at least 1, --gym-eval-episodes >= 0")
-        result = run_sac_benchmark(env, steps, seeds, chunk_steps, seed=seed,
+        if steps < 1 or seeds < 1 or gym_eval_episodes < 0 or target_update_interval < 1:
+            raise ValueError("--steps, --seeds and --target-update-interval must be at least 1, "
+                             "--gym-eval-episodes >= 0")
+        from eahrl.rl.sac import SACConfig
+
+        sac = SACConfig(buffer_size=max(steps, 1000), target_update_interval=target_update_interval)
+        result = run_sac_benchmark(env, steps, seeds, chunk_steps, sac=sac, seed=seed,
                                    gym_eval_episodes=gym_eval_episodes)
         if as_json:
             typer.echo(json.dumps(result, indent=2))
