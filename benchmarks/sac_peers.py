@@ -298,8 +298,8 @@ def plot(json_path: str, figure: str) -> None:
     fig, ax = plt.subplots(figsize=(6, 3.6))
     colors = {"eahrl": "tab:blue", "sbx": "tab:orange", "sb3": "tab:green",
               SAME_AS_PEERS: "tab:purple"}
-    labels = {"eahrl": "eahrl (JAX, fused loop)", "sbx": "SBX", "sb3": "Stable-Baselines3",
-              SAME_AS_PEERS: "eahrl, targets every update"}
+    labels = {"eahrl": "eahrl, targets every 5 updates (paper)", "sbx": "SBX",
+              "sb3": "Stable-Baselines3", SAME_AS_PEERS: "eahrl, targets every update"}
     seen = set()
     for r in data["runs"]:
         curve = r.get("training_curve") or []
@@ -323,6 +323,38 @@ def plot(json_path: str, figure: str) -> None:
     print(f"wrote {figure}")
 
 
+def table(json_path: str) -> str:
+    """The README's markdown table of a result JSON: one row per run, then the ratios."""
+    data = json.loads(Path(json_path).read_text())
+    rows = ["| repeat (seed) | agent | steps/s (compile incl.) | without compile | loop / bare "
+            "update | return (50 Gymnasium starts) | load before |",
+            "| --- | --- | --- | --- | --- | --- | --- |"]
+    for r in sorted(data["runs"], key=lambda r: (r["repeat"], r["agent"])):
+        ours = "steps_per_s_excluding_compile" in r
+        rows.append(
+            f"| {r['repeat']} ({r.get('seed', 0)}) | {r['agent']} | {r['steps_per_s']:.0f} | "
+            + (f"{r['steps_per_s_excluding_compile']:.0f} | {r['loop_vs_bare_update']:.0%} | "
+               if ours else "— | — | ")
+            + f"{r['final_return']:.1f} | {r['load_before']:.2f} |")
+    s = data["summary"]
+    lines = ["\n".join(rows), ""]
+    for peer in ("sbx", "sb3"):
+        if f"eahrl_over_{peer}" in s:
+            per = ", ".join(f"{x:.2f}" for x in s[f"eahrl_over_{peer}_per_repeat"])
+            lines.append(f"- eahrl / {peer}: {per} per repeat (median of the rates "
+                         f"{s[f'eahrl_over_{peer}']:.2f} ×)")
+    for agent in (*AGENTS, SAME_AS_PEERS):
+        if agent in s:
+            lines.append(f"- {agent}: mean return {s[agent]['final_return_mean']:.1f} over "
+                         f"{s[agent]['runs']} seed(s)")
+    if "parallel" in data:
+        p = data["parallel"]
+        lines.append(f"- {p['processes']} processes at once: {p['together_steps_per_s']:.0f} "
+                     f"steps/s against {p['one_alone_steps_per_s']:.0f} alone "
+                     f"({p['speedup']:.2f} ×)")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20_000)
@@ -337,6 +369,7 @@ def main() -> None:
     parser.add_argument("--out", help="write the JSON here (rewritten after every run)")
     parser.add_argument("--plot", metavar="JSON", help="draw the training curves of a JSON")
     parser.add_argument("--figure", default="docs/figures/sac_pendulum_curve.png")
+    parser.add_argument("--table", metavar="JSON", help="print the markdown table of a JSON")
     parser.add_argument("--only", choices=("sbx", "sb3"), help=argparse.SUPPRESS)
     parser.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -345,6 +378,9 @@ def main() -> None:
         return
     if args.plot:
         plot(args.plot, args.figure)
+        return
+    if args.table:
+        print(table(args.table))
         return
     agents = [a for a in args.agents.split(",") if a]
     unknown = sorted(set(agents) - {*AGENTS, SAME_AS_PEERS})
