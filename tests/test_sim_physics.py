@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import constructed_state
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from eahrl import sim
@@ -50,6 +50,9 @@ coords = st.floats(20.0, 380.0, allow_nan=False)
     obstacles=st.lists(st.tuples(st.floats(0, 400), st.floats(0, 400)), min_size=0, max_size=30),
     sees_boundary=st.booleans(),
 )
+# a heading a hair below 0: the ray's tiny negative sine once sent it to the wrong wall (got 0 m)
+@example(position=(20.0, 20.0), heading=-1.2389850801329268e-24, obstacles=[],
+         sees_boundary=True)
 def test_lidar_equals_analytic_ray_circle_distance(params, position, heading, obstacles,
                                                    sees_boundary):
     p = params.replace(lidar_sees_boundary=sees_boundary)
@@ -257,3 +260,16 @@ def test_safety_zone_is_checked_along_the_segment_not_only_at_its_end(params, ji
     assert end_clearance > params.safety_distance_m  # both endpoints are outside the zone
     assert float(info["min_obstacle_distance_m"]) == pytest.approx(2.0, abs=1e-3)
     assert bool(info["in_safety_zone"])
+
+
+def test_ray_box_distance_with_a_near_zero_component_of_either_sign():
+    from eahrl.sim.geometry import ray_box_distance
+
+    origin = np.array([20.0, 20.0], np.float32)
+    for tiny in (-1e-24, -0.0, 0.0, 1e-24):
+        # along +x: the wall x = 400 is 380 m away whatever the sign of the tiny y component
+        d = float(ray_box_distance(origin, np.array([1.0, tiny], np.float32), 400.0))
+        assert d == pytest.approx(380.0), tiny
+        # along -y: the wall y = 0 is 20 m away
+        assert float(ray_box_distance(origin, np.array([tiny, -1.0], np.float32), 400.0)) == \
+            pytest.approx(20.0), tiny
