@@ -196,14 +196,12 @@ def register_bench(bench: typer.Typer) -> None:
         with the bare jitted update timed between the loop's chunks."""
         import json
 
-        from eahrl.rl.bench import run_sac_benchmark
+        from eahrl.rl.bench import pendulum_sac_config, run_sac_benchmark
 
         if steps < 1 or seeds < 1 or gym_eval_episodes < 0 or target_update_interval < 1:
             raise ValueError("--steps, --seeds and --target-update-interval must be at least 1, "
                              "--gym-eval-episodes >= 0")
-        from eahrl.rl.sac import SACConfig
-
-        sac = SACConfig(buffer_size=max(steps, 1000), target_update_interval=target_update_interval)
+        sac = pendulum_sac_config(steps, target_update_interval=target_update_interval)
         result = run_sac_benchmark(env, steps, seeds, chunk_steps, sac=sac, seed=seed,
                                    gym_eval_episodes=gym_eval_episodes)
         if as_json:

@@ -35,7 +35,8 @@ ENVS = ("pendulum",)
 
 
 def bare_update_program(trainer, n_updates: int = 1000) -> Callable[[], float]:
-    """A timer of the jitted update alone: each call returns updates per second, compiled once.
+    """A timer of the jitted update alone: each call runs ``n_updates`` updates and returns
+    their wall seconds (compiled once, before the first call).
 
     The program is a scan of ``n_updates`` updates on one fixed batch of the loop's size, so
     it holds only what any SAC must compute: no environment, buffer or policy step.
@@ -61,21 +62,17 @@ def bare_update_program(trainer, n_updates: int = 1000) -> Callable[[], float]:
     compiled = jax.jit(run).lower(state, keys).compile()
     jax.block_until_ready(compiled(state, keys))
 
-    def rate(repeats: int = 3) -> float:
-        best = np.inf
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            jax.block_until_ready(compiled(state, keys))
-            best = min(best, time.perf_counter() - t0)
-        return n_updates / best
+    def seconds() -> float:
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(state, keys))
+        return time.perf_counter() - t0
 
-    rate.n_updates = n_updates
-    return rate
+    return seconds
 
 
-def bare_update_rate(trainer, n_updates: int = 1000, repeats: int = 3) -> float:
-    """Updates per second of the jitted update alone (compilation excluded), best of repeats."""
-    return bare_update_program(trainer, n_updates)(repeats)
+def pendulum_sac_config(steps: int, **overrides) -> SACConfig:
+    """The benchmark's SAC: the paper's Table 2, a replay buffer that holds the whole run."""
+    return SACConfig(buffer_size=max(steps, 1000), **overrides)
 
 
 GYM_EVAL_SEED = 10_000  # benchmarks/sac_peers.py scores the peers from the same resets
@@ -117,13 +114,14 @@ def run_sac_benchmark(env: str = "pendulum", steps: int = 20_000, seeds: int = 1
         chunk_steps = steps
     if steps % chunk_steps:
         raise ValueError(f"--steps {steps} must be a multiple of the chunk ({chunk_steps})")
-    sac = sac or SACConfig(buffer_size=max(steps, 1000))
+    sac = sac or pendulum_sac_config(steps)
     task = pendulum_task(eval_episodes=10)
     trainer = make_train(TrainConfig(sac=sac, chunk_steps=chunk_steps), task)
     keys = jnp.stack([jax.random.PRNGKey(seed + s) for s in range(seeds)])
 
     load_start = os.getloadavg()[0]
-    bare_rate = bare_update_program(trainer, n_updates=chunk_steps * sac.updates_per_step or 1)
+    bare_updates = chunk_steps * sac.updates_per_step or 1  # one block per chunk
+    bare_block = bare_update_program(trainer, n_updates=bare_updates)
     bare_s = []  # seconds of each bare block, one after every chunk
     t_start = time.perf_counter()
     if seeds == 1:
@@ -146,7 +144,7 @@ def run_sac_benchmark(env: str = "pendulum", steps: int = 20_000, seeds: int = 1
         episodes = int(np.sum(c.episodes))
         if episodes:  # a chunk shorter than an episode may end none: no point, not a 0
             curve.append([(i + 1) * chunk_steps, float(np.sum(c.return_sum)) / episodes])
-        bare_s.append(bare_rate.n_updates / bare_rate(1))
+        bare_s.append(bare_block())
         if progress:
             progress(chunk_steps)
     train_s = float(np.sum(chunk_s))
@@ -162,9 +160,9 @@ def run_sac_benchmark(env: str = "pendulum", steps: int = 20_000, seeds: int = 1
                 trainer.sac, actor, gym_eval_episodes))))
     total_steps = steps * seeds
     loop_rate = total_steps / train_s
-    bare = bare_rate.n_updates * len(bare_s) / float(np.sum(bare_s))
+    bare = bare_updates * len(bare_s) / float(np.sum(bare_s))
     loop_updates_rate = sum(chunk_updates) / train_s  # per seed, as the bare update is one seed's
-    pair_shares = [(u / c) / (bare_rate.n_updates / b)
+    pair_shares = [(u / c) / (bare_updates / b)
                    for u, c, b in zip(chunk_updates, chunk_s, bare_s, strict=True)]
     return {
         "env": env, "steps": steps, "seeds": seeds, "chunk_steps": chunk_steps,
@@ -173,8 +171,7 @@ def run_sac_benchmark(env: str = "pendulum", steps: int = 20_000, seeds: int = 1
         "compile_s": t_compiled - t_start,
         "train_s": train_s,
         "bare_updates_per_s": bare,
-        "bare_updates_per_s_min_max": [bare_rate.n_updates / max(bare_s),
-                                       bare_rate.n_updates / min(bare_s)],
+        "bare_updates_per_s_min_max": [bare_updates / max(bare_s), bare_updates / min(bare_s)],
         "loop_updates_per_s": loop_updates_rate,
         "loop_vs_bare_update": loop_updates_rate / bare,
         "loop_vs_bare_update_median_pair": float(np.median(pair_shares)),
