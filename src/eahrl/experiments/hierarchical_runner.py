@@ -31,6 +31,7 @@ from eahrl.experiments import hac
 from eahrl.experiments.checkpoint import latest_step, restore_checkpoint, save_checkpoint
 from eahrl.experiments.hac import HACConfig, HACTrainer
 from eahrl.experiments.hierarchical import LOSS_KEYS, HierarchicalTrainer
+from eahrl.experiments.programs import compile_seed_programs, seed_slice
 from eahrl.experiments.runner import RunSpec, across_seeds, truncate_csv
 from eahrl.hrl.rewards import HRLRewardConfig
 from eahrl.policies import Policy
@@ -64,12 +65,7 @@ def config_from_dict(data: dict, algo: str = "eahrl") -> EAHRLConfig | HACConfig
                               her_strategies=tuple(data["her_strategies"])))
 
 
-def _seed(tree, i: int):
-    return jax.tree_util.tree_map(lambda x: np.asarray(x)[i] if isinstance(x, np.ndarray)
-                                  else x[i], tree)
-
-
-def evaluate_seed(trainer, rs, scenario: Scenario,
+def evaluateseed_slice(trainer, rs, scenario: Scenario,
                   episodes: int, seed: int) -> dict:
     from eahrl.evaluation import evaluate, mission_keys
 
@@ -107,17 +103,9 @@ def run_eahrl(scenario: Scenario, config: EAHRLConfig | HACConfig, spec: RunSpec
     io.write_json(out / "config.json", dict(describe, fingerprint=fingerprint,
                                             seeds=list(spec.seeds)))
     keys = jax.numpy.stack([jax.random.PRNGKey(s) for s in spec.seeds])
-    # One seed runs unbatched (its lax.conds skip the HLC updates and resets they guard);
-    # under vmap a cond runs both branches, so several seeds cost more per seed.
-    if len(spec.seeds) == 1:
-        init = jax.jit(lambda k: jax.tree_util.tree_map(lambda x: x[None], trainer.init(k[0])))
-        chunk_fn = jax.jit(lambda s: jax.tree_util.tree_map(
-            lambda x: x[None], trainer.run_chunk(_seed(s, 0))), donate_argnums=0)
-    else:
-        init = jax.jit(jax.vmap(trainer.init))
-        chunk_fn = jax.jit(jax.vmap(trainer.run_chunk), donate_argnums=0)
     host = {"chunk": 0, "rows": 0, "checkpoint": 0, "evaluations": {}, "finals": {},
             "last_checkpoint_episodes": 0}
+    init, chunk_fn = compile_seed_programs(trainer, keys)
     state = init(keys)
     if resume:
         state, meta = restore_checkpoint(ckpt_dir, jax.device_get(state), fingerprint)
@@ -143,7 +131,7 @@ def run_eahrl(scenario: Scenario, config: EAHRLConfig | HACConfig, spec: RunSpec
                 continue
             row = {"chunk": host["chunk"], "seed": seed, "global_step": int(steps[i]) * n_envs,
                    "episodes": int(episodes[i]), "charts/steps_per_s": sps}
-            row.update(trainer.host_row(state, i, _seed(chunk, i)))
+            row.update(trainer.host_row(state, i, seed_slice(chunk, i)))
             rows.append(row)
             _evaluate_due(trainer, state, i, seed, int(episodes[i]), int(steps[i]) * n_envs,
                           spec, host, scenario, eval_episodes, eval_seed)
@@ -199,8 +187,8 @@ def _evaluate_due(trainer, state, i, seed, episodes, steps, spec: RunSpec, host,
            and (spec.episodes is None or p < spec.episodes)]
     if not due and not finished:
         return
-    rs = _seed(state, i)
-    metrics = io.json_safe(evaluate_seed(trainer, rs, scenario, eval_episodes, eval_seed))
+    rs = seed_slice(state, i)
+    metrics = io.json_safe(evaluateseed_slice(trainer, rs, scenario, eval_episodes, eval_seed))
     for point in due:
         host["evaluations"].setdefault(str(seed), []).append(
             {"at_episodes": point, "episodes": episodes, "steps": steps, "metrics": metrics})
@@ -237,7 +225,7 @@ def load_policy(run_dir: Path, seed_index: int = 0) -> tuple[Policy, Scenario]:
                               jax.numpy.zeros((n_seeds, 2), jax.numpy.uint32))
     template = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), template)
     state, _ = restore_checkpoint(ckpt_dir, template, fingerprint)
-    return trainer.policy(_seed(state, seed_index)), scenario
+    return trainer.policy(seed_slice(state, seed_index)), scenario
 
 
 def upper_choices(policy: Policy, params, reset_key) -> np.ndarray:

@@ -37,6 +37,7 @@ from eahrl.experiments.checkpoint import (
     restore_checkpoint,
     save_checkpoint,
 )
+from eahrl.experiments.programs import compile_seed_programs, seed_slice
 from eahrl.experiments.task import Task
 from eahrl.experiments.train import (
     LOSS_KEYS,
@@ -99,10 +100,6 @@ def across_seeds(finals: list[dict]) -> dict:
     return out
 
 
-def _seed_slice(tree, i: int):
-    return jax.tree_util.tree_map(lambda x: x[i], tree)
-
-
 def truncate_csv(path: Path, rows: int) -> None:
     if not path.exists():
         return
@@ -125,20 +122,13 @@ def run_training(task: Task, config: TrainConfig, spec: RunSpec, out: Path,
     trainer = make_train(config, task)
     n_seeds = len(spec.seeds)
     keys = jax.numpy.stack([jax.random.PRNGKey(s) for s in spec.seeds])
-    # One seed runs unbatched (its lax.cond skips work); several run as one vmapped program.
-    if n_seeds == 1:
-        init = jax.jit(lambda k: jax.tree_util.tree_map(lambda x: x[None], trainer.init(k[0])))
-        chunk_fn = jax.jit(lambda s: jax.tree_util.tree_map(
-            lambda x: x[None], trainer.run_chunk(_seed_slice(s, 0))), donate_argnums=0)
-    else:
-        init = jax.jit(jax.vmap(trainer.init))
-        chunk_fn = jax.jit(jax.vmap(trainer.run_chunk), donate_argnums=0)
     print_ = fingerprint(task, config, spec)
 
     if resume and latest_step(ckpt_dir) is None:  # before any compilation
         raise CheckpointError(f"no checkpoint to resume from in {ckpt_dir}")
     host = {"chunk": 0, "rows": 0, "checkpoint": 0, "evaluations": {}, "finals": {},
             "last_checkpoint_episodes": 0}
+    init, chunk_fn = compile_seed_programs(trainer, keys)
     state: RunnerState = init(keys)
     if resume:
         template = jax.device_get(state)
@@ -167,7 +157,7 @@ def run_training(task: Task, config: TrainConfig, spec: RunSpec, out: Path,
                 continue
             row = {"chunk": host["chunk"], "seed": seed,
                    "global_step": int(steps[i]) * config.n_envs, "episodes": int(episodes[i])}
-            row.update(chunk_metrics_row(_seed_slice(chunk, i)))
+            row.update(chunk_metrics_row(seed_slice(chunk, i)))
             row["charts/steps_per_s"] = sps
             new_rows.append(row)
             _evaluate_due(task, trainer, state, i, seed, int(episodes[i]), int(steps[i]),

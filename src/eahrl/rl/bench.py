@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from eahrl.experiments.programs import compile_seed_programs, seed_slice
 from eahrl.experiments.train import TrainConfig, make_train
 from eahrl.rl.algos.sac_flat import pendulum_task
 from eahrl.rl.sac import Batch, SACConfig, update_flops
@@ -124,14 +125,8 @@ def run_sac_benchmark(env: str = "pendulum", steps: int = 20_000, seeds: int = 1
     bare_block = bare_update_program(trainer, n_updates=bare_updates)
     bare_s = []  # seconds of each bare block, one after every chunk
     t_start = time.perf_counter()
-    if seeds == 1:
-        init = jax.jit(lambda k: trainer.init(k[0]))
-        chunk = trainer.run_chunk
-    else:
-        init = jax.jit(jax.vmap(trainer.init))
-        chunk = jax.vmap(trainer.run_chunk)
+    init, compiled = compile_seed_programs(trainer, keys)  # the programs `eahrl train` runs
     state = jax.block_until_ready(init(keys))
-    compiled = jax.jit(chunk, donate_argnums=0).lower(state).compile()
     t_compiled = time.perf_counter()
     curve = []  # (steps, mean return of the episodes of all seeds that ended in the chunk)
     chunk_s, chunk_updates = [], []  # wall seconds and updates (per seed) of each chunk
@@ -153,7 +148,7 @@ def run_sac_benchmark(env: str = "pendulum", steps: int = 20_000, seeds: int = 1
     actors = state.agent.actor_params
     final, final_gym = [], []
     for i in range(seeds):
-        actor = actors if seeds == 1 else jax.tree_util.tree_map(lambda x, i=i: x[i], actors)
+        actor = seed_slice(actors, i)
         final.append(task.evaluate(trainer.sac, actor)["mean_return"])
         if gym_eval_episodes:
             final_gym.append(float(np.mean(gymnasium_pendulum_returns(
