@@ -32,7 +32,7 @@ from eahrl.experiments.checkpoint import latest_step, restore_checkpoint, save_c
 from eahrl.experiments.hac import HACConfig, HACTrainer
 from eahrl.experiments.hierarchical import LOSS_KEYS, HierarchicalTrainer
 from eahrl.experiments.programs import compile_seed_programs, seed_slice
-from eahrl.experiments.runner import RunSpec, across_seeds, truncate_csv
+from eahrl.experiments.runner import RunSpec, across_seeds, start_or_resume
 from eahrl.hrl.rewards import HRLRewardConfig
 from eahrl.policies import Policy
 from eahrl.rl.algos.eahrl import EAHRLConfig
@@ -106,14 +106,7 @@ def run_eahrl(scenario: Scenario, config: EAHRLConfig | HACConfig, spec: RunSpec
     host = {"chunk": 0, "rows": 0, "checkpoint": 0, "evaluations": {}, "finals": {},
             "last_checkpoint_episodes": 0}
     init, chunk_fn = compile_seed_programs(trainer, keys)
-    state = init(keys)
-    if resume:
-        state, meta = restore_checkpoint(ckpt_dir, jax.device_get(state), fingerprint)
-        state = jax.device_put(state)
-        host = meta["host"]
-        truncate_csv(metrics_path, host["rows"])
-    elif metrics_path.exists():
-        metrics_path.unlink()
+    state, host = start_or_resume(init(keys), host, resume, ckpt_dir, fingerprint, metrics_path)
 
     started = time.perf_counter()
     n_seeds = len(spec.seeds)

@@ -41,7 +41,6 @@ from eahrl.experiments.programs import compile_seed_programs, seed_slice
 from eahrl.experiments.task import Task
 from eahrl.experiments.train import (
     LOSS_KEYS,
-    RunnerState,
     TrainConfig,
     chunk_metrics_row,
     make_train,
@@ -107,6 +106,19 @@ def truncate_csv(path: Path, rows: int) -> None:
     io.write_text(path, "".join(lines[: rows + 1]))
 
 
+def start_or_resume(fresh, host: dict, resume: bool, ckpt_dir: Path, fingerprint_: str,
+                    metrics_path: Path):
+    """(state, host bookkeeping) to start from: the fresh state, or the latest checkpoint
+    (refused unless its fingerprint matches) with the metrics rows written after it dropped."""
+    if not resume:
+        if metrics_path.exists():
+            metrics_path.unlink()
+        return fresh, host
+    state, meta = restore_checkpoint(ckpt_dir, jax.device_get(fresh), fingerprint_)
+    truncate_csv(metrics_path, meta["host"]["rows"])
+    return jax.device_put(state), meta["host"]
+
+
 def run_training(task: Task, config: TrainConfig, spec: RunSpec, out: Path,
                  resume: bool = False, on_chunk: Callable[[dict], None] | None = None,
                  on_rows: Callable[[list[dict]], None] | None = None) -> dict:
@@ -129,15 +141,7 @@ def run_training(task: Task, config: TrainConfig, spec: RunSpec, out: Path,
     host = {"chunk": 0, "rows": 0, "checkpoint": 0, "evaluations": {}, "finals": {},
             "last_checkpoint_episodes": 0}
     init, chunk_fn = compile_seed_programs(trainer, keys)
-    state: RunnerState = init(keys)
-    if resume:
-        template = jax.device_get(state)
-        state, meta = restore_checkpoint(ckpt_dir, template, print_)
-        state = jax.device_put(state)
-        host = meta["host"]
-        truncate_csv(metrics_path, host["rows"])
-    elif metrics_path.exists():
-        metrics_path.unlink()
+    state, host = start_or_resume(init(keys), host, resume, ckpt_dir, print_, metrics_path)
 
     started = time.perf_counter()
     steps = np.asarray(jax.device_get(state.steps))
