@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from eahrl.experiments.programs import compile_seed_programs
 from eahrl.experiments.runner import RunSpec, run_training
 from eahrl.experiments.train import TrainConfig, make_train
 from eahrl.rl.algos import build_task
@@ -37,6 +38,21 @@ def test_two_vmapped_seeds_match_two_single_seed_runs():
             both.agent, alone.agent)
         np.testing.assert_allclose(both.buffer.data.reward[i], alone.buffer.data.reward,
                                    rtol=2e-4, atol=2e-5)
+
+
+def test_compiled_seed_programs_run_the_training_loop():
+    # the drivers' programs (init compiled on a second thread, the chunk from abstract shapes)
+    # against the loop run as one jitted program (bit-identical with jaxlib 0.10.2 on CPU;
+    # compared within float tolerance, as another XLA may fuse the two programs differently)
+    trainer = make_train(TrainConfig(sac=SMALL, chunk_steps=100), pendulum_task())
+    keys = jnp.stack([jax.random.PRNGKey(3)])
+    init, chunk = compile_seed_programs(trainer, keys)
+    state = chunk(chunk(init(keys)))
+    whole = jax.jit(lambda k: trainer.train(k, 2))(keys[0])
+    assert int(state.steps[0]) == 200
+    jax.tree_util.tree_map(lambda a, b: np.testing.assert_allclose(a[0], b, rtol=1e-5, atol=1e-6),
+                           (state.agent, state.buffer, state.key), (whole.agent, whole.buffer,
+                                                                     whole.key))
 
 
 @pytest.mark.parametrize("algo", ["sac_her", pytest.param("sac", marks=pytest.mark.slow)])
