@@ -65,7 +65,7 @@ def config_from_dict(data: dict, algo: str = "eahrl") -> EAHRLConfig | HACConfig
                               her_strategies=tuple(data["her_strategies"])))
 
 
-def evaluateseed_slice(trainer, rs, scenario: Scenario,
+def evaluate_seed(trainer, rs, scenario: Scenario,
                   episodes: int, seed: int) -> dict:
     from eahrl.evaluation import evaluate, mission_keys
 
@@ -181,7 +181,7 @@ def _evaluate_due(trainer, state, i, seed, episodes, steps, spec: RunSpec, host,
     if not due and not finished:
         return
     rs = seed_slice(state, i)
-    metrics = io.json_safe(evaluateseed_slice(trainer, rs, scenario, eval_episodes, eval_seed))
+    metrics = io.json_safe(evaluate_seed(trainer, rs, scenario, eval_episodes, eval_seed))
     for point in due:
         host["evaluations"].setdefault(str(seed), []).append(
             {"at_episodes": point, "episodes": episodes, "steps": steps, "metrics": metrics})

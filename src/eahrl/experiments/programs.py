@@ -10,10 +10,11 @@ program's boundary: under ``vmap`` a ``lax.cond`` runs both branches, so the ski
 (no update before ``learning_starts``, an HLC update only when an option ends) would be lost.
 Several seeds run as one vmapped program.
 
-Both programs are compiled before the first chunk runs, the init's XLA compilation on a
-second thread while this one traces, lowers and compiles the chunk. XLA already keeps ~1.7
-cores busy while it compiles, but tracing the chunk is Python (0.5-0.8 s for flat SAC) and
-overlaps the init's compilation instead of waiting for it; compiled code is the same.
+Both programs are compiled before the first chunk runs (so no chunk's time holds a compile),
+the init's XLA compilation on a second thread while this one traces, lowers and compiles the
+chunk: tracing is Python and overlaps the init's compilation instead of waiting for it. XLA's
+compiler is itself multi-threaded, so this saves a few tenths of a second at most
+(docs/rl.md, "Throughput"); the compiled code is the same.
 """
 
 from __future__ import annotations
