@@ -53,13 +53,17 @@ def _scan(body, carry):
     return lambda c: jax.lax.scan(lambda c, _: (body(c), None), c, None, length=N)[0]
 
 
-def _bare_program(n_updates: int):
-    """(compiled scan of n_updates bare updates, its arguments), on a fixed sampled batch."""
+def _setup():
+    """(trainer, a runner state whose buffer holds one chunk, a batch sampled from it)."""
     trainer = make_train(TrainConfig(sac=SACConfig(buffer_size=20_000, learning_starts=0),
                                      chunk_steps=N), pendulum_task())
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     state = jax.jit(trainer.run_chunk)(state)
-    batch = buffer_sample(state.buffer, jax.random.PRNGKey(1), 64)
+    return trainer, state, buffer_sample(state.buffer, jax.random.PRNGKey(1), 64)
+
+
+def _bare_program(trainer, state, batch, n_updates: int):
+    """(compiled scan of n_updates bare updates on one batch, its arguments, compile seconds)."""
     keys = jax.random.split(jax.random.PRNGKey(2), n_updates)
 
     def bare(agent, keys):
@@ -69,8 +73,7 @@ def _bare_program(n_updates: int):
     lowered = jax.jit(bare).lower(state.agent, keys)
     t0 = time.perf_counter()
     compiled = lowered.compile()
-    _bare_program.compile_s = time.perf_counter() - t0
-    return compiled, (state.agent, keys)
+    return compiled, (state.agent, keys), time.perf_counter() - t0
 
 
 def _dot_flops(hlo: str) -> dict[str, float]:
@@ -86,7 +89,7 @@ def _dot_flops(hlo: str) -> dict[str, float]:
 
 
 def op_profile(n_updates: int = 1000) -> None:
-    f, args = _bare_program(n_updates)
+    f, args, _ = _bare_program(*_setup(), n_updates)
     jax.block_until_ready(f(*args))
     with tempfile.TemporaryDirectory() as d:
         with jax.profiler.trace(d, create_perfetto_trace=True):
@@ -128,7 +131,7 @@ def op_profile(n_updates: int = 1000) -> None:
 
 def _one_flag_run(n_updates: int) -> None:
     """Child of --flags: time the bare update under this process's XLA_FLAGS, print JSON."""
-    f, args = _bare_program(n_updates)
+    f, args, compile_s = _bare_program(*_setup(), n_updates)
     out = jax.block_until_ready(f(*args))
     digest = hashlib.sha1(b"".join(np.asarray(x).tobytes()
                                    for x in jax.tree_util.tree_leaves(out))).hexdigest()
@@ -138,14 +141,11 @@ def _one_flag_run(n_updates: int) -> None:
     wall = time.perf_counter() - t0
     print(json.dumps({"updates_per_s": 3 * n_updates / wall,
                       "cores_busy": (time.process_time() - c0) / wall,
-                      "compile_s": _bare_program.compile_s, "digest": digest}))
+                      "compile_s": compile_s, "digest": digest}))
 
 
 def flag_ab(flag_sets: list[str], rounds: int, n_updates: int = 1000) -> None:
-    results = {flags: [] for flags in flag_sets}
-    compile_s = {flags: [] for flags in flag_sets}
-    cores = {flags: [] for flags in flag_sets}
-    digests = {}
+    rows = {flags: [] for flags in flag_sets}  # one child's JSON per round
     for _ in range(rounds):
         for flags in flag_sets:
             env = dict(os.environ, XLA_FLAGS=flags)
@@ -153,31 +153,21 @@ def flag_ab(flag_sets: list[str], rounds: int, n_updates: int = 1000) -> None:
                                   env=env, capture_output=True, text=True, check=False)
             if proc.returncode:
                 raise SystemExit(f"XLA_FLAGS={flags!r}: {proc.stderr.strip().splitlines()[-1]}")
-            row = json.loads(proc.stdout.strip().splitlines()[-1])
-            results[flags].append(row["updates_per_s"])
-            compile_s[flags].append(row["compile_s"])
-            cores[flags].append(row["cores_busy"])
-            digests[flags] = row["digest"]
-    first = digests[flag_sets[0]]
+            rows[flags].append(json.loads(proc.stdout.strip().splitlines()[-1]))
+    first = rows[flag_sets[0]][-1]["digest"]
     print(f"bare update under XLA flag sets, {rounds} alternating rounds, medians of "
           "updates/s (wall), CPU time / wall time, and compile time:")
     for flags in flag_sets:
-        same = "bit-identical" if digests[flags] == first else "DIFFERENT bits"
-        print(f"  {np.median(results[flags]):6.0f}/s  {np.median(cores[flags]):4.2f} cores busy"
-              f"  compile {np.median(compile_s[flags]):4.2f} s  {same:14s}  XLA_FLAGS={flags!r}")
+        med = {k: np.median([r[k] for r in rows[flags]])
+               for k in ("updates_per_s", "cores_busy", "compile_s")}
+        same = "bit-identical" if rows[flags][-1]["digest"] == first else "DIFFERENT bits"
+        print(f"  {med['updates_per_s']:6.0f}/s  {med['cores_busy']:4.2f} cores busy"
+              f"  compile {med['compile_s']:4.2f} s  {same:14s}  XLA_FLAGS={flags!r}")
 
 
 def main(rounds: int = 15) -> None:
-    trainer = make_train(TrainConfig(sac=SACConfig(buffer_size=20_000, learning_starts=0),
-                                     chunk_steps=N), pendulum_task())
-    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
-    state = jax.jit(trainer.run_chunk)(state)  # a filled buffer to sample from
-    batch = buffer_sample(state.buffer, jax.random.PRNGKey(1), 64)
-    keys = jax.random.split(jax.random.PRNGKey(2), N)
-
-    def bare(agent, keys):
-        return jax.lax.scan(lambda a, k: (trainer.sac.update(a, batch, k)[0], None),
-                            agent, keys)[0]
+    trainer, state, batch = _setup()
+    bare = _bare_program(trainer, state, batch, N)[:2]
 
     x = jax.random.normal(jax.random.PRNGKey(3), (2, 64, 256))
     w = jax.random.normal(jax.random.PRNGKey(4), (256, 256)) * 0.06
@@ -192,7 +182,7 @@ def main(rounds: int = 15) -> None:
         return c + 1e-6 * g[0, 0, 0]
 
     progs = {
-        "bare update": (jax.jit(bare).lower(state.agent, keys).compile(), (state.agent, keys)),
+        "bare update": bare,
         "training loop step": (jax.jit(trainer.run_chunk).lower(state).compile(), (state,)),
         "16 fwd matmuls 64x256x256": (jax.jit(_scan(dots, x[0])).lower(x[0]).compile(),
                                       (x[0],)),
