@@ -4,7 +4,7 @@
 
 Prints JSON: milliseconds per decision (9 candidates: to each and then to the station) for
 ``eahrl.battery.agent.battery_needed_wh`` at 8 fixed-point passes, and for the
-``eahrl.hrl.cruise_power`` table the agents use (plus the one-off time to build the table).
+``eahrl.battery.cruise_power`` table the agents use (plus the one-off time to build the table).
 This is the measurement behind ``docs/hrl.md``'s "why a table".
 """
 
@@ -34,7 +34,7 @@ def main() -> None:
 
     from eahrl.battery import load_shipped
     from eahrl.battery.agent import battery_needed_wh, start_history
-    from eahrl.hrl.cruise_power import cruise_power
+    from eahrl.battery.cruise_power import cruise_power
     from eahrl.sim.scenarios import load_scenario
 
     predictor = load_shipped("power-sim")

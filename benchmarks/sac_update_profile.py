@@ -40,10 +40,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from eahrl.experiments.train import TrainConfig, make_train
-from eahrl.rl.algos.sac_flat import pendulum_task
 from eahrl.rl.buffer import buffer_sample
+from eahrl.rl.loop import TrainConfig, make_train
 from eahrl.rl.sac import SACConfig
+from eahrl.rl.toy_tasks import pendulum_task
 
 N = 200  # units per timed call
 MATMUL_FLOP = 2 * 64 * 256 * 256

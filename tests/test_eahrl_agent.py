@@ -8,27 +8,22 @@ import numpy as np
 import optax
 import pytest
 
-from eahrl.experiments.hierarchical import (
-    STATION,
-    HierarchicalTrainer,
-    decide,
-    fresh_option,
-    hlc_view,
-    reached_batch,
-    sample_llc,
-)
-from eahrl.hrl.options import OptionEnd, option_end
-from eahrl.rl.algos.eahrl import (
+from eahrl.agents.eahrl.config import EAHRLConfig
+from eahrl.agents.eahrl.decisions import STATION, decide, fresh_option, hlc_view
+from eahrl.agents.eahrl.networks import (
     BUDGET_OBS,
     HLC_OBS,
     CandidateSAC,
-    EAHRLConfig,
     EnergyAwareSAC,
     budget_obs,
     make_agents,
     step_energy_from_obs,
 )
+from eahrl.agents.eahrl.options import OptionEnd, option_end
+from eahrl.agents.eahrl.trainer import HierarchicalTrainer
+from eahrl.agents.goal_conditioned import reached_batch, sample_llc
 from eahrl.rl.buffer import HERConfig, Transition, buffer_add, buffer_init
+from eahrl.rl.driver import LoopConfig
 from eahrl.rl.sac import SACConfig
 from eahrl.sim.core import reset, step
 from eahrl.sim.observations import N_CANDIDATES
@@ -99,7 +94,7 @@ def test_feasibility_masks_targets_beyond_the_battery_and_never_the_station():
 
 def test_hlc_transition_spans_the_option_with_discounted_reward_and_next_state():
     cfg = small_config(horizon=5)
-    trainer = HierarchicalTrainer(cfg, PARAMS, n_envs=1, chunk_steps=1)
+    trainer = HierarchicalTrainer(cfg, SCENARIO, LoopConfig(chunk_steps=1))
     rs = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     lane_step = jax.jit(trainer._lane_step)
     sim_step = jax.jit(step, static_argnums=())
@@ -126,7 +121,7 @@ def test_hlc_transition_spans_the_option_with_discounted_reward_and_next_state()
     t = outs[-1]["hlc"]
     gamma = cfg.hlc.gamma
     summed = sum(gamma**i * r for i, r in enumerate(rewards))
-    from eahrl.hrl.rewards import hlc_reward
+    from eahrl.agents.rewards import hlc_reward
 
     r_dec = float(hlc_reward(
         cfg.rewards, chose_station=False, feasible=d.feasible, distance_m=d.distance_m,
@@ -209,7 +204,7 @@ def test_energy_term_moves_the_speed_toward_the_energy_optimal_one(speed):
 
 def test_failure_relabeling_of_a_crashed_option_makes_the_crash_point_the_goal():
     trainer = HierarchicalTrainer(small_config(her_strategies=("failure",), n_sampled_goal=1000),
-                                  PARAMS)
+                                  SCENARIO)
     goal = jnp.array([0.9, 0.9])
     positions = jnp.array([[0.1, 0.1], [0.12, 0.1], [0.14, 0.1]])
 

@@ -8,9 +8,10 @@ from __future__ import annotations
 import jax
 import pytest
 
+from eahrl.agents.eahrl.config import EAHRLConfig
+from eahrl.agents.eahrl.trainer import HierarchicalTrainer
 from eahrl.evaluation import evaluate
-from eahrl.experiments.hierarchical import HierarchicalTrainer
-from eahrl.rl.algos.eahrl import EAHRLConfig
+from eahrl.rl.driver import LoopConfig
 from eahrl.rl.sac import SACConfig
 from eahrl.sim.scenarios import Scenario
 
@@ -25,7 +26,7 @@ def test_eahrl_serves_both_targets_in_most_easy_missions():
                                        learning_starts=1000),
                          hlc=SACConfig(learning_rate=1e-4, buffer_size=10_000),
                          hlc_learning_starts=100)
-    trainer = HierarchicalTrainer(config, EASY.to_params(), n_envs=1, chunk_steps=1000)
+    trainer = HierarchicalTrainer(config, EASY, LoopConfig(chunk_steps=1000))
     rs = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     chunk = jax.jit(trainer.run_chunk, donate_argnums=0)
     for _ in range(20):  # 20 000 environment steps, about 400 missions

@@ -1,4 +1,4 @@
-"""An ``eahrl`` run directory round-trips: the agent ``load_policy`` rebuilds from it scores the
+"""An ``eahrl`` run directory round-trips: the agent ``load_agent`` rebuilds from it scores the
 same missions exactly as the run's own final evaluation. Slow: ``pytest -m slow``."""
 
 from __future__ import annotations
@@ -7,10 +7,11 @@ import csv
 
 import pytest
 
+from eahrl.agents.eahrl.config import EAHRLConfig
+from eahrl.agents.eahrl.trainer import HierarchicalTrainer
+from eahrl.agents.loading import load_agent
 from eahrl.evaluation import evaluate
-from eahrl.experiments.hierarchical_runner import load_policy, run_eahrl
-from eahrl.experiments.runner import RunSpec
-from eahrl.rl.algos.eahrl import EAHRLConfig
+from eahrl.rl.driver import LoopConfig, RunSpec, run_training
 from eahrl.rl.sac import SACConfig
 from eahrl.sim.scenarios import Scenario
 
@@ -19,18 +20,23 @@ pytestmark = pytest.mark.slow  # about 75 s of CPU: training, checkpoint, two ev
 TINY = SACConfig(hidden=(16, 16), buffer_size=2000, batch_size=8, learning_starts=20)
 SHORT = Scenario(name="short", n_obstacles=0, n_targets=2, payloads_g=(25.0, 25.0),
                  initial_charge=1.0, max_steps=40)
+LOOP = LoopConfig(chunk_steps=50, eval_episodes=3)
 
 
-def test_run_directory_round_trips_through_load_policy(tmp_path):
+def run_eahrl(config, spec, out, **kwargs):
+    return run_training(HierarchicalTrainer(config, SHORT, LOOP), spec, out, **kwargs)
+
+
+def test_run_directory_round_trips_through_load_agent(tmp_path):
     config = EAHRLConfig(llc=TINY, hlc=TINY, hlc_buffer_size=200, hlc_learning_starts=5)
-    spec = RunSpec(algo="eahrl", total_steps=100, seeds=(0,), eval_at=(), checkpoint_every=0)
-    summary = run_eahrl(SHORT, config, spec, tmp_path, chunk_steps=50, eval_episodes=3)
+    spec = RunSpec(total_steps=100, seeds=(0,), eval_at=(), checkpoint_every=0)
+    summary = run_eahrl(config, spec, tmp_path)
     final = summary["per_seed"]["0"]["final"]
     rows = (tmp_path / "metrics.csv").read_text().splitlines()
     assert len(rows) == 3 and "charts/switch_episode" in rows[0]
-    policy, scenario = load_policy(tmp_path)
-    assert scenario == SHORT
-    again = evaluate(policy, scenario, episodes=3, seed=0)
+    policy, info = load_agent(tmp_path)
+    assert info["algo"] == "eahrl"
+    again = evaluate(policy, SHORT, episodes=3, seed=0)
     for key in ("success_rate", "collision_rate", "depletion_rate", "avg_reward",
                 "mean_energy_wh"):
         assert again[key] == final[key], key
@@ -45,8 +51,8 @@ def test_interrupted_run_resumes_to_the_same_summary(tmp_path):
     """A run that dies after a checkpoint and is resumed ends exactly where an uninterrupted
     run ends (the SIGKILL version for the flat agents is tests/test_train.py)."""
     config = EAHRLConfig(llc=TINY, hlc=TINY, hlc_buffer_size=200, hlc_learning_starts=5)
-    spec = RunSpec(algo="eahrl", total_steps=200, seeds=(0,), eval_at=(), checkpoint_every=1)
-    whole = run_eahrl(SHORT, config, spec, tmp_path / "whole", chunk_steps=50, eval_episodes=3)
+    spec = RunSpec(total_steps=200, seeds=(0,), eval_at=(), checkpoint_every=1)
+    whole = run_eahrl(config, spec, tmp_path / "whole")
 
     chunks = []
 
@@ -56,11 +62,9 @@ def test_interrupted_run_resumes_to_the_same_summary(tmp_path):
             raise _Crash
 
     with pytest.raises(_Crash):
-        run_eahrl(SHORT, config, spec, tmp_path / "cut", chunk_steps=50, eval_episodes=3,
-                  on_chunk=die_at_third_chunk)
+        run_eahrl(config, spec, tmp_path / "cut", on_chunk=die_at_third_chunk)
     assert not (tmp_path / "cut" / "summary.json").exists()
-    resumed = run_eahrl(SHORT, config, spec, tmp_path / "cut", chunk_steps=50, eval_episodes=3,
-                        resume=True)
+    resumed = run_eahrl(config, spec, tmp_path / "cut", resume=True)
     assert resumed == whole
 
     def rows(run):  # wall-clock throughput is the one column that may differ

@@ -6,17 +6,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from eahrl.experiments.hac import HACConfig, HACTrainer
+from eahrl.agents.hac import HACConfig, HACTrainer
+from eahrl.rl.driver import LoopConfig
 from eahrl.rl.sac import SACConfig
 from eahrl.sim.scenarios import Scenario
 
 SMALL = SACConfig(hidden=(16, 16), buffer_size=2000, batch_size=8, learning_starts=10_000)
-PARAMS = Scenario(name="easy", n_obstacles=0, n_targets=2, payloads_g=(25.0, 25.0),
-                  initial_charge=1.0).to_params()
+EASY = Scenario(name="easy", n_obstacles=0, n_targets=2, payloads_g=(25.0, 25.0),
+                initial_charge=1.0)
+PARAMS = EASY.to_params()
 
 
 CFG = HACConfig(low=SMALL, high=SMALL, horizon=5, high_buffer_size=100)
-TRAINER = HACTrainer(CFG, PARAMS, chunk_steps=1)
+TRAINER = HACTrainer(CFG, EASY, LoopConfig(chunk_steps=1))
 _init = jax.jit(TRAINER.init)
 _step = jax.jit(TRAINER._step)  # one compiled step serves both tests
 

@@ -7,15 +7,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from eahrl.hrl.feasibility import (
+from eahrl.agents.eahrl.feasibility import (
     feasible_candidates,
     init_margin,
     margin_fraction,
     update_margin,
 )
-from eahrl.hrl.options import OptionEnd, OptionState, option_end, option_return
-from eahrl.hrl.rewards import HRLRewardConfig, hlc_reward, llc_reward
-from eahrl.hrl.switching import init_switch, update_switch
+from eahrl.agents.eahrl.options import OptionEnd, OptionState, option_end, option_return
+from eahrl.agents.eahrl.switching import init_switch, update_switch
+from eahrl.agents.rewards import HRLRewardConfig, hlc_reward, llc_reward
 
 CFG = HRLRewardConfig()
 
@@ -155,8 +155,8 @@ def test_margin_adapts_to_predictor_errors():
 
 
 def test_cruise_power_table_interpolates_and_has_a_speed_gradient():
+    from eahrl.battery.cruise_power import cruise_power
     from eahrl.energy.power_model import electrical_power
-    from eahrl.hrl.cruise_power import cruise_power
     from eahrl.sim.scenarios import load_scenario
 
     params = load_scenario("train").to_params()
@@ -181,7 +181,7 @@ def test_cruise_power_table_interpolates_and_has_a_speed_gradient():
 def test_lstm_cruise_power_follows_the_physics_it_was_trained_on():
     """The shipped simulator-trained predictor, asked for steady cruise, stays near the power
     model that generated its training flights (its held-out next-step error is ~12 W)."""
-    from eahrl.hrl.cruise_power import cruise_power
+    from eahrl.battery.cruise_power import cruise_power
     from eahrl.sim.scenarios import load_scenario
 
     params = load_scenario("train").to_params()

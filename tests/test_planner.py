@@ -10,11 +10,11 @@ import jax
 import numpy as np
 import pytest
 
-from eahrl.planner import PLANNER, STATION, plan_mission
+from eahrl.planner import STATION, plan_mission
 from eahrl.planner.cruise import cruise_table
 from eahrl.planner.tour import BatteryBudget, best_order, subset_masses
 from eahrl.planner.visibility import build_graph, segments_clear
-from eahrl.policies import get_policy
+from eahrl.policies import PLANNER, get_policy
 from eahrl.rollout import rollout
 from eahrl.sim.core import reset as _reset
 from eahrl.sim.core import step as _step

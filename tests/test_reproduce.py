@@ -142,8 +142,8 @@ def test_export_round_trip_same_actions(smoke, tmp_path, algo):
     """The shipped format (actor parameters only) flies exactly as the training checkpoint."""
     import jax
 
+    from eahrl.agents.loading import export_agent, load_agent, load_pretrained
     from eahrl.evaluation import mission_keys
-    from eahrl.experiments.agents import export_agent, load_agent, load_pretrained
     from eahrl.rollout import rollout
     from eahrl.sim.scenarios import load_scenario
 

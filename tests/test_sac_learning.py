@@ -10,10 +10,10 @@ from __future__ import annotations
 import jax
 import pytest
 
-from eahrl.experiments.train import TrainConfig, make_train
-from eahrl.rl.algos.sac_flat import pendulum_task
-from eahrl.rl.algos.sac_her import HERConfig, point_goal_task
+from eahrl.rl.buffer import HERConfig
+from eahrl.rl.loop import TrainConfig, make_train
 from eahrl.rl.sac import SACConfig
+from eahrl.rl.toy_tasks import pendulum_task, point_goal_task
 
 pytestmark = pytest.mark.slow
 

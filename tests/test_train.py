@@ -15,12 +15,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from eahrl.experiments.programs import compile_seed_programs
-from eahrl.experiments.runner import RunSpec, run_training
-from eahrl.experiments.train import TrainConfig, make_train
-from eahrl.rl.algos import build_task
-from eahrl.rl.algos.sac_flat import pendulum_task
+from eahrl.agents.registry import get_algorithm
+from eahrl.rl.driver import LoopConfig, RunSpec, run_training
+from eahrl.rl.loop import TrainConfig, make_train
+from eahrl.rl.programs import compile_seed_programs
 from eahrl.rl.sac import SACConfig
+from eahrl.rl.toy_tasks import pendulum_task
 
 SMALL = SACConfig(hidden=(16, 16), buffer_size=2000, batch_size=16, learning_starts=50)
 
@@ -57,11 +57,15 @@ def test_compiled_seed_programs_run_the_training_loop():
 
 @pytest.mark.parametrize("algo", ["sac_her", pytest.param("sac", marks=pytest.mark.slow)])
 def test_sim_tasks_train_and_evaluate(tmp_path, algo):
-    config = TrainConfig(sac=SACConfig(hidden=(16,), buffer_size=1000, batch_size=8,
-                                       learning_starts=20), chunk_steps=40, n_envs=2)
-    task = build_task(algo, "train", eval_episodes=3, her_strategies=("future", "failure"))
-    spec = RunSpec(algo=algo, total_steps=80, seeds=(0,), eval_at=(), checkpoint_every=0)
-    summary = run_training(task, config, spec, tmp_path / algo)
+    algorithm = get_algorithm(algo)
+    options = {"hidden": "16", "buffer_size": 1000, "batch_size": 8, "learning_starts": 20}
+    if algo == "sac_her":
+        options["her_strategy"] = "future,failure"
+    config = algorithm.build_config(options)
+    trainer = algorithm.make_trainer(config, "train", LoopConfig(n_envs=2, chunk_steps=40,
+                                                                 eval_episodes=3))
+    spec = RunSpec(total_steps=80, seeds=(0,), eval_at=(), checkpoint_every=0)
+    summary = run_training(trainer, spec, tmp_path / algo)
     final = summary["per_seed"]["0"]["final"]
     assert final["episodes"] == 3 and 0.0 <= final["success_rate"] <= 1.0
     assert final["policy"] == algo

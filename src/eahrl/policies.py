@@ -7,6 +7,19 @@ A policy has two halves, so that planning can run on the host while flying runs 
   must be a pytree of fixed-shape arrays so many missions can be stacked and vmapped.
 - ``act(key, policy_state, state, params) -> (action, policy_state)``: pure JAX, jit- and
   vmap-safe; ``action`` is in [-1, 1]^2 (speed change, heading change).
+
+Two optional hooks let the renderer and the evaluator show more of a policy without knowing
+which one it is:
+
+- ``upper_goal(policy_state) -> [2] array``: for hierarchical policies, the world position (m)
+  the upper level is currently sending the drone to, read off an *unbatched* policy state
+  (:func:`eahrl.viz.flight.upper_choices` joins the successive goals of a mission).
+- ``diagnostics(params, keys) -> dict``: extra evaluation figures the policy computes for the
+  missions of ``keys`` (e.g. how often an upper level picked an infeasible target); ``eahrl
+  evaluate`` adds them to its report.
+
+The classical planner is offered here as :data:`PLANNER` (built from :mod:`eahrl.planner`'s
+``init`` and ``act``), so that the planner package itself needs nothing from this layer.
 """
 
 from __future__ import annotations
@@ -18,12 +31,28 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from eahrl import planner
+
 
 @dataclass(frozen=True)
 class Policy:
+    """A named ``init``/``act`` pair, plus optional hooks (``None`` when a policy has none).
+
+    Attributes:
+        name: what reports and figures call the policy.
+        init: ``(key, state, params) -> policy_state``, once per mission, host-side allowed.
+        act: ``(key, policy_state, state, params) -> (action, policy_state)``, pure JAX.
+        upper_goal: ``(policy_state) -> jax.Array`` of shape [2]: for a hierarchical policy,
+            the world position (m) its upper level is currently sending the drone to.
+        diagnostics: ``(params, keys) -> dict``: extra evaluation figures the policy computes
+            for the missions of the [n] reset ``keys`` under ``params``.
+    """
+
     name: str
     init: Callable[..., Any]
     act: Callable[..., tuple[jax.Array, Any]]
+    upper_goal: Callable[[Any], jax.Array] | None = None
+    diagnostics: Callable[[Any, jax.Array], dict] | None = None
 
 
 def _random_init(key, state, params):
@@ -35,13 +64,12 @@ def _random_act(key, policy_state, state, params):
 
 
 RANDOM = Policy("random", _random_init, _random_act)
+PLANNER = Policy("planner", planner.init, planner.act)
 
 
 def get_policy(name: str) -> Policy:
     if name == "random":
         return RANDOM
     if name == "planner":
-        from eahrl.planner import PLANNER
-
         return PLANNER
     raise ValueError(f"unknown policy {name!r} (known: planner, random)")

@@ -66,7 +66,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Write the acting part of a trained agent (actor parameters and config, no replay
         buffer) so that `--pretrained NAME` loads it with no training run around."""
-        from eahrl.experiments.agents import export_agent as export
+        from eahrl.agents.loading import export_agent as export
 
         folder = export(checkpoint, name, seed_index, agents_dir)
         size = sum(p.stat().st_size for p in folder.iterdir())

@@ -33,69 +33,14 @@ def _agent(policy_name: str, checkpoint: Path | None, pretrained: str | None):
     if checkpoint is not None and pretrained is not None:
         raise ValueError("give --checkpoint or --pretrained, not both")
     if checkpoint is not None:
-        from eahrl.experiments.agents import load_agent
+        from eahrl.agents.loading import load_agent
 
         return load_agent(checkpoint)[0]
     if pretrained is not None:
-        from eahrl.experiments.agents import load_pretrained
+        from eahrl.agents.loading import load_pretrained
 
         return load_pretrained(pretrained)[0]
     return _policy(policy_name)
-
-
-def fly_and_draw(scenario_name: str, seed: int, policy_name: str, out: Path,
-                 checkpoint: Path | None = None, policy=None) -> dict:
-    """Fly mission `seed` of a scenario and write its figure; return the mission's figures.
-    With ``checkpoint`` (any training run directory) or ``policy`` (a Policy object) a
-    trained agent flies; for eahrl and hac agents the dotted line joins the upper level's
-    choices in order."""
-    import jax
-    import numpy as np
-
-    from eahrl.evaluation import mission_keys, mission_outcomes, summarise
-    from eahrl.rollout import rollout
-    from eahrl.sim.batch import batched_reset
-    from eahrl.sim.scenarios import load_scenario
-    from eahrl.viz.mission_plot import mission_figure, save_figure
-
-    scenario = load_scenario(scenario_name)
-    params = scenario.to_params()
-    if checkpoint is not None:
-        from eahrl.experiments.agents import load_agent
-
-        policy, _ = load_agent(checkpoint)
-    if policy is not None:
-        policy_name = policy.name
-    else:
-        policy = _policy(policy_name)
-    keys = mission_keys(seed, 1)
-    final, infos = rollout(policy, params, keys)
-    first = jax.tree.map(lambda x: x[0], jax.jit(batched_reset)(keys, params)[1])
-    last = jax.tree.map(lambda x: x[0], final)
-    alive = ~np.concatenate([[False], np.asarray(infos["terminated"] | infos["truncated"])[:-1, 0]])
-    alive = np.logical_and.accumulate(alive)
-    path = np.vstack([np.asarray(first.position)[None], np.asarray(infos["position"])[alive, 0]])
-    battery = np.concatenate([[float(first.battery_wh)], np.asarray(infos["battery_wh"])[alive, 0]])
-    times = np.concatenate([[0.0], np.asarray(infos["time_s"])[alive, 0]])
-    waypoints = None
-    if policy_name == "planner":
-        from eahrl.planner import plan_mission
-
-        waypoints = plan_mission(first, params).waypoints
-    elif policy.name in ("eahrl", "hac"):  # the policies whose state holds the upper goal
-        from eahrl.experiments.hierarchical_runner import upper_choices
-
-        waypoints = upper_choices(policy, params, keys[0])
-    summary = summarise(mission_outcomes(final, infos))
-    outcome = ("success" if summary["success_rate"] else "collision" if summary["collision_rate"]
-               else "battery depleted" if summary["depletion_rate"] else "timeout")
-    title = (f"{scenario.name}, seed {seed}, {policy_name}: {outcome}; "
-             f"{summary['mean_energy_wh']:.2f} Wh, {summary['mean_path_length_m']:.0f} m, "
-             f"{summary['mean_mission_time_s']:.0f} s")
-    save_figure(mission_figure(first, last, params, path, battery, times, waypoints, title), out)
-    summary.update(scenario=scenario.name, seed=seed, policy=policy_name, outcome=outcome,
-                   figure=str(out))
-    return summary
 
 
 def register(app: typer.Typer) -> None:
@@ -124,7 +69,7 @@ def register(app: typer.Typer) -> None:
         """
         import secrets
 
-        from eahrl.experiments.agents import resolve_pretrained
+        from eahrl.agents.loading import resolve_pretrained
         from eahrl.io import json_safe, write_json
 
         start = time.perf_counter()
@@ -135,6 +80,8 @@ def register(app: typer.Typer) -> None:
         except ValueError as exc:
             typer.echo(f"{exc}; the planner flies instead", err=True)
             policy = _policy("planner")
+        from eahrl.viz.flight import fly_and_draw
+
         summary = fly_and_draw(scenario, seed, policy.name, out / "mission.png", policy=policy)
         summary["wall_time_s"] = round(time.perf_counter() - start, 2)
         summary["pretrained"] = pretrained if policy.name != "planner" else None
@@ -158,6 +105,8 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Draw one flown mission: obstacles, targets, station, the path coloured by battery,
         and the battery-over-time curve beside it."""
+        from eahrl.viz.flight import fly_and_draw
+
         pilot = _agent(policy, checkpoint, pretrained)
         summary = fly_and_draw(scenario, seed, pilot.name, out, policy=pilot)
         if as_json:
@@ -188,11 +137,10 @@ def register(app: typer.Typer) -> None:
         policy = pol.name
         with progress_bar(f"{policy} on {scen.name}", episodes, quiet=as_json) as advance:
             result = run_evaluation(pol, scen, episodes, seed, progress=advance)
-        if pol.name == "eahrl":
+        if pol.diagnostics is not None:  # the policy's own extra figures, if it has any
             from eahrl.evaluation import mission_keys
-            from eahrl.experiments.hierarchical_runner import hlc_pick_stats
 
-            result.update(hlc_pick_stats(pol, scen.to_params(), mission_keys(seed, episodes)))
+            result.update(pol.diagnostics(scen.to_params(), mission_keys(seed, episodes)))
         if as_json:
             typer.echo(json.dumps(result, indent=2))
         else:

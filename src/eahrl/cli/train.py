@@ -8,7 +8,9 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+import typer.core
 
+from eahrl.agents.algorithm import SHARED_OPTIONS as SHARED
 from eahrl.cli.common import fail_cleanly
 
 
@@ -65,13 +67,46 @@ def _tensorboard(out: Path, enabled: bool):
             w.close()
 
 
+def _algorithms_help() -> str:
+    """Every registered algorithm with its settings (read when --help is printed)."""
+    from eahrl.agents import settings
+    from eahrl.agents.algorithm import SHARED_OPTIONS
+    from eahrl.agents.registry import ALGORITHMS
+
+    lines = ["Algorithms and their settings (any of them with --set FIELD=VALUE; "
+             "`--algo A --list-settings` prints each with its default and meaning):", ""]
+    for algo in ALGORITHMS.values():
+        options = ", ".join("--" + o.replace("_", "-") for o in algo.options
+                            if o in SHARED_OPTIONS)
+        lines.append(f"{algo.name}: {algo.summary}. Settings: "
+                     f"{', '.join(settings.groups(algo.config_type))}. Options: {options}.")
+        lines.append("")
+    return "\n".join(lines)
+
+
+class _TrainCommand(typer.core.TyperCommand):
+    """Its epilog lists the registry's algorithms, built only when help is asked for (the
+    registry imports JAX and every agent)."""
+
+    def format_help(self, ctx, formatter):
+        self.epilog = _algorithms_help()
+        return super().format_help(ctx, formatter)
+
+
+def _list_settings(algo_name: str, config) -> None:
+    from eahrl.agents import settings
+
+    for path, value, doc in settings.settings(type(config), config):
+        shown = ",".join(map(str, value)) if isinstance(value, tuple) else value
+        typer.echo(f"{path} = {shown}" + (f"    # {doc}" if doc else ""))
+
+
 def register(app: typer.Typer) -> None:
-    @app.command("train")
+    @app.command("train", cls=_TrainCommand)
     @fail_cleanly
     def train(
         algo: Annotated[str, typer.Option(
-            help="sac (flat SAC), sac_her (SAC + HER), eahrl (the proposed hierarchy) or hac "
-                 "(HAC with SAC).")]
+            help="Algorithm from the registry (listed below): eahrl, hac, sac, sac_her.")]
         = "sac",
         scenario: Annotated[str, typer.Option(
             "--scenario", "-s",
@@ -99,72 +134,77 @@ def register(app: typer.Typer) -> None:
         chunk_steps: Annotated[int, typer.Option(
             help="Environment steps per jitted chunk (metrics stream between chunks).")] = 1000,
         n_envs: Annotated[int, typer.Option(help="Environments per seed.")] = 1,
-        hidden: Annotated[str, typer.Option(help="Hidden widths, comma-separated.")] = "256,256",
-        buffer_size: Annotated[int, typer.Option(help="Replay capacity per seed.")] = 1_000_000,
-        batch_size: Annotated[int, typer.Option(help="Batch per update.")] = 64,
-        learning_rate: Annotated[float, typer.Option(help="Adam step size.")] = 3e-4,
-        learning_starts: Annotated[int, typer.Option(help="Random steps before updates.")] = 100,
-        her_strategy: Annotated[str, typer.Option(
-            help="HER strategies, comma-separated: future, final, episode, failure.")]
-        = "future",
-        n_sampled_goal: Annotated[int, typer.Option(help="HER goals per real one.")] = 4,
+        hidden: Annotated[str | None, typer.Option(help=SHARED["hidden"])] = None,
+        buffer_size: Annotated[int | None, typer.Option(help=SHARED["buffer_size"])] = None,
+        batch_size: Annotated[int | None, typer.Option(help=SHARED["batch_size"])] = None,
+        learning_rate: Annotated[float | None, typer.Option(help=SHARED["learning_rate"])]
+        = None,
+        learning_starts: Annotated[int | None, typer.Option(help=SHARED["learning_starts"])]
+        = None,
+        her_strategy: Annotated[str | None, typer.Option(help=SHARED["her_strategy"])] = None,
+        n_sampled_goal: Annotated[int | None, typer.Option(help=SHARED["n_sampled_goal"])]
+        = None,
         no_predictor: Annotated[bool, typer.Option(
-            "--no-predictor", help="eahrl ablation: no B_est, no feasibility help, no λ term.")]
-        = False,
-        no_her: Annotated[bool, typer.Option(
-            "--no-her", help="eahrl ablation: LLC replay without hindsight relabeling.")]
-        = False,
-        switch: Annotated[str, typer.Option(
-            help="eahrl: budget source — never (predictor), always (HLC's ΔB), adaptive.")]
-        = "adaptive",
-        switch_min_episodes: Annotated[int, typer.Option(
-            help="eahrl: episodes before the adaptive switch may happen.")] = 1000,
+            "--no-predictor", help=SHARED["no_predictor"])] = False,
+        no_her: Annotated[bool, typer.Option("--no-her", help=SHARED["no_her"])] = False,
+        switch: Annotated[str | None, typer.Option(help=SHARED["switch"])] = None,
+        switch_min_episodes: Annotated[int | None, typer.Option(
+            help=SHARED["switch_min_episodes"])] = None,
+        set_: Annotated[list[str] | None, typer.Option(
+            "--set", help="FIELD=VALUE: any setting of the algorithm's config, dotted for "
+                          "nested ones (llc.learning_rate=1e-4, horizon=10, "
+                          "rewards.r_l5=30); repeatable, applied after the options above.")]
+        = None,
+        list_settings: Annotated[bool, typer.Option(
+            "--list-settings", help="Print every setting of --algo (after the options and "
+                                    "--set given) with its meaning, and exit.")] = False,
         tensorboard: Annotated[bool, typer.Option(
             help="Also write the metrics as TensorBoard events to OUT/tensorboard "
                  "(needs tensorboardX).")] = False,
         quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
     ) -> None:
-        """Train flat SAC or SAC + HER; write OUT/metrics.csv, checkpoints and summary.json."""
+        """Train any registered algorithm; write OUT/config.json, metrics.csv, checkpoints and
+        summary.json."""
         import json
 
-        from eahrl.experiments.runner import RunSpec, run_training
-        from eahrl.experiments.train import TrainConfig
-        from eahrl.rl.algos import build_task
-        from eahrl.rl.sac import SACConfig
+        from eahrl.agents.registry import get_algorithm
+        from eahrl.rl.driver import LoopConfig, RunSpec, run_training
 
+        algorithm = get_algorithm(algo)
+        options = {"hidden": hidden, "buffer_size": buffer_size, "batch_size": batch_size,
+                   "learning_rate": learning_rate, "learning_starts": learning_starts,
+                   "her_strategy": her_strategy, "n_sampled_goal": n_sampled_goal,
+                   "no_predictor": no_predictor or None, "no_her": no_her or None,
+                   "switch": switch, "switch_min_episodes": switch_min_episodes}
+        config = algorithm.build_config(options, set_ or [])
+        if list_settings:
+            _list_settings(algo, config)
+            return
         if episodes is None and steps is None:
             raise ValueError("give --episodes N (or --steps N)")
         if seeds < 1:
             raise ValueError(f"--seeds: must be at least 1, got {seeds}")
+        if algorithm.max_envs is not None and n_envs > algorithm.max_envs:
+            raise ValueError(f"--n-envs: {algo} trains at most {algorithm.max_envs} "
+                             f"environment(s) per seed, got {n_envs} (use --seeds for more)")
         if resume is not None and resume.resolve() != out.resolve():
             if out != Path("runs/train"):
                 raise ValueError("--resume DIR continues in DIR; give the same --out or none")
             out = resume
         try:
             eval_points = tuple(int(x) for x in eval_at.split(",") if x.strip())
-            widths = tuple(int(x) for x in hidden.split(",") if x.strip())
         except ValueError:
-            raise ValueError("--eval-at and --hidden take comma-separated integers") from None
-        if algo in ("eahrl", "hac"):
-            _train_hierarchical(algo, scenario, episodes, steps, seeds, seed, out, resume,
-                                eval_points, eval_episodes, eval_seed, checkpoint_every,
-                                chunk_steps, n_envs, widths, buffer_size, batch_size,
-                                learning_rate, learning_starts, her_strategy, n_sampled_goal,
-                                no_predictor, no_her, switch, switch_min_episodes, quiet)
-            return
-        task = build_task(algo, scenario, eval_episodes=eval_episodes, eval_seed=eval_seed,
-                          her_strategies=tuple(s.strip() for s in her_strategy.split(",")),
-                          n_sampled_goal=n_sampled_goal)
-        sac = SACConfig(hidden=widths, buffer_size=buffer_size, batch_size=batch_size,
-                        learning_rate=learning_rate, learning_starts=learning_starts)
-        config = TrainConfig(sac=sac, n_envs=n_envs, chunk_steps=chunk_steps)
-        spec = RunSpec(algo=algo, episodes=episodes, total_steps=steps,
+            raise ValueError("--eval-at takes comma-separated integers") from None
+        loop = LoopConfig(n_envs=n_envs, chunk_steps=chunk_steps, eval_episodes=eval_episodes,
+                          eval_seed=eval_seed)
+        trainer = algorithm.make_trainer(config, scenario, loop)
+        spec = RunSpec(episodes=episodes, total_steps=steps,
                        seeds=tuple(range(seed, seed + seeds)), eval_at=eval_points,
                        checkpoint_every=checkpoint_every)
         unit = "episodes" if episodes is not None else "steps"
         with _progress(episodes if episodes is not None else steps, unit, quiet) as update, \
                 _tensorboard(out, tensorboard) as on_rows:
-            summary = run_training(task, config, spec, out, resume=resume is not None,
+            summary = run_training(trainer, spec, out, resume=resume is not None,
                                    on_chunk=update, on_rows=on_rows)
         typer.echo(json.dumps({"out": str(out), "across_seeds": summary["across_seeds"]},
                               indent=2))
@@ -213,47 +253,3 @@ def register_bench(bench: typer.Typer) -> None:
                        f"{result['bare_updates_per_s']:,.0f}/s, loop at "
                        f"{result['loop_vs_bare_update']:.0%} of it; final return "
                        f"{result['final_return']:.0f} ({result['device']})")
-
-
-def _train_hierarchical(algo, scenario, episodes, steps, seeds, seed, out, resume,
-                        eval_points, eval_episodes, eval_seed, checkpoint_every, chunk_steps,
-                        n_envs, widths, buffer_size, batch_size, learning_rate,
-                        learning_starts, her_strategy, n_sampled_goal, no_predictor, no_her,
-                        switch, switch_min_episodes, quiet) -> None:
-    """``--algo eahrl|hac``: the hierarchical driver (experiments/hierarchical_runner.py)."""
-    import json
-    from dataclasses import replace
-
-    from eahrl.experiments.hac import HACConfig
-    from eahrl.experiments.hierarchical_runner import run_eahrl
-    from eahrl.experiments.runner import RunSpec
-    from eahrl.rl.algos.eahrl import EAHRLConfig
-    from eahrl.rl.sac import SACConfig
-    from eahrl.sim.scenarios import load_scenario
-
-    strategies = tuple(s.strip() for s in her_strategy.split(",") if s.strip())
-    if strategies == ("future",):
-        strategies = ("future", "failure")  # the method's default (paper 4.4)
-    low = SACConfig(hidden=widths, buffer_size=buffer_size, batch_size=batch_size,
-                    learning_rate=learning_rate, learning_starts=learning_starts)
-    defaults = EAHRLConfig()
-    high = replace(defaults.hlc, hidden=widths, batch_size=batch_size)
-    if algo == "hac":
-        config = HACConfig(low=low, high=replace(low, learning_starts=0),
-                           n_sampled_goal=n_sampled_goal)
-        n_envs = 1
-    else:
-        config = EAHRLConfig(
-            llc=low, hlc=high,
-            use_predictor=not no_predictor, use_her=not no_her, switch_mode=switch,
-            switch_min_episodes=switch_min_episodes, her_strategies=strategies,
-            n_sampled_goal=n_sampled_goal)
-    spec = RunSpec(algo=algo, episodes=episodes, total_steps=steps,
-                   seeds=tuple(range(seed, seed + seeds)), eval_at=eval_points,
-                   checkpoint_every=checkpoint_every)
-    unit = "episodes" if episodes is not None else "steps"
-    with _progress(episodes if episodes is not None else steps, unit, quiet) as update:
-        summary = run_eahrl(load_scenario(scenario), config, spec, out, n_envs=n_envs,
-                            chunk_steps=chunk_steps, eval_episodes=eval_episodes,
-                            eval_seed=eval_seed, resume=resume is not None, on_chunk=update)
-    typer.echo(json.dumps({"out": str(out), "across_seeds": summary["across_seeds"]}, indent=2))

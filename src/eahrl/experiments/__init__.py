@@ -1,1 +1,2 @@
-"""Experiments: the one training loop every agent shares, its checkpoints and its driver."""
+"""Experiments: ``eahrl reproduce`` (the paper's comparison as units of training and
+evaluation) and its report (tables, figures, ``report.md``)."""

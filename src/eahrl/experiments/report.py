@@ -1,7 +1,8 @@
 """Tables, figures and ``report.md`` of a reproduction, rebuilt from its files alone.
 
 Everything here reads ``OUT/runs/*/seed*/{summary.json,metrics.csv}`` and
-``OUT/eval/**.json`` (see :mod:`eahrl.experiments.reproduce`), so the tables of a reproduction
+``OUT/eval/**.json`` (see :mod:`eahrl.experiments.reproduce`; paths in
+:mod:`eahrl.experiments.protocol`), so the tables of a reproduction
 can be regenerated, and they are the same whichever backend trained the agents.
 
 Across seeds each cell is the mean of the per-seed values with a 95% percentile-bootstrap
@@ -24,13 +25,26 @@ from pathlib import Path
 import numpy as np
 
 from eahrl import io
+from eahrl.experiments.protocol import (
+    ABLATIONS,
+    ALGOS,
+    TEST_ENVS,
+    TEST_SEED,
+    eval_dir,
+    label,
+    paper_point,
+    run_dir,
+)
 
-LABELS = {"eahrl": "Proposed HRL", "hac": "HAC+SAC", "sac": "SAC", "sac_her": "SAC+HER",
-          "planner": "Planner", "eahrl_no_predictor": "HRL w/o predictor",
-          "eahrl_no_her": "HRL w/o HER", "eahrl_no_switch": "HRL w/o switching"}
-COLORS = {"eahrl": "tab:red", "hac": "tab:blue", "sac": "tab:green", "sac_her": "tab:orange",
-          "eahrl_no_predictor": "tab:purple", "eahrl_no_her": "tab:brown",
-          "eahrl_no_switch": "tab:pink", "planner": "tab:gray"}
+PALETTE = ("tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:brown",
+           "tab:pink", "tab:olive", "tab:cyan")
+
+
+def color(algo: str) -> str:
+    """One color per algorithm and ablation, in the protocol's order; the planner gray."""
+    names = ALGOS + tuple(ABLATIONS)
+    return PALETTE[names.index(algo) % len(PALETTE)] if algo in names else "tab:gray"
+
 
 # Paper Table 5 (percent), by algorithm: {metric: {episodes: value}}.
 PAPER_TABLE5 = {
@@ -116,7 +130,6 @@ def _md_table(header: list[str], rows: list[list[str]]) -> str:
 
 def load_runs(out: Path, plan) -> dict:
     """{algo: {seed: {"summary": dict, "metrics": [rows]}}} of the finished runs."""
-    from eahrl.experiments.reproduce import run_dir
 
     runs = {}
     for algo in plan.algos:
@@ -134,7 +147,6 @@ def load_runs(out: Path, plan) -> dict:
 
 def load_evals(out: Path, plan) -> dict:
     """{algo: {seed or None: {env: result}}}, the planner under seed None."""
-    from eahrl.experiments.reproduce import TEST_ENVS, eval_dir
 
     evals = {}
     for algo, seeds in [(a, plan.seeds) for a in plan.algos] + [("planner", (None,))]:
@@ -166,10 +178,9 @@ def algo_points(plan, algo: str) -> list[int]:
 
 
 def table5(out: Path, plan, runs: dict) -> dict:
-    from eahrl.experiments.reproduce import paper_point
 
     rows, md_rows = [], []
-    default = algo_points(plan, "sac")
+    default = list(plan.budget.eval_at) + [plan.budget.episodes]
     for metric in TABLE5_METRICS:
         for k, _ in enumerate(default):
             paper_at = None
@@ -193,7 +204,7 @@ def table5(out: Path, plan, runs: dict) -> dict:
                             str(paper_at), *md])
     header = ["metric (train scenario)", "paper's column"]
     for algo in plan.algos:
-        header += [f"{LABELS[algo]} (ours)", "paper"]
+        header += [f"{label(algo)} (ours)", "paper"]
     _write_csv(out / "table5.csv", rows)
     text = (f"# Table 5: success and collision rate during training\n\n"
             f"{plan.budget.train_eval_missions} seeded missions of the `train` scenario per "
@@ -221,7 +232,6 @@ def _per_seed_values(evals: dict, algo: str, env: str, metric: str, planner_ener
 
 
 def table6(out: Path, plan, evals: dict) -> dict:
-    from eahrl.experiments.reproduce import TEST_ENVS
 
     algos = list(plan.algos) + ["planner"]
     rows, md_rows = [], []
@@ -251,7 +261,7 @@ def table6(out: Path, plan, evals: dict) -> dict:
             md_rows.append(md)
     header = ["metric", "env"]
     for algo in algos:
-        header += [f"{LABELS[algo]} (ours)"] + (["paper"] if algo != "planner" else [])
+        header += [f"{label(algo)} (ours)"] + (["paper"] if algo != "planner" else [])
     _write_csv(out / "table6.csv", rows)
     missions = plan.budget.test_missions
     text = (f"# Table 6: the test environments\n\n"
@@ -289,9 +299,9 @@ def _band(ax, plan, runs: dict, column: str) -> None:
             continue
         grid = np.linspace(0, max(c[0].max() for c in curves), 100)
         ys = np.stack([np.interp(grid, x, y) for x, y in curves])
-        color = COLORS.get(algo)
-        ax.plot(grid, ys.mean(0), color=color, label=LABELS[algo])
-        ax.fill_between(grid, ys.min(0), ys.max(0), color=color, alpha=0.2)
+        shade = color(algo)
+        ax.plot(grid, ys.mean(0), color=shade, label=label(algo))
+        ax.fill_between(grid, ys.min(0), ys.max(0), color=shade, alpha=0.2)
     ax.set_xlabel("training episodes")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
@@ -331,7 +341,7 @@ def training_figures(out: Path, plan, runs: dict) -> list[str]:
         mean = np.array([s["mean"] for s in stats])
         ax.errorbar(points, mean, yerr=[mean - [s["ci_low"] for s in stats],
                                         np.array([s["ci_high"] for s in stats]) - mean],
-                    marker="o", capsize=3, color=COLORS.get(algo), label=LABELS[algo])
+                    marker="o", capsize=3, color=color(algo), label=label(algo))
     ax.set_xlabel("training episodes")
     ax.set_ylabel("energy per delivery (Wh), train scenario")
     ax.set_title("energy efficiency over training (evaluation missions; missing: no delivery)",
@@ -348,7 +358,6 @@ def energy_figure(out: Path, plan, evals: dict) -> str:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from eahrl.experiments.reproduce import TEST_ENVS
 
     fig, ax = plt.subplots(figsize=(7, 4.2))
     width = 0.8 / len(plan.algos)
@@ -362,7 +371,7 @@ def energy_figure(out: Path, plan, evals: dict) -> str:
             highs.append(st["ci_high"] - st["mean"])
         x = np.arange(len(TEST_ENVS)) + (k - (len(plan.algos) - 1) / 2) * width
         ax.bar(x, np.nan_to_num(means), width, yerr=[np.nan_to_num(lows), np.nan_to_num(highs)],
-               color=COLORS.get(algo), label=LABELS[algo], capsize=2)
+               color=color(algo), label=label(algo), capsize=2)
         for xi, m in zip(x, means, strict=True):
             if not math.isfinite(m):
                 ax.text(xi, 0.02, "n/a", ha="center", fontsize=7, rotation=90)
@@ -379,11 +388,10 @@ def energy_figure(out: Path, plan, evals: dict) -> str:
 def mission_figures(out: Path, plan, log) -> list[str]:
     """Figs. 8-11: one mission (seed TEST_SEED) of each test environment flown by the
     proposed agent of the first seed. Kept when present: flying needs a compilation."""
-    from eahrl.cli.sim_commands import fly_and_draw
-    from eahrl.experiments.agents import load_agent
-    from eahrl.experiments.reproduce import TEST_ENVS, TEST_SEED, run_dir
+    from eahrl.agents.loading import load_agent
+    from eahrl.viz.flight import fly_and_draw
 
-    algo = "eahrl" if "eahrl" in plan.algos else plan.algos[0]
+    algo = plan.algos[0]  # the proposed method, first in the registry
     written, policy = [], None
     for number, env in zip(range(8, 12), TEST_ENVS, strict=True):
         name = f"fig{number}_mission_{env}.png"
@@ -424,7 +432,6 @@ def machine() -> dict:
 
 
 def _unit_walls(out: Path, plan) -> dict:
-    from eahrl.experiments.reproduce import run_dir
 
     walls = {}
     for algo in plan.algos:
@@ -439,7 +446,6 @@ def write_all(out: Path, plan, units: list[dict], command: str | None, backend: 
               jobs: int, wall_s: float, log) -> list[str]:
     from dataclasses import asdict
 
-    from eahrl.experiments.reproduce import TEST_ENVS, train_command
 
     runs, evals = load_runs(out, plan), load_evals(out, plan)
     t5, t6 = table5(out, plan, runs), table6(out, plan, evals)
@@ -462,7 +468,7 @@ def write_all(out: Path, plan, units: list[dict], command: str | None, backend: 
         f"process that ran it (s): "
         + ", ".join(f"{k} {v:.0f}" for k, v in walls.items()) + ".", "",
         "Each run is an ordinary `eahrl train` run directory; the first one is, e.g.:", "",
-        "    " + " ".join(train_command(plan.algos[0], plan.seeds[0], plan.budget, out)), "",
+        "    " + " ".join(plan.train_command(plan.algos[0], plan.seeds[0], out)), "",
         "## Budget", "", _md_table(["setting", "value"], budget_rows),
         "## Table 5 (training)", "", t5["md"].split("\n", 2)[2],
         "## Table 6 (test environments)", "", t6["md"].split("\n", 2)[2],

@@ -21,118 +21,25 @@ import os
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from eahrl import io
-
-ALGOS = ("eahrl", "hac", "sac", "sac_her")
-"""The paper's four algorithms: the proposed EA-HRL, HAC + SAC, flat SAC, SAC + HER."""
-ABLATIONS = {
-    "eahrl_no_predictor": ("--no-predictor",),
-    "eahrl_no_her": ("--no-her",),
-    "eahrl_no_switch": ("--switch", "never"),
-}
-"""``--ablations``: the proposed method without one of its parts (``eahrl train`` flags)."""
-TEST_ENVS = ("E1", "E2", "E3", "E4")
-TEST_SEED = 0
-"""Seed of the first test mission: every agent and the planner fly the same missions, and
-``eahrl evaluate --scenario E1 --episodes N --seed 0`` flies them again."""
-TRAIN_EVAL_SEED = 0
-
-
-@dataclass(frozen=True)
-class Budget:
-    """How much a reproduction trains and evaluates; one row of :data:`BUDGETS`."""
-
-    episodes: int
-    """Training episodes per (algorithm, seed) (paper: 10,000)."""
-    eval_at: tuple[int, ...]
-    """Episode counts of the evaluations during training, besides the final one (Table 5)."""
-    train_eval_missions: int
-    """Seeded missions of the ``train`` scenario per evaluation during training."""
-    test_missions: int
-    """Seeded missions per test environment E1-E4 (Table 6; the issue asks for >= 500)."""
-    seeds: int
-    """Default number of seeds (paper: 3)."""
-    learning_starts: int = 100
-    buffer_size: int = 1_000_000
-    chunk_steps: int = 1000
-    checkpoint_every: int = 500
-    switch_min_episodes: int = 1000
-    """eahrl: episodes before the adaptive switch may happen (paper: after 1000)."""
-    n_envs: int = 1
-    """Environments per seed (one SAC update per vector step): on a CPU, where the updates
-    dominate, 4 lanes give about 4x the episodes per wall-second for the same updates. HAC's
-    loop has one environment per seed and ignores it."""
-    per_algo: dict = field(default_factory=dict)
-    """Extra ``eahrl train`` options per algorithm, e.g. {"hac": {"learning_starts": 500}}."""
-
-    def settings(self, algo: str) -> dict:
-        """The training options of ``algo`` under this budget (``eahrl train`` names)."""
-        base = {"episodes": self.episodes, "eval_at": list(self.eval_at),
-                "eval_episodes": self.train_eval_missions, "learning_starts":
-                self.learning_starts, "buffer_size": self.buffer_size,
-                "chunk_steps": self.chunk_steps, "checkpoint_every": self.checkpoint_every,
-                "n_envs": 1 if base_algo(algo) == "hac" else self.n_envs}
-        if base_algo(algo) == "eahrl":
-            base["switch_min_episodes"] = self.switch_min_episodes
-        base.update(self.per_algo.get(algo, {}))
-        return base
-
-
-BUDGETS: dict[str, Budget] = {
-    # CI and the tests: compile time dominates; every file gets written, nothing is learned.
-    "smoke": Budget(episodes=2, eval_at=(1,), train_eval_missions=10, test_missions=10,
-                    seeds=2, learning_starts=100, buffer_size=5_000, chunk_steps=250,
-                    checkpoint_every=1, switch_min_episodes=1),
-    # What fitted this project's 2-core CPU in one session (about 1.5 h for everything): 1500
-    # episodes per run (HAC 500: its one-environment loop is about 4x slower per episode), the
-    # Table 5 points scaled to 20 % and 50 % of the run, 500 test missions per environment.
-    "small": Budget(episodes=1500, eval_at=(300, 750), train_eval_missions=100,
-                    test_missions=500, seeds=3, learning_starts=1000, buffer_size=300_000,
-                    checkpoint_every=100, switch_min_episodes=300, n_envs=4,
-                    per_algo={"hac": {"episodes": 500, "eval_at": [100, 250]}}),
-    # The paper's protocol (section 5.3, Table 2): 10,000 episodes, Table 5 points, 3 seeds.
-    "paper": Budget(episodes=10_000, eval_at=(2000, 5000), train_eval_missions=200,
-                    test_missions=500, seeds=3),
-}
-PAPER_POINTS = (2000, 5000, 10_000)  # Table 5's columns
-
-
-def get_budget(name: str) -> Budget:
-    if name not in BUDGETS:
-        raise ValueError(f"--budget: unknown budget {name!r} (known: {', '.join(BUDGETS)})")
-    return BUDGETS[name]
-
-
-def base_algo(algo: str) -> str:
-    return "eahrl" if algo in ABLATIONS else algo
-
-
-def paper_point(point: int, episodes: int) -> int:
-    """The paper's Table 5 column nearest to ``point`` as a fraction of the training run."""
-    return min(PAPER_POINTS, key=lambda p: abs(p / PAPER_POINTS[-1] - point / episodes))
-
-
-def run_dir(out: Path, algo: str, seed: int) -> Path:
-    return Path(out) / "runs" / algo / f"seed{seed}"
-
-
-def eval_dir(out: Path, algo: str, seed: int | None) -> Path:
-    return Path(out) / "eval" / algo if seed is None else Path(out) / "eval" / algo / f"seed{seed}"
-
-
-def train_command(algo: str, seed: int, budget: Budget, out: Path) -> list[str]:
-    """The ``eahrl train`` command line that makes the same run directory."""
-    s = budget.settings(algo)
-    args = ["eahrl", "train", "--algo", base_algo(algo), "--scenario", "train",
-            "--seeds", "1", "--seed", str(seed), "--out", str(run_dir(out, algo, seed))]
-    for key, value in s.items():
-        value = ",".join(map(str, value)) if isinstance(value, list) else str(value)
-        args += [f"--{key.replace('_', '-')}", value]
-    return args + list(ABLATIONS.get(algo, ())) + ["--quiet"]
-
+from eahrl.experiments.protocol import (
+    ABLATIONS,
+    ALGOS,
+    LOOP_SETTINGS,
+    TEST_ENVS,
+    TEST_SEED,
+    TRAIN_EVAL_SEED,
+    Budget,
+    ablation_sets,
+    base_algo,
+    eval_dir,
+    get_budget,
+    run_dir,
+    train_command,
+)
 
 # --- the units -------------------------------------------------------------------------------
 
@@ -149,34 +56,24 @@ def enable_compile_cache(out: Path) -> None:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 
-def _train_config(algo: str, budget: Budget):
-    """The agent/loop configuration exactly as ``eahrl train`` builds it for these options
-    (so ``eahrl train ... --resume`` continues a reproduction's run)."""
-    from eahrl.rl.sac import SACConfig
+def make_unit_trainer(algo: str, budget: Budget):
+    """The trainer of ``algo`` (or an ablation) exactly as its :func:`train_command` builds
+    it, so ``eahrl train ... --resume`` continues a reproduction's run."""
+    from eahrl.agents.registry import get_algorithm
+    from eahrl.rl.driver import LoopConfig
 
     s = budget.settings(algo)
-    low = SACConfig(buffer_size=s["buffer_size"], learning_starts=s["learning_starts"])
-    flags = ABLATIONS.get(algo, ())
-    if base_algo(algo) in ("eahrl", "hac"):
-        from eahrl.experiments.hac import HACConfig
-        from eahrl.rl.algos.eahrl import EAHRLConfig
-
-        if algo == "hac":
-            return HACConfig(low=low, high=replace(low, learning_starts=0))
-        return EAHRLConfig(
-            llc=low, hlc=EAHRLConfig().hlc, use_predictor="--no-predictor" not in flags,
-            use_her="--no-her" not in flags,
-            switch_mode="never" if "--switch" in flags else "adaptive",
-            switch_min_episodes=s["switch_min_episodes"],
-            her_strategies=("future", "failure"))
-    from eahrl.experiments.train import TrainConfig
-
-    return TrainConfig(sac=low, n_envs=s["n_envs"], chunk_steps=s["chunk_steps"])
+    algorithm = get_algorithm(base_algo(algo))
+    options = {k: v for k, v in s.items() if k not in LOOP_SETTINGS}
+    config = algorithm.build_config(options, ablation_sets(algo))
+    loop = LoopConfig(n_envs=s["n_envs"], chunk_steps=s["chunk_steps"],
+                      eval_episodes=s["eval_episodes"], eval_seed=TRAIN_EVAL_SEED)
+    return algorithm.make_trainer(config, "train", loop)
 
 
 def train_unit(out: str, algo: str, seed: int, budget_name: str) -> dict:
     """Train ``algo`` with ``seed`` under the budget into its run directory (or skip/resume)."""
-    from eahrl.experiments.runner import RunSpec
+    from eahrl.rl.driver import RunSpec, run_training
 
     out = Path(out)
     enable_compile_cache(out)
@@ -195,29 +92,15 @@ def train_unit(out: str, algo: str, seed: int, budget_name: str) -> dict:
                              f"differ); use a fresh --out or the same budget")
         if (directory / "summary.json").exists():
             return {"unit": f"train {algo} seed {seed}", "status": "kept"}
-    from eahrl.experiments.checkpoint import latest_step
+    from eahrl.rl.checkpoint import latest_step
 
     resume = unit_path.exists() and latest_step(directory / "checkpoints") is not None
     io.write_json(unit_path, unit)
     s = budget.settings(algo)
-    spec = RunSpec(algo=base_algo(algo), episodes=s["episodes"], seeds=(seed,),
-                   eval_at=tuple(s["eval_at"]), checkpoint_every=s["checkpoint_every"])
+    spec = RunSpec(episodes=s["episodes"], seeds=(seed,), eval_at=tuple(s["eval_at"]),
+                   checkpoint_every=s["checkpoint_every"])
     started = time.perf_counter()
-    config = _train_config(algo, budget)
-    if base_algo(algo) in ("eahrl", "hac"):
-        from eahrl.experiments.hierarchical_runner import run_eahrl
-        from eahrl.sim.scenarios import load_scenario
-
-        run_eahrl(load_scenario("train"), config, spec, directory, n_envs=s["n_envs"],
-                  chunk_steps=s["chunk_steps"], eval_episodes=s["eval_episodes"],
-                  eval_seed=TRAIN_EVAL_SEED, resume=resume)
-    else:
-        from eahrl.experiments.runner import run_training
-        from eahrl.rl.algos import build_task
-
-        task = build_task(algo, "train", eval_episodes=s["eval_episodes"],
-                          eval_seed=TRAIN_EVAL_SEED)
-        run_training(task, config, spec, directory, resume=resume)
+    run_training(make_unit_trainer(algo, budget), spec, directory, resume=resume)
     return {"unit": f"train {algo} seed {seed}", "status": "resumed" if resume else "trained",
             "wall_s": time.perf_counter() - started}
 
@@ -249,7 +132,7 @@ def eval_unit(out: str, algo: str, seed: int | None, budget_name: str) -> dict:
 
         policy, source = get_policy("planner"), None
     else:
-        from eahrl.experiments.agents import load_agent
+        from eahrl.agents.loading import load_agent
 
         source = run_dir(out, algo, seed)
         policy, _ = load_agent(source)
@@ -341,6 +224,9 @@ class Plan:
     budget: Budget
     algos: tuple[str, ...]
     seeds: tuple[int, ...]
+
+    def train_command(self, algo: str, seed: int, out: Path) -> list[str]:
+        return train_command(algo, seed, self.budget, out)
 
     def train_calls(self, out: Path):
         # every algorithm's first seed before any second one: with --jobs N the later seeds

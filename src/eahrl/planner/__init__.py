@@ -7,7 +7,8 @@ targets), flown at the best-range cruise speed (:mod:`~eahrl.planner.cruise`) wi
 profile that slows for turns (:mod:`~eahrl.planner.profile`) by a JAX path follower
 (:mod:`~eahrl.planner.follower`).
 
-    from eahrl.planner import PLANNER, plan_mission
+    from eahrl.planner import plan_mission
+    from eahrl.policies import PLANNER   # the planner as a Policy (built there, not here)
     policy_state = PLANNER.init(key, state, params)   # host: NumPy/SciPy planning
     action, policy_state = PLANNER.act(key, policy_state, state, params)   # jit/vmap-safe
     plan = plan_mission(state, params)   # waypoints, order, planned energy, for rendering
@@ -16,9 +17,6 @@ profile that slows for turns (:mod:`~eahrl.planner.profile`) by a JAX path follo
 from eahrl.planner.follower import MAX_WAYPOINTS, FollowerState, act
 from eahrl.planner.plan import Plan, init, pack, plan_mission
 from eahrl.planner.tour import STATION
-from eahrl.policies import Policy
 
-PLANNER = Policy("planner", init, act)
-
-__all__ = ["MAX_WAYPOINTS", "PLANNER", "STATION", "FollowerState", "Plan", "act", "init",
-           "pack", "plan_mission"]
+__all__ = ["MAX_WAYPOINTS", "STATION", "FollowerState", "Plan", "act", "init", "pack",
+           "plan_mission"]

@@ -27,10 +27,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from eahrl.experiments.programs import compile_seed_programs, seed_slice
-from eahrl.experiments.train import TrainConfig, make_train
-from eahrl.rl.algos.sac_flat import pendulum_task
+from eahrl.rl.loop import TrainConfig, make_train
+from eahrl.rl.programs import compile_seed_programs, seed_slice
 from eahrl.rl.sac import Batch, SACConfig, update_flops
+from eahrl.rl.toy_tasks import pendulum_task
 
 ENVS = ("pendulum",)
 

@@ -227,3 +227,40 @@ def buffer_sample(buffer: ReplayBuffer, key: jax.Array, batch_size: int,
                  next_obs=compose(sample.next_obs, goal),
                  terminated=sample.terminated.astype(jnp.float32), mask=mask,
                  next_mask=next_mask)
+
+
+# ---------------------------------------------------------------------------------------------
+# A plain uniform ring, for transitions that need no episode bookkeeping (option-level ones)
+
+
+@struct.dataclass
+class Ring:
+    """A uniform replay ring that only takes the lanes whose ``write`` flag is set."""
+
+    data: Any  # a pytree of transitions, leaves [C, ...]
+    head: jax.Array  # transitions written so far
+
+
+def _ring_capacity(ring: Ring) -> int:
+    return jax.tree_util.tree_leaves(ring.data)[0].shape[0]
+
+
+def ring_init(capacity: int, example: Any) -> Ring:
+    return Ring(data=jax.tree_util.tree_map(
+        lambda x: jnp.zeros((capacity,) + jnp.shape(x), jnp.asarray(x).dtype), example),
+        head=jnp.int32(0))
+
+
+def ring_add(ring: Ring, items: Any, write: jax.Array) -> Ring:
+    capacity = _ring_capacity(ring)
+    position = ring.head + jnp.cumsum(write) - 1
+    index = jnp.where(write, position % capacity, capacity)  # out of range: dropped
+    data = jax.tree_util.tree_map(lambda d, x: d.at[index].set(x, mode="drop"), ring.data, items)
+    return Ring(data=data, head=ring.head + jnp.sum(write).astype(jnp.int32))
+
+
+def ring_sample(ring: Ring, key, batch_size: int) -> Any:
+    capacity = _ring_capacity(ring)
+    index = jax.random.randint(key, (batch_size,), 0, jnp.maximum(
+        jnp.minimum(ring.head, capacity), 1))
+    return jax.tree_util.tree_map(lambda x: x[index], ring.data)

@@ -4,7 +4,11 @@
 - :func:`hlc_observation` — per candidate (every target slot, then the station): distance,
   bearing, payload, served flag (paper eq. 15 without the predictor's column, which the
   battery predictor adds), plus battery, total payload and velocity.
-- :func:`llc_observation` — paper eq. 19 for a given goal and battery budget.
+- :func:`llc_core` and :func:`llc_compose` — the low level's view (paper eq. 19 plus the
+  payload) in two halves: the goal-free part a replay buffer stores, and the goal-relative
+  features composed in for any goal (so a relabeled goal gets a consistent view). Every
+  goal-conditioned low level (the proposed method's LLC, HAC's lower level) sees this view.
+- :func:`llc_observation` — the flat agents' goal-relative head: eq. 19 without the payload.
 - :func:`flat_observation` — one vector for the flat baselines: the LLC view toward the
   current goal followed by the flattened HLC view.
 
@@ -25,6 +29,10 @@ RAY_OFFSETS = jnp.linspace(-LIDAR_FOV_RAD / 2, LIDAR_FOV_RAD / 2, N_LIDAR_RAYS)
 CANDIDATE_FEATURES = 7  # distance, sin, cos, payload, served, is_station, valid
 HLC_GLOBAL_FEATURES = 5  # battery, total payload, vx, vy, vz
 LLC_FEATURES = 3 + 3 + N_LIDAR_RAYS + 2
+# The low level's view: goal-free core (position / area, heading (sin, cos), v, lidar, budget
+# left, battery, payload kg) and the eq. 19 input it composes with a goal.
+LLC_CORE = 2 + 2 + 3 + N_LIDAR_RAYS + 3
+LLC_INPUT = 3 + 3 + N_LIDAR_RAYS + 3
 N_CANDIDATES = MAX_TARGETS + 1
 FLAT_FEATURES = LLC_FEATURES + N_CANDIDATES * CANDIDATE_FEATURES + HLC_GLOBAL_FEATURES
 
@@ -82,6 +90,32 @@ def llc_observation(state: EnvState, params: EnvParams, goal_xy, budget_wh) -> j
         lidar(state, params) / params.lidar_range_m,
         jnp.stack([budget_wh / params.battery_wh, state.battery_wh / params.battery_wh]),
     ]).astype(jnp.float32)
+
+
+def llc_core(state: EnvState, params: EnvParams, budget_left_wh) -> jax.Array:
+    """The goal-free part of the low level's view (what its replay buffer stores)."""
+    velocity = state.velocity() / params.max_speed_mps
+    payload = jnp.sum(jnp.where(state.served, 0.0, state.payloads_kg))
+    return jnp.concatenate([
+        state.position / params.area_m,
+        jnp.stack([jnp.sin(state.heading), jnp.cos(state.heading)]),
+        jnp.stack([velocity[0], velocity[1], 0.0]),
+        lidar(state, params) / params.lidar_range_m,
+        jnp.stack([budget_left_wh / params.battery_wh,
+                   state.battery_wh / params.battery_wh, payload]),
+    ]).astype(jnp.float32)
+
+
+def llc_compose(core: jax.Array, goal: jax.Array) -> jax.Array:
+    """Paper eq. 19 (plus the payload) toward ``goal`` (/ area): [D, sin, cos, v, lidar,
+    budget left, battery, kg]; works on batches (leading axes)."""
+    position, sin_h, cos_h = core[..., 0:2], core[..., 2], core[..., 3]
+    delta = goal - position
+    dist = jnp.linalg.norm(delta, axis=-1)
+    safe = jnp.maximum(dist, 1e-6)
+    sin_b = (delta[..., 1] * cos_h - delta[..., 0] * sin_h) / safe
+    cos_b = (delta[..., 0] * cos_h + delta[..., 1] * sin_h) / safe
+    return jnp.concatenate([jnp.stack([dist, sin_b, cos_b], axis=-1), core[..., 4:]], axis=-1)
 
 
 def current_goal(state: EnvState) -> jax.Array:

@@ -40,6 +40,9 @@ class Task:
     her: HERConfig | None = None
     evaluate: Callable[..., dict] | None = None
     """(sac, actor_params) -> dict of figures; runs on the host, may compile."""
+    policy: Callable[..., Any] | None = None
+    """(sac, actor_params) -> a deterministic :class:`~eahrl.policies.Policy` that flies
+    missions (simulator tasks only)."""
     describe: dict | None = None
     """What identifies the task in checkpoints and summaries (scenario, reward, ...)."""
 

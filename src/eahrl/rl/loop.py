@@ -1,6 +1,6 @@
-"""The one training loop: rollout and SAC updates fused in ``jit``, chunks of steps by ``lax.scan``.
+"""The single-level training loop: rollout and SAC updates fused in ``jit``, chunks by ``lax.scan``.
 
-    trainer = make_train(TrainConfig(sac=SACConfig()), task)
+    trainer = make_train(TrainConfig(sac=SACConfig()), task)   # any Task: sac, sac_her, toys
     state = trainer.init(key)                  # one seed; jax.vmap(trainer.init) for many
     state = trainer.run_chunk(state)           # chunk_steps environment steps + updates
     state = trainer.train(key)                 # PureJaxRL style: the whole run in one jit
@@ -12,20 +12,25 @@ and run ``updates_per_step`` SAC updates on batches sampled (and hindsight-relab
 the task has an HER config) from the buffer. Everything a run is made of lives in one
 :class:`RunnerState` pytree (agent, buffer, environments, RNG key, counters, the chunk's
 metric sums), so seeds are a ``vmap`` away and a checkpoint of that pytree resumes exactly.
+
+:class:`Trainer` is also what :func:`eahrl.rl.driver.run_training` drives (the driver's
+``Trainer`` protocol); :class:`ChunkedLoop` is the chunk skeleton every algorithm's loop
+shares (the hierarchical agents' loops included).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from eahrl.experiments.task import Task
+from eahrl.policies import Policy
 from eahrl.rl.buffer import ReplayBuffer, Transition, buffer_add, buffer_init, buffer_sample
 from eahrl.rl.sac import SAC, SACConfig, SACState
+from eahrl.rl.task import Task
 
 LOSS_KEYS = ("losses/qf_loss", "losses/qf_values", "losses/actor_loss", "losses/alpha_loss",
              "losses/alpha", "losses/entropy")
@@ -79,11 +84,47 @@ def _zero_metrics() -> ChunkMetrics:
                         losses={k: jnp.zeros((), jnp.float32) for k in LOSS_KEYS})
 
 
+class ChunkedLoop:
+    """The chunk skeleton of every loop: ``chunk_steps`` of ``_step`` in one ``lax.scan``,
+    the chunk's metric sums restarted from ``_zero_chunk()``."""
+
+    def run_chunk(self, rs):
+        """``chunk_steps`` steps; the chunk's metric sums start from zero."""
+        rs = rs.replace(chunk=self._zero_chunk())
+        rs, _ = jax.lax.scan(self._step, rs, None, length=self.chunk_steps)
+        return rs
+
+    def train(self, key: jax.Array, n_chunks: int):
+        """The whole run in one program (no metrics streamed): for benchmarks and tests."""
+        rs = self.init(key)
+        return jax.lax.fori_loop(0, n_chunks, lambda _, s: self.run_chunk(s), rs)
+
+
+COLUMNS = ("charts/episodes_in_chunk", "charts/episodic_return", "charts/episodic_length",
+           "charts/success_rate", "charts/updates_in_chunk", *LOSS_KEYS)
+
+
 @dataclass(frozen=True, eq=False)
-class Trainer:
+class Trainer(ChunkedLoop):
     config: TrainConfig
     task: Task
     sac: SAC
+    algo: str = "sac"
+
+    columns = COLUMNS
+    policy_parts = ("agent.actor_params",)
+
+    @property
+    def n_envs(self) -> int:
+        return self.config.n_envs
+
+    @property
+    def chunk_steps(self) -> int:
+        return self.config.chunk_steps
+
+    @staticmethod
+    def _zero_chunk() -> ChunkMetrics:
+        return _zero_metrics()
 
     # -- state ----------------------------------------------------------------------------
 
@@ -170,21 +211,39 @@ class Trainer:
             chunk=chunk)
         return rs, None
 
-    def run_chunk(self, rs: RunnerState) -> RunnerState:
-        """``chunk_steps`` steps; the chunk's metric sums start from zero."""
-        rs = rs.replace(chunk=_zero_metrics())
-        rs, _ = jax.lax.scan(self._step, rs, None, length=self.config.chunk_steps)
-        return rs
+    # -- the host side (rl/driver.py's Trainer protocol) ----------------------------------
 
-    def train(self, key: jax.Array, n_chunks: int) -> RunnerState:
-        """The whole run in one program (no metrics streamed): for benchmarks and tests."""
-        rs = self.init(key)
-        return jax.lax.fori_loop(0, n_chunks, lambda _, s: self.run_chunk(s), rs)
+    def metrics_row(self, state: RunnerState, i: int, chunk: ChunkMetrics) -> dict:
+        return chunk_metrics_row(chunk)
+
+    def evaluate(self, state: RunnerState, i: int) -> dict:
+        if self.task.evaluate is None:
+            return {}
+        actor = jax.tree_util.tree_map(lambda x: x[i], state.agent.actor_params)
+        return self.task.evaluate(self.sac, actor)
+
+    def final_extras(self, state: RunnerState, i: int) -> dict:
+        return {}
+
+    def summary_header(self) -> dict:
+        return {"task": self.task.name, "task_config": self.task.describe,
+                "train_config": asdict(self.config)}
+
+    def describe(self) -> dict:
+        return {"algo": self.algo, **self.summary_header()}
+
+    def policy(self, parts) -> Policy:
+        if self.task.policy is None:
+            raise ValueError(f"{self.task.name}: not a simulator task, so not an agent that "
+                             "flies missions")
+        return self.task.policy(self.sac, parts.agent.actor_params)
 
 
-def make_train(config: TrainConfig, task: Task) -> Trainer:
+def make_train(config: TrainConfig, task: Task, algo: str | None = None) -> Trainer:
+    """The loop of ``task`` (``algo`` defaults to the task's name before its '/')."""
     sac = SAC(config.sac, obs_dim=task.obs_dim, action_dim=task.action_dim)
-    return Trainer(config=config, task=task, sac=sac)
+    return Trainer(config=config, task=task, sac=sac,
+                   algo=algo or task.name.split("/", 1)[0])
 
 
 def chunk_metrics_row(chunk: ChunkMetrics) -> dict[str, float]:

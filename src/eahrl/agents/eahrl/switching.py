@@ -10,7 +10,7 @@ goal. Both are then fractions of what they estimate. Modes: ``never`` (always th
 predictor), ``always`` (always the HLC's ΔB), ``adaptive`` (the rule above). The switch is
 one-way and its episode is recorded so training logs can show it.
 
-Applied per finished episode by :mod:`eahrl.experiments.hierarchical`.
+Applied per finished episode by :mod:`eahrl.agents.eahrl.trainer`.
 """
 
 from __future__ import annotations

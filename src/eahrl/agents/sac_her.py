@@ -16,28 +16,58 @@ Observation: the flat view without its three goal-relative features, plus the po
 area and the heading (sin, cos) — the goal-free part the buffer stores. ``compose`` appends
 the goal (/ area) and recomputes distance and relative bearing to it, so a relabeled goal
 gets a consistent observation.
+
+The loop is :mod:`eahrl.rl.loop` with the hindsight buffer; ``--scenario pointgoal`` trains
+on the toy goal task (:mod:`eahrl.rl.toy_tasks`).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import jax
 import jax.numpy as jnp
 
+from eahrl.agents.algorithm import Algorithm, Option
+from eahrl.agents.sac import (
+    SAC_OPTIONS,
+    describe_loop,
+    goals,
+    sim_evaluator,
+    sim_policy,
+    train_config,
+)
 from eahrl.envs.gym_env import GOAL_REACHED_REWARD, GOAL_STEP_REWARD
-from eahrl.experiments.task import Task
-from eahrl.rl.algos.sac_flat import goals, sim_evaluator
 from eahrl.rl.buffer import HERConfig
-from eahrl.rl.toy_envs import PointGoal
+from eahrl.rl.driver import LoopConfig
+from eahrl.rl.loop import Trainer, make_train
+from eahrl.rl.sac import SACConfig
+from eahrl.rl.task import Task
+from eahrl.rl.toy_tasks import point_goal_task
 from eahrl.sim.core import reset, step
 from eahrl.sim.observations import FLAT_FEATURES, flat_observation
-from eahrl.sim.scenarios import Scenario
+from eahrl.sim.scenarios import Scenario, load_scenario
 from eahrl.sim.types import EnvParams
 
 GOAL_RELATIVE = 3  # flat_observation starts with distance, sin and cos of the goal bearing
 CORE_FEATURES = FLAT_FEATURES - GOAL_RELATIVE + 4  # + position (2) + heading (sin, cos)
 HER_FEATURES = CORE_FEATURES + 2 + GOAL_RELATIVE
 
-__all__ = ["HERConfig", "her_task", "point_goal_task", "compose_goal"]
+
+
+@dataclass(frozen=True)
+class SACHERConfig:
+    """SAC + HER: flat SAC toward the current goal, with the hindsight replay buffer."""
+
+    sac: SACConfig = field(default_factory=SACConfig)
+    """SAC hyperparameters (paper Table 2)."""
+    her_strategies: tuple[str, ...] = ("future",)
+    """Relabeling strategies (rl/buffer.py): future, final, episode, failure."""
+    n_sampled_goal: int = 4
+    """Relabeled samples per real one."""
+
+    def __post_init__(self):
+        HERConfig(self.her_strategies, self.n_sampled_goal)  # validates both
 
 
 def her_observe(state, params: EnvParams):
@@ -91,53 +121,36 @@ def her_task(scenario: Scenario, her: HERConfig | None = None, eval_episodes: in
         reward_fn=reward_fn, her=her,
         evaluate=sim_evaluator(scenario, "sac_her", her_observe, compose_goal, eval_episodes,
                                eval_seed),
+        policy=sim_policy("sac_her", her_observe, compose_goal),
         describe={"scenario": scenario.to_dict(), "reward": "goal (1 reached / 0)",
                   "her": {"strategies": list(her.strategies),
                           "n_sampled_goal": her.n_sampled_goal},
                   "eval_episodes": eval_episodes, "eval_seed": eval_seed})
 
 
-def point_goal_task(her: HERConfig | None = None, eval_episodes: int = 100,
-                    env: PointGoal | None = None) -> Task:
-    """The toy goal-reaching task, with (``her``) or without hindsight relabeling."""
-    env = env or PointGoal()
+def make_trainer(config: SACHERConfig, scenario: str, loop: LoopConfig) -> Trainer:
+    her = HERConfig(config.her_strategies, config.n_sampled_goal)
+    if scenario == "pendulum":
+        raise ValueError("pendulum has no goals: use --algo sac")
+    if scenario == "pointgoal":
+        task = point_goal_task(her=her, eval_episodes=loop.eval_episodes)
+    else:
+        task = her_task(load_scenario(scenario), her, loop.eval_episodes, loop.eval_seed)
+    return make_train(train_config(config.sac, loop), task, algo="sac_her")
 
-    def observe(state):
-        return state.position, state.position, state.goal
 
-    def compose(obs, goal):
-        return jnp.concatenate([obs, goal], axis=-1)
+def from_description(build: dict) -> Trainer:
+    scenario, sac, loop = describe_loop(build)
+    her = build["task_config"]["her"]
+    task = her_task(scenario, HERConfig(tuple(her["strategies"]), her["n_sampled_goal"]),
+                    loop.eval_episodes, loop.eval_seed)
+    return make_train(train_config(sac, loop), task, algo="sac_her")
 
-    compiled = {}
 
-    def rollout_fn(sac):
-        def episode(actor_params, key):
-            def body(state, _):
-                action = sac.act(actor_params, compose(state.position, state.goal), key,
-                                 deterministic=True)
-                state, reward, _, truncated, info = env.step(key, state, action)
-                return state, (reward, info["is_success"])
+ALGORITHM = Algorithm(
+    name="sac_her", label="SAC+HER",
+    summary="SAC + HER: goal-conditioned flat SAC with hindsight replay",
+    config_type=SACHERConfig, make_trainer=make_trainer, from_description=from_description,
+    options={**SAC_OPTIONS, "her_strategy": Option(("her_strategies",)),
+             "n_sampled_goal": Option(("n_sampled_goal",))})
 
-            _, (rewards, success) = jax.lax.scan(body, env.reset(key), None,
-                                                 length=env.max_episode_steps)
-            return jnp.sum(rewards), jnp.any(success)
-
-        return jax.jit(jax.vmap(episode, in_axes=(None, 0)))
-
-    def evaluate(sac, actor_params) -> dict:
-        if sac not in compiled:
-            compiled[sac] = rollout_fn(sac)
-        keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(20_000, 20_000 + eval_episodes))
-        returns, success = jax.device_get(compiled[sac](actor_params, keys))
-        return {"episodes": eval_episodes, "mean_return": float(returns.mean()),
-                "success_rate": float(success.mean())}
-
-    name = "sac_her/pointgoal" if her else "sac/pointgoal"
-    return Task(name=name, obs_dim=2 * env.obs_dim, action_dim=env.action_dim,
-                max_episode_steps=env.max_episode_steps, reset=env.reset, step=env.step,
-                observe=observe, compose=compose, reward_fn=env.reward, her=her,
-                evaluate=evaluate,
-                describe={"env": "pointgoal", "eval_episodes": eval_episodes,
-                          "her": None if her is None else {
-                              "strategies": list(her.strategies),
-                              "n_sampled_goal": her.n_sampled_goal}})

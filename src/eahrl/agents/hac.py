@@ -1,6 +1,6 @@
 """``hac``: Hierarchical Actor-Critic with SAC at both levels (Levy et al., ICLR 2019), two levels.
 
-    trainer = HACTrainer(HACConfig(), scenario.to_params(), chunk_steps=1000)
+    trainer = HACTrainer(HACConfig(), load_scenario("train"), LoopConfig(chunk_steps=1000))
 
 - The **upper level** sees the goal-free view (the LLC's core: position, heading, velocity,
   lidar, battery, payload) composed with the mission's current target (the simulator's
@@ -22,6 +22,9 @@
 
 One lane (environment) per seed: the upper level writes only at window ends, and the
 episode-tracking replay buffer writes all lanes at once.
+
+The lower level's view, reach test, reward and replay sampling are the proposed method's
+(:mod:`eahrl.agents.goal_conditioned`); nothing else is shared with it.
 """
 
 from __future__ import annotations
@@ -32,28 +35,33 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from eahrl.experiments.hierarchical import (
-    Ring,
-    llc_compose,
-    llc_core,
+from eahrl.agents.algorithm import Algorithm, Option
+from eahrl.agents.goal_conditioned import (
+    goal_transition,
     llc_reward_fn,
-    loss_means,
-    mission_row,
     reached_batch,
     reached_goal,
+    sample_llc,
+)
+from eahrl.agents.rewards import HRLRewardConfig, llc_reward
+from eahrl.policies import Policy
+from eahrl.rl.buffer import (
+    HERConfig,
+    ReplayBuffer,
+    Ring,
+    Transition,
+    buffer_add,
+    buffer_init,
     ring_add,
     ring_init,
     ring_sample,
-    sample_llc,
 )
-from eahrl.hrl.options import OptionState
-from eahrl.hrl.rewards import HRLRewardConfig, llc_reward
-from eahrl.policies import Policy
-from eahrl.rl.algos.eahrl import LLC_INPUT
-from eahrl.rl.buffer import HERConfig, ReplayBuffer, Transition, buffer_add, buffer_init
+from eahrl.rl.driver import LoopConfig, loss_means, mission_row, select_parts
+from eahrl.rl.loop import ChunkedLoop
 from eahrl.rl.sac import SAC, Batch, SACConfig, SACState
 from eahrl.sim.core import reset, step
-from eahrl.sim.observations import current_goal
+from eahrl.sim.observations import LLC_INPUT, current_goal, llc_compose, llc_core
+from eahrl.sim.scenarios import Scenario, load_scenario
 from eahrl.sim.types import EnvParams, EnvState
 
 LOSS_KEYS = ("losses/low_qf_loss", "losses/low_actor_loss", "losses/high_qf_loss",
@@ -66,8 +74,8 @@ class HACConfig:
 
     low: SACConfig = field(default_factory=SACConfig)
     """Lower-level SAC."""
-    high: SACConfig = field(default_factory=SACConfig)
-    """Upper-level SAC."""
+    high: SACConfig = field(default_factory=lambda: SACConfig(learning_starts=0))
+    """Upper-level SAC (its own warm-up is ``high_learning_starts`` windows)."""
     rewards: HRLRewardConfig = field(default_factory=HRLRewardConfig)
     """The lower level's step reward constants (shared with the proposed LLC)."""
     horizon: int = 20
@@ -90,10 +98,7 @@ class HACConfig:
 
 def _core(env: EnvState, params: EnvParams) -> jax.Array:
     # HAC has no battery budget: the budget feature is the charge itself.
-    option = OptionState(goal_xy=env.position, goal_index=jnp.int32(0),
-                         budget_wh=env.battery_wh, start_energy_wh=env.energy_wh,
-                         steps=jnp.int32(0))
-    return llc_core(env, params, option)
+    return llc_core(env, params, env.battery_wh - (env.energy_wh - env.energy_wh))
 
 
 def subgoal_from_action(action, position, params: EnvParams, range_m: float):
@@ -166,16 +171,29 @@ def _lanes(tree):
     return jax.tree_util.tree_map(lambda x: x[None], tree)
 
 
+COLUMNS = ("charts/episodes_in_chunk", "charts/episodic_return", "charts/episodic_length",
+           "charts/success_rate", "charts/collision_rate", "charts/depletion_rate",
+           "charts/hac_windows", "charts/hac_failed_tests", "charts/llc_updates",
+           "charts/hlc_updates", *LOSS_KEYS)
+
+
 @dataclass(frozen=True, eq=False)
-class HACTrainer:
+class HACTrainer(ChunkedLoop):
     config: HACConfig
-    params: EnvParams
-    chunk_steps: int = 1000
-    n_envs: int = 1
+    scenario: Scenario
+    loop: LoopConfig = LoopConfig()
+
+    algo = "hac"
+    columns = COLUMNS
+    policy_parts = ("low.actor_params", "high.actor_params")
 
     def __post_init__(self):
-        if self.n_envs != 1:
-            raise ValueError("hac trains one environment per seed (use --seeds for more)")
+        if self.loop.n_envs != 1:
+            raise ValueError("--n-envs: hac trains one environment per seed (use --seeds "
+                             "for more)")
+        object.__setattr__(self, "params", self.scenario.to_params())
+        object.__setattr__(self, "n_envs", 1)
+        object.__setattr__(self, "chunk_steps", self.loop.chunk_steps)
         cfg = self.config
         object.__setattr__(self, "low", SAC(cfg.low, obs_dim=LLC_INPUT, action_dim=2))
         object.__setattr__(self, "high", SAC(cfg.high, obs_dim=LLC_INPUT, action_dim=2))
@@ -226,12 +244,8 @@ class HACTrainer:
 
     def _transition(self, core0, action, core1, p0, p1, goal_xy, other, crash, reached,
                     ended) -> Transition:
-        a = self.params.area_m
-        terminated = reached | crash
-        return Transition(obs=core0, action=action, reward=jnp.float32(0.0), next_obs=core1,
-                          terminated=terminated, truncated=ended & ~terminated,
-                          success=reached, achieved_goal=p1 / a, goal=goal_xy / a,
-                          extras={"p0": p0 / a, "other": jnp.float32(other), "crash": crash})
+        return goal_transition(self.params, core0, action, core1, p0, p1, goal_xy, other,
+                               crash, reached, ended)
 
     # -- one step -------------------------------------------------------------------------
 
@@ -348,17 +362,13 @@ class HACTrainer:
                       successes=rs.successes + info["is_success"], chunk=chunk)
         return rs, None
 
-    def run_chunk(self, rs: HACState) -> HACState:
-        rs = rs.replace(chunk=_zero_chunk())
-        rs, _ = jax.lax.scan(self._step, rs, None, length=self.chunk_steps)
-        return rs
+    @staticmethod
+    def _zero_chunk() -> HACChunk:
+        return _zero_chunk()
 
-    # -- the trained agent ----------------------------------------------------------------
+    # -- the host side (rl/driver.py's Trainer protocol) ----------------------------------
 
-    def policy(self, rs: HACState, name: str = "hac") -> Policy:
-        return hac_policy(self, rs.low.actor_params, rs.high.actor_params, name)
-
-    def host_row(self, state: HACState, i: int, chunk: HACChunk) -> dict:
+    def metrics_row(self, state: HACState, i: int, chunk: HACChunk) -> dict:
         """Seed ``i``'s metrics.csv row for a chunk (host values)."""
         low, high = int(chunk.low_updates), int(chunk.high_updates)
         row = mission_row(chunk)
@@ -367,6 +377,34 @@ class HACTrainer:
                     "charts/llc_updates": low, "charts/hlc_updates": high})
         row.update(loss_means(chunk.losses, LOSS_KEYS, "low", low, high))
         return row
+
+    def evaluate(self, state: HACState, i: int) -> dict:
+        from eahrl.evaluation import evaluate
+
+        policy = self.policy(select_parts(state, self.policy_parts, i))
+        return evaluate(policy, self.scenario, episodes=self.loop.eval_episodes,
+                        seed=self.loop.eval_seed)
+
+    def final_extras(self, state: HACState, i: int) -> dict:
+        return {"switch_episode": None}  # no switch; the key every hierarchy's summary has
+
+    def describe(self) -> dict:
+        from dataclasses import asdict
+
+        from eahrl import io
+
+        loop = self.loop
+        return {"algo": self.algo, "scenario": self.scenario.to_dict(),
+                "config": io.json_safe(asdict(self.config)), "n_envs": loop.n_envs,
+                "chunk_steps": loop.chunk_steps, "eval_episodes": loop.eval_episodes,
+                "eval_seed": loop.eval_seed}
+
+    def summary_header(self) -> dict:
+        # "eahrl/" as in every earlier summary of this algorithm
+        return {"task": f"eahrl/{self.scenario.name}", "task_config": self.describe()}
+
+    def policy(self, parts, name: str = "hac") -> Policy:
+        return hac_policy(self, parts.low.actor_params, parts.high.actor_params, name)
 
 
 @struct.dataclass
@@ -406,4 +444,32 @@ def hac_policy(trainer: HACTrainer, low_actor, high_actor, name: str = "hac") ->
         return action, HACPolicyState(subgoal=subgoal, target=target, prev_position=p1,
                                       steps=steps, started=jnp.array(True))
 
-    return Policy(name, init, act)
+    return Policy(name, init, act, upper_goal=lambda ps: ps.subgoal)
+
+
+def make_trainer(config: HACConfig, scenario: str, loop: LoopConfig) -> HACTrainer:
+    return HACTrainer(config, load_scenario(scenario), loop)
+
+
+def from_description(build: dict) -> HACTrainer:
+    from eahrl.sim.scenarios import from_dict
+
+    scenario = from_dict(build["scenario"], source="agent description")
+    loop = LoopConfig(n_envs=build["n_envs"], chunk_steps=build["chunk_steps"],
+                      eval_episodes=build.get("eval_episodes", 200),
+                      eval_seed=build.get("eval_seed", 0))
+    return HACTrainer(ALGORITHM.config_from_dict(build["config"]), scenario, loop)
+
+
+ALGORITHM = Algorithm(
+    name="hac", label="HAC+SAC",
+    summary="HAC with SAC at both levels (Levy et al. 2019), two levels",
+    config_type=HACConfig, make_trainer=make_trainer, from_description=from_description,
+    options={"hidden": Option(("low.hidden", "high.hidden")),
+             "buffer_size": Option(("low.buffer_size", "high.buffer_size")),
+             "batch_size": Option(("low.batch_size", "high.batch_size")),
+             "learning_rate": Option(("low.learning_rate", "high.learning_rate")),
+             "learning_starts": Option(("low.learning_starts",)),
+             "n_sampled_goal": Option(("n_sampled_goal",))},
+    max_envs=1)
+

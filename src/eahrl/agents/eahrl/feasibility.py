@@ -6,7 +6,7 @@ episodes; here the margin adapts to the predictor's observed errors — a runnin
 relative error on the legs actually flown, times a factor — and never drops below a fixed
 floor, which alone is the ``fixed`` option.
 
-Used by the HLC view in :mod:`eahrl.experiments.hierarchical` (``hlc_view``).
+Used by the HLC view in :mod:`eahrl.agents.eahrl.decisions` (``hlc_view``).
 """
 
 from __future__ import annotations

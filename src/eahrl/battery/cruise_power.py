@@ -17,7 +17,7 @@ power model (``source="physics"``), which is what the simulator integrates — a
 how good a predictor can be, and the ablation that shows what the learned model costs.
 
 Neither source sees acceleration or turns (the predictor's inputs have none), nor obstacles on
-the way; the feasibility margin (:mod:`eahrl.hrl.feasibility`) grows with the errors this
+the way; the feasibility margin (:mod:`eahrl.agents.eahrl.feasibility`) grows with the errors this
 leaves on the legs actually flown.
 """
 

@@ -1,4 +1,4 @@
-"""``eahrl``: the proposed energy-aware hierarchy (paper 4.2-4.4) as layers over the SAC core.
+"""The proposed method's networks (paper 4.3), as layers over the one SAC core.
 
 Two levels, both :class:`eahrl.rl.sac.SAC` underneath:
 
@@ -15,7 +15,7 @@ Two levels, both :class:`eahrl.rl.sac.SAC` underneath:
 
 Where the energies come from (``EAHRLConfig.energy_source``): ``"lstm"`` (default) is the
 shipped Bi-LSTM predictor trained on simulator telemetry, asked once per airframe for its
-steady cruise power over a grid of speeds and payloads (:mod:`eahrl.hrl.cruise_power` says
+steady cruise power over a grid of speeds and payloads (:mod:`eahrl.battery.cruise_power` says
 why a table and not a network pass per sample); ``"physics"`` fills the same table from the
 simulator's own power model. B_est of a candidate is the table's power at the cruise speed
 times the straight legs' flight time; the energy of an action is the table's power at the
@@ -25,97 +25,35 @@ step's mean commanded speed times the step.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from eahrl.agents.eahrl.config import EAHRLConfig
+from eahrl.battery.cruise_power import CruisePower, cruise_power
 from eahrl.energy.power_model import electrical_power
-from eahrl.hrl.cruise_power import SOURCES, CruisePower, cruise_power
-from eahrl.hrl.rewards import HRLRewardConfig
 from eahrl.rl.sac import (
     MLP,
     SAC,
-    SACConfig,
     SACState,
     TwinQ,
     actor_objective_continuous,
     l2_penalty,
 )
-from eahrl.sim.observations import CANDIDATE_FEATURES, HLC_GLOBAL_FEATURES, N_CANDIDATES
+from eahrl.sim.observations import (
+    CANDIDATE_FEATURES,
+    HLC_GLOBAL_FEATURES,
+    LLC_INPUT,
+    N_CANDIDATES,
+)
 from eahrl.sim.types import EnvParams
 
 WH_PER_J = 1.0 / 3600.0
 HLC_ROW = CANDIDATE_FEATURES + 2  # + B_est / capacity, feasible flag
 HLC_OBS = N_CANDIDATES * HLC_ROW + HLC_GLOBAL_FEATURES
 BUDGET_OBS = HLC_ROW + HLC_GLOBAL_FEATURES
-# LLC: goal-free core stored in the buffer, and the eq. 19 input composed with a goal.
-LLC_CORE = 2 + 2 + 3 + 7 + 3  # position/area, heading (sin, cos), v, lidar, budget, battery, kg
-LLC_INPUT = 3 + 3 + 7 + 3  # D, bearing (sin, cos), v, lidar, budget, battery, payload kg
-
-
-@dataclass(frozen=True)
-class EAHRLConfig:
-    """Hyperparameters of the proposed method. SAC defaults are the paper's Table 2."""
-
-    llc: SACConfig = field(default_factory=lambda: SACConfig(learning_rate=3e-4))
-    """LLC SAC (Table 2: lr 3e-4)."""
-    hlc: SACConfig = field(default_factory=lambda: SACConfig(learning_rate=1e-4))
-    """HLC SAC, both heads (Table 2: lr 1e-4). Its ``gamma`` is the per-step discount."""
-    rewards: HRLRewardConfig = field(default_factory=HRLRewardConfig)
-    """R_H*, R_L*, w1, w2 (hrl/rewards.py)."""
-    horizon: int = 20
-    """T_c: LLC steps per option at most (paper 5.3)."""
-    energy_lambda: float = 10.0
-    """λ of eq. 13, per Wh of predicted step energy (a step costs ~0.04-0.16 Wh)."""
-    use_predictor: bool = True
-    """False: the --no-predictor ablation (no B_est, no feasibility mask, no λ term)."""
-    use_her: bool = True
-    """False: the --no-her ablation (LLC replay without relabeling)."""
-    switch_mode: str = "adaptive"
-    """never | always | adaptive (paper 4.2.3). --no-predictor forces always."""
-    switch_min_episodes: int = 1000
-    """Episodes before the adaptive switch may happen (paper: 1000)."""
-    mask_infeasible: bool = True
-    """Remove infeasible targets from the HLC's choice (they still cost R_H2 if chosen)."""
-    margin_floor: float = 0.15
-    """Fixed part of the feasibility margin (hrl/feasibility.py)."""
-    adaptive_margin: bool = True
-    """Grow the margin with the predictor's observed relative error."""
-    cruise_speed_mps: float = 10.0
-    """Speed of the straight legs B_est is computed for (about the energy-optimal per metre)."""
-    energy_source: str = "lstm"
-    """Who answers the energy questions: lstm (the shipped Bi-LSTM predictor) or physics (the
-    simulator's power model); see :mod:`eahrl.hrl.cruise_power`."""
-    her_strategies: tuple[str, ...] = ("future", "failure")
-    """LLC relabeling: future within the option, plus paper 4.4's failure relabeling."""
-    n_sampled_goal: int = 4
-    """HER: relabeled samples per real one."""
-    hlc_updates_every: int = 8
-    """Environment steps between HLC updates: about one update per option, as options span
-    several steps (and an update scores nine candidate rows per sample)."""
-    hlc_buffer_size: int = 100_000
-    """HLC replay capacity in options, per seed."""
-    hlc_learning_starts: int = 200
-    """Options with uniformly random HLC choices before the HLC acts on its policy."""
-
-    def __post_init__(self):
-        if self.switch_mode not in ("never", "always", "adaptive"):
-            raise ValueError(f"switch_mode: never, always or adaptive, got {self.switch_mode!r}")
-        if self.energy_source not in SOURCES:
-            raise ValueError(f"energy_source: lstm or physics, got {self.energy_source!r}")
-        if self.horizon < 1:
-            raise ValueError("horizon must be at least 1")
-
-    @property
-    def effective_switch_mode(self) -> str:
-        # Without a predictor there is nothing to trust before the switch.
-        return self.switch_mode if self.use_predictor else "always"
-
-    @property
-    def effective_lambda(self) -> float:
-        return self.energy_lambda if self.use_predictor else 0.0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -237,7 +175,7 @@ class Agents:
 def make_agents(config: EAHRLConfig, params: EnvParams) -> Agents:
     # The HLC's transitions span k steps and bootstrap with gamma^k (eq. 8). The core's
     # target is r + gamma (1 - d) V'; with its gamma set to 1 and d stored as
-    # 1 - gamma^k (1 - terminated) (see experiments/hierarchical.py) it is exactly the
+    # 1 - gamma^k (1 - terminated) (see agents/eahrl/trainer.py) it is exactly the
     # semi-MDP target r + gamma^k (1 - terminated) V', with no change to the core.
     hlc_core = replace(config.hlc, gamma=1.0)
     energy = cruise_power(config.energy_source, params)

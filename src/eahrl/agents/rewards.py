@@ -6,7 +6,7 @@ enter in units of 100 m and battery quantities as fractions of the capacity, so 
 of comparable size.
 
 These are pure functions of the quantities the option loop tracks; the loop that calls them is
-:mod:`eahrl.experiments.hierarchical` (HAC's lower level shares ``llc_reward``).
+:mod:`eahrl.agents.eahrl.trainer` (HAC's lower level shares ``llc_reward``).
 """
 
 from __future__ import annotations
@@ -22,26 +22,45 @@ class HRLRewardConfig:
     """Reward constants of both levels. Names follow the paper's R_H*, R_L*, w1, w2."""
 
     # High level (eq. 17-18).
-    r_h1: float = 1.0  # base reward for targeting a new goal
-    w1: float = 0.5  # per 100 m of distance to the chosen target
-    w2: float = 2.0  # per unit of predicted battery fraction to reach it
-    travel_weight: float = 0.5  # per 100 m actually flown during the option (D_t)
-    r_h2: float = 5.0  # penalty for choosing an infeasible target
-    r_h3: float = 10.0  # per delivery
-    r_h4: float = 10.0  # all targets served without a recharge
-    r_h5: float = 2.0  # recharging when critically low
-    r_h7: float = 5.0  # not recharging when critically low
-    r_h8: float = 2.0  # recharging when not needed
-    critical_battery_frac: float = 0.25  # below this, the battery is "critically low"
-    needless_recharge_frac: float = 0.6  # above this, a recharge is unnecessary
+    r_h1: float = 1.0
+    """Base reward for targeting a new goal."""
+    w1: float = 0.5
+    """Per 100 m of distance to the chosen target."""
+    w2: float = 2.0
+    """Per unit of predicted battery fraction to reach it."""
+    travel_weight: float = 0.5
+    """Per 100 m actually flown during the option (D_t)."""
+    r_h2: float = 5.0
+    """Penalty for choosing an infeasible target."""
+    r_h3: float = 10.0
+    """Per delivery."""
+    r_h4: float = 10.0
+    """All targets served without a recharge."""
+    r_h5: float = 2.0
+    """Recharging when critically low."""
+    r_h7: float = 5.0
+    """Not recharging when critically low."""
+    r_h8: float = 2.0
+    """Recharging when not needed."""
+    critical_battery_frac: float = 0.25
+    """Below this, the battery is "critically low"."""
+    needless_recharge_frac: float = 0.6
+    """Above this, a recharge is unnecessary."""
     # Low level (eq. 20-21 and R_L1..R_L5).
-    progress_per_100m: float = 1.0  # scale of R1 = d(s_t) - d(s_t+1)
-    r_l1: float = 10.0  # goal reached
-    r_l2: float = 0.05  # per step
-    r_l3: float = 1.0  # battery below the threshold
-    r_l4: float = 0.5  # inside an obstacle's safety zone
-    r_l5: float = 20.0  # collision (R_L5 > R_L4, as the paper requires)
-    low_battery_frac: float = 0.1  # threshold of R5
+    progress_per_100m: float = 1.0
+    """Scale of R1 = d(s_t) - d(s_t+1)."""
+    r_l1: float = 10.0
+    """Goal reached."""
+    r_l2: float = 0.05
+    """Per step."""
+    r_l3: float = 1.0
+    """Battery below the threshold."""
+    r_l4: float = 0.5
+    """Inside an obstacle's safety zone."""
+    r_l5: float = 20.0
+    """Collision (R_L5 > R_L4, as the paper requires)."""
+    low_battery_frac: float = 0.1
+    """Threshold of R5."""
 
 
 def hlc_reward(cfg: HRLRewardConfig, *, chose_station, feasible, distance_m, predicted_frac,

@@ -7,7 +7,7 @@ the budget spent, T_c steps elapsed (paper 5.3: T_c = 20), or the mission ending
 summed reward (paper eq. 8): R = sum_i gamma^i r_i, bootstrapped with gamma^k at the state the
 option ended in.
 
-Driven by the option loop in :mod:`eahrl.experiments.hierarchical`.
+Driven by the option loop in :mod:`eahrl.agents.eahrl.trainer`.
 """
 
 from __future__ import annotations

@@ -1,8 +1,9 @@
 """The proposed method's training loop: options of T_c steps, two replay buffers, fused in jit.
 
-    trainer = HierarchicalTrainer(EAHRLConfig(), scenario.to_params(), n_envs=1, chunk_steps=1000)
+    trainer = HierarchicalTrainer(EAHRLConfig(), load_scenario("train"), LoopConfig(n_envs=4))
     rs = trainer.init(key)
     rs = trainer.run_chunk(rs)                # jax.jit(jax.vmap(...)) for several seeds
+    summary = run_training(trainer, RunSpec(episodes=2000), out)   # eahrl.rl.driver
 
 Each environment step of each lane:
 
@@ -13,7 +14,7 @@ Each environment step of each lane:
    option with the point it reached (paper 4.4). The stored reward's goal-free part (time,
    battery, safety, collision terms) sits in ``extras`` so relabeled rewards are recomputed
    exactly;
-3. the option's end is decided by :func:`eahrl.hrl.options.option_end` (goal reached,
+3. the option's end is decided by :func:`eahrl.agents.eahrl.options.option_end` (goal reached,
    collision, depletion, budget spent, T_c steps, mission over). Its HLC transition carries
    the discounted sum of the mission reward over the option (less its delivery bonus:
    deliveries count once, through R_H3) plus the decision's eq. 17-18 terms at its last step
@@ -26,194 +27,65 @@ Before the switch (paper 4.2.3) the LLC's budget is the predicted leg energy plu
 feasibility margin; after it, the HLC's own ΔB. The margin adapts to the prediction error
 seen on options that reached their goal; the switch compares the budget critic's relative RMS
 TD error with the predictor's relative leg error once ``switch_min_episodes`` passed.
+
+The parts: settings (:mod:`~eahrl.agents.eahrl.config`), networks
+(:mod:`~eahrl.agents.eahrl.networks`), the HLC's view and decisions
+(:mod:`~eahrl.agents.eahrl.decisions`), options, switch and margin (``options``,
+``switching``, ``feasibility``), the deployed policy (:mod:`~eahrl.agents.eahrl.policy`); the
+low level's view, reach test, reward and replay sampling are shared with HAC
+(:mod:`eahrl.agents.goal_conditioned`). This module ends with the registry record.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from eahrl.hrl import feasibility, switching
-from eahrl.hrl.cruise_power import CruisePower, cruise_power
-from eahrl.hrl.options import OptionEnd, OptionState, option_end
-from eahrl.hrl.rewards import HRLRewardConfig, hlc_reward, llc_reward
-from eahrl.policies import Policy
-from eahrl.rl.algos.eahrl import (
-    HLC_OBS,
-    LLC_CORE,
-    Agents,
-    EAHRLConfig,
-    action_from_budget_wh,
-    budget_obs,
-    budget_wh_from_action,
-    make_agents,
+from eahrl.agents.algorithm import Algorithm, Option
+from eahrl.agents.eahrl import feasibility, switching
+from eahrl.agents.eahrl.config import EAHRLConfig
+from eahrl.agents.eahrl.decisions import STATION, Decision, decide, fresh_option
+from eahrl.agents.eahrl.networks import HLC_OBS, budget_obs, make_agents
+from eahrl.agents.eahrl.options import OptionEnd, OptionState, option_end
+from eahrl.agents.eahrl.policy import hierarchical_policy, option_core
+from eahrl.agents.goal_conditioned import (
+    goal_transition,
+    llc_reward_fn,
+    reached_goal,
+    sample_llc,
 )
+from eahrl.agents.rewards import hlc_reward, llc_reward
+from eahrl.policies import Policy
 from eahrl.rl.buffer import (
     HERConfig,
     ReplayBuffer,
+    Ring,
     Transition,
     buffer_add,
     buffer_init,
-    relabel_goals,
+    ring_add,
+    ring_init,
+    ring_sample,
 )
+from eahrl.rl.driver import LoopConfig, loss_means, mission_row, select_parts
+from eahrl.rl.loop import ChunkedLoop
 from eahrl.rl.sac import Batch, SACState
-from eahrl.sim import geometry
 from eahrl.sim.core import reset, step
-from eahrl.sim.observations import N_CANDIDATES, hlc_observation, lidar
-from eahrl.sim.types import MAX_TARGETS, EnvParams, EnvState
+from eahrl.sim.observations import N_CANDIDATES, llc_compose
+from eahrl.sim.scenarios import Scenario, from_dict, load_scenario
+from eahrl.sim.types import EnvState
 
-STATION = MAX_TARGETS  # candidate index of the station
 LOSS_KEYS = ("losses/llc_qf_loss", "losses/llc_actor_loss", "losses/llc_alpha",
              "losses/hlc_qf_loss", "losses/hlc_actor_loss", "losses/hlc_alpha",
              "losses/budget_qf_loss")
-
-
-# ---------------------------------------------------------------------------------------------
-# Views
-
-
-def llc_core(state: EnvState, params: EnvParams, option: OptionState) -> jax.Array:
-    """The goal-free part of the LLC view (what the buffer stores; goals are composed in)."""
-    spent = state.energy_wh - option.start_energy_wh
-    velocity = state.velocity() / params.max_speed_mps
-    payload = jnp.sum(jnp.where(state.served, 0.0, state.payloads_kg))
-    return jnp.concatenate([
-        state.position / params.area_m,
-        jnp.stack([jnp.sin(state.heading), jnp.cos(state.heading)]),
-        jnp.stack([velocity[0], velocity[1], 0.0]),
-        lidar(state, params) / params.lidar_range_m,
-        jnp.stack([(option.budget_wh - spent) / params.battery_wh,
-                   state.battery_wh / params.battery_wh, payload]),
-    ]).astype(jnp.float32)
-
-
-def llc_compose(core: jax.Array, goal: jax.Array) -> jax.Array:
-    """Paper eq. 19 (plus the payload): [D, sin, cos, v, lidar, budget left, battery, kg]."""
-    position, sin_h, cos_h = core[..., 0:2], core[..., 2], core[..., 3]
-    delta = goal - position
-    dist = jnp.linalg.norm(delta, axis=-1)
-    safe = jnp.maximum(dist, 1e-6)
-    sin_b = (delta[..., 1] * cos_h - delta[..., 0] * sin_h) / safe
-    cos_b = (delta[..., 0] * cos_h + delta[..., 1] * sin_h) / safe
-    return jnp.concatenate([jnp.stack([dist, sin_b, cos_b], axis=-1), core[..., 4:]], axis=-1)
-
-
-assert LLC_CORE == 17
-
-
-def reached_goal(goal_xy, p0, p1, reach_radius_m):
-    """The step's swept segment passes within the reach radius of the goal (as the simulator
-    counts a delivery)."""
-    return geometry.point_segment_distance(goal_xy, p0, p1) <= reach_radius_m
-
-
-def reached_batch(params: EnvParams, achieved_goal, goal, p0):
-    """:func:`reached_goal` on batches of goal-space points (positions / area)."""
-    a = params.area_m
-    return jax.vmap(reached_goal, in_axes=(0, 0, 0, None))(
-        goal * a, p0 * a, achieved_goal * a, params.reach_radius_m)
-
-
-def llc_reward_fn(params: EnvParams, cfg: HRLRewardConfig):
-    """Eq. 20-21 for any goal: progress and reach from positions, the rest from ``extras``."""
-    def reward(achieved_goal, goal, extras):
-        p0 = extras["p0"] * params.area_m
-        p1 = achieved_goal * params.area_m
-        g = goal * params.area_m
-        d0 = jnp.linalg.norm(g - p0, axis=-1)
-        d1 = jnp.linalg.norm(g - p1, axis=-1)
-        reached = reached_batch(params, achieved_goal, goal, extras["p0"])
-        return (cfg.progress_per_100m * (d0 - d1) / 100.0 + jnp.where(reached, cfg.r_l1, 0.0)
-                + extras["other"])
-
-    return reward
-
-
-@struct.dataclass
-class HLCView:
-    obs: jax.Array  # [HLC_OBS]
-    mask: jax.Array  # [K] bool: choosable
-    leg_wh: jax.Array  # [K] predicted energy to reach each candidate
-    need_wh: jax.Array  # [K] ... and then the station (feasibility)
-    feasible: jax.Array  # [K] bool
-
-
-def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,
-             energy: CruisePower | None = None) -> HLCView:
-    """Paper eq. 15: the simulator's candidate rows plus B_est and the feasibility flag.
-    ``energy`` is the agents' cruise-power table (built from ``cfg`` when not given)."""
-    energy = cruise_power(cfg.energy_source, params) if energy is None else energy
-    obs = hlc_observation(state, params)
-    points = jnp.concatenate([state.targets, state.station[None]], axis=0)
-    payload_now = jnp.sum(jnp.where(state.served, 0.0, state.payloads_kg))
-    after = jnp.concatenate([payload_now - state.payloads_kg, payload_now[None]])
-    leg = energy.leg_energy_wh(state.position, points, payload_now, cfg.cruise_speed_mps)
-    back = energy.leg_energy_wh(points, state.station, after, cfg.cruise_speed_mps)
-    is_station = jnp.arange(N_CANDIDATES) == STATION
-    need = leg + jnp.where(is_station, 0.0, back)
-    feasible = feasibility.feasible_candidates(need, state.battery_wh, obs.valid, margin_frac,
-                                               is_station)
-    extra = jnp.stack([need / params.battery_wh, feasible.astype(jnp.float32)], axis=-1)
-    extra = jnp.where(obs.valid[:, None] & cfg.use_predictor, extra, 0.0)
-    rows = jnp.concatenate([obs.candidates, extra], axis=-1)
-    flat = jnp.concatenate([rows.reshape(-1), obs.globals]).astype(jnp.float32)
-    mask = obs.valid
-    if cfg.use_predictor and cfg.mask_infeasible:
-        mask = mask & feasible
-    return HLCView(obs=flat, mask=mask, leg_wh=leg, need_wh=need, feasible=feasible)
-
-
-@struct.dataclass
-class Decision:
-    """What the HLC chose and what its transition and rewards need later."""
-
-    obs: jax.Array
-    mask: jax.Array
-    k: jax.Array  # candidate index
-    budget_action: jax.Array  # [1] ΔB in [-1, 1] actually used (the predictor's, pre-switch)
-    budget_wh: jax.Array
-    leg_wh: jax.Array  # predicted energy of reaching the goal
-    need_frac: jax.Array  # B_est of the choice / capacity (eq. 17)
-    feasible: jax.Array
-    goal_xy: jax.Array
-    distance_m: jax.Array
-
-
-def decide(agents: Agents, hlc_actor, budget_actor, key, state: EnvState, params: EnvParams,
-           cfg: EAHRLConfig, switched, margin_frac, explore, deterministic: bool) -> Decision:
-    """One HLC decision (uniform over the choosable candidates and ΔB when ``explore``)."""
-    k_k, k_b, k_rk, k_rb = jax.random.split(key, 4)
-    view = hlc_view(state, params, cfg, margin_frac, agents.energy)
-    k_policy = agents.hlc.act(hlc_actor, view.obs, k_k, deterministic, view.mask)
-    k_random = jax.random.categorical(k_rk, jnp.where(view.mask, 0.0, -1e9))
-    k = jnp.where(explore, k_random, k_policy).astype(jnp.int32)
-    b_policy = agents.budget.act(budget_actor, budget_obs(view.obs, k), k_b, deterministic)
-    b_random = jax.random.uniform(k_rb, (1,), minval=-1.0, maxval=1.0)
-    b_action = jnp.where(explore, b_random, b_policy)
-    battery = state.battery_wh
-    # The predictor's budget: the leg with the margin, and never less than a full option of
-    # efficient cruise (else a short leg, or the last metres of one, ends the option at once).
-    cruise_step_wh = agents.energy.leg_energy_wh(jnp.zeros(2), jnp.array(
-        [cfg.cruise_speed_mps * params.dt_s, 0.0]), 0.0, cfg.cruise_speed_mps)
-    predicted = jnp.minimum(jnp.maximum(view.leg_wh[k] * (1.0 + margin_frac),
-                                        cfg.horizon * cruise_step_wh), battery)
-    budget = jnp.where(switched, budget_wh_from_action(b_action[0], battery), predicted)
-    stored = jnp.where(switched, b_action, action_from_budget_wh(predicted, battery)[None])
-    goal = jnp.concatenate([state.targets, state.station[None]], axis=0)[k]
-    return Decision(obs=view.obs, mask=view.mask, k=k, budget_action=stored, budget_wh=budget,
-                    leg_wh=view.leg_wh[k], need_frac=view.need_wh[k] / params.battery_wh,
-                    feasible=view.feasible[k], goal_xy=goal,
-                    distance_m=jnp.linalg.norm(goal - state.position))
-
-
-def fresh_option(decision: Decision, state: EnvState) -> OptionState:
-    return OptionState(goal_xy=decision.goal_xy, goal_index=decision.k,
-                       budget_wh=decision.budget_wh, start_energy_wh=state.energy_wh,
-                       steps=jnp.int32(0))
+COLUMNS = ("charts/episodes_in_chunk", "charts/episodic_return", "charts/episodic_length",
+           "charts/success_rate", "charts/collision_rate", "charts/depletion_rate",
+           "charts/hlc_decisions", "charts/hlc_infeasible_picks", "charts/switched",
+           "charts/switch_episode", "charts/margin", "charts/llc_updates", "charts/hlc_updates",
+           *LOSS_KEYS)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -231,65 +103,6 @@ class HLCTransition:
     next_mask: jax.Array
     mask: jax.Array
     done: jax.Array  # 1 - gamma^n (1 - terminated): see make_agents
-
-
-@struct.dataclass
-class Ring:
-    """A uniform replay ring that only takes the lanes whose ``write`` flag is set."""
-
-    data: Any  # a pytree of transitions, leaves [C, ...]
-    head: jax.Array  # transitions written so far
-
-
-def _ring_capacity(ring: Ring) -> int:
-    return jax.tree_util.tree_leaves(ring.data)[0].shape[0]
-
-
-def ring_init(capacity: int, example: Any) -> Ring:
-    return Ring(data=jax.tree_util.tree_map(
-        lambda x: jnp.zeros((capacity,) + jnp.shape(x), jnp.asarray(x).dtype), example),
-        head=jnp.int32(0))
-
-
-def ring_add(ring: Ring, items: Any, write: jax.Array) -> Ring:
-    capacity = _ring_capacity(ring)
-    position = ring.head + jnp.cumsum(write) - 1
-    index = jnp.where(write, position % capacity, capacity)  # out of range: dropped
-    data = jax.tree_util.tree_map(lambda d, x: d.at[index].set(x, mode="drop"), ring.data, items)
-    return Ring(data=data, head=ring.head + jnp.sum(write).astype(jnp.int32))
-
-
-def ring_sample(ring: Ring, key, batch_size: int) -> Any:
-    capacity = _ring_capacity(ring)
-    index = jax.random.randint(key, (batch_size,), 0, jnp.maximum(
-        jnp.minimum(ring.head, capacity), 1))
-    return jax.tree_util.tree_map(lambda x: x[index], ring.data)
-
-
-def sample_llc(buffer: ReplayBuffer, key, batch_size: int, her: HERConfig | None,
-               reward_fn, params: EnvParams, compose=None) -> Batch:
-    """A batch of goal-conditioned steps; relabeled samples get their reward *and* their
-    termination recomputed (reaching the relabeled goal ends that option, as a real arrival
-    does). ``extras`` must hold ``p0`` (position / area before the step) and ``crash``."""
-    compose = llc_compose if compose is None else compose
-    from eahrl.rl.buffer import capacity_per_lane
-
-    cap = capacity_per_lane(buffer)
-    k_lane, k_t, k_her = jax.random.split(key, 3)
-    lane = jax.random.randint(k_lane, (batch_size,), 0, buffer.ep_start.shape[0])
-    t = jax.random.randint(k_t, (batch_size,), jnp.maximum(buffer.head - cap, 0),
-                           jnp.maximum(buffer.head, 1))
-    sample = jax.tree_util.tree_map(lambda x: x[lane, t % cap], buffer.data)
-    goal, reward, terminated = sample.goal, sample.reward, sample.terminated
-    if her is not None:
-        goal, relabeled = relabel_goals(buffer, k_her, lane, t, her)
-        reward = jnp.where(relabeled, reward_fn(sample.achieved_goal, goal, sample.extras),
-                           reward)
-        hit = reached_batch(params, sample.achieved_goal, goal, sample.extras["p0"])
-        terminated = jnp.where(relabeled, sample.extras["crash"] | hit, terminated)
-    return Batch(obs=compose(sample.obs, goal), action=sample.action, reward=reward,
-                 next_obs=compose(sample.next_obs, goal),
-                 terminated=terminated.astype(jnp.float32))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -356,13 +169,20 @@ def _zero_chunk() -> Chunk:
 
 
 @dataclass(frozen=True, eq=False)
-class HierarchicalTrainer:
+class HierarchicalTrainer(ChunkedLoop):
     config: EAHRLConfig
-    params: EnvParams
-    n_envs: int = 1
-    chunk_steps: int = 1000
+    scenario: Scenario
+    loop: LoopConfig = LoopConfig()
+
+    algo = "eahrl"
+    columns = COLUMNS
+    policy_parts = ("llc.actor_params", "hlc.actor_params", "budget.actor_params",
+                    "switch.switched", "margin")
 
     def __post_init__(self):
+        object.__setattr__(self, "params", self.scenario.to_params())
+        object.__setattr__(self, "n_envs", self.loop.n_envs)
+        object.__setattr__(self, "chunk_steps", self.loop.chunk_steps)
         object.__setattr__(self, "agents", make_agents(self.config, self.params))
         her = (HERConfig(self.config.her_strategies, self.config.n_sampled_goal)
                if self.config.use_her else None)
@@ -429,14 +249,10 @@ class HierarchicalTrainer:
     def _llc_transition(self, before: Lane, after: Lane, action, other, crash, reached,
                         ended) -> Transition:
         p = self.params
-        terminated = reached | crash
-        return Transition(
-            obs=llc_core(before.env, p, before.option), action=action,
-            reward=jnp.float32(0.0), next_obs=llc_core(after.env, p, after.option),
-            terminated=terminated, truncated=ended & ~terminated, success=reached,
-            achieved_goal=after.env.position / p.area_m, goal=before.option.goal_xy / p.area_m,
-            extras={"p0": before.env.position / p.area_m, "other": jnp.float32(other),
-                    "crash": crash})
+        return goal_transition(p, option_core(before.env, p, before.option), action,
+                               option_core(after.env, p, after.option), before.env.position,
+                               after.env.position, before.option.goal_xy, other, crash,
+                               reached, ended)
 
     def _lane_step(self, lane: Lane, key, llc_actor, hlc_actor, budget_actor, switched,
                    margin_frac, explore_llc, explore_hlc):
@@ -446,7 +262,7 @@ class HierarchicalTrainer:
         k_act, k_rand, k_step, k_dec = jax.random.split(key, 4)
         env, option, d = lane.env, lane.option, lane.decision
         goal = option.goal_xy / p.area_m
-        inp = llc_compose(llc_core(env, p, option), goal)
+        inp = llc_compose(option_core(env, p, option), goal)
         action = jnp.where(explore_llc,
                            jax.random.uniform(k_rand, (2,), minval=-1.0, maxval=1.0),
                            self.agents.llc.act(llc_actor, inp, k_act))
@@ -639,14 +455,13 @@ class HierarchicalTrainer:
                       successes=rs.successes + won, chunk=chunk)
         return rs, None
 
-    def run_chunk(self, rs: HRLState) -> HRLState:
-        rs = rs.replace(chunk=_zero_chunk())
-        rs, _ = jax.lax.scan(self._step, rs, None, length=self.chunk_steps)
-        return rs
+    @staticmethod
+    def _zero_chunk() -> Chunk:
+        return _zero_chunk()
 
-    # -- the trained agent ----------------------------------------------------------------
+    # -- the host side (rl/driver.py's Trainer protocol) ----------------------------------
 
-    def host_row(self, state: HRLState, i: int, chunk: Chunk) -> dict:
+    def metrics_row(self, state: HRLState, i: int, chunk: Chunk) -> dict:
         """Seed ``i``'s metrics.csv row for a chunk (``state`` batched over seeds; only its
         small leaves are read, never the buffers)."""
         switch = jax.tree_util.tree_map(lambda x: x[i], state.switch)
@@ -663,84 +478,78 @@ class HierarchicalTrainer:
         row.update(loss_means(chunk.losses, LOSS_KEYS, "llc", llc, hlc))
         return row
 
-    def policy(self, rs: HRLState, name: str = "eahrl") -> Policy:
+    def evaluate(self, state: HRLState, i: int) -> dict:
+        return evaluate_policy(self.policy(select_parts(state, self.policy_parts, i)),
+                               self.scenario, self.loop)
+
+    def final_extras(self, state: HRLState, i: int) -> dict:
+        return {"switch_episode": int(state.switch.switch_episode[i])}
+
+    def describe(self) -> dict:
+        return describe_hierarchy(self.algo, self.scenario, self.config, self.loop)
+
+    def summary_header(self) -> dict:
+        # "eahrl/" for both hierarchies: the name every earlier summary carries
+        return {"task": f"eahrl/{self.scenario.name}", "task_config": self.describe()}
+
+    def policy(self, parts, name: str = "eahrl") -> Policy:
         """The agent of one (unbatched) seed as a Policy, deterministic at both levels."""
-        return hierarchical_policy(self.agents, self.config, rs.llc.actor_params,
-                                   rs.hlc.actor_params, rs.budget.actor_params,
-                                   rs.switch.switched, self._margin_frac(rs.margin), name)
+        return hierarchical_policy(self.agents, self.config, parts.llc.actor_params,
+                                   parts.hlc.actor_params, parts.budget.actor_params,
+                                   parts.switch.switched, self._margin_frac(parts.margin), name)
 
 
-def mission_row(chunk) -> dict:
-    """Per-episode means of a chunk's mission counters (any chunk with those fields)."""
-    episodes = int(chunk.episodes)
+def evaluate_policy(policy: Policy, scenario: Scenario, loop: LoopConfig) -> dict:
+    """The evaluation every hierarchy reports: the mission metrics of ``loop``'s seeded
+    missions, and the policy's own diagnostics on the same missions."""
+    from eahrl.evaluation import evaluate, mission_keys
 
-    def per_episode(x):
-        return float(x) / episodes if episodes else float("nan")
-
-    return {"charts/episodes_in_chunk": episodes,
-            "charts/episodic_return": per_episode(chunk.return_sum),
-            "charts/episodic_length": per_episode(chunk.length_sum),
-            "charts/success_rate": per_episode(chunk.successes),
-            "charts/collision_rate": per_episode(chunk.collisions),
-            "charts/depletion_rate": per_episode(chunk.depletions)}
+    result = evaluate(policy, scenario, episodes=loop.eval_episodes, seed=loop.eval_seed)
+    if policy.diagnostics is not None:
+        result.update(policy.diagnostics(scenario.to_params(),
+                                         mission_keys(loop.eval_seed, loop.eval_episodes)))
+    return result
 
 
-def loss_means(losses: dict, keys, low_tag: str, n_low: int, n_high: int) -> dict:
-    """Chunk sums of losses over the number of updates of their level."""
-    out = {}
-    for k in keys:
-        n = n_low if low_tag in k else n_high
-        out[k] = float(losses[k]) / n if n else float("nan")
-    return out
+def describe_hierarchy(algo: str, scenario: Scenario, config, loop: LoopConfig) -> dict:
+    """The description both hierarchies write (``config.json``, shipped agents)."""
+    from dataclasses import asdict
+
+    from eahrl import io
+
+    return {"algo": algo, "scenario": scenario.to_dict(), "config": io.json_safe(asdict(config)),
+            "n_envs": loop.n_envs, "chunk_steps": loop.chunk_steps,
+            "eval_episodes": loop.eval_episodes, "eval_seed": loop.eval_seed}
 
 
-# ---------------------------------------------------------------------------------------------
-# Policy
+def loop_from_description(build: dict) -> tuple[Scenario, LoopConfig]:
+    scenario = from_dict(build["scenario"], source="agent description")
+    return scenario, LoopConfig(n_envs=build["n_envs"], chunk_steps=build["chunk_steps"],
+                                eval_episodes=build.get("eval_episodes", 200),
+                                eval_seed=build.get("eval_seed", 0))
 
 
-@struct.dataclass
-class PolicyState:
-    option: OptionState  # steps: steps flown in the option
-    decision: Decision
-    prev_position: jax.Array
-    started: jax.Array
-    decisions: jax.Array
-    infeasible: jax.Array
+def make_trainer(config: EAHRLConfig, scenario: str, loop: LoopConfig) -> HierarchicalTrainer:
+    return HierarchicalTrainer(config, load_scenario(scenario), loop)
 
 
-def hierarchical_policy(agents: Agents, cfg: EAHRLConfig, llc_actor, hlc_actor, budget_actor,
-                        switched, margin_frac, name: str = "eahrl") -> Policy:
-    """Both levels as one :class:`Policy`: the HLC re-decides when the option ends (same
-    :func:`option_end` causes as in training, checked on the state the step left)."""
+def from_description(build: dict) -> HierarchicalTrainer:
+    scenario, loop = loop_from_description(build)
+    return HierarchicalTrainer(ALGORITHM.config_from_dict(build["config"]), scenario, loop)
 
-    @jax.jit
-    def init(key, state, params):
-        d = decide(agents, hlc_actor, budget_actor, key, state, params, cfg, switched,
-                   margin_frac, jnp.array(False), True)
-        return PolicyState(option=fresh_option(d, state), decision=d,
-                           prev_position=state.position, started=jnp.array(False),
-                           decisions=jnp.int32(0), infeasible=jnp.int32(0))
 
-    def act(key, ps: PolicyState, state, params):
-        reached = reached_goal(ps.option.goal_xy, ps.prev_position, state.position,
-                               params.reach_radius_m)
-        # option_end tests ``steps + 1 >= horizon`` on the count before the step.
-        end = option_end(ps.option.replace(steps=ps.option.steps - 1), reached_goal=reached,
-                         collision=False, depleted=False, energy_wh=state.energy_wh,
-                         mission_done=False, horizon=cfg.horizon)
-        renew = ~ps.started | (end != OptionEnd.RUNNING)
-        d_new = decide(agents, hlc_actor, budget_actor, key, state, params, cfg, switched,
-                       margin_frac, jnp.array(False), True)
-        d = jax.tree_util.tree_map(lambda a, b: jnp.where(renew, a, b), d_new, ps.decision)
-        option = jax.tree_util.tree_map(lambda a, b: jnp.where(renew, a, b),
-                                        fresh_option(d_new, state), ps.option)
-        inp = llc_compose(llc_core(state, params, option), option.goal_xy / params.area_m)
-        action = agents.llc.act(llc_actor, inp, key, deterministic=True)
-        ps = PolicyState(option=option.replace(steps=option.steps + 1), decision=d,
-                         prev_position=state.position, started=jnp.array(True),
-                         decisions=ps.decisions + renew,
-                         infeasible=ps.infeasible + (renew & ~d_new.feasible))
-        return action, ps
-
-    return Policy(name, init, act)
-
+ALGORITHM = Algorithm(
+    name="eahrl", label="Proposed HRL",
+    summary="the proposed energy-aware hierarchy (HLC + LLC, predictor, HER)",
+    config_type=EAHRLConfig, make_trainer=make_trainer, from_description=from_description,
+    options={"hidden": Option(("llc.hidden", "hlc.hidden")),
+             "buffer_size": Option(("llc.buffer_size",)),
+             "batch_size": Option(("llc.batch_size", "hlc.batch_size")),
+             "learning_rate": Option(("llc.learning_rate",)),
+             "learning_starts": Option(("llc.learning_starts",)),
+             "her_strategy": Option(("her_strategies",)),
+             "n_sampled_goal": Option(("n_sampled_goal",)),
+             "no_predictor": Option(("use_predictor",), lambda given: not given),
+             "no_her": Option(("use_her",), lambda given: not given),
+             "switch": Option(("switch_mode",)),
+             "switch_min_episodes": Option(("switch_min_episodes",))})

@@ -7,121 +7,42 @@
 A training run directory holds everything (replay buffers, optimiser states) so that it can
 resume; a shipped agent holds only what acting needs: the actor parameters of each level
 (and, for ``eahrl``, the switch flag and the feasibility margin the policy reads), in one
-flax msgpack file, plus ``config.json`` to rebuild the networks. A flat run (``sac``,
-``sac_her``) has no ``config.json`` of its own: its checkpoint's fingerprint describes the
-task and the SAC configuration, and the agent is rebuilt from that.
+flax msgpack file, plus ``config.json`` to rebuild the networks. Every run directory's
+``config.json`` holds its trainer's description, which the registry's algorithm rebuilds the
+trainer from; directories written before the one driver (hierarchical runs with the
+description at the top level, flat runs with none, whose checkpoint fingerprint holds it) are
+still read.
 """
 
 from __future__ import annotations
 
 import json
-import types
 from pathlib import Path
 
 import jax
 import numpy as np
 
 from eahrl import io
+from eahrl.agents.registry import ALGORITHMS, get_algorithm
 from eahrl.policies import Policy
+from eahrl.rl.driver import get_path, parts_namespace
 
 FORMAT = "eahrl-agent/1"
 PARAMS_FILE = "params.msgpack"
 AGENTS_DIR = Path(__file__).resolve().parent.parent / "data" / "agents"
 """Where shipped agents live (package data): ``<name>/config.json`` and ``params.msgpack``."""
 
-# The parts of each algorithm's runner state its policy reads (``trainer.policy(rs)`` /
-# ``sac_policy``): everything a shipped agent stores. Paths are attribute chains.
-POLICY_PARTS = {
-    "sac": ("agent.actor_params",),
-    "sac_her": ("agent.actor_params",),
-    "eahrl": ("llc.actor_params", "hlc.actor_params", "budget.actor_params", "switch.switched",
-              "margin"),
-    "hac": ("low.actor_params", "high.actor_params"),
-}
-HIERARCHICAL = ("eahrl", "hac")
-
-
-def _get(tree, path: str):
-    for name in path.split("."):
-        tree = getattr(tree, name)
-    return tree
-
-
-def _namespace(parts: dict):
-    """Nested SimpleNamespaces with the given attribute paths: what ``trainer.policy`` reads."""
-    root = types.SimpleNamespace()
-    for path, value in parts.items():
-        node = root
-        *heads, last = path.split(".")
-        for name in heads:
-            if not hasattr(node, name):
-                setattr(node, name, types.SimpleNamespace())
-            node = getattr(node, name)
-        setattr(node, last, value)
-    return root
-
-
-# --- rebuilding the trainer of a run --------------------------------------------------------
-
-
-def _flat_build(fingerprint: dict):
-    """(trainer, task) of a flat run from its checkpoint fingerprint."""
-    from eahrl.experiments.train import TrainConfig, make_train
-    from eahrl.rl.algos import sac_flat, sac_her
-    from eahrl.sim.scenarios import from_dict
-
-    algo, task_config = fingerprint["algo"], fingerprint["task_config"]
-    if not isinstance(task_config, dict) or "scenario" not in task_config:
-        raise ValueError(f"{algo} run on {fingerprint.get('task')}: not a simulator task, "
-                         "so not an agent that flies missions")
-    scenario = from_dict(task_config["scenario"], source="checkpoint fingerprint")
-    kwargs = {"eval_episodes": task_config["eval_episodes"],
-              "eval_seed": task_config["eval_seed"]}
-    if algo == "sac":
-        task = sac_flat.flat_task(scenario, **kwargs)
-    else:
-        her = task_config["her"]
-        task = sac_her.her_task(scenario, sac_her.HERConfig(tuple(her["strategies"]),
-                                                            her["n_sampled_goal"]), **kwargs)
-    tc = dict(fingerprint["train_config"])
-    sac = _sac_config(tc.pop("sac"))
-    return make_train(TrainConfig(sac=sac, **tc), task), task
-
-
-def _sac_config(data: dict):
-    from eahrl.rl.sac import SACConfig
-
-    return SACConfig(**dict(data, hidden=tuple(data["hidden"])))
-
 
 def _build(algo: str, build: dict):
-    """The trainer of ``algo`` from a build description (see :func:`_describe`)."""
-    if algo in HIERARCHICAL:
-        from eahrl.experiments.hierarchical_runner import config_from_dict, make_trainer
-        from eahrl.sim.scenarios import from_dict
-
-        scenario = from_dict(build["scenario"], source="agent config")
-        config = config_from_dict(build["config"], algo)
-        return make_trainer(algo, scenario, config, build["n_envs"], build["chunk_steps"]), None
-    return _flat_build(build)
-
-
-def _policy(algo: str, trainer, task, parts: dict) -> Policy:
-    if algo in HIERARCHICAL:
-        return trainer.policy(_namespace(parts))
-    from eahrl.rl.algos.sac_flat import flat_observe, sac_policy
-    from eahrl.rl.algos.sac_her import compose_goal, her_observe
-
-    observe, compose = ((flat_observe, task.compose) if algo == "sac"
-                        else (her_observe, compose_goal))
-    return sac_policy(algo, trainer.sac, parts["agent.actor_params"], observe, compose)
+    """The trainer of ``algo`` from its description (what its ``describe()`` wrote)."""
+    return get_algorithm(algo).from_description(build)
 
 
 def _checkpoint_meta(ckpt_dir: Path) -> dict:
     """The JSON metadata of the latest training checkpoint (its fingerprint among it)."""
     import orbax.checkpoint as ocp
 
-    from eahrl.experiments.checkpoint import latest_step
+    from eahrl.rl.checkpoint import latest_step
 
     step = latest_step(ckpt_dir)
     if step is None:
@@ -140,40 +61,44 @@ def _describe(run_dir: Path) -> tuple[str, dict, str, int]:
     config_path = run_dir / "config.json"
     if config_path.exists():
         describe = json.loads(config_path.read_text())
-        if describe.get("algo") in HIERARCHICAL:
+        if "build" in describe:  # every run since the one driver
+            return (describe["algo"], describe["build"], describe["fingerprint"],
+                    len(describe["seeds"]))
+        if describe.get("algo") in ("eahrl", "hac"):  # earlier hierarchical runs
             return describe["algo"], describe, describe["fingerprint"], len(describe["seeds"])
+    # earlier flat runs: the checkpoint's fingerprint describes the task and the SAC config
     meta = _checkpoint_meta(run_dir / "checkpoints")
     fingerprint = json.loads(meta["fingerprint"])
     algo = fingerprint.get("algo")
-    if algo not in POLICY_PARTS:
+    if algo not in ALGORITHMS:
         raise ValueError(f"{run_dir}: unknown algorithm {algo!r} in its checkpoint")
     return algo, fingerprint, meta["fingerprint"], len(fingerprint["seeds"])
 
 
-def _restore_parts(run_dir: Path, seed_index: int) -> tuple[str, dict, object, object, dict]:
-    """(algo, build, trainer, task, {path: params of seed ``seed_index``}) of a run."""
-    from eahrl.experiments.checkpoint import restore_checkpoint
+def _restore_parts(run_dir: Path, seed_index: int) -> tuple[str, dict, object, dict]:
+    """(algo, build, trainer, {path: params of seed ``seed_index``}) of a run."""
+    from eahrl.rl.checkpoint import restore_checkpoint
 
     run_dir = Path(run_dir)
     algo, build, fingerprint, n_seeds = _describe(run_dir)
     if not 0 <= seed_index < n_seeds:
         raise ValueError(f"--seed-index: {run_dir} has {n_seeds} seed(s), got {seed_index}")
-    trainer, task = _build(algo, build)
+    trainer = _build(algo, build)
     template = jax.eval_shape(jax.vmap(trainer.init),
                               jax.numpy.zeros((n_seeds, 2), jax.numpy.uint32))
     template = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), template)
     state, _ = restore_checkpoint(run_dir / "checkpoints", template, fingerprint)
-    parts = {p: jax.tree_util.tree_map(lambda x: np.asarray(x)[seed_index], _get(state, p))
-             for p in POLICY_PARTS[algo]}
-    return algo, build, trainer, task, parts
+    parts = {p: jax.tree_util.tree_map(lambda x: np.asarray(x)[seed_index], get_path(state, p))
+             for p in trainer.policy_parts}
+    return algo, build, trainer, parts
 
 
 def load_agent(run_dir: Path, seed_index: int = 0) -> tuple[Policy, dict]:
     """The trained agent of a run directory (``eahrl train --out``; latest checkpoint, seed
     ``seed_index``) as a deterministic Policy, and ``{"algo", "source"}``."""
-    algo, _, trainer, task, parts = _restore_parts(Path(run_dir), seed_index)
-    return _policy(algo, trainer, task, parts), {"algo": algo, "source": str(run_dir),
-                                                  "seed_index": seed_index}
+    algo, _, trainer, parts = _restore_parts(Path(run_dir), seed_index)
+    return trainer.policy(parts_namespace(parts)), {"algo": algo, "source": str(run_dir),
+                                                    "seed_index": seed_index}
 
 
 def export_agent(run_dir: Path, name: str, seed_index: int = 0,
@@ -185,7 +110,7 @@ def export_agent(run_dir: Path, name: str, seed_index: int = 0,
     if not name or not all(c.isalnum() or c in "-_." for c in name) or name.startswith("."):
         raise ValueError(f"--name: letters, digits, '-', '_' and '.' only, got {name!r}")
     run_dir = Path(run_dir)
-    algo, build, _, _, parts = _restore_parts(run_dir, seed_index)
+    algo, build, trainer, parts = _restore_parts(run_dir, seed_index)
     out = Path(agents_dir or AGENTS_DIR) / name
     state = {path: serialization.to_state_dict(value) for path, value in parts.items()}
     with io.atomic_path(out / PARAMS_FILE) as tmp:
@@ -199,7 +124,7 @@ def export_agent(run_dir: Path, name: str, seed_index: int = 0,
         trained = {"seed": seed, "episodes": per_seed["episodes"], "steps": per_seed["steps"],
                    "final_evaluation": per_seed["final"]}
     io.write_json(out / "config.json", {
-        "format": FORMAT, "name": name, "algo": algo, "parts": list(POLICY_PARTS[algo]),
+        "format": FORMAT, "name": name, "algo": algo, "parts": list(trainer.policy_parts),
         "build": build, "source": {"run_dir": str(run_dir), "seed_index": seed_index,
                                    **trained}})
     return out
@@ -234,15 +159,15 @@ def load_pretrained(name_or_path: str | Path,
         raise ValueError(f"{folder}: not an exported eahrl agent (format "
                          f"{config.get('format')!r})")
     algo = config["algo"]
-    trainer, task = _build(algo, config["build"])
+    trainer = _build(algo, config["build"])
     template = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))  # shapes only: no buffer
     try:
         state = serialization.msgpack_restore((folder / PARAMS_FILE).read_bytes())
     except Exception as exc:  # msgpack raises several kinds on damaged bytes
         raise ValueError(f"{folder / PARAMS_FILE}: unreadable ({type(exc).__name__})") from None
     parts = {}
-    for path in POLICY_PARTS[algo]:
-        want = _get(template, path)
+    for path in trainer.policy_parts:
+        want = get_path(template, path)
         if path not in state:
             raise ValueError(f"{folder}: {PARAMS_FILE} lacks {path}")
         value = serialization.from_state_dict(want, state[path])
@@ -252,4 +177,4 @@ def load_pretrained(name_or_path: str | Path,
                                       for g, w in zip(got_leaves, want_leaves, strict=True)):
             raise ValueError(f"{folder}: {path} has other shapes than its config's networks")
         parts[path] = jax.tree_util.tree_map(lambda g, w: np.asarray(g, w.dtype), value, want)
-    return _policy(algo, trainer, task, parts), config
+    return trainer.policy(parts_namespace(parts)), config

@@ -1,0 +1,91 @@
+"""What the registry knows of an algorithm: an :class:`Algorithm` record, one per agent module.
+
+    algo = get_algorithm("eahrl")                                  # eahrl.agents.registry
+    config = algo.build_config({"learning_rate": 1e-4}, ["horizon=10"])
+    trainer = algo.make_trainer(config, "train", LoopConfig(n_envs=4))
+    trainer = algo.from_description(json.load(open("runs/x/config.json"))["build"])
+
+Shared options (:data:`SHARED_OPTIONS`: ``eahrl train`` flags and the settings of a
+reproduction budget) reach each algorithm's config through its :attr:`Algorithm.options`:
+the config fields they set. An option an algorithm does not list is refused with one line,
+never silently dropped. Any field, listed or not, is reachable as ``--set path=value``
+(:mod:`eahrl.agents.settings`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from eahrl.agents import settings
+
+if TYPE_CHECKING:  # annotations only: the CLI reads SHARED_OPTIONS without importing JAX
+    from eahrl.rl.driver import LoopConfig, Trainer
+
+SHARED_OPTIONS = {
+    "hidden": "Hidden widths of every network, comma-separated.",
+    "buffer_size": "Replay capacity per seed (the low level's, for the hierarchies).",
+    "batch_size": "Transitions per gradient update.",
+    "learning_rate": "Adam step size (the low level's, for the hierarchies).",
+    "learning_starts": "Random steps before updates start.",
+    "her_strategy": "HER strategies, comma-separated: future, final, episode, failure.",
+    "n_sampled_goal": "HER goals per real one.",
+    "no_predictor": "eahrl ablation: no B_est, no feasibility help, no λ term.",
+    "no_her": "eahrl ablation: low-level replay without hindsight relabeling.",
+    "switch": "eahrl: budget source: never (predictor), always (HLC's ΔB), adaptive.",
+    "switch_min_episodes": "eahrl: episodes before the adaptive switch may happen.",
+}
+
+
+def _same(value):
+    return value
+
+
+@dataclass(frozen=True)
+class Option:
+    """A shared option mapped onto config fields (all set to ``convert(value)``)."""
+
+    paths: tuple[str, ...]
+    convert: Callable[[Any], Any] = _same
+
+
+@dataclass(frozen=True)
+class Algorithm:
+    name: str
+    """Registry key and ``--algo`` value."""
+    summary: str
+    """One line for ``eahrl train --help``."""
+    label: str
+    """Its name in tables and figures."""
+    config_type: type
+    """The frozen dataclass of the algorithm's settings."""
+    make_trainer: Callable[[Any, str, LoopConfig], Trainer]
+    """(config, scenario: preset, TOML file or toy name, loop) -> a driver-ready trainer."""
+    from_description: Callable[[dict], Trainer]
+    """A trainer rebuilt from its :meth:`~eahrl.rl.driver.Trainer.describe` output."""
+    options: Mapping[str, Option] = field(default_factory=dict)
+    """Which shared options it takes, and the fields they set."""
+    max_envs: int | None = None
+    """Largest ``n_envs`` its loop supports (None: any)."""
+
+    def build_config(self, options: Mapping[str, Any] | None = None,
+                     sets: list[str] | tuple[str, ...] = ()):
+        """The default config with the given shared options (None: not given) and then the
+        ``path=value`` assignments applied."""
+        config = self.config_type()
+        for name, value in (options or {}).items():
+            if value is None:
+                continue
+            if name not in self.options:
+                flag = "--" + name.replace("_", "-")
+                raise ValueError(f"{flag}: {self.name} does not use it (it takes: "
+                                 f"{', '.join(sorted(self.options)) or 'none'}; any setting "
+                                 f"with --set FIELD=VALUE)")
+            option = self.options[name]
+            for path in option.paths:
+                config = settings.override(config, path, option.convert(value))
+        return settings.apply_sets(config, list(sets))
+
+    def config_from_dict(self, data: dict):
+        return settings.from_dict(self.config_type, data)

@@ -1,0 +1,78 @@
+"""The proposed method's settings: one frozen dataclass, defaults from the paper (Table 2, 5.3).
+
+Every field is reachable from the command line (``eahrl train --algo eahrl --set
+horizon=10``, ``--set llc.learning_rate=1e-4``, ``--set rewards.r_l5=30``) and round-trips
+through the run directory's ``config.json``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from eahrl.agents.rewards import HRLRewardConfig
+from eahrl.battery.cruise_power import SOURCES
+from eahrl.rl.sac import SACConfig
+
+
+@dataclass(frozen=True)
+class EAHRLConfig:
+    """Hyperparameters of the proposed method. SAC defaults are the paper's Table 2."""
+
+    llc: SACConfig = field(default_factory=lambda: SACConfig(learning_rate=3e-4))
+    """LLC SAC (Table 2: lr 3e-4)."""
+    hlc: SACConfig = field(default_factory=lambda: SACConfig(learning_rate=1e-4))
+    """HLC SAC, both heads (Table 2: lr 1e-4). Its ``gamma`` is the per-step discount."""
+    rewards: HRLRewardConfig = field(default_factory=HRLRewardConfig)
+    """R_H*, R_L*, w1, w2 (agents/rewards.py)."""
+    horizon: int = 20
+    """T_c: LLC steps per option at most (paper 5.3); also the longest "episode" of the LLC's
+    hindsight buffer, whose episodes are options."""
+    energy_lambda: float = 10.0
+    """λ of eq. 13, per Wh of predicted step energy (a step costs ~0.04-0.16 Wh)."""
+    use_predictor: bool = True
+    """False: the --no-predictor ablation (no B_est, no feasibility mask, no λ term)."""
+    use_her: bool = True
+    """False: the --no-her ablation (LLC replay without relabeling)."""
+    switch_mode: str = "adaptive"
+    """never | always | adaptive (paper 4.2.3). --no-predictor forces always."""
+    switch_min_episodes: int = 1000
+    """Episodes before the adaptive switch may happen (paper: 1000)."""
+    mask_infeasible: bool = True
+    """Remove infeasible targets from the HLC's choice (they still cost R_H2 if chosen)."""
+    margin_floor: float = 0.15
+    """Fixed part of the feasibility margin (hrl/feasibility.py)."""
+    adaptive_margin: bool = True
+    """Grow the margin with the predictor's observed relative error."""
+    cruise_speed_mps: float = 10.0
+    """Speed of the straight legs B_est is computed for (about the energy-optimal per metre)."""
+    energy_source: str = "lstm"
+    """Who answers the energy questions: lstm (the shipped Bi-LSTM predictor) or physics (the
+    simulator's power model); see :mod:`eahrl.battery.cruise_power`."""
+    her_strategies: tuple[str, ...] = ("future", "failure")
+    """LLC relabeling: future within the option, plus paper 4.4's failure relabeling."""
+    n_sampled_goal: int = 4
+    """HER: relabeled samples per real one."""
+    hlc_updates_every: int = 8
+    """Environment steps between HLC updates: about one update per option, as options span
+    several steps (and an update scores nine candidate rows per sample)."""
+    hlc_buffer_size: int = 100_000
+    """HLC replay capacity in options, per seed."""
+    hlc_learning_starts: int = 200
+    """Options with uniformly random HLC choices before the HLC acts on its policy."""
+
+    def __post_init__(self):
+        if self.switch_mode not in ("never", "always", "adaptive"):
+            raise ValueError(f"switch_mode: never, always or adaptive, got {self.switch_mode!r}")
+        if self.energy_source not in SOURCES:
+            raise ValueError(f"energy_source: lstm or physics, got {self.energy_source!r}")
+        if self.horizon < 1:
+            raise ValueError("horizon must be at least 1")
+
+    @property
+    def effective_switch_mode(self) -> str:
+        # Without a predictor there is nothing to trust before the switch.
+        return self.switch_mode if self.use_predictor else "always"
+
+    @property
+    def effective_lambda(self) -> float:
+        return self.energy_lambda if self.use_predictor else 0.0

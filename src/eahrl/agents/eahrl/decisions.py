@@ -1,0 +1,113 @@
+"""The high level's decisions: what it sees (paper eq. 15), and how it picks a goal and a budget.
+
+A decision scores every candidate (each target slot, then the station) with the shared
+candidate network, masks the served and, with the predictor, the infeasible ones, and draws
+the budget ΔB for the chosen one. Before the switch (paper 4.2.3) the budget handed to the
+LLC is the predictor's leg energy plus the feasibility margin; after it, the HLC's own ΔB.
+Both the training loop and the deployed policy decide through :func:`decide`.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from eahrl.agents.eahrl import feasibility
+from eahrl.agents.eahrl.config import EAHRLConfig
+from eahrl.agents.eahrl.networks import (
+    Agents,
+    action_from_budget_wh,
+    budget_obs,
+    budget_wh_from_action,
+)
+from eahrl.agents.eahrl.options import OptionState
+from eahrl.battery.cruise_power import CruisePower, cruise_power
+from eahrl.sim.observations import N_CANDIDATES, hlc_observation
+from eahrl.sim.types import MAX_TARGETS, EnvParams, EnvState
+
+STATION = MAX_TARGETS  # candidate index of the station
+
+
+@struct.dataclass
+class HLCView:
+    obs: jax.Array  # [HLC_OBS]
+    mask: jax.Array  # [K] bool: choosable
+    leg_wh: jax.Array  # [K] predicted energy to reach each candidate
+    need_wh: jax.Array  # [K] ... and then the station (feasibility)
+    feasible: jax.Array  # [K] bool
+
+
+def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,
+             energy: CruisePower | None = None) -> HLCView:
+    """Paper eq. 15: the simulator's candidate rows plus B_est and the feasibility flag.
+    ``energy`` is the agents' cruise-power table (built from ``cfg`` when not given)."""
+    energy = cruise_power(cfg.energy_source, params) if energy is None else energy
+    obs = hlc_observation(state, params)
+    points = jnp.concatenate([state.targets, state.station[None]], axis=0)
+    payload_now = jnp.sum(jnp.where(state.served, 0.0, state.payloads_kg))
+    after = jnp.concatenate([payload_now - state.payloads_kg, payload_now[None]])
+    leg = energy.leg_energy_wh(state.position, points, payload_now, cfg.cruise_speed_mps)
+    back = energy.leg_energy_wh(points, state.station, after, cfg.cruise_speed_mps)
+    is_station = jnp.arange(N_CANDIDATES) == STATION
+    need = leg + jnp.where(is_station, 0.0, back)
+    feasible = feasibility.feasible_candidates(need, state.battery_wh, obs.valid, margin_frac,
+                                               is_station)
+    extra = jnp.stack([need / params.battery_wh, feasible.astype(jnp.float32)], axis=-1)
+    extra = jnp.where(obs.valid[:, None] & cfg.use_predictor, extra, 0.0)
+    rows = jnp.concatenate([obs.candidates, extra], axis=-1)
+    flat = jnp.concatenate([rows.reshape(-1), obs.globals]).astype(jnp.float32)
+    mask = obs.valid
+    if cfg.use_predictor and cfg.mask_infeasible:
+        mask = mask & feasible
+    return HLCView(obs=flat, mask=mask, leg_wh=leg, need_wh=need, feasible=feasible)
+
+
+@struct.dataclass
+class Decision:
+    """What the HLC chose and what its transition and rewards need later."""
+
+    obs: jax.Array
+    mask: jax.Array
+    k: jax.Array  # candidate index
+    budget_action: jax.Array  # [1] ΔB in [-1, 1] actually used (the predictor's, pre-switch)
+    budget_wh: jax.Array
+    leg_wh: jax.Array  # predicted energy of reaching the goal
+    need_frac: jax.Array  # B_est of the choice / capacity (eq. 17)
+    feasible: jax.Array
+    goal_xy: jax.Array
+    distance_m: jax.Array
+
+
+def decide(agents: Agents, hlc_actor, budget_actor, key, state: EnvState, params: EnvParams,
+           cfg: EAHRLConfig, switched, margin_frac, explore, deterministic: bool) -> Decision:
+    """One HLC decision (uniform over the choosable candidates and ΔB when ``explore``)."""
+    k_k, k_b, k_rk, k_rb = jax.random.split(key, 4)
+    view = hlc_view(state, params, cfg, margin_frac, agents.energy)
+    k_policy = agents.hlc.act(hlc_actor, view.obs, k_k, deterministic, view.mask)
+    k_random = jax.random.categorical(k_rk, jnp.where(view.mask, 0.0, -1e9))
+    k = jnp.where(explore, k_random, k_policy).astype(jnp.int32)
+    b_policy = agents.budget.act(budget_actor, budget_obs(view.obs, k), k_b, deterministic)
+    b_random = jax.random.uniform(k_rb, (1,), minval=-1.0, maxval=1.0)
+    b_action = jnp.where(explore, b_random, b_policy)
+    battery = state.battery_wh
+    # The predictor's budget: the leg with the margin, and never less than a full option of
+    # efficient cruise (else a short leg, or the last metres of one, ends the option at once).
+    cruise_step_wh = agents.energy.leg_energy_wh(jnp.zeros(2), jnp.array(
+        [cfg.cruise_speed_mps * params.dt_s, 0.0]), 0.0, cfg.cruise_speed_mps)
+    predicted = jnp.minimum(jnp.maximum(view.leg_wh[k] * (1.0 + margin_frac),
+                                        cfg.horizon * cruise_step_wh), battery)
+    budget = jnp.where(switched, budget_wh_from_action(b_action[0], battery), predicted)
+    stored = jnp.where(switched, b_action, action_from_budget_wh(predicted, battery)[None])
+    goal = jnp.concatenate([state.targets, state.station[None]], axis=0)[k]
+    return Decision(obs=view.obs, mask=view.mask, k=k, budget_action=stored, budget_wh=budget,
+                    leg_wh=view.leg_wh[k], need_frac=view.need_wh[k] / params.battery_wh,
+                    feasible=view.feasible[k], goal_xy=goal,
+                    distance_m=jnp.linalg.norm(goal - state.position))
+
+
+def fresh_option(decision: Decision, state: EnvState) -> OptionState:
+    return OptionState(goal_xy=decision.goal_xy, goal_index=decision.k,
+                       budget_wh=decision.budget_wh, start_energy_wh=state.energy_wh,
+                       steps=jnp.int32(0))
+

@@ -1,0 +1,91 @@
+"""The goal-conditioned low level both hierarchies share: the proposed method's LLC and HAC's
+lower level.
+
+Both fly toward a goal point handed down by their upper level, see the same view
+(:func:`eahrl.sim.observations.llc_core` stored, :func:`~eahrl.sim.observations.llc_compose`
+composed with the goal), store their steps in the episode replay buffer with one "episode"
+per option (or subgoal window, so HER's ``future`` stays within it), and are rewarded by
+paper eqs. 20-21 (:func:`llc_reward_fn`: progress and reach recomputed from positions for any
+relabeled goal, the goal-free rest carried in the transition's ``extras``). A goal counts as
+reached when the step's swept segment passes within the reach radius, as the simulator
+counts a delivery (:func:`reached_goal`).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from eahrl.agents.rewards import HRLRewardConfig
+from eahrl.rl.buffer import HERConfig, ReplayBuffer, Transition, capacity_per_lane, relabel_goals
+from eahrl.rl.sac import Batch
+from eahrl.sim import geometry
+from eahrl.sim.observations import llc_compose
+from eahrl.sim.types import EnvParams
+
+
+def reached_goal(goal_xy, p0, p1, reach_radius_m):
+    """The step's swept segment passes within the reach radius of the goal (as the simulator
+    counts a delivery)."""
+    return geometry.point_segment_distance(goal_xy, p0, p1) <= reach_radius_m
+
+
+def reached_batch(params: EnvParams, achieved_goal, goal, p0):
+    """:func:`reached_goal` on batches of goal-space points (positions / area)."""
+    a = params.area_m
+    return jax.vmap(reached_goal, in_axes=(0, 0, 0, None))(
+        goal * a, p0 * a, achieved_goal * a, params.reach_radius_m)
+
+
+def llc_reward_fn(params: EnvParams, cfg: HRLRewardConfig):
+    """Eq. 20-21 for any goal: progress and reach from positions, the rest from ``extras``."""
+    def reward(achieved_goal, goal, extras):
+        p0 = extras["p0"] * params.area_m
+        p1 = achieved_goal * params.area_m
+        g = goal * params.area_m
+        d0 = jnp.linalg.norm(g - p0, axis=-1)
+        d1 = jnp.linalg.norm(g - p1, axis=-1)
+        reached = reached_batch(params, achieved_goal, goal, extras["p0"])
+        return (cfg.progress_per_100m * (d0 - d1) / 100.0 + jnp.where(reached, cfg.r_l1, 0.0)
+                + extras["other"])
+
+    return reward
+
+
+
+def goal_transition(params: EnvParams, obs, action, next_obs, p0, p1, goal_xy, other, crash,
+                    reached, ended) -> Transition:
+    """One low-level step toward ``goal_xy`` (m) from ``p0`` to ``p1`` (m). The reward is
+    filled in by :func:`llc_reward_fn` once stored; ``other`` is its goal-free part."""
+    a = params.area_m
+    terminated = reached | crash
+    return Transition(obs=obs, action=action, reward=jnp.float32(0.0), next_obs=next_obs,
+                      terminated=terminated, truncated=ended & ~terminated, success=reached,
+                      achieved_goal=p1 / a, goal=goal_xy / a,
+                      extras={"p0": p0 / a, "other": jnp.float32(other), "crash": crash})
+
+
+def sample_llc(buffer: ReplayBuffer, key, batch_size: int, her: HERConfig | None,
+               reward_fn, params: EnvParams, compose=None) -> Batch:
+    """A batch of goal-conditioned steps; relabeled samples get their reward *and* their
+    termination recomputed (reaching the relabeled goal ends that option, as a real arrival
+    does). ``extras`` must hold ``p0`` (position / area before the step) and ``crash``."""
+    compose = llc_compose if compose is None else compose
+    cap = capacity_per_lane(buffer)
+    k_lane, k_t, k_her = jax.random.split(key, 3)
+    lane = jax.random.randint(k_lane, (batch_size,), 0, buffer.ep_start.shape[0])
+    t = jax.random.randint(k_t, (batch_size,), jnp.maximum(buffer.head - cap, 0),
+                           jnp.maximum(buffer.head, 1))
+    sample = jax.tree_util.tree_map(lambda x: x[lane, t % cap], buffer.data)
+    goal, reward, terminated = sample.goal, sample.reward, sample.terminated
+    if her is not None:
+        goal, relabeled = relabel_goals(buffer, k_her, lane, t, her)
+        reward = jnp.where(relabeled, reward_fn(sample.achieved_goal, goal, sample.extras),
+                           reward)
+        hit = reached_batch(params, sample.achieved_goal, goal, sample.extras["p0"])
+        terminated = jnp.where(relabeled, sample.extras["crash"] | hit, terminated)
+    return Batch(obs=compose(sample.obs, goal), action=sample.action, reward=reward,
+                 next_obs=compose(sample.next_obs, goal),
+                 terminated=terminated.astype(jnp.float32))
+
+

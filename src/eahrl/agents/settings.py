@@ -1,0 +1,165 @@
+"""Configs as data: every algorithm's config is a frozen dataclass, addressed by dotted paths.
+
+    config = override(EAHRLConfig(), "llc.learning_rate", "1e-4")   # a string, typed by the field
+    config = from_dict(EAHRLConfig, asdict(config))                 # round trip through JSON
+    for path, default, doc in settings(EAHRLConfig): ...           # what `eahrl train` lists
+
+A field's type (from its annotation) parses a string value: ``int``, ``float``, ``bool``
+(true/false, 1/0, yes/no), ``str``, a tuple (comma-separated items of its item type), a
+dataclass (reached by its own fields). Setting a field rebuilds the dataclasses on its path,
+so their ``__post_init__`` checks run on the new value.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import functools
+import inspect
+import textwrap
+import types
+import typing
+from typing import Any
+
+TRUE, FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
+
+
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _fields(cls: type) -> list[dataclasses.Field]:
+    return [f for f in dataclasses.fields(cls) if f.init]
+
+
+def _is_dataclass_type(tp) -> bool:
+    return isinstance(tp, type) and dataclasses.is_dataclass(tp)
+
+
+def _parse(tp, text: str, where: str):
+    """``text`` as a value of type ``tp`` (a one-line ValueError naming ``where`` if not)."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        options = [a for a in typing.get_args(tp) if a is not type(None)]
+        if type(None) in typing.get_args(tp) and text.strip().lower() in ("none", "null", ""):
+            return None
+        return _parse(options[0], text, where)
+    if origin is tuple:
+        item = typing.get_args(tp)[0] if typing.get_args(tp) else str
+        return tuple(_parse(item, part.strip(), where) for part in text.split(",")
+                     if part.strip())
+    try:
+        if tp is bool:
+            low = text.strip().lower()
+            if low not in TRUE + FALSE:
+                raise ValueError
+            return low in TRUE
+        if tp is int:
+            return int(text)
+        if tp is float:
+            value = float(text)
+            if value != value:
+                raise ValueError
+            return value
+        if tp is str:
+            return text
+    except ValueError:
+        raise ValueError(f"{where}: expected {getattr(tp, '__name__', tp)}, got {text!r}") \
+            from None
+    raise ValueError(f"{where}: cannot be set from the command line ({tp})")
+
+
+def override(config, path: str, value):
+    """``config`` with the field at dotted ``path`` set to ``value`` (a string is parsed by
+    the field's type; other values are taken as they are)."""
+    head, _, rest = path.partition(".")
+    cls = type(config)
+    names = [f.name for f in _fields(cls)]
+    if head not in names:
+        raise ValueError(f"{path}: {cls.__name__} has no setting {head!r} "
+                         f"(settings: {', '.join(names)})")
+    tp = _hints(cls)[head]
+    if rest:
+        inner = getattr(config, head)
+        if not dataclasses.is_dataclass(inner):
+            raise ValueError(f"{path}: {head} is a {type(inner).__name__}, not a group")
+        return dataclasses.replace(config, **{head: override(inner, rest, value)})
+    if _is_dataclass_type(tp):
+        raise ValueError(f"{path}: a group of settings; set one of its fields "
+                         f"({path}.{_fields(tp)[0].name}=...)")
+    if isinstance(value, str):
+        value = _parse(tp, value, path)
+    elif isinstance(value, list):
+        value = tuple(value)
+    return dataclasses.replace(config, **{head: value})
+
+
+def apply_sets(config, assignments: list[str]):
+    """``config`` with each ``path=value`` applied in order."""
+    for item in assignments:
+        path, eq, value = item.partition("=")
+        if not eq or not path.strip():
+            raise ValueError(f"--set: expected FIELD=VALUE, got {item!r}")
+        config = override(config, path.strip(), value.strip())
+    return config
+
+
+def from_dict(cls: type, data: dict):
+    """The ``cls`` instance that :func:`dataclasses.asdict` turned into ``data`` (JSON)."""
+    kwargs = {}
+    for f in _fields(cls):
+        if f.name not in data:
+            continue
+        tp, value = _hints(cls)[f.name], data[f.name]
+        if _is_dataclass_type(tp) and isinstance(value, dict):
+            value = from_dict(tp, value)
+        elif isinstance(value, list):
+            value = tuple(value)
+        kwargs[f.name] = value
+    unknown = sorted(set(data) - {f.name for f in _fields(cls)})
+    if unknown:
+        raise ValueError(f"{cls.__name__}: unknown settings {', '.join(unknown)}")
+    return cls(**kwargs)
+
+
+@functools.cache
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstring under each field of a dataclass (its first line)."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(klass):
+            continue
+        try:
+            tree = ast.parse(textwrap.dedent(inspect.getsource(klass)))
+        except (OSError, TypeError):
+            continue
+        body = tree.body[0].body
+        for node, after in zip(body, body[1:], strict=False):
+            if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                    and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
+                    and isinstance(after.value.value, str)):
+                docs[node.target.id] = " ".join(after.value.value.split())
+    return docs
+
+
+def settings(cls: type, instance=None, prefix: str = "") -> list[tuple[str, Any, str]]:
+    """Every settable leaf of ``cls`` as (dotted path, current value, doc), nested groups
+    flattened; values from ``instance`` (default: ``cls()``)."""
+    instance = cls() if instance is None else instance
+    out = []
+    docs = field_docs(cls)
+    for f in _fields(cls):
+        value = getattr(instance, f.name)
+        tp = _hints(cls)[f.name]
+        if _is_dataclass_type(tp):
+            out += settings(tp, value, f"{prefix}{f.name}.")
+        else:
+            out.append((f"{prefix}{f.name}", value, docs.get(f.name, "")))
+    return out
+
+
+def groups(cls: type) -> list[str]:
+    """Top-level names of ``cls``'s settings, nested groups as ``name.*``."""
+    return [f"{f.name}.*" if _is_dataclass_type(_hints(cls)[f.name]) else f.name
+            for f in _fields(cls)]

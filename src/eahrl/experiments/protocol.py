@@ -1,0 +1,164 @@
+"""The paper's protocol as data: which algorithms and ablations, which budgets, which missions,
+where each unit's files go, and the ``eahrl train`` command that makes each run.
+
+Both :mod:`~eahrl.experiments.reproduce` (which runs the units) and
+:mod:`~eahrl.experiments.report` (which reads their files) take it from here. Algorithms come
+from the registry (:mod:`eahrl.agents.registry`); an ablation is a registered algorithm with
+config overrides (``--set`` assignments), a budget is loop settings plus shared options.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from eahrl.agents.registry import ALGORITHMS, get_algorithm
+
+ALGOS = tuple(ALGORITHMS)
+"""The paper's four algorithms: the proposed EA-HRL, HAC + SAC, flat SAC, SAC + HER."""
+
+
+@dataclass(frozen=True)
+class Ablation:
+    """A registered algorithm without one of its parts."""
+
+    algo: str
+    """The registered algorithm it changes."""
+    sets: tuple[str, ...]
+    """Config overrides, as ``eahrl train --set`` takes them."""
+    label: str
+    """Name in tables and figures."""
+
+
+ABLATIONS = {
+    "eahrl_no_predictor": Ablation("eahrl", ("use_predictor=false",), "HRL w/o predictor"),
+    "eahrl_no_her": Ablation("eahrl", ("use_her=false",), "HRL w/o HER"),
+    "eahrl_no_switch": Ablation("eahrl", ("switch_mode=never",), "HRL w/o switching"),
+}
+"""``--ablations``: the proposed method without one of its parts."""
+TEST_ENVS = ("E1", "E2", "E3", "E4")
+TEST_SEED = 0
+"""Seed of the first test mission: every agent and the planner fly the same missions, and
+``eahrl evaluate --scenario E1 --episodes N --seed 0`` flies them again."""
+TRAIN_EVAL_SEED = 0
+PAPER_POINTS = (2000, 5000, 10_000)  # Table 5's columns
+LOOP_SETTINGS = ("episodes", "eval_at", "eval_episodes", "chunk_steps", "checkpoint_every",
+                 "n_envs")
+"""The settings of :meth:`Budget.settings` that shape the loop; the others are shared options
+of the algorithms' configs (:data:`eahrl.agents.algorithm.SHARED_OPTIONS`)."""
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How much a reproduction trains and evaluates; one row of :data:`BUDGETS`."""
+
+    episodes: int
+    """Training episodes per (algorithm, seed) (paper: 10,000)."""
+    eval_at: tuple[int, ...]
+    """Episode counts of the evaluations during training, besides the final one (Table 5)."""
+    train_eval_missions: int
+    """Seeded missions of the ``train`` scenario per evaluation during training."""
+    test_missions: int
+    """Seeded missions per test environment E1-E4 (Table 6; the issue asks for >= 500)."""
+    seeds: int
+    """Default number of seeds (paper: 3)."""
+    learning_starts: int = 100
+    """Random steps before updates start (shared option)."""
+    buffer_size: int = 1_000_000
+    """Replay capacity per seed (shared option)."""
+    chunk_steps: int = 1000
+    """Environment steps per jitted chunk."""
+    checkpoint_every: int = 500
+    """Episodes between checkpoints."""
+    switch_min_episodes: int = 1000
+    """Episodes before the adaptive switch may happen (paper: after 1000; shared option of
+    the algorithms that have a switch)."""
+    n_envs: int = 1
+    """Environments per seed (one SAC update per vector step): on a CPU, where the updates
+    dominate, 4 lanes give about 4x the episodes per wall-second for the same updates. An
+    algorithm whose loop takes fewer (``Algorithm.max_envs``) gets its maximum."""
+    per_algo: dict = field(default_factory=dict)
+    """Extra settings per algorithm, e.g. {"hac": {"learning_starts": 500}}."""
+
+    def settings(self, algo: str) -> dict:
+        """The training settings of ``algo`` (or an ablation) under this budget, by their
+        ``eahrl train`` option names."""
+        algorithm = get_algorithm(base_algo(algo))
+        n_envs = self.n_envs if algorithm.max_envs is None else min(self.n_envs,
+                                                                     algorithm.max_envs)
+        base = {"episodes": self.episodes, "eval_at": list(self.eval_at),
+                "eval_episodes": self.train_eval_missions, "learning_starts":
+                self.learning_starts, "buffer_size": self.buffer_size,
+                "chunk_steps": self.chunk_steps, "checkpoint_every": self.checkpoint_every,
+                "n_envs": n_envs}
+        if "switch_min_episodes" in algorithm.options:
+            base["switch_min_episodes"] = self.switch_min_episodes
+        base.update(self.per_algo.get(algo, {}))
+        return base
+
+
+BUDGETS: dict[str, Budget] = {
+    # CI and the tests: compile time dominates; every file gets written, nothing is learned.
+    "smoke": Budget(episodes=2, eval_at=(1,), train_eval_missions=10, test_missions=10,
+                    seeds=2, learning_starts=100, buffer_size=5_000, chunk_steps=250,
+                    checkpoint_every=1, switch_min_episodes=1),
+    # What fitted this project's 2-core CPU in one session (about 1.5 h for everything): 1500
+    # episodes per run (HAC 500: its one-environment loop is about 4x slower per episode), the
+    # Table 5 points scaled to 20 % and 50 % of the run, 500 test missions per environment.
+    "small": Budget(episodes=1500, eval_at=(300, 750), train_eval_missions=100,
+                    test_missions=500, seeds=3, learning_starts=1000, buffer_size=300_000,
+                    checkpoint_every=100, switch_min_episodes=300, n_envs=4,
+                    per_algo={"hac": {"episodes": 500, "eval_at": [100, 250]}}),
+    # The paper's protocol (section 5.3, Table 2): 10,000 episodes, Table 5 points, 3 seeds.
+    "paper": Budget(episodes=10_000, eval_at=(2000, 5000), train_eval_missions=200,
+                    test_missions=500, seeds=3),
+}
+
+
+def get_budget(name: str) -> Budget:
+    if name not in BUDGETS:
+        raise ValueError(f"--budget: unknown budget {name!r} (known: {', '.join(BUDGETS)})")
+    return BUDGETS[name]
+
+
+def base_algo(algo: str) -> str:
+    """The registered algorithm of ``algo`` (itself, or the one an ablation changes)."""
+    return ABLATIONS[algo].algo if algo in ABLATIONS else algo
+
+
+def ablation_sets(algo: str) -> tuple[str, ...]:
+    return ABLATIONS[algo].sets if algo in ABLATIONS else ()
+
+
+def label(algo: str) -> str:
+    """Name of an algorithm, ablation or the planner in tables and figures."""
+    if algo in ABLATIONS:
+        return ABLATIONS[algo].label
+    if algo in ALGORITHMS:
+        return ALGORITHMS[algo].label
+    return algo.capitalize()
+
+
+def paper_point(point: int, episodes: int) -> int:
+    """The paper's Table 5 column nearest to ``point`` as a fraction of the training run."""
+    return min(PAPER_POINTS, key=lambda p: abs(p / PAPER_POINTS[-1] - point / episodes))
+
+
+def run_dir(out: Path, algo: str, seed: int) -> Path:
+    return Path(out) / "runs" / algo / f"seed{seed}"
+
+
+def eval_dir(out: Path, algo: str, seed: int | None) -> Path:
+    return Path(out) / "eval" / algo if seed is None else Path(out) / "eval" / algo / f"seed{seed}"
+
+
+def train_command(algo: str, seed: int, budget: Budget, out: Path) -> list[str]:
+    """The ``eahrl train`` command line that makes the same run directory."""
+    args = ["eahrl", "train", "--algo", base_algo(algo), "--scenario", "train",
+            "--seeds", "1", "--seed", str(seed), "--out", str(run_dir(out, algo, seed))]
+    for key, value in budget.settings(algo).items():
+        value = ",".join(map(str, value)) if isinstance(value, list) else str(value)
+        args += [f"--{key.replace('_', '-')}", value]
+    for assignment in ablation_sets(algo):
+        args += ["--set", assignment]
+    return args + ["--quiet"]

@@ -1,0 +1,340 @@
+"""The host side of every training run: seeds in one program, metrics, evaluations, checkpoints.
+
+    trainer = agents.make_trainer("eahrl", config, "train", LoopConfig(n_envs=4))
+    summary = run_training(trainer, RunSpec(episodes=10000, seeds=(0, 1)), out=Path("runs/x"))
+
+Any algorithm whose trainer follows :class:`Trainer` is driven here; none is named. Between
+two jitted chunks the driver appends one row per seed to ``OUT/metrics.csv``, evaluates a
+seed when its episode count first reaches an evaluation point (by default the paper's 2000,
+5000 and 10000; at the first chunk boundary at or after it) and when it has finished
+(``episodes`` reached), and every ``checkpoint_every`` episodes writes a checkpoint of the
+whole training state and of its own bookkeeping (chunk counter, rows written, evaluations).
+A finished seed's result is its evaluation at that boundary; the program goes on stepping it
+with the others (its later steps are not reported), so each seed's numbers are the same as
+in a run of that seed alone. ``resume`` restores the latest checkpoint, cuts ``metrics.csv``
+back to the rows it had then, and goes on: the chunks that follow are the same computation,
+so the run ends with the same ``summary.json``.
+
+``OUT/config.json`` holds the trainer's description (:meth:`Trainer.describe`), from which
+:mod:`eahrl.agents.loading` rebuilds the agent. ``summary.json`` holds only what the
+computation determines (no wall times: those go to ``OUT/timing.json``), so the same seed on
+the same machine gives the same file.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+import types
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import jax
+import numpy as np
+
+from eahrl import io
+from eahrl.policies import Policy
+from eahrl.rl.checkpoint import (
+    CheckpointError,
+    latest_step,
+    restore_checkpoint,
+    save_checkpoint,
+)
+from eahrl.rl.programs import compile_seed_programs, seed_slice
+
+PAPER_EVAL_POINTS = (2000, 5000, 10000)  # paper Table 5
+ROW_HEAD = ("chunk", "seed", "global_step", "episodes")
+ROW_TAIL = ("charts/steps_per_s",)
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """How any algorithm's loop is laid out; the agent's own settings are in its config."""
+
+    n_envs: int = 1
+    """Environments stepped together per seed (lanes)."""
+    chunk_steps: int = 1000
+    """Environment steps per jitted chunk; metrics, evaluations and checkpoints happen between."""
+    eval_episodes: int = 200
+    """Seeded missions per evaluation during training."""
+    eval_seed: int = 0
+    """Seed of the first evaluation mission."""
+
+    def __post_init__(self):
+        if self.n_envs < 1 or self.chunk_steps < 1 or self.eval_episodes < 1:
+            raise ValueError("n_envs, chunk_steps and eval_episodes must be at least 1")
+
+
+class Trainer(Protocol):
+    """What an algorithm gives the driver. ``init`` and ``run_chunk`` are traced into the two
+    compiled programs (:mod:`eahrl.rl.programs`); the rest runs on the host between chunks.
+    The state has ``episodes``, ``steps`` (vector steps) and ``chunk`` (the chunk's sums)."""
+
+    algo: str
+    n_envs: int
+    chunk_steps: int
+    columns: tuple[str, ...]
+    """The algorithm's own metrics.csv columns (``charts/...``, ``losses/...``)."""
+    policy_parts: tuple[str, ...]
+    """Attribute paths of the state that :meth:`policy` reads: all a shipped agent stores."""
+
+    def init(self, key: jax.Array) -> Any: ...
+    def run_chunk(self, state: Any) -> Any: ...
+    def metrics_row(self, state: Any, i: int, chunk: Any) -> dict:
+        """Seed ``i``'s row for a chunk (``state`` batched over seeds; small leaves only)."""
+    def evaluate(self, state: Any, i: int) -> dict:
+        """Seed ``i``'s evaluation (host; may compile)."""
+    def final_extras(self, state: Any, i: int) -> dict:
+        """What a finished seed reports beside its evaluation (e.g. the switch episode)."""
+    def describe(self) -> dict:
+        """Everything that rebuilds this trainer (``config.json``, shipped agents)."""
+    def summary_header(self) -> dict:
+        """What identifies the run in ``summary.json`` and in its checkpoints."""
+    def policy(self, parts: Any) -> Policy:
+        """The deterministic agent of one seed from the state's :attr:`policy_parts`."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """How long to run, which seeds, when to evaluate and checkpoint."""
+
+    episodes: int | None = None
+    """Episodes per seed (the run ends when every seed has finished this many)."""
+    total_steps: int | None = None
+    """Vector steps per seed instead of (or besides) episodes."""
+    seeds: tuple[int, ...] = (0,)
+    """Training seeds; seed s trains from PRNGKey(s), alone or beside others."""
+    eval_at: tuple[int, ...] = PAPER_EVAL_POINTS
+    """Episode counts at which to evaluate (those below ``episodes``), besides the end."""
+    checkpoint_every: int = 500
+    """Episodes (of the slowest seed) between checkpoints; 0 disables them."""
+
+    def __post_init__(self):
+        if self.episodes is None and self.total_steps is None:
+            raise ValueError("give episodes or total_steps")
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+            raise ValueError("seeds must be distinct and at least one")
+
+    def finished(self, episodes: int, steps: int) -> bool:
+        return ((self.episodes is not None and episodes >= self.episodes)
+                or (self.total_steps is not None and steps >= self.total_steps))
+
+
+def fingerprint(trainer: Trainer, spec: RunSpec) -> str:
+    """What must match for a checkpoint to be resumed by this run."""
+    return json.dumps(io.json_safe({
+        "algo": trainer.algo, **trainer.summary_header(), "episodes": spec.episodes,
+        "total_steps": spec.total_steps, "seeds": list(spec.seeds), "eval_at": list(spec.eval_at),
+        "checkpoint_every": spec.checkpoint_every}), sort_keys=True)
+
+
+def across_seeds(finals: list[dict]) -> dict:
+    out = {}
+    for key in finals[0]:
+        values = [f[key] for f in finals]
+        if all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
+            arr = np.asarray(values, np.float64)
+            out[key] = {"mean": float(np.mean(arr)), "std": float(np.std(arr)),
+                        "min": float(np.min(arr)), "max": float(np.max(arr))}
+    return out
+
+
+def truncate_csv(path: Path, rows: int) -> None:
+    if not path.exists():
+        return
+    lines = path.read_text().splitlines(keepends=True)
+    io.write_text(path, "".join(lines[: rows + 1]))
+
+
+def start_or_resume(fresh, host: dict, resume: bool, ckpt_dir: Path, fingerprint_: str,
+                    metrics_path: Path):
+    """(state, host bookkeeping) to start from: the fresh state, or the latest checkpoint
+    (refused unless its fingerprint matches) with the metrics rows written after it dropped."""
+    if not resume:
+        if metrics_path.exists():
+            metrics_path.unlink()
+        return fresh, host
+    state, meta = restore_checkpoint(ckpt_dir, jax.device_get(fresh), fingerprint_)
+    truncate_csv(metrics_path, meta["host"]["rows"])
+    return jax.device_put(state), meta["host"]
+
+
+def run_training(trainer: Trainer, spec: RunSpec, out: Path, resume: bool = False,
+                 on_chunk: Callable[[dict], None] | None = None,
+                 on_rows: Callable[[list[dict]], None] | None = None) -> dict:
+    """Train ``spec.seeds`` together; write metrics, checkpoints and ``summary.json`` to out.
+
+    ``on_chunk`` gets a dict of progress figures after each chunk, ``on_rows`` the chunk's
+    new metrics rows (one per seed still running), e.g. for TensorBoard.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_dir, metrics_path = out / "checkpoints", out / "metrics.csv"
+    columns = ROW_HEAD + tuple(trainer.columns) + ROW_TAIL
+    n_seeds, n_envs = len(spec.seeds), trainer.n_envs
+    keys = jax.numpy.stack([jax.random.PRNGKey(s) for s in spec.seeds])
+    print_ = fingerprint(trainer, spec)
+
+    if resume and latest_step(ckpt_dir) is None:  # before any compilation
+        raise CheckpointError(f"no checkpoint to resume from in {ckpt_dir}")
+    io.write_json(out / "config.json", {"algo": trainer.algo, "build": trainer.describe(),
+                                        "fingerprint": print_, "seeds": list(spec.seeds)})
+    host = {"chunk": 0, "rows": 0, "checkpoint": 0, "evaluations": {}, "finals": {},
+            "last_checkpoint_episodes": 0}
+    init, chunk_fn = compile_seed_programs(trainer, keys)
+    state, host = start_or_resume(init(keys), host, resume, ckpt_dir, print_, metrics_path)
+
+    started = time.perf_counter()
+    steps = np.asarray(jax.device_get(state.steps))
+    steps_at_start = int(steps[0])
+    while len(host["finals"]) < n_seeds:
+        t0 = time.perf_counter()
+        state = chunk_fn(state)
+        chunk = jax.device_get(state.chunk)
+        episodes = np.asarray(jax.device_get(state.episodes))
+        steps = np.asarray(jax.device_get(state.steps))
+        sps = trainer.chunk_steps * n_envs / (time.perf_counter() - t0)
+        host["chunk"] += 1
+        rows = []
+        for i, seed in enumerate(spec.seeds):
+            if str(seed) in host["finals"]:
+                continue
+            row = {"chunk": host["chunk"], "seed": seed,
+                   "global_step": int(steps[i]) * n_envs, "episodes": int(episodes[i])}
+            row.update(trainer.metrics_row(state, i, seed_slice(chunk, i)))
+            row["charts/steps_per_s"] = sps
+            rows.append(row)
+            _evaluate_due(trainer, state, i, seed, int(episodes[i]), int(steps[i]), spec, host)
+        _append_rows(metrics_path, rows, columns)
+        if on_rows:
+            on_rows(rows)
+        host["rows"] += len(rows)
+        if on_chunk:
+            on_chunk(_progress(rows, episodes, steps, n_envs, sps * n_seeds))
+        all_done = len(host["finals"]) == n_seeds
+        slowest = int(np.min(episodes))
+        every = spec.checkpoint_every
+        due = every and slowest // every > host["last_checkpoint_episodes"] // every
+        if due or all_done:
+            host["checkpoint"] += 1
+            host["last_checkpoint_episodes"] = slowest
+            save_checkpoint(ckpt_dir, host["checkpoint"], state,
+                            {"fingerprint": print_, "host": host})
+
+    per_seed = {}
+    for seed in spec.seeds:
+        final = host["finals"][str(seed)]
+        per_seed[str(seed)] = {"final": final["metrics"], "episodes": final["episodes"],
+                               "steps": final["steps"], **final["extras"],
+                               "evaluations": host["evaluations"].get(str(seed), [])}
+    summary = io.json_safe({
+        "algo": trainer.algo, **trainer.summary_header(), "seeds": list(spec.seeds),
+        "episodes": spec.episodes, "total_steps": spec.total_steps, "per_seed": per_seed,
+        "across_seeds": across_seeds([host["finals"][str(s)]["metrics"] for s in spec.seeds]),
+    })
+    io.write_json(out / "summary.json", summary)
+    io.write_json(out / "timing.json", {"wall_s": time.perf_counter() - started,
+                                        "resumed": resume,
+                                        "steps_this_process": int(steps[0]) - steps_at_start})
+    return summary
+
+
+def _progress(rows: list[dict], episodes, steps, n_envs: int, steps_per_s: float) -> dict:
+    done = [r for r in rows if r["charts/episodes_in_chunk"]]
+
+    def mean(key):
+        return float(np.mean([r[key] for r in done])) if done else float("nan")
+
+    return {"episodes": int(np.min(episodes)), "steps": int(steps[0]) * n_envs,
+            "steps_per_s": steps_per_s, "success_rate": mean("charts/success_rate"),
+            "episodic_return": mean("charts/episodic_return")}
+
+
+def _evaluate_due(trainer: Trainer, state, i: int, seed: int, episodes: int, steps: int,
+                  spec: RunSpec, host: dict) -> None:
+    """Seed ``i``'s evaluations due at this chunk boundary (``steps``: vector steps)."""
+    done_points = {e["at_episodes"] for e in host["evaluations"].get(str(seed), [])}
+    finished = spec.finished(episodes, steps)
+    due = [p for p in spec.eval_at if p <= episodes and p not in done_points
+           and (spec.episodes is None or p < spec.episodes)]
+    if not due and not finished:
+        return
+    metrics = io.json_safe(trainer.evaluate(state, i))
+    env_steps = steps * trainer.n_envs
+    for point in due:
+        host["evaluations"].setdefault(str(seed), []).append(
+            {"at_episodes": point, "episodes": episodes, "steps": env_steps, "metrics": metrics})
+    if finished:
+        host["finals"][str(seed)] = {"episodes": episodes, "steps": env_steps,
+                                     "metrics": metrics,
+                                     "extras": io.json_safe(trainer.final_extras(state, i))}
+
+
+def _append_rows(path: Path, rows: list[dict], columns: tuple[str, ...]) -> None:
+    if not rows:
+        return
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(columns), extrasaction="ignore")
+        if new:
+            writer.writeheader()
+        for row in rows:
+            writer.writerow({k: row.get(k) for k in columns})
+
+
+def get_path(tree, path: str):
+    """The attribute at dotted ``path`` of ``tree``."""
+    for name in path.split("."):
+        tree = getattr(tree, name)
+    return tree
+
+
+def parts_namespace(parts: dict):
+    """Nested SimpleNamespaces with the given {dotted path: value}: what ``Trainer.policy``
+    reads, without the rest of the state."""
+    root = types.SimpleNamespace()
+    for path, value in parts.items():
+        node = root
+        *heads, last = path.split(".")
+        for name in heads:
+            if not hasattr(node, name):
+                setattr(node, name, types.SimpleNamespace())
+            node = getattr(node, name)
+        setattr(node, last, value)
+    return root
+
+
+def select_parts(state, paths: tuple[str, ...], i: int | None = None):
+    """The policy parts of a state (seed ``i`` of a state batched over seeds, if given)."""
+    def pick(x):
+        return x if i is None else x[i]
+
+    return parts_namespace({p: jax.tree_util.tree_map(pick, get_path(state, p))
+                            for p in paths})
+
+
+def mission_row(chunk) -> dict:
+    """Per-episode means of a chunk's mission counters (any chunk with those fields)."""
+    episodes = int(chunk.episodes)
+
+    def per_episode(x):
+        return float(x) / episodes if episodes else float("nan")
+
+    return {"charts/episodes_in_chunk": episodes,
+            "charts/episodic_return": per_episode(chunk.return_sum),
+            "charts/episodic_length": per_episode(chunk.length_sum),
+            "charts/success_rate": per_episode(chunk.successes),
+            "charts/collision_rate": per_episode(chunk.collisions),
+            "charts/depletion_rate": per_episode(chunk.depletions)}
+
+
+def loss_means(losses: dict, keys, low_tag: str, n_low: int, n_high: int) -> dict:
+    """Chunk sums of losses over the number of updates of their level."""
+    out = {}
+    for k in keys:
+        n = n_low if low_tag in k else n_high
+        out[k] = float(losses[k]) / n if n else float("nan")
+    return out
