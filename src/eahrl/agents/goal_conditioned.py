@@ -9,18 +9,29 @@ paper eqs. 20-21 (:func:`llc_reward_fn`: progress and reach recomputed from posi
 relabeled goal, the goal-free rest carried in the transition's ``extras``). A goal counts as
 reached when the step's swept segment passes within the reach radius, as the simulator
 counts a delivery (:func:`reached_goal`).
+
+Both hierarchies also describe their runs the same way (:func:`describe_hierarchy`: the
+``config.json`` and shipped-agent format) and evaluate their policy the same way
+(:func:`evaluate_policy`).
 """
 
 from __future__ import annotations
 
+from dataclasses import asdict
+
 import jax
 import jax.numpy as jnp
 
+from eahrl import io
+from eahrl.agents.algorithm import Algorithm
 from eahrl.agents.rewards import HRLRewardConfig
+from eahrl.policies import Policy
 from eahrl.rl.buffer import HERConfig, ReplayBuffer, Transition, capacity_per_lane, relabel_goals
+from eahrl.rl.driver import LoopConfig, select_parts
 from eahrl.rl.sac import Batch
 from eahrl.sim import geometry
 from eahrl.sim.observations import llc_compose
+from eahrl.sim.scenarios import Scenario, from_dict, load_scenario
 from eahrl.sim.types import EnvParams
 
 
@@ -89,3 +100,58 @@ def sample_llc(buffer: ReplayBuffer, key, batch_size: int, her: HERConfig | None
                  terminated=terminated.astype(jnp.float32))
 
 
+def evaluate_policy(policy: Policy, scenario: Scenario, loop: LoopConfig) -> dict:
+    """The evaluation every hierarchy reports: the mission metrics of ``loop``'s seeded
+    missions, and the policy's own diagnostics on the same missions."""
+    from eahrl.evaluation import evaluate, mission_keys
+
+    result = evaluate(policy, scenario, episodes=loop.eval_episodes, seed=loop.eval_seed)
+    if policy.diagnostics is not None:
+        result.update(policy.diagnostics(scenario.to_params(),
+                                         mission_keys(loop.eval_seed, loop.eval_episodes)))
+    return result
+
+
+def describe_hierarchy(algo: str, scenario: Scenario, config, loop: LoopConfig) -> dict:
+    """The description both hierarchies write (``config.json``, shipped agents)."""
+    return {"algo": algo, "scenario": scenario.to_dict(), "config": io.json_safe(asdict(config)),
+            "n_envs": loop.n_envs, "chunk_steps": loop.chunk_steps,
+            "eval_episodes": loop.eval_episodes, "eval_seed": loop.eval_seed}
+
+
+class HierarchyHost:
+    """The host side (rl/driver.py's Trainer protocol) both hierarchies share; the trainer
+    has ``algo``, ``scenario``, ``config``, ``loop``, ``policy_parts`` and ``policy``."""
+
+    def evaluate(self, state, i: int) -> dict:
+        return evaluate_policy(self.policy(select_parts(state, self.policy_parts, i)),
+                               self.scenario, self.loop)
+
+    def describe(self) -> dict:
+        return describe_hierarchy(self.algo, self.scenario, self.config, self.loop)
+
+    def summary_header(self) -> dict:
+        # "eahrl/" for both hierarchies: the name every earlier summary carries
+        return {"task": f"eahrl/{self.scenario.name}", "task_config": self.describe()}
+
+
+def hierarchy_algorithm(trainer_cls, **record) -> Algorithm:
+    """The registry record of a hierarchy whose trainer is ``trainer_cls(config, scenario,
+    loop)``: built from a scenario name, or rebuilt from :func:`describe_hierarchy`."""
+    def make_trainer(config, scenario: str, loop: LoopConfig):
+        return trainer_cls(config, load_scenario(scenario), loop)
+
+    def from_description(build: dict):
+        scenario, loop = hierarchy_from_description(build)
+        return trainer_cls(algorithm.config_from_dict(build["config"]), scenario, loop)
+
+    algorithm = Algorithm(make_trainer=make_trainer, from_description=from_description,
+                          **record)
+    return algorithm
+
+
+def hierarchy_from_description(build: dict) -> tuple[Scenario, LoopConfig]:
+    scenario = from_dict(build["scenario"], source="agent description")
+    return scenario, LoopConfig(n_envs=build["n_envs"], chunk_steps=build["chunk_steps"],
+                                eval_episodes=build.get("eval_episodes", 200),
+                                eval_seed=build.get("eval_seed", 0))

@@ -35,9 +35,11 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from eahrl.agents.algorithm import Algorithm, Option
+from eahrl.agents.algorithm import Option
 from eahrl.agents.goal_conditioned import (
+    HierarchyHost,
     goal_transition,
+    hierarchy_algorithm,
     llc_reward_fn,
     reached_batch,
     reached_goal,
@@ -45,23 +47,13 @@ from eahrl.agents.goal_conditioned import (
 )
 from eahrl.agents.rewards import HRLRewardConfig, llc_reward
 from eahrl.policies import Policy
-from eahrl.rl.buffer import (
-    HERConfig,
-    ReplayBuffer,
-    Ring,
-    Transition,
-    buffer_add,
-    buffer_init,
-    ring_add,
-    ring_init,
-    ring_sample,
-)
-from eahrl.rl.driver import LoopConfig, loss_means, mission_row, select_parts
-from eahrl.rl.loop import ChunkedLoop
+from eahrl.rl import buffer as replay
+from eahrl.rl.driver import LoopConfig, loss_means
+from eahrl.rl.loop import ChunkedLoop, MissionCounts, mission_row, zero_sums
 from eahrl.rl.sac import SAC, Batch, SACConfig, SACState
 from eahrl.sim.core import reset, step
 from eahrl.sim.observations import LLC_INPUT, current_goal, llc_compose, llc_core
-from eahrl.sim.scenarios import Scenario, load_scenario
+from eahrl.sim.scenarios import Scenario
 from eahrl.sim.types import EnvParams, EnvState
 
 LOSS_KEYS = ("losses/low_qf_loss", "losses/low_actor_loss", "losses/high_qf_loss",
@@ -117,27 +109,34 @@ def high_reward_fn(params: EnvParams):
 
 @struct.dataclass
 class HACLane:
+    """The one environment of a seed and its current subgoal window."""
+
     env: EnvState
-    subgoal: jax.Array  # [2] m
-    action: jax.Array  # [2] the proposed subgoal, in [-1, 1]
-    start_core: jax.Array  # the upper level's view when the subgoal was proposed
-    target: jax.Array  # [2] m: the mission goal the subgoal was proposed toward
+    subgoal: jax.Array
+    """[2] m: where the lower level is sent."""
+    action: jax.Array
+    """[2] the proposed subgoal, in [-1, 1] (what a failed test penalises)."""
+    start_core: jax.Array
+    """The upper level's view when the subgoal was proposed."""
+    target: jax.Array
+    """[2] m: the mission goal the subgoal was proposed toward."""
     steps: jax.Array
+    """Steps flown in the window."""
     testing: jax.Array
+    """The window tests its subgoal (deterministic lower level)."""
     ep_return: jax.Array
     ep_length: jax.Array
 
 
 @struct.dataclass
 class HACChunk:
-    episodes: jax.Array
-    successes: jax.Array
-    collisions: jax.Array
-    depletions: jax.Array
-    return_sum: jax.Array
-    length_sum: jax.Array
+    """The chunk's sums."""
+
+    missions: MissionCounts
     windows: jax.Array
+    """Subgoal windows that ended."""
     tests_failed: jax.Array
+    """Subgoal tests whose subgoal was missed."""
     low_updates: jax.Array
     high_updates: jax.Array
     losses: dict
@@ -145,26 +144,29 @@ class HACChunk:
 
 @struct.dataclass
 class HACState:
+    """Everything a HAC run is made of (one seed)."""
+
     low: SACState
     high: SACState
-    low_buffer: ReplayBuffer
-    high_buffer: ReplayBuffer
-    penalties: Ring
+    low_buffer: replay.ReplayBuffer
+    """Lower-level steps, one "episode" per window (HER future within it)."""
+    high_buffer: replay.ReplayBuffer
+    """Upper-level windows, one "episode" per target pursuit."""
+    penalties: replay.Ring
+    """Failed subgoal tests (-H, no bootstrap), mixed into every upper batch."""
     lane: HACLane
     key: jax.Array
     steps: jax.Array
+    """Environment steps taken (one lane: vector steps are environment steps)."""
     episodes: jax.Array
+    """Missions finished."""
     successes: jax.Array
     chunk: HACChunk
 
 
 def _zero_chunk() -> HACChunk:
-    z = lambda: jnp.zeros((), jnp.int32)  # noqa: E731 - distinct arrays (donation-safe)
-    return HACChunk(episodes=z(), successes=z(), collisions=z(), depletions=z(),
-                    return_sum=jnp.zeros((), jnp.float32),
-                    length_sum=jnp.zeros((), jnp.float32), windows=z(), tests_failed=z(),
-                    low_updates=z(), high_updates=z(),
-                    losses={k: jnp.zeros((), jnp.float32) for k in LOSS_KEYS})
+    return zero_sums(HACChunk, LOSS_KEYS, "windows", "tests_failed", "low_updates",
+                     "high_updates")
 
 
 def _lanes(tree):
@@ -178,7 +180,7 @@ COLUMNS = ("charts/episodes_in_chunk", "charts/episodic_return", "charts/episodi
 
 
 @dataclass(frozen=True, eq=False)
-class HACTrainer(ChunkedLoop):
+class HACTrainer(HierarchyHost, ChunkedLoop):
     config: HACConfig
     scenario: Scenario
     loop: LoopConfig = LoopConfig()
@@ -197,7 +199,7 @@ class HACTrainer(ChunkedLoop):
         cfg = self.config
         object.__setattr__(self, "low", SAC(cfg.low, obs_dim=LLC_INPUT, action_dim=2))
         object.__setattr__(self, "high", SAC(cfg.high, obs_dim=LLC_INPUT, action_dim=2))
-        object.__setattr__(self, "her", HERConfig(("future",), cfg.n_sampled_goal))
+        object.__setattr__(self, "her", replay.HERConfig(("future",), cfg.n_sampled_goal))
         object.__setattr__(self, "low_reward", llc_reward_fn(self.params, cfg.rewards))
         object.__setattr__(self, "high_reward", high_reward_fn(self.params))
 
@@ -236,14 +238,14 @@ class HACTrainer(ChunkedLoop):
         penalty = Batch(obs=jnp.zeros(LLC_INPUT), action=jnp.zeros(2), reward=jnp.float32(0.0),
                         next_obs=jnp.zeros(LLC_INPUT), terminated=jnp.float32(0.0))
         return HACState(
-            low=low, high=high, low_buffer=buffer_init(cfg.low.buffer_size, 1, example),
-            high_buffer=buffer_init(cfg.high_buffer_size, 1, example),
-            penalties=ring_init(cfg.high_buffer_size, penalty), lane=lane, key=k_run,
+            low=low, high=high, low_buffer=replay.buffer_init(cfg.low.buffer_size, 1, example),
+            high_buffer=replay.buffer_init(cfg.high_buffer_size, 1, example),
+            penalties=replay.ring_init(cfg.high_buffer_size, penalty), lane=lane, key=k_run,
             steps=jnp.int32(0), episodes=jnp.int32(0), successes=jnp.int32(0),
             chunk=_zero_chunk())
 
     def _transition(self, core0, action, core1, p0, p1, goal_xy, other, crash, reached,
-                    ended) -> Transition:
+                    ended) -> replay.Transition:
         return goal_transition(self.params, core0, action, core1, p0, p1, goal_xy, other,
                                crash, reached, ended)
 
@@ -284,7 +286,7 @@ class HACTrainer(ChunkedLoop):
         low_t = _lanes(low_t)
         low_t = low_t.replace(reward=self.low_reward(low_t.achieved_goal, low_t.goal,
                                                      low_t.extras))
-        low_buffer = buffer_add(rs.low_buffer, low_t, cfg.horizon, track_episodes=True)
+        low_buffer = replay.buffer_add(rs.low_buffer, low_t, cfg.horizon, track_episodes=True)
 
         # Upper level at the window's end: the hindsight action transition, and the penalty
         # of a failed test (with the proposed subgoal).
@@ -296,14 +298,14 @@ class HACTrainer(ChunkedLoop):
         high_t = high_t.replace(reward=self.high_reward(high_t.achieved_goal, high_t.goal,
                                                         high_t.extras))
         high_buffer = jax.lax.cond(
-            ended, lambda b: buffer_add(b, high_t, int(p.max_steps), track_episodes=True),
+            ended, lambda b: replay.buffer_add(b, high_t, int(p.max_steps), track_episodes=True),
             lambda b: b, rs.high_buffer)
         failed_test = ended & lane.testing & ~reached_sub
         goal = lane.target / p.area_m
         penalty = Batch(obs=llc_compose(lane.start_core, goal)[None], action=lane.action[None],
                         reward=jnp.full((1,), -float(cfg.horizon)),
                         next_obs=llc_compose(core1, goal)[None], terminated=jnp.ones(1))
-        penalties = ring_add(rs.penalties, penalty, failed_test[None])
+        penalties = replay.ring_add(rs.penalties, penalty, failed_test[None])
 
         ep_return = lane.ep_return + r_mission
         ep_length = lane.ep_length + 1
@@ -335,7 +337,7 @@ class HACTrainer(ChunkedLoop):
             batch = sample_llc(high_buffer, k_high, cfg.high.batch_size, self.her,
                                self.high_reward, p)
             n_pen = max(1, int(cfg.high.batch_size * cfg.penalty_fraction))
-            pen = ring_sample(penalties, jax.random.fold_in(k_high, 2), n_pen)
+            pen = replay.ring_sample(penalties, jax.random.fold_in(k_high, 2), n_pen)
             have = penalties.head > 0
             batch = jax.tree_util.tree_map(
                 lambda b, q: b.at[:n_pen].set(jnp.where(
@@ -348,11 +350,9 @@ class HACTrainer(ChunkedLoop):
             losses[name] = losses[name] + v
         c = rs.chunk
         chunk = c.replace(
-            episodes=c.episodes + mission_done, successes=c.successes + info["is_success"],
-            collisions=c.collisions + info["collision"], depletions=c.depletions
-            + info["depleted"],
-            return_sum=c.return_sum + jnp.where(mission_done, ep_return, 0.0),
-            length_sum=c.length_sum + jnp.where(mission_done, ep_length, 0.0),
+            missions=c.missions.add(mission_done, info["is_success"], info["collision"],
+                                    info["depleted"], jnp.where(mission_done, ep_return, 0.0),
+                                    jnp.where(mission_done, ep_length, 0.0)),
             windows=c.windows + ended, tests_failed=c.tests_failed + failed_test,
             low_updates=c.low_updates + low_on, high_updates=c.high_updates + high_on,
             losses=losses)
@@ -371,37 +371,15 @@ class HACTrainer(ChunkedLoop):
     def metrics_row(self, state: HACState, i: int, chunk: HACChunk) -> dict:
         """Seed ``i``'s metrics.csv row for a chunk (host values)."""
         low, high = int(chunk.low_updates), int(chunk.high_updates)
-        row = mission_row(chunk)
+        row = mission_row(chunk.missions)
         row.update({"charts/hac_windows": int(chunk.windows),
                     "charts/hac_failed_tests": int(chunk.tests_failed),
                     "charts/llc_updates": low, "charts/hlc_updates": high})
         row.update(loss_means(chunk.losses, LOSS_KEYS, "low", low, high))
         return row
 
-    def evaluate(self, state: HACState, i: int) -> dict:
-        from eahrl.evaluation import evaluate
-
-        policy = self.policy(select_parts(state, self.policy_parts, i))
-        return evaluate(policy, self.scenario, episodes=self.loop.eval_episodes,
-                        seed=self.loop.eval_seed)
-
     def final_extras(self, state: HACState, i: int) -> dict:
         return {"switch_episode": None}  # no switch; the key every hierarchy's summary has
-
-    def describe(self) -> dict:
-        from dataclasses import asdict
-
-        from eahrl import io
-
-        loop = self.loop
-        return {"algo": self.algo, "scenario": self.scenario.to_dict(),
-                "config": io.json_safe(asdict(self.config)), "n_envs": loop.n_envs,
-                "chunk_steps": loop.chunk_steps, "eval_episodes": loop.eval_episodes,
-                "eval_seed": loop.eval_seed}
-
-    def summary_header(self) -> dict:
-        # "eahrl/" as in every earlier summary of this algorithm
-        return {"task": f"eahrl/{self.scenario.name}", "task_config": self.describe()}
 
     def policy(self, parts, name: str = "hac") -> Policy:
         return hac_policy(self, parts.low.actor_params, parts.high.actor_params, name)
@@ -447,24 +425,11 @@ def hac_policy(trainer: HACTrainer, low_actor, high_actor, name: str = "hac") ->
     return Policy(name, init, act, upper_goal=lambda ps: ps.subgoal)
 
 
-def make_trainer(config: HACConfig, scenario: str, loop: LoopConfig) -> HACTrainer:
-    return HACTrainer(config, load_scenario(scenario), loop)
-
-
-def from_description(build: dict) -> HACTrainer:
-    from eahrl.sim.scenarios import from_dict
-
-    scenario = from_dict(build["scenario"], source="agent description")
-    loop = LoopConfig(n_envs=build["n_envs"], chunk_steps=build["chunk_steps"],
-                      eval_episodes=build.get("eval_episodes", 200),
-                      eval_seed=build.get("eval_seed", 0))
-    return HACTrainer(ALGORITHM.config_from_dict(build["config"]), scenario, loop)
-
-
-ALGORITHM = Algorithm(
+ALGORITHM = hierarchy_algorithm(
+    HACTrainer,
     name="hac", label="HAC+SAC",
     summary="HAC with SAC at both levels (Levy et al. 2019), two levels",
-    config_type=HACConfig, make_trainer=make_trainer, from_description=from_description,
+    config_type=HACConfig,
     options={"hidden": Option(("low.hidden", "high.hidden")),
              "buffer_size": Option(("low.buffer_size", "high.buffer_size")),
              "batch_size": Option(("low.batch_size", "high.batch_size")),

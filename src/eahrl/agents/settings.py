@@ -70,26 +70,27 @@ def _parse(tp, text: str, where: str):
     raise ValueError(f"{where}: cannot be set from the command line ({tp})")
 
 
-def override(config, path: str, value):
+def override(config, path: str, value, _where: str | None = None):
     """``config`` with the field at dotted ``path`` set to ``value`` (a string is parsed by
     the field's type; other values are taken as they are)."""
+    where = _where or path
     head, _, rest = path.partition(".")
     cls = type(config)
     names = [f.name for f in _fields(cls)]
     if head not in names:
-        raise ValueError(f"{path}: {cls.__name__} has no setting {head!r} "
+        raise ValueError(f"{where}: {cls.__name__} has no setting {head!r} "
                          f"(settings: {', '.join(names)})")
     tp = _hints(cls)[head]
     if rest:
         inner = getattr(config, head)
         if not dataclasses.is_dataclass(inner):
-            raise ValueError(f"{path}: {head} is a {type(inner).__name__}, not a group")
-        return dataclasses.replace(config, **{head: override(inner, rest, value)})
+            raise ValueError(f"{where}: {head} is a {type(inner).__name__}, not a group")
+        return dataclasses.replace(config, **{head: override(inner, rest, value, where)})
     if _is_dataclass_type(tp):
-        raise ValueError(f"{path}: a group of settings; set one of its fields "
-                         f"({path}.{_fields(tp)[0].name}=...)")
+        raise ValueError(f"{where}: a group of settings; set one of its fields "
+                         f"({where}.{_fields(tp)[0].name}=...)")
     if isinstance(value, str):
-        value = _parse(tp, value, path)
+        value = _parse(tp, value, where)
     elif isinstance(value, list):
         value = tuple(value)
     return dataclasses.replace(config, **{head: value})

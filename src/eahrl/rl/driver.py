@@ -316,21 +316,6 @@ def select_parts(state, paths: tuple[str, ...], i: int | None = None):
                             for p in paths})
 
 
-def mission_row(chunk) -> dict:
-    """Per-episode means of a chunk's mission counters (any chunk with those fields)."""
-    episodes = int(chunk.episodes)
-
-    def per_episode(x):
-        return float(x) / episodes if episodes else float("nan")
-
-    return {"charts/episodes_in_chunk": episodes,
-            "charts/episodic_return": per_episode(chunk.return_sum),
-            "charts/episodic_length": per_episode(chunk.length_sum),
-            "charts/success_rate": per_episode(chunk.successes),
-            "charts/collision_rate": per_episode(chunk.collisions),
-            "charts/depletion_rate": per_episode(chunk.depletions)}
-
-
 def loss_means(losses: dict, keys, low_tag: str, n_low: int, n_high: int) -> dict:
     """Chunk sums of losses over the number of updates of their level."""
     out = {}

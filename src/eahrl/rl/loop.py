@@ -84,6 +84,58 @@ def _zero_metrics() -> ChunkMetrics:
                         losses={k: jnp.zeros((), jnp.float32) for k in LOSS_KEYS})
 
 
+@struct.dataclass
+class MissionCounts:
+    """A chunk's sums over the missions that ended in it (the hierarchies' loops)."""
+
+    episodes: jax.Array
+    successes: jax.Array
+    collisions: jax.Array
+    depletions: jax.Array
+    return_sum: jax.Array
+    length_sum: jax.Array
+
+    @staticmethod
+    def zero() -> MissionCounts:
+        z = lambda: jnp.zeros((), jnp.int32)  # noqa: E731 - distinct arrays (donation-safe)
+        return MissionCounts(episodes=z(), successes=z(), collisions=z(), depletions=z(),
+                             return_sum=jnp.zeros((), jnp.float32),
+                             length_sum=jnp.zeros((), jnp.float32))
+
+    def add(self, episodes, successes, collisions, depletions, returns, lengths):
+        """The counts with one step's increments added."""
+        return MissionCounts(episodes=self.episodes + episodes,
+                             successes=self.successes + successes,
+                             collisions=self.collisions + collisions,
+                             depletions=self.depletions + depletions,
+                             return_sum=self.return_sum + returns,
+                             length_sum=self.length_sum + lengths)
+
+
+def zero_sums(cls, loss_keys, *counters: str):
+    """A hierarchy's chunk sums ``cls`` at zero: its ``missions``, the named int counters and
+    a ``losses`` dict (distinct arrays, not one shared zero: a donated state must not hold a
+    buffer twice)."""
+    return cls(missions=MissionCounts.zero(),
+               losses={k: jnp.zeros((), jnp.float32) for k in loss_keys},
+               **{name: jnp.zeros((), jnp.int32) for name in counters})
+
+
+def mission_row(counts: MissionCounts) -> dict:
+    """Per-episode means of a chunk's mission counts (host values)."""
+    episodes = int(counts.episodes)
+
+    def per_episode(x):
+        return float(x) / episodes if episodes else float("nan")
+
+    return {"charts/episodes_in_chunk": episodes,
+            "charts/episodic_return": per_episode(counts.return_sum),
+            "charts/episodic_length": per_episode(counts.length_sum),
+            "charts/success_rate": per_episode(counts.successes),
+            "charts/collision_rate": per_episode(counts.collisions),
+            "charts/depletion_rate": per_episode(counts.depletions)}
+
+
 class ChunkedLoop:
     """The chunk skeleton of every loop: ``chunk_steps`` of ``_step`` in one ``lax.scan``,
     the chunk's metric sums restarted from ``_zero_chunk()``."""

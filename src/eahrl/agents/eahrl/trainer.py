@@ -44,7 +44,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from eahrl.agents.algorithm import Algorithm, Option
+from eahrl.agents.algorithm import Option
 from eahrl.agents.eahrl import feasibility, switching
 from eahrl.agents.eahrl.config import EAHRLConfig
 from eahrl.agents.eahrl.decisions import STATION, Decision, decide, fresh_option
@@ -52,7 +52,9 @@ from eahrl.agents.eahrl.networks import HLC_OBS, budget_obs, make_agents
 from eahrl.agents.eahrl.options import OptionEnd, OptionState, option_end
 from eahrl.agents.eahrl.policy import hierarchical_policy, option_core
 from eahrl.agents.goal_conditioned import (
+    HierarchyHost,
     goal_transition,
+    hierarchy_algorithm,
     llc_reward_fn,
     reached_goal,
     sample_llc,
@@ -70,12 +72,12 @@ from eahrl.rl.buffer import (
     ring_init,
     ring_sample,
 )
-from eahrl.rl.driver import LoopConfig, loss_means, mission_row, select_parts
-from eahrl.rl.loop import ChunkedLoop
+from eahrl.rl.driver import LoopConfig, loss_means
+from eahrl.rl.loop import ChunkedLoop, MissionCounts, mission_row, zero_sums
 from eahrl.rl.sac import Batch, SACState
 from eahrl.sim.core import reset, step
 from eahrl.sim.observations import N_CANDIDATES, llc_compose
-from eahrl.sim.scenarios import Scenario, from_dict, load_scenario
+from eahrl.sim.scenarios import Scenario
 from eahrl.sim.types import EnvState
 
 LOSS_KEYS = ("losses/llc_qf_loss", "losses/llc_actor_loss", "losses/llc_alpha",
@@ -129,12 +131,7 @@ class Lane:
 
 @struct.dataclass
 class Chunk:
-    episodes: jax.Array
-    successes: jax.Array
-    collisions: jax.Array
-    depletions: jax.Array
-    return_sum: jax.Array
-    length_sum: jax.Array
+    missions: MissionCounts
     decisions: jax.Array
     infeasible: jax.Array
     llc_updates: jax.Array
@@ -161,15 +158,12 @@ class HRLState:
 
 
 def _zero_chunk() -> Chunk:
-    z = lambda: jnp.zeros((), jnp.int32)  # noqa: E731 - distinct arrays (donation-safe)
-    return Chunk(episodes=z(), successes=z(), collisions=z(), depletions=z(),
-                 return_sum=jnp.zeros((), jnp.float32), length_sum=jnp.zeros((), jnp.float32),
-                 decisions=z(), infeasible=z(), llc_updates=z(), hlc_updates=z(),
-                 losses={k: jnp.zeros((), jnp.float32) for k in LOSS_KEYS})
+    return zero_sums(Chunk, LOSS_KEYS, "decisions", "infeasible", "llc_updates",
+                     "hlc_updates")
 
 
 @dataclass(frozen=True, eq=False)
-class HierarchicalTrainer(ChunkedLoop):
+class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
     config: EAHRLConfig
     scenario: Scenario
     loop: LoopConfig = LoopConfig()
@@ -393,11 +387,10 @@ class HierarchicalTrainer(ChunkedLoop):
         finished = jnp.sum(done).astype(jnp.int32)
         won = jnp.sum(done & out["success"]).astype(jnp.int32)
         chunk = chunk.replace(
-            episodes=chunk.episodes + finished, successes=chunk.successes + won,
-            collisions=chunk.collisions + jnp.sum(out["collision"]),
-            depletions=chunk.depletions + jnp.sum(out["depleted"]),
-            return_sum=chunk.return_sum + jnp.sum(jnp.where(done, lanes.ep_return, 0.0)),
-            length_sum=chunk.length_sum + jnp.sum(jnp.where(done, lanes.ep_length, 0.0)),
+            missions=chunk.missions.add(
+                finished, won, jnp.sum(out["collision"]), jnp.sum(out["depleted"]),
+                jnp.sum(jnp.where(done, lanes.ep_return, 0.0)),
+                jnp.sum(jnp.where(done, lanes.ep_length, 0.0))),
             decisions=chunk.decisions + jnp.sum(out["ended"]),
             infeasible=chunk.infeasible + jnp.sum(out["infeasible_pick"] & ~done))
 
@@ -467,7 +460,7 @@ class HierarchicalTrainer(ChunkedLoop):
         switch = jax.tree_util.tree_map(lambda x: x[i], state.switch)
         margin = jax.tree_util.tree_map(lambda x: x[i], state.margin)
         llc, hlc = int(chunk.llc_updates), int(chunk.hlc_updates)
-        row = mission_row(chunk)
+        row = mission_row(chunk.missions)
         row.update({
                "charts/hlc_decisions": int(chunk.decisions),
                "charts/hlc_infeasible_picks": int(chunk.infeasible),
@@ -478,19 +471,8 @@ class HierarchicalTrainer(ChunkedLoop):
         row.update(loss_means(chunk.losses, LOSS_KEYS, "llc", llc, hlc))
         return row
 
-    def evaluate(self, state: HRLState, i: int) -> dict:
-        return evaluate_policy(self.policy(select_parts(state, self.policy_parts, i)),
-                               self.scenario, self.loop)
-
     def final_extras(self, state: HRLState, i: int) -> dict:
         return {"switch_episode": int(state.switch.switch_episode[i])}
-
-    def describe(self) -> dict:
-        return describe_hierarchy(self.algo, self.scenario, self.config, self.loop)
-
-    def summary_header(self) -> dict:
-        # "eahrl/" for both hierarchies: the name every earlier summary carries
-        return {"task": f"eahrl/{self.scenario.name}", "task_config": self.describe()}
 
     def policy(self, parts, name: str = "eahrl") -> Policy:
         """The agent of one (unbatched) seed as a Policy, deterministic at both levels."""
@@ -499,49 +481,11 @@ class HierarchicalTrainer(ChunkedLoop):
                                    parts.switch.switched, self._margin_frac(parts.margin), name)
 
 
-def evaluate_policy(policy: Policy, scenario: Scenario, loop: LoopConfig) -> dict:
-    """The evaluation every hierarchy reports: the mission metrics of ``loop``'s seeded
-    missions, and the policy's own diagnostics on the same missions."""
-    from eahrl.evaluation import evaluate, mission_keys
-
-    result = evaluate(policy, scenario, episodes=loop.eval_episodes, seed=loop.eval_seed)
-    if policy.diagnostics is not None:
-        result.update(policy.diagnostics(scenario.to_params(),
-                                         mission_keys(loop.eval_seed, loop.eval_episodes)))
-    return result
-
-
-def describe_hierarchy(algo: str, scenario: Scenario, config, loop: LoopConfig) -> dict:
-    """The description both hierarchies write (``config.json``, shipped agents)."""
-    from dataclasses import asdict
-
-    from eahrl import io
-
-    return {"algo": algo, "scenario": scenario.to_dict(), "config": io.json_safe(asdict(config)),
-            "n_envs": loop.n_envs, "chunk_steps": loop.chunk_steps,
-            "eval_episodes": loop.eval_episodes, "eval_seed": loop.eval_seed}
-
-
-def loop_from_description(build: dict) -> tuple[Scenario, LoopConfig]:
-    scenario = from_dict(build["scenario"], source="agent description")
-    return scenario, LoopConfig(n_envs=build["n_envs"], chunk_steps=build["chunk_steps"],
-                                eval_episodes=build.get("eval_episodes", 200),
-                                eval_seed=build.get("eval_seed", 0))
-
-
-def make_trainer(config: EAHRLConfig, scenario: str, loop: LoopConfig) -> HierarchicalTrainer:
-    return HierarchicalTrainer(config, load_scenario(scenario), loop)
-
-
-def from_description(build: dict) -> HierarchicalTrainer:
-    scenario, loop = loop_from_description(build)
-    return HierarchicalTrainer(ALGORITHM.config_from_dict(build["config"]), scenario, loop)
-
-
-ALGORITHM = Algorithm(
+ALGORITHM = hierarchy_algorithm(
+    HierarchicalTrainer,
     name="eahrl", label="Proposed HRL",
     summary="the proposed energy-aware hierarchy (HLC + LLC, predictor, HER)",
-    config_type=EAHRLConfig, make_trainer=make_trainer, from_description=from_description,
+    config_type=EAHRLConfig,
     options={"hidden": Option(("llc.hidden", "hlc.hidden")),
              "buffer_size": Option(("llc.buffer_size",)),
              "batch_size": Option(("llc.batch_size", "hlc.batch_size")),
