@@ -22,7 +22,7 @@ LAYERS: list[list[str]] = [
     ["eahrl.policies", "eahrl.rollout", "eahrl.evaluation", "eahrl.viz", "eahrl.envs",
      "eahrl.bench"],
     ["eahrl.rl"],
-    ["eahrl.agents", "eahrl.hrl"],  # eahrl.hrl is being folded into eahrl.agents
+    ["eahrl.agents"],
     ["eahrl.experiments"],
     ["eahrl.cli"],
     # The top-level package: it may import whatever it re-exports, and (being the top) may be
