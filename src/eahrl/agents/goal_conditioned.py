@@ -131,8 +131,7 @@ class HierarchyHost:
         return describe_hierarchy(self.algo, self.scenario, self.config, self.loop)
 
     def summary_header(self) -> dict:
-        # "eahrl/" for both hierarchies: the name every earlier summary carries
-        return {"task": f"eahrl/{self.scenario.name}", "task_config": self.describe()}
+        return {"task": f"{self.algo}/{self.scenario.name}", "task_config": self.describe()}
 
 
 def hierarchy_algorithm(trainer_cls, **record) -> Algorithm:
