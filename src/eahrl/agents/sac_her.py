@@ -45,7 +45,7 @@ from eahrl.rl.sac import SACConfig
 from eahrl.rl.task import Task
 from eahrl.rl.toy_tasks import point_goal_task
 from eahrl.sim.core import reset, step
-from eahrl.sim.observations import FLAT_FEATURES, flat_observation
+from eahrl.sim.observations import FLAT_FEATURES, flat_observation, goal_relative
 from eahrl.sim.scenarios import Scenario, load_scenario
 from eahrl.sim.types import EnvParams
 
@@ -80,12 +80,7 @@ def her_observe(state, params: EnvParams):
 def compose_goal(core: jax.Array, goal: jax.Array) -> jax.Array:
     """Network input: core, goal, and distance and bearing (sin, cos) to it from the heading."""
     position, sin_h, cos_h = core[..., -4:-2], core[..., -2], core[..., -1]
-    delta = goal - position
-    dist = jnp.linalg.norm(delta, axis=-1)
-    safe = jnp.maximum(dist, 1e-6)
-    sin_b = (delta[..., 1] * cos_h - delta[..., 0] * sin_h) / safe
-    cos_b = (delta[..., 0] * cos_h + delta[..., 1] * sin_h) / safe
-    return jnp.concatenate([core, goal, jnp.stack([dist, sin_b, cos_b], axis=-1)], axis=-1)
+    return jnp.concatenate([core, goal, goal_relative(position, sin_h, cos_h, goal)], axis=-1)
 
 
 GOAL_REACHED, GOAL_MISSED = 1.0, 0.0  # the mission task's sparse reward (module docstring)

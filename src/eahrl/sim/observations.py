@@ -8,7 +8,8 @@
   payload) in two halves: the goal-free part a replay buffer stores, and the goal-relative
   features composed in for any goal (so a relabeled goal gets a consistent view). Every
   goal-conditioned low level (the proposed method's LLC, HAC's lower level) sees this view.
-- :func:`llc_observation` — the flat agents' goal-relative head: eq. 19 without the payload.
+- :func:`llc_observation` — that view toward one goal without the payload (eq. 19 as the
+  paper writes it): the head of the flat agents' view.
 - :func:`flat_observation` — one vector for the flat baselines: the LLC view toward the
   current goal followed by the flattened HLC view.
 
@@ -81,17 +82,6 @@ def hlc_observation(state: EnvState, params: EnvParams) -> HLCObservation:
     return HLCObservation(candidates=candidates, valid=valid, globals=globals_)
 
 
-def llc_observation(state: EnvState, params: EnvParams, goal_xy, budget_wh) -> jax.Array:
-    """Paper eq. 19: [D, sin, cos, vx, vy, vz, 7 lidar, budget, battery]."""
-    sin_b, cos_b, dist = _relative_bearing(state, goal_xy)
-    velocity = state.velocity() / params.max_speed_mps
-    return jnp.concatenate([
-        jnp.stack([dist / params.area_m, sin_b, cos_b, velocity[0], velocity[1], 0.0]),
-        lidar(state, params) / params.lidar_range_m,
-        jnp.stack([budget_wh / params.battery_wh, state.battery_wh / params.battery_wh]),
-    ]).astype(jnp.float32)
-
-
 def llc_core(state: EnvState, params: EnvParams, budget_left_wh) -> jax.Array:
     """The goal-free part of the low level's view (what its replay buffer stores)."""
     velocity = state.velocity() / params.max_speed_mps
@@ -106,16 +96,29 @@ def llc_core(state: EnvState, params: EnvParams, budget_left_wh) -> jax.Array:
     ]).astype(jnp.float32)
 
 
-def llc_compose(core: jax.Array, goal: jax.Array) -> jax.Array:
-    """Paper eq. 19 (plus the payload) toward ``goal`` (/ area): [D, sin, cos, v, lidar,
-    budget left, battery, kg]; works on batches (leading axes)."""
-    position, sin_h, cos_h = core[..., 0:2], core[..., 2], core[..., 3]
+def goal_relative(position: jax.Array, sin_h: jax.Array, cos_h: jax.Array,
+                  goal: jax.Array) -> jax.Array:
+    """[..., 3]: distance from ``position`` to ``goal`` (same units) and the goal's bearing
+    (sin, cos) relative to the heading; works on batches (leading axes)."""
     delta = goal - position
     dist = jnp.linalg.norm(delta, axis=-1)
     safe = jnp.maximum(dist, 1e-6)
     sin_b = (delta[..., 1] * cos_h - delta[..., 0] * sin_h) / safe
     cos_b = (delta[..., 0] * cos_h + delta[..., 1] * sin_h) / safe
-    return jnp.concatenate([jnp.stack([dist, sin_b, cos_b], axis=-1), core[..., 4:]], axis=-1)
+    return jnp.stack([dist, sin_b, cos_b], axis=-1)
+
+
+def llc_compose(core: jax.Array, goal: jax.Array) -> jax.Array:
+    """Paper eq. 19 (plus the payload) toward ``goal`` (/ area): [D, sin, cos, v, lidar,
+    budget left, battery, kg]; works on batches (leading axes)."""
+    head = goal_relative(core[..., 0:2], core[..., 2], core[..., 3], goal)
+    return jnp.concatenate([head, core[..., 4:]], axis=-1)
+
+
+def llc_observation(state: EnvState, params: EnvParams, goal_xy, budget_wh) -> jax.Array:
+    """The low level's view toward ``goal_xy`` (m) with ``budget_wh`` left, without the
+    payload: paper eq. 19 as written, [D, sin, cos, vx, vy, vz, 7 lidar, budget, battery]."""
+    return llc_compose(llc_core(state, params, budget_wh), goal_xy / params.area_m)[..., :-1]
 
 
 def current_goal(state: EnvState) -> jax.Array:
