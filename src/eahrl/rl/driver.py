@@ -1,6 +1,7 @@
 """The host side of every training run: seeds in one program, metrics, evaluations, checkpoints.
 
-    trainer = agents.make_trainer("eahrl", config, "train", LoopConfig(n_envs=4))
+    algo = get_algorithm("eahrl")                              # eahrl.agents.registry
+    trainer = algo.make_trainer(algo.build_config(), "train", LoopConfig(n_envs=4))
     summary = run_training(trainer, RunSpec(episodes=10000, seeds=(0, 1)), out=Path("runs/x"))
 
 Any algorithm whose trainer follows :class:`Trainer` is driven here; none is named. Between
