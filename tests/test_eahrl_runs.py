@@ -1,5 +1,6 @@
 """An ``eahrl`` run directory round-trips: the agent ``load_agent`` rebuilds from it scores the
-same missions exactly as the run's own final evaluation. Slow: ``pytest -m slow``."""
+same missions exactly as the run's own final evaluation (slow: ``pytest -m slow``); an
+interrupted hierarchical run resumes to the same summary (in CI)."""
 
 from __future__ import annotations
 
@@ -15,8 +16,6 @@ from eahrl.rl.driver import LoopConfig, RunSpec, run_training
 from eahrl.rl.sac import SACConfig
 from eahrl.sim.scenarios import Scenario
 
-pytestmark = pytest.mark.slow  # about 75 s of CPU: training, checkpoint, two evaluations
-
 TINY = SACConfig(hidden=(16, 16), buffer_size=2000, batch_size=8, learning_starts=20)
 SHORT = Scenario(name="short", n_obstacles=0, n_targets=2, payloads_g=(25.0, 25.0),
                  initial_charge=1.0, max_steps=40)
@@ -27,6 +26,7 @@ def run_eahrl(config, spec, out, **kwargs):
     return run_training(HierarchicalTrainer(config, SHORT, LOOP), spec, out, **kwargs)
 
 
+@pytest.mark.slow  # training, checkpoint, two evaluations
 def test_run_directory_round_trips_through_load_agent(tmp_path):
     config = EAHRLConfig(llc=TINY, hlc=TINY, hlc_buffer_size=200, hlc_learning_starts=5)
     spec = RunSpec(total_steps=100, seeds=(0,), eval_at=(), checkpoint_every=0)
@@ -57,6 +57,8 @@ def test_interrupted_run_resumes_to_the_same_summary(tmp_path):
     chunks = []
 
     def die_at_third_chunk(progress):
+        if progress["phase"] != "training":
+            return
         chunks.append(progress)
         if len(chunks) == 3:  # after chunk 2's checkpoint, before chunk 3's
             raise _Crash

@@ -17,6 +17,7 @@ still read.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import jax
@@ -31,6 +32,15 @@ FORMAT = "eahrl-agent/1"
 PARAMS_FILE = "params.msgpack"
 AGENTS_DIR = Path(__file__).resolve().parent.parent / "data" / "agents"
 """Where shipped agents live (package data): ``<name>/config.json`` and ``params.msgpack``."""
+
+
+def user_agents_dir() -> Path:
+    """Where ``export-agent`` writes by default: ``$EAHRL_AGENTS_DIR``, else
+    ``$XDG_DATA_HOME/eahrl/agents`` (``~/.local/share/eahrl/agents``)."""
+    if os.environ.get("EAHRL_AGENTS_DIR"):
+        return Path(os.environ["EAHRL_AGENTS_DIR"])
+    data = os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share"
+    return Path(data) / "eahrl" / "agents"
 
 
 def _build(algo: str, build: dict):
@@ -48,10 +58,24 @@ def _checkpoint_meta(ckpt_dir: Path) -> dict:
     if step is None:
         raise ValueError(f"{ckpt_dir.parent}: no checkpoint to load")
     options = ocp.CheckpointManagerOptions(enable_async_checkpointing=False)
-    with ocp.CheckpointManager(ckpt_dir.resolve(), options=options,
-                               item_names=("state", "meta")) as manager:
-        meta = manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
-    return dict(meta["meta"])
+    try:
+        with ocp.CheckpointManager(ckpt_dir.resolve(), options=options,
+                                   item_names=("state", "meta")) as manager:
+            meta = manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
+        return dict(meta["meta"])
+    except Exception as exc:  # orbax raises many kinds on damaged files
+        raise ValueError(f"checkpoint {ckpt_dir / str(step)}: unreadable metadata "
+                         f"({type(exc).__name__})") from None
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: not readable JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a JSON object")
+    return data
 
 
 def _describe(run_dir: Path) -> tuple[str, dict, str, int]:
@@ -60,7 +84,7 @@ def _describe(run_dir: Path) -> tuple[str, dict, str, int]:
         raise FileNotFoundError(f"{run_dir}: no such run directory")
     config_path = run_dir / "config.json"
     if config_path.exists():
-        describe = json.loads(config_path.read_text())
+        describe = _read_json(config_path)
         if "build" in describe:  # every run since the one driver
             return (describe["algo"], describe["build"], describe["fingerprint"],
                     len(describe["seeds"]))
@@ -102,16 +126,32 @@ def load_agent(run_dir: Path, seed_index: int = 0) -> tuple[Policy, dict]:
 
 
 def export_agent(run_dir: Path, name: str, seed_index: int = 0,
-                 agents_dir: Path | None = None) -> Path:
-    """Write the acting part of a run's agent to ``agents_dir/name`` (default: the package's
-    ``data/agents``): ``params.msgpack`` (flax msgpack) and ``config.json``."""
+                 agents_dir: Path | None = None, overwrite: bool = False,
+                 into_package: bool = False) -> Path:
+    """Write the acting part of a run's agent to ``agents_dir/name`` (default: the user's
+    folder, :func:`user_agents_dir`; ``into_package``: the package's shipped agents):
+    ``params.msgpack`` (flax msgpack) and ``config.json``. An existing agent of that name is
+    replaced only with ``overwrite``; a shipped agent's name is refused outside the package
+    (``--pretrained`` would load the shipped one)."""
     from flax import serialization
 
     if not name or not all(c.isalnum() or c in "-_." for c in name) or name.startswith("."):
         raise ValueError(f"--name: letters, digits, '-', '_' and '.' only, got {name!r}")
+    if agents_dir is not None and into_package:
+        raise ValueError("--agents-dir and --into-package: choose one")
+    root = Path(agents_dir) if agents_dir is not None else (
+        AGENTS_DIR if into_package else user_agents_dir())
+    shipped = root.resolve() == AGENTS_DIR.resolve()
+    if not shipped and name in available_agents(AGENTS_DIR):
+        raise ValueError(f"--name {name}: a shipped agent's name (--pretrained {name} loads "
+                         "the shipped one); choose another --name, or replace the shipped "
+                         "agent with --into-package --overwrite")
+    if (root / name / "config.json").exists() and not overwrite:
+        what = "a shipped agent" if shipped else "an agent"
+        raise ValueError(f"{root / name} holds {what} already; replace it with --overwrite")
     run_dir = Path(run_dir)
     algo, build, trainer, parts = _restore_parts(run_dir, seed_index)
-    out = Path(agents_dir or AGENTS_DIR) / name
+    out = root / name
     state = {path: serialization.to_state_dict(value) for path, value in parts.items()}
     with io.atomic_path(out / PARAMS_FILE) as tmp:
         tmp.write_bytes(serialization.msgpack_serialize(state))
@@ -136,16 +176,19 @@ def available_agents(agents_dir: Path | None = None) -> list[str]:
 
 
 def resolve_pretrained(name_or_path: str | Path, agents_dir: Path | None = None) -> Path:
-    """The folder of a shipped agent (by name) or of an exported one (by path)."""
-    root = Path(agents_dir or AGENTS_DIR)
-    if (root / str(name_or_path) / "config.json").is_file():  # a shipped name wins
-        return root / str(name_or_path)
+    """The folder of an agent: by name among the shipped ones (they win), then the user's
+    exported ones (:func:`user_agents_dir`), else a folder path. With ``agents_dir`` only that
+    folder is searched by name."""
+    roots = [Path(agents_dir)] if agents_dir is not None else [AGENTS_DIR, user_agents_dir()]
+    for root in roots:
+        if (root / str(name_or_path) / "config.json").is_file():
+            return root / str(name_or_path)
     path = Path(name_or_path)
     if (path / "config.json").is_file():
         return path
-    known = available_agents(agents_dir)
+    known = sorted({n for root in roots for n in available_agents(root)})
     raise ValueError(f"--pretrained: no agent {str(name_or_path)!r} "
-                     f"({'shipped: ' + ', '.join(known) if known else 'none shipped yet'})")
+                     f"({'known: ' + ', '.join(known) if known else 'none shipped yet'})")
 
 
 def load_pretrained(name_or_path: str | Path,
@@ -154,7 +197,7 @@ def load_pretrained(name_or_path: str | Path,
     from flax import serialization
 
     folder = resolve_pretrained(name_or_path, agents_dir)
-    config = json.loads((folder / "config.json").read_text())
+    config = _read_json(folder / "config.json")
     if config.get("format") != FORMAT:
         raise ValueError(f"{folder}: not an exported eahrl agent (format "
                          f"{config.get('format')!r})")

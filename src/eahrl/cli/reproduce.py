@@ -61,13 +61,20 @@ def register(app: typer.Typer) -> None:
         name: Annotated[str, typer.Option(help="Name to load it by (--pretrained NAME).")],
         seed_index: Annotated[int, typer.Option(help="Which of the run's seeds.")] = 0,
         agents_dir: Annotated[Path | None, typer.Option(
-            help="Where to write (default: the package's shipped agents, "
-                 "src/eahrl/data/agents).")] = None,
+            help="Where to write (default: $EAHRL_AGENTS_DIR, else "
+                 "~/.local/share/eahrl/agents, where --pretrained NAME also looks).")] = None,
+        overwrite: Annotated[bool, typer.Option(
+            "--overwrite", help="Replace an agent of that name already there.")] = False,
+        into_package: Annotated[bool, typer.Option(
+            "--into-package", help="Write among the package's shipped agents "
+                                   "(src/eahrl/data/agents): for maintainers shipping one.")]
+        = False,
     ) -> None:
         """Write the acting part of a trained agent (actor parameters and config, no replay
         buffer) so that `--pretrained NAME` loads it with no training run around."""
         from eahrl.agents.loading import export_agent as export
 
-        folder = export(checkpoint, name, seed_index, agents_dir)
+        folder = export(checkpoint, name, seed_index, agents_dir, overwrite=overwrite,
+                        into_package=into_package)
         size = sum(p.stat().st_size for p in folder.iterdir())
         typer.echo(f"wrote {folder} ({size / 1024:.0f} KiB)")

@@ -14,27 +14,56 @@ from eahrl.agents.algorithm import SHARED_OPTIONS as SHARED
 from eahrl.cli.common import fail_cleanly
 
 
+def _describe_progress(info: dict, unit: str, total: int) -> tuple[str, int | None, str]:
+    """(phase text, completed count or None, stats) of one progress event of the driver."""
+    phase = info.get("phase")
+    if phase == "compiling":
+        return "compiling the training program", None, ""
+    if phase == "evaluating":
+        what = "final evaluation" if info["final"] else "evaluation"
+        return f"{what}, seed {info['seed']}", None, ""
+    if phase == "done":
+        return "done", total, "episodes per seed " + ", ".join(map(str, info["episodes"]))
+    success = info["success_rate"]
+    stats = (f"episodes {info['episodes']}  success "
+             f"{'-' if success != success else f'{success:.0%}'}  "
+             f"return {info['episodic_return']:.1f}  {info['steps_per_s']:.0f} steps/s")
+    done = info["episodes" if unit == "episodes" else "steps"]
+    return f"training ({unit})", min(done, total), stats
+
+
 @contextlib.contextmanager
 def _progress(total: int, unit: str, quiet: bool):
-    """A rich bar with episodes, success rate and steps per second; silent when not a TTY."""
+    """Progress on stderr: a rich bar on a terminal, plain lines otherwise (a log file);
+    nothing with ``quiet``. Phases (compiling, training, evaluations) are named; the count
+    stops at the asked total (the run ends at the first chunk boundary past it)."""
+    if quiet:
+        yield lambda info: None
+        return
+    if not sys.stderr.isatty():
+        def line(info: dict) -> None:
+            phase, done, stats = _describe_progress(info, unit, total)
+            count = "" if done is None else f" {done}/{total}"
+            print(f"[train] {phase}{count} {stats}".rstrip(), file=sys.stderr, flush=True)
+
+        yield line
+        return
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
-    if quiet or not sys.stderr.isatty():
-        yield lambda info: None
-        return
     with Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), "{task.fields[stats]}", console=Console(stderr=True),
                   transient=True) as progress:
-        task = progress.add_task(f"training ({unit})", total=total, stats="")
+        task = progress.add_task("compiling the training program", total=total, stats="")
 
         def update(info: dict) -> None:
-            success = info["success_rate"]
-            stats = (f"episodes {info['episodes']}  success "
-                     f"{'-' if success != success else f'{success:.0%}'}  "
-                     f"return {info['episodic_return']:.1f}  {info['steps_per_s']:.0f} steps/s")
-            progress.update(task, completed=info["episodes" if unit == "episodes" else "steps"],
-                            stats=stats)
+            phase, done, stats = _describe_progress(info, unit, total)
+            fields = {"description": phase}
+            if done is not None:
+                fields["completed"] = done
+            if stats or info.get("phase") == "training":
+                fields["stats"] = stats
+            progress.update(task, **fields)
 
         yield update
 
@@ -122,6 +151,9 @@ def register(app: typer.Typer) -> None:
         resume: Annotated[Path | None, typer.Option(
             help="Continue the run whose checkpoints are in this directory (same as --out).")]
         = None,
+        overwrite: Annotated[bool, typer.Option(
+            "--overwrite", help="Start afresh in an --out that holds a run, clearing that run "
+                                "(without it such an --out is refused).")] = False,
         eval_at: Annotated[str, typer.Option(
             help="Comma-separated episode counts to evaluate at (besides the end).")]
         = "2000,5000,10000",
@@ -197,15 +229,35 @@ def register(app: typer.Typer) -> None:
             raise ValueError("--eval-at takes comma-separated integers") from None
         loop = LoopConfig(n_envs=n_envs, chunk_steps=chunk_steps, eval_episodes=eval_episodes,
                           eval_seed=eval_seed)
-        trainer = algorithm.make_trainer(config, scenario, loop)
         spec = RunSpec(episodes=episodes, total_steps=steps,
                        seeds=tuple(range(seed, seed + seeds)), eval_at=eval_points,
                        checkpoint_every=checkpoint_every)
+        trainer = algorithm.make_trainer(config, scenario, loop)
         unit = "episodes" if episodes is not None else "steps"
-        with _progress(episodes if episodes is not None else steps, unit, quiet) as update, \
-                _tensorboard(out, tensorboard) as on_rows:
-            summary = run_training(trainer, spec, out, resume=resume is not None,
-                                   on_chunk=update, on_rows=on_rows)
+        if not quiet:
+            typer.echo(f"work goes in chunks of {chunk_steps} steps x {n_envs} environment(s) "
+                       f"per seed: the run stops at the first chunk end past the asked "
+                       f"{unit}, and summary.json records the true counts", err=True)
+        try:
+            with _progress(episodes if episodes is not None else steps, unit, quiet) as update, \
+                    _tensorboard(out, tensorboard) as on_rows:
+                summary = run_training(trainer, spec, out, resume=resume is not None,
+                                       on_chunk=update, on_rows=on_rows, overwrite=overwrite)
+        except KeyboardInterrupt:
+            import shlex
+
+            from eahrl.rl.checkpoint import latest_step
+
+            again = [a for a in sys.argv[1:] if a != "--overwrite"]
+            if latest_step(out / "checkpoints") is None:
+                typer.echo(f"interrupted before the first checkpoint; start again with: "
+                           f"{shlex.join(['eahrl', *again, '--overwrite'])}", err=True)
+            else:
+                if resume is None:
+                    again += ["--resume", str(out)]
+                typer.echo(f"interrupted: {out} keeps its last checkpoint; continue with: "
+                           f"{shlex.join(['eahrl', *again])}", err=True)
+            raise typer.Exit(code=130) from None
         typer.echo(json.dumps({"out": str(out), "across_seeds": summary["across_seeds"]},
                               indent=2))
 

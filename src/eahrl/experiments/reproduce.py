@@ -100,7 +100,9 @@ def train_unit(out: str, algo: str, seed: int, budget_name: str) -> dict:
     spec = RunSpec(episodes=s["episodes"], seeds=(seed,), eval_at=tuple(s["eval_at"]),
                    checkpoint_every=s["checkpoint_every"])
     started = time.perf_counter()
-    run_training(make_unit_trainer(algo, budget), spec, directory, resume=resume)
+    # the unit owns its directory: a start that never reached a checkpoint starts again
+    run_training(make_unit_trainer(algo, budget), spec, directory, resume=resume,
+                 overwrite=not resume)
     return {"unit": f"train {algo} seed {seed}", "status": "resumed" if resume else "trained",
             "wall_s": time.perf_counter() - started}
 

@@ -14,8 +14,11 @@ is refused with one line naming the checkpoint and the reason.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+import signal
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -51,8 +54,30 @@ def _manager(directory: Path):
                                  item_names=("state", "meta"))
 
 
+@contextlib.contextmanager
+def _sigint_deferred():
+    """Hold a Ctrl-C back until the block ends: a checkpoint is written whole or not at all,
+    and orbax's writer threads are not cut off mid-write (they print tracebacks if they are)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if caught:
+            raise KeyboardInterrupt
+
+
 def save_checkpoint(directory: Path, step: int, state: Any, meta: dict) -> None:
     """Write checkpoint ``step`` (an increasing counter) of ``state`` with host ``meta``."""
+    with _sigint_deferred():
+        _save_checkpoint(directory, step, state, meta)
+
+
+def _save_checkpoint(directory: Path, step: int, state: Any, meta: dict) -> None:
     import orbax.checkpoint as ocp
 
     leaves, treedef = _leaves(state)

@@ -24,8 +24,12 @@ the same machine gives the same file.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
+import os
+import shutil
+import socket
 import time
 import types
 from collections.abc import Callable
@@ -47,6 +51,11 @@ from eahrl.rl.checkpoint import (
 from eahrl.rl.programs import compile_seed_programs, seed_slice
 
 PAPER_EVAL_POINTS = (2000, 5000, 10000)  # paper Table 5
+SEED_LIMIT = 2**32  # jax.random.PRNGKey takes the seed modulo 2^32: larger ones would alias
+RUN_FILES = ("config.json", "metrics.csv", "summary.json", "timing.json", "checkpoints",
+             "tensorboard")
+"""What a run directory holds (besides its lock): what ``overwrite`` clears."""
+LOCK_FILE = "run.lock"
 ROW_HEAD = ("chunk", "seed", "global_step", "episodes")
 ROW_TAIL = ("charts/steps_per_s",)
 
@@ -116,8 +125,21 @@ class RunSpec:
     def __post_init__(self):
         if self.episodes is None and self.total_steps is None:
             raise ValueError("give episodes or total_steps")
+        for name, flag in (("episodes", "--episodes"), ("total_steps", "--steps")):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                raise ValueError(f"{flag}: must be at least 1, got {value}")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
             raise ValueError("seeds must be distinct and at least one")
+        if any(not 0 <= s < SEED_LIMIT for s in self.seeds):
+            raise ValueError(f"--seed: seeds must be in [0, 2^32), got "
+                             f"{min(self.seeds)}..{max(self.seeds)}")
+        if self.checkpoint_every < 0:
+            raise ValueError(f"--checkpoint-every: must be at least 0, got "
+                             f"{self.checkpoint_every}")
+        if any(p < 1 for p in self.eval_at):
+            raise ValueError(f"--eval-at: episode counts must be positive, got "
+                             f"{list(self.eval_at)}")
 
     def finished(self, episodes: int, steps: int) -> bool:
         return ((self.episodes is not None and episodes >= self.episodes)
@@ -163,16 +185,94 @@ def start_or_resume(fresh, host: dict, resume: bool, ckpt_dir: Path, fingerprint
     return jax.device_put(state), meta["host"]
 
 
+class RunDirError(ValueError):
+    """A run directory that this run may not write (printed as one line by the CLI)."""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+@contextlib.contextmanager
+def run_lock(out: Path):
+    """Hold ``OUT/run.lock`` while this process writes the run: a second writer is refused,
+    the lock of a process that no longer runs (killed) is taken over."""
+    path = Path(out) / LOCK_FILE
+    me = {"pid": os.getpid(), "host": socket.gethostname(), "started": time.time()}
+    for _ in range(2):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            try:
+                holder = json.loads(path.read_text())
+                pid, host = int(holder["pid"]), holder.get("host")
+            except (OSError, ValueError, KeyError, TypeError):
+                pid, host = None, None  # unreadable: a lock cut short by a crash
+            if (pid is not None and host == me["host"] and pid != me["pid"]
+                    and _alive(pid)):
+                raise RunDirError(f"--out {out}: process {pid} is writing this run; "
+                                  "wait for it to finish or use another --out") from None
+            if pid is not None and host not in (None, me["host"]):
+                raise RunDirError(f"--out {out}: locked by process {pid} on {host}; if it no "
+                                  f"longer runs, delete {path}") from None
+            path.unlink(missing_ok=True)  # stale: its process is gone
+            continue
+        with os.fdopen(fd, "w") as f:
+            json.dump(me, f)
+        break
+    try:
+        yield
+    finally:
+        path.unlink(missing_ok=True)
+
+
+def holds_run(out: Path) -> list[str]:
+    """The run files in ``out`` (empty: no run there)."""
+    return [name for name in RUN_FILES if (Path(out) / name).exists()]
+
+
+def claim_run_dir(out: Path, resume: bool, overwrite: bool) -> None:
+    """Refuse to start a fresh run over another one unless ``overwrite`` (which clears the
+    old run's files whole); ``resume`` continues the run that is there."""
+    if resume and overwrite:
+        raise RunDirError("--resume and --overwrite: choose one")
+    found = holds_run(out)
+    if resume or not found:
+        return
+    if not overwrite:
+        raise RunDirError(f"--out {out} holds a run ({', '.join(found)}); continue it with "
+                          f"--resume {out}, or start again with --overwrite (clears it)")
+    for name in found:
+        target = Path(out) / name
+        shutil.rmtree(target) if target.is_dir() else target.unlink()
+
+
 def run_training(trainer: Trainer, spec: RunSpec, out: Path, resume: bool = False,
                  on_chunk: Callable[[dict], None] | None = None,
-                 on_rows: Callable[[list[dict]], None] | None = None) -> dict:
+                 on_rows: Callable[[list[dict]], None] | None = None,
+                 overwrite: bool = False) -> dict:
     """Train ``spec.seeds`` together; write metrics, checkpoints and ``summary.json`` to out.
 
-    ``on_chunk`` gets a dict of progress figures after each chunk, ``on_rows`` the chunk's
-    new metrics rows (one per seed still running), e.g. for TensorBoard.
+    A fresh run refuses an ``out`` that holds another run unless ``overwrite``; one process at
+    a time writes a run (``OUT/run.lock``). ``on_chunk`` gets a dict of progress figures:
+    ``{"phase": "compiling"}`` first, then after each chunk (``"training"``), before each
+    evaluation (``"evaluating"``, with the seed) and at the end (``"done"``); ``on_rows``
+    gets the chunk's new metrics rows (one per seed still running), e.g. for TensorBoard.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    with run_lock(out):
+        claim_run_dir(out, resume, overwrite)
+        return _run(trainer, spec, out, resume, on_chunk or (lambda info: None), on_rows)
+
+
+def _run(trainer: Trainer, spec: RunSpec, out: Path, resume: bool, on_chunk, on_rows) -> dict:
     ckpt_dir, metrics_path = out / "checkpoints", out / "metrics.csv"
     columns = ROW_HEAD + tuple(trainer.columns) + ROW_TAIL
     n_seeds, n_envs = len(spec.seeds), trainer.n_envs
@@ -183,6 +283,7 @@ def run_training(trainer: Trainer, spec: RunSpec, out: Path, resume: bool = Fals
         raise CheckpointError(f"no checkpoint to resume from in {ckpt_dir}")
     io.write_json(out / "config.json", {"algo": trainer.algo, "build": trainer.describe(),
                                         "fingerprint": print_, "seeds": list(spec.seeds)})
+    on_chunk({"phase": "compiling"})
     host = {"chunk": 0, "rows": 0, "checkpoint": 0, "evaluations": {}, "finals": {},
             "last_checkpoint_episodes": 0}
     init, chunk_fn = compile_seed_programs(trainer, keys)
@@ -208,13 +309,13 @@ def run_training(trainer: Trainer, spec: RunSpec, out: Path, resume: bool = Fals
             row.update(trainer.metrics_row(state, i, seed_slice(chunk, i)))
             row["charts/steps_per_s"] = sps
             rows.append(row)
-            _evaluate_due(trainer, state, i, seed, int(episodes[i]), int(steps[i]), spec, host)
+            _evaluate_due(trainer, state, i, seed, int(episodes[i]), int(steps[i]), spec, host,
+                          on_chunk)
         _append_rows(metrics_path, rows, columns)
         if on_rows:
             on_rows(rows)
         host["rows"] += len(rows)
-        if on_chunk:
-            on_chunk(_progress(rows, episodes, steps, n_envs, sps * n_seeds))
+        on_chunk(_progress(rows, episodes, steps, n_envs, sps * n_seeds))
         all_done = len(host["finals"]) == n_seeds
         slowest = int(np.min(episodes))
         every = spec.checkpoint_every
@@ -237,6 +338,8 @@ def run_training(trainer: Trainer, spec: RunSpec, out: Path, resume: bool = Fals
         "across_seeds": across_seeds([host["finals"][str(s)]["metrics"] for s in spec.seeds]),
     })
     io.write_json(out / "summary.json", summary)
+    on_chunk({"phase": "done", "episodes": [host["finals"][str(s)]["episodes"]
+                                            for s in spec.seeds]})
     io.write_json(out / "timing.json", {"wall_s": time.perf_counter() - started,
                                         "resumed": resume,
                                         "steps_this_process": int(steps[0]) - steps_at_start})
@@ -249,13 +352,14 @@ def _progress(rows: list[dict], episodes, steps, n_envs: int, steps_per_s: float
     def mean(key):
         return float(np.mean([r[key] for r in done])) if done else float("nan")
 
-    return {"episodes": int(np.min(episodes)), "steps": int(steps[0]) * n_envs,
+    return {"phase": "training", "episodes": int(np.min(episodes)),
+            "steps": int(steps[0]) * n_envs,
             "steps_per_s": steps_per_s, "success_rate": mean("charts/success_rate"),
             "episodic_return": mean("charts/episodic_return")}
 
 
 def _evaluate_due(trainer: Trainer, state, i: int, seed: int, episodes: int, steps: int,
-                  spec: RunSpec, host: dict) -> None:
+                  spec: RunSpec, host: dict, on_chunk) -> None:
     """Seed ``i``'s evaluations due at this chunk boundary (``steps``: vector steps)."""
     done_points = {e["at_episodes"] for e in host["evaluations"].get(str(seed), [])}
     finished = spec.finished(episodes, steps)
@@ -263,6 +367,7 @@ def _evaluate_due(trainer: Trainer, state, i: int, seed: int, episodes: int, ste
            and (spec.episodes is None or p < spec.episodes)]
     if not due and not finished:
         return
+    on_chunk({"phase": "evaluating", "seed": seed, "final": finished})
     metrics = io.json_safe(trainer.evaluate(state, i))
     env_steps = steps * trainer.n_envs
     for point in due:

@@ -19,6 +19,7 @@ so tests can pin them on hand-computed inputs.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -78,6 +79,17 @@ class SACConfig:
             raise ValueError("tau must be in (0, 1] and gamma in [0, 1]")
         if self.target_update_interval < 1 or self.updates_per_step < 0:
             raise ValueError("target_update_interval must be >= 1, updates_per_step >= 0")
+        if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
+            raise ValueError(f"learning_rate: must be finite and positive, got "
+                             f"{self.learning_rate}")
+        if not self.hidden or any(int(w) < 1 for w in self.hidden):
+            raise ValueError(f"hidden: every width must be at least 1, got {list(self.hidden)}")
+        if not (math.isfinite(self.l2) and self.l2 >= 0):
+            raise ValueError(f"l2: must be finite and non-negative, got {self.l2}")
+        if not (math.isfinite(self.init_alpha) and self.init_alpha > 0):
+            raise ValueError(f"init_alpha: must be finite and positive, got {self.init_alpha}")
+        if self.learning_starts < 0:
+            raise ValueError(f"learning_starts: must be at least 0, got {self.learning_starts}")
 
 
 # ---------------------------------------------------------------------------------------------

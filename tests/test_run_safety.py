@@ -1,0 +1,160 @@
+"""Nothing lost: run directories are owned (no silent overwrite, one writer at a time), shipped
+agents are not overwritten by an export, and `eahrl train` refuses nonsense before any work."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+from typer.testing import CliRunner
+
+from eahrl.cli import app
+
+runner = CliRunner()
+TINY = ["train", "--algo", "sac", "--scenario", "pendulum", "--steps", "200", "--chunk-steps",
+        "100", "--hidden", "8", "--buffer-size", "500", "--learning-starts", "50",
+        "--eval-episodes", "2", "--checkpoint-every", "0", "--quiet"]
+
+
+def _train(*extra):
+    return runner.invoke(app, [*TINY, *extra])
+
+
+def _error(result) -> str:
+    assert result.exit_code == 2, result.output
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1, result.output
+    return lines[0]
+
+
+def test_a_fresh_run_refuses_an_out_that_holds_a_run_and_overwrite_clears_it(tmp_path):
+    out = tmp_path / "x"
+    assert _train("--out", str(out)).exit_code == 0
+    first = (out / "summary.json").read_text()
+    (out / "checkpoints" / "99").mkdir()  # a later checkpoint of the old run
+    line = _error(_train("--out", str(out), "--steps", "100"))
+    assert line.startswith(f"error: --out {out} holds a run") and "--resume" in line \
+        and "--overwrite" in line
+    assert (out / "summary.json").read_text() == first  # nothing touched
+    result = _train("--out", str(out), "--steps", "100", "--overwrite")
+    assert result.exit_code == 0, result.output
+    assert not (out / "checkpoints" / "99").exists()  # the old run is gone whole
+    assert json.loads((out / "summary.json").read_text())["total_steps"] == 100
+
+
+def test_a_second_writer_is_refused_and_a_stale_lock_is_taken_over(tmp_path):
+    out = tmp_path / "x"
+    out.mkdir()
+    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        (out / "run.lock").write_text(json.dumps({"pid": holder.pid,
+                                                  "host": os.uname().nodename}))
+        line = _error(_train("--out", str(out)))
+        assert f"process {holder.pid}" in line and "writing" in line
+    finally:
+        holder.kill()
+        holder.wait()
+    result = _train("--out", str(out))  # the holder died: its lock is stale
+    assert result.exit_code == 0, result.output
+    assert not (out / "run.lock").exists()  # released at the end
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--episodes", "0"], "--episodes: must be at least 1, got 0"),
+    (["--episodes", "-5"], "--episodes: must be at least 1, got -5"),
+    (["--steps", "-10"], "--steps: must be at least 1, got -10"),
+    (["--learning-rate", "nan"], "learning_rate: must be finite and positive"),
+    (["--learning-rate", "-1e-3"], "learning_rate: must be finite and positive"),
+    (["--hidden", "0"], "hidden: every width must be at least 1"),
+    (["--seed", str(2**32)], "--seed: seeds must be in [0, 2^32)"),
+    (["--seed", "-1"], "--seed: seeds must be in [0, 2^32)"),
+    (["--checkpoint-every", "-1"], "--checkpoint-every: must be at least 0"),
+    (["--eval-at", "-3"], "--eval-at: episode counts must be positive"),
+])
+def test_nonsense_is_refused_with_one_line_before_any_work(tmp_path, args, message):
+    out = tmp_path / "x"
+    line = _error(_train("--out", str(out), *args))
+    assert line.startswith("error: ") and message in line, line
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_export_goes_to_a_user_folder_and_never_over_a_shipped_agent(tmp_path, monkeypatch):
+    from eahrl.agents import loading
+
+    out = tmp_path / "run"
+    sim_run = [a if a != "pendulum" else "E1" for a in TINY]  # an agent that flies missions
+    result = runner.invoke(app, [*sim_run, "--steps", "100", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    monkeypatch.setenv("EAHRL_AGENTS_DIR", str(tmp_path / "mine"))
+    shipped = loading.available_agents(loading.AGENTS_DIR)
+    assert "eahrl" in shipped
+    before = (loading.AGENTS_DIR / "eahrl" / loading.PARAMS_FILE).read_bytes()
+    line = _error(runner.invoke(app, ["export-agent", "--checkpoint", str(out), "--name",
+                                      "eahrl"]))
+    assert "shipped agent" in line and "--name" in line
+    assert (loading.AGENTS_DIR / "eahrl" / loading.PARAMS_FILE).read_bytes() == before
+    result = runner.invoke(app, ["export-agent", "--checkpoint", str(out), "--name", "mine1"])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "mine" / "mine1" / "config.json").exists()
+    assert not (loading.AGENTS_DIR / "mine1").exists()
+    # a second export of the same name needs --overwrite
+    line = _error(runner.invoke(app, ["export-agent", "--checkpoint", str(out), "--name",
+                                      "mine1"]))
+    assert "--overwrite" in line
+    # --pretrained finds user agents by name
+    policy, config = loading.load_pretrained("mine1")
+    assert config["name"] == "mine1" and policy.name == "sac"
+
+
+def test_a_damaged_config_json_is_named_in_one_line(tmp_path):
+    out = tmp_path / "x"
+    assert _train("--out", str(out)).exit_code == 0
+    (out / "config.json").write_text('{"algo": "sac", "build": "\x01')
+    line = _error(runner.invoke(app, ["evaluate", "--checkpoint", str(out), "--episodes", "2"]))
+    assert line.startswith(f"error: {out / 'config.json'}: not readable JSON")
+
+
+def _cli(*args):
+    return [sys.executable, "-c", "from eahrl.cli import main; main()", *args]
+
+
+def test_progress_off_a_terminal_names_its_phases_and_counts_end_at_the_total(tmp_path):
+    args = [a for a in TINY if a != "--quiet"] + ["--out", str(tmp_path / "x")]
+    args[args.index("--steps") + 1] = "250"  # 3 chunks of 100: stops past the asked 250
+    done = subprocess.run(_cli(*args), capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    lines = [line for line in done.stderr.splitlines() if line.startswith("[train]")]
+    assert "work goes in chunks of 100 steps" in done.stderr
+    assert lines[0] == "[train] compiling the training program"
+    assert any(line.startswith("[train] final evaluation, seed 0") for line in lines)
+    counts = [int(line.split()[3].split("/")[0]) for line in lines
+              if line.startswith("[train] training")]
+    assert counts == [100, 200, 250]  # shown up to the asked total, never past it
+    assert lines[-1].startswith("[train] done 250/250")
+    summary = json.loads((tmp_path / "x" / "summary.json").read_text())
+    assert summary["per_seed"]["0"]["steps"] == 300  # the true count is recorded
+
+
+def test_sigint_exits_130_and_says_how_to_resume(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "x"
+    args = list(TINY) + ["--out", str(out)]
+    args[args.index("--steps") + 1] = "100000"
+    args[args.index("--checkpoint-every") + 1] = "1"
+    proc = subprocess.Popen(_cli(*args), stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    while time.time() < deadline and not any(
+            p.name.isdigit() for p in (out / "checkpoints").glob("*")):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith(f"interrupted: {out} keeps its last checkpoint; continue with: eahrl "
+                           "train") and last.endswith(f"--resume {out}")
+    assert not (out / "run.lock").exists()
