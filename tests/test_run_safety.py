@@ -158,3 +158,19 @@ def test_sigint_exits_130_and_says_how_to_resume(tmp_path):
     assert last.startswith(f"interrupted: {out} keeps its last checkpoint; continue with: eahrl "
                            "train") and last.endswith(f"--resume {out}")
     assert not (out / "run.lock").exists()
+
+
+def test_a_truncated_checkpoint_gives_one_line_and_no_asyncio_tracebacks(tmp_path):
+    out = tmp_path / "x"
+    args = list(TINY) + ["--out", str(out)]
+    args[args.index("--checkpoint-every") + 1] = "1"
+    assert subprocess.run(_cli(*args), capture_output=True, timeout=300).returncode == 0
+    latest = max((p for p in (out / "checkpoints").iterdir() if p.name.isdigit()),
+                 key=lambda p: int(p.name))
+    for chunk in (latest / "state").rglob("d/*"):
+        chunk.write_bytes(chunk.read_bytes()[:10])
+    done = subprocess.run(_cli(*args, "--resume", str(out)), capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [
+        f"error: checkpoint {latest}: unreadable arrays (ValueError); the files are damaged"]

@@ -17,7 +17,9 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import os
 import signal
+import sys
 import threading
 from pathlib import Path
 from typing import Any
@@ -99,6 +101,36 @@ def latest_step(directory: Path) -> int | None:
         return manager.latest_step()
 
 
+@contextlib.contextmanager
+def _stderr_held(settle_s: float = 1.0):
+    """Hold what is written to file descriptor 2 during the block: replayed when it succeeds;
+    when the block calls ``failed()``, dropped after ``settle_s``. A damaged checkpoint makes
+    orbax close its event loop while tensorstore's reads still complete, and each late
+    completion prints an "Event loop is closed" traceback from a C++ thread; the one-line
+    error says all there is to say."""
+    import tempfile
+    import time
+
+    status = {"failed": False}
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as held:
+        os.dup2(held.fileno(), 2)
+        try:
+            yield lambda: status.update(failed=True)
+        finally:
+            if status["failed"]:
+                time.sleep(settle_s)  # the late completions print within milliseconds
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            if not status["failed"]:
+                held.seek(0)
+                text = held.read().decode(errors="replace")
+                if text:
+                    sys.stderr.write(text)
+
+
 def restore_checkpoint(directory: Path, template: Any, fingerprint: str) -> tuple[Any, dict]:
     """The latest checkpoint in ``directory`` as a tree shaped like ``template``, and its meta.
 
@@ -133,13 +165,15 @@ def restore_checkpoint(directory: Path, template: Any, fingerprint: str) -> tupl
     for (d, s), t in zip(meta["shapes"], template_leaves, strict=True):
         if tuple(s) != tuple(np.shape(t)) or np.dtype(d) != np.asarray(t).dtype:
             raise CheckpointError(f"{where}: its arrays have other shapes than this run's")
-    try:
-        with _manager(directory) as manager:
-            restored = manager.restore(step, args=ocp.args.Composite(
-                state=ocp.args.StandardRestore(abstract)))["state"]
-    except Exception as exc:
-        raise CheckpointError(f"{where}: unreadable arrays ({type(exc).__name__}); "
-                              "the files are damaged") from None
+    with _stderr_held() as failed:
+        try:
+            with _manager(directory) as manager:
+                restored = manager.restore(step, args=ocp.args.Composite(
+                    state=ocp.args.StandardRestore(abstract)))["state"]
+        except Exception as exc:
+            failed()
+            raise CheckpointError(f"{where}: unreadable arrays ({type(exc).__name__}); "
+                                  "the files are damaged") from None
     leaves = [np.asarray(restored[f"leaf_{i:05d}"]) if int(np.prod(s))
               else np.zeros(tuple(s), np.dtype(d)) for i, (d, s) in enumerate(meta["shapes"])]
     if digest(leaves) != meta["digest"]:
