@@ -174,3 +174,14 @@ def test_a_truncated_checkpoint_gives_one_line_and_no_asyncio_tracebacks(tmp_pat
     assert done.returncode == 2
     assert done.stderr.strip().splitlines() == [
         f"error: checkpoint {latest}: unreadable arrays (ValueError); the files are damaged"]
+
+
+def test_a_damaged_checkpoint_metadata_file_is_named(tmp_path):
+    out = tmp_path / "x"
+    assert _train("--out", str(out), "--checkpoint-every", "1").exit_code == 0
+    latest = max((p for p in (out / "checkpoints").iterdir() if p.name.isdigit()),
+                 key=lambda p: int(p.name))
+    (latest / "meta" / "metadata").write_text('{"format": "\x01')
+    line = _error(_train("--out", str(out), "--checkpoint-every", "1", "--resume", str(out)))
+    assert line.startswith(f"error: checkpoint {latest}: unreadable metadata {latest / 'meta'} "
+                           "(JSONDecodeError: Invalid control character")

@@ -65,7 +65,8 @@ def _checkpoint_meta(ckpt_dir: Path) -> dict:
         return dict(meta["meta"])
     except Exception as exc:  # orbax raises many kinds on damaged files
         raise ValueError(f"checkpoint {ckpt_dir / str(step)}: unreadable metadata "
-                         f"({type(exc).__name__})") from None
+                         f"{ckpt_dir / str(step) / 'meta'} ({type(exc).__name__}: "
+                         f"{str(exc).splitlines()[0][:80]})") from None
 
 
 def _read_json(path: Path) -> dict:

@@ -149,7 +149,9 @@ def restore_checkpoint(directory: Path, template: Any, fingerprint: str) -> tupl
             meta = manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
             meta = dict(meta["meta"])
     except Exception as exc:  # orbax raises many kinds on damaged files
-        raise CheckpointError(f"{where}: unreadable metadata ({type(exc).__name__})") from None
+        raise CheckpointError(f"{where}: unreadable metadata {directory / str(step) / 'meta'} "
+                              f"({type(exc).__name__}: {str(exc).splitlines()[0][:80]})") \
+            from None
     if meta.get("format") != FORMAT:
         raise CheckpointError(f"{where}: not an eahrl training checkpoint")
     if meta.get("fingerprint") != fingerprint:
