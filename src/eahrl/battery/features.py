@@ -74,6 +74,10 @@ def prepare(
     """
     if not flights:
         raise ValueError("no flights")
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"step dt {dt:g} s: must be a finite number above 0")
+    if int(window) != window or window < 1:
+        raise ValueError(f"window {window}: must be a whole number of at least 1 step")
     kinds = {f.signal_kind for f in flights}
     if len(kinds) != 1:
         raise ValueError(f"flights mix battery signals: {sorted(kinds)}")

@@ -9,20 +9,27 @@ from typing import Annotated
 
 import typer
 
-from eahrl.cli.common import progress_bar
+from eahrl.cli.common import UserError, progress_bar
 from eahrl.cli.energy import (
     ColumnsOpt,
     DataOpt,
     FormatOpt,
     JsonOpt,
+    check_outputs,
     command_line,
     fail,
     load_flights,
+    require,
 )
+from eahrl.cli.paths import check_writable_dir
 
 app = typer.Typer(no_args_is_help=True)
 
-DtOpt = Annotated[float, typer.Option("--dt", help="Fixed step the logs are resampled to (s).")]
+DtOpt = Annotated[
+    float, typer.Option("--dt", help="Fixed step the logs are resampled to (s, finite, > 0).")
+]
+#: Seeds go to NumPy (non-negative) and JAX (64-bit).
+SEED_MAX = 2**63 - 1
 
 
 def use_all_cpu_cores() -> int:
@@ -75,33 +82,34 @@ def fit(
             help="Train and write the final model; --no-final writes only the CV report.",
         ),
     ] = True,
-    epochs: Annotated[int, typer.Option(help="Epochs per fit (paper: 50).", min=1)] = 50,
-    folds: Annotated[int, typer.Option(help="Grouped cross-validation folds.", min=2)] = 5,
+    epochs: Annotated[int, typer.Option(help="Epochs per fit (paper: 50; >= 1).")] = 50,
+    folds: Annotated[int, typer.Option(help="Grouped cross-validation folds (>= 2).")] = 5,
     stride: Annotated[
         int,
         typer.Option(
             help="Keep every n-th training window in cross-validation (metrics always use all "
-            "held-out windows); the final model trains on all windows.",
-            min=1,
+            "held-out windows); the final model trains on all windows (>= 1).",
         ),
     ] = 1,
     dt: DtOpt = 1.0,
     dropout: Annotated[
         float,
-        typer.Option(help="With --no-grid: dropout rate (paper's choice 0.5).", min=0, max=0.95),
+        typer.Option(help="With --no-grid: dropout rate (paper's choice 0.5; 0 to 0.95)."),
     ] = 0.5,
     learning_rate: Annotated[
         float,
-        typer.Option(help="With --no-grid: Adam learning rate (paper's choice 0.001).", min=0),
+        typer.Option(
+            help="With --no-grid: Adam learning rate (paper's choice 0.001; above 0, at most 1)."
+        ),
     ] = 1e-3,
     hidden: Annotated[
         int,
         typer.Option(
-            help="Units per LSTM and dense layer (paper: 128; fewer: quick checks).", min=1
+            help="Units per LSTM and dense layer (paper: 128; fewer: quick checks; >= 1)."
         ),
     ] = 128,
     seed: Annotated[
-        int, typer.Option(help="Seed of folds, initialisation, shuffling, dropout.")
+        int, typer.Option(help="Seed of folds, initialisation, shuffling, dropout (>= 0).")
     ] = 0,
     relative_history: Annotated[
         bool,
@@ -136,20 +144,51 @@ def fit(
     as_json: JsonOpt = False,
 ) -> None:
     """Cross-validate (grouped by flight), pick the best setting, train the final model to OUT."""
-    from eahrl.battery import save
-    from eahrl.battery import train as tr
-    from eahrl.battery.plots import predicted_vs_measured, validation_curves
-    from eahrl.energy.calibration import write_json
-
-    n_devices = use_all_cpu_cores()
+    # Every option and output path is checked before any work: a refusal costs a second, not
+    # the training.
+    require("--epochs", epochs, at_least=1)
+    require("--folds", folds, at_least=2)
+    require("--stride", stride, at_least=1)
+    require("--dt", dt, above=0)
+    require("--dropout", dropout, at_least=0, at_most=0.95)
+    require("--learning-rate", learning_rate, above=0, at_most=1)
+    require("--hidden", hidden, at_least=1)
+    require("--seed", seed, at_least=0, at_most=SEED_MAX)
     from eahrl.battery.features import FEATURES
 
     drop = tuple(drop_feature or ())
     for f in drop:
         if f not in FEATURES:
             fail(f"--drop-feature {f!r}: not a feature (one of {', '.join(FEATURES)})")
+    with_cv = grid or cv
+    report = report or out.with_suffix(".json")
+    plot = plot or out.with_name(out.stem + "_curves.png")
+    cv_plot = cv_plot or out.with_name(out.stem + "_cv_fig4.png")
+    check_outputs(
+        {
+            "--out": out if final else None,
+            "--report": report,
+            "--plot": plot if with_cv else None,
+            "--cv-plot": cv_plot if with_cv else None,
+        }
+    )
+    from eahrl.battery import save
+    from eahrl.battery import train as tr
+    from eahrl.battery.plots import predicted_vs_measured, validation_curves
+    from eahrl.energy.calibration import write_json
+
+    n_devices = use_all_cpu_cores()
     inputs = {"relative": relative_history, "drop": drop}
     w, fmt = _windows(data, fmt, columns, dt)
+    if with_cv:
+        n_flights = len(w.flight_ids)
+        if folds > n_flights:
+            fail(
+                f"--folds {folds}: {data} has {n_flights} flight(s) long enough for a window, "
+                "and grouped cross-validation needs at least one flight per fold"
+            )
+        if not (w.start % stride == 0).any():
+            fail(f"--stride {stride}: keeps no training window of {data} ({len(w)} windows)")
     n_settings = len(tr.GRID) if grid else (1 if cv else 0)
     total = epochs * (n_settings + int(final))
     doc: dict = {
@@ -248,11 +287,10 @@ def fit(
             )
             for r in tr.PAPER_TABLE4
         ]
-    report = report or out.with_suffix(".json")
     write_json(doc, report)
     if rows:
-        validation_curves(rows, w.unit, plot or out.with_name(out.stem + "_curves.png"))
-        predicted_vs_measured(w, best["oof"], cv_plot or out.with_name(out.stem + "_cv_fig4.png"))
+        validation_curves(rows, w.unit, plot)
+        predicted_vs_measured(w, best["oof"], cv_plot)
     if as_json:
         typer.echo(json.dumps(doc, indent=2))
         return
@@ -316,6 +354,7 @@ def evaluate(
     as_json: JsonOpt = False,
 ) -> None:
     """Next-step RMSE/MAE and 20-step energy error of a model, beside two naive baselines."""
+    check_outputs({"--plot": plot})
     from eahrl.battery import load, load_shipped, prepare
     from eahrl.battery import train as tr
     from eahrl.battery.plots import predicted_vs_measured
@@ -364,14 +403,21 @@ def evaluate(
 @app.command()
 def simulate(
     out: Annotated[Path, typer.Option("--out", help="Directory to write telemetry CSVs into.")],
-    missions: Annotated[int, typer.Option(help="Missions to fly (one flight each).", min=1)] = 64,
-    seed: Annotated[int, typer.Option(help="Seed of the missions and the pilot.")] = 0,
+    missions: Annotated[int, typer.Option(help="Missions to fly (one flight each; >= 1).")] = 64,
+    seed: Annotated[int, typer.Option(help="Seed of the missions and the pilot (64-bit).")] = 0,
     scenario: Annotated[str, typer.Option(help="Scenario preset or TOML file.")] = "train",
-    per_file: Annotated[int, typer.Option(help="Flights per CSV file.", min=1)] = 16,
+    per_file: Annotated[int, typer.Option(help="Flights per CSV file (>= 1).")] = 16,
     as_json: JsonOpt = False,
 ) -> None:
     """Fly seeded missions in the simulator with a stochastic pilot and write schema telemetry
     (read back with --format sim), for training the agents' predictor."""
+    require("--missions", missions, at_least=1)
+    require("--seed", seed, at_least=-SEED_MAX - 1, at_most=SEED_MAX)
+    require("--per-file", per_file, at_least=1)
+    try:
+        check_writable_dir(out, "--out")
+    except UserError as exc:
+        fail(str(exc))
     from eahrl.battery.simulate import simulate_flights
     from eahrl.telemetry import write_csv
 

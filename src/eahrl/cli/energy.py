@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import json
+import math
 import shlex
 import sys
 from pathlib import Path
 from typing import Annotated
 
 import typer
+
+from eahrl.cli.common import UserError
+from eahrl.cli.paths import check_distinct, check_writable
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -33,17 +37,68 @@ ColumnsOpt = Annotated[
 ]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print machine-readable JSON only.")]
 MassOpt = Annotated[
-    float, typer.Option("--vehicle-mass", help="Mass of the logged vehicle without payload (kg).")
+    float,
+    typer.Option(
+        "--vehicle-mass", help="Mass of the logged vehicle without payload (kg, finite, > 0)."
+    ),
 ]
 RadiusOpt = Annotated[
-    float, typer.Option("--rotor-radius", help="Rotor radius of the logged vehicle (m).")
+    float,
+    typer.Option("--rotor-radius", help="Rotor radius of the logged vehicle (m, finite, > 0)."),
 ]
 
 
 def fail(message: str) -> None:
     """One line on stderr, exit status 2: the shape of every input error of these commands."""
-    typer.echo(f"error: {message}", err=True)
+    typer.echo(f"error: {message.splitlines()[0] if message else 'bad input'}", err=True)
     raise typer.Exit(2)
+
+
+def require(
+    option: str,
+    value: float,
+    *,
+    above: float | None = None,
+    at_least: float | None = None,
+    at_most: float | None = None,
+    below: float | None = None,
+) -> None:
+    """Fail (one line naming ``option``) unless ``value`` is finite and within the bounds."""
+    ok = math.isfinite(value)
+    ok = ok and (above is None or value > above) and (at_least is None or value >= at_least)
+    ok = ok and (at_most is None or value <= at_most) and (below is None or value < below)
+    if ok:
+        return
+    bounds = [
+        f"{word} {bound:g}"
+        for word, bound in (
+            ("above", above),
+            ("at least", at_least),
+            ("at most", at_most),
+            ("below", below),
+        )
+        if bound is not None
+    ]
+    kind = "a whole number" if isinstance(value, int) else "a finite number"
+    shown = str(value) if isinstance(value, int) else f"{value:g}"
+    fail(f"{option} {shown}: must be {kind} {' and '.join(bounds)}")
+
+
+def check_outputs(files: dict[str, Path | None]) -> None:
+    """Before any work: every output file (option -> path, None: not written) can be written
+    and no two are the same file (:mod:`eahrl.cli.paths`); else one error line."""
+    try:
+        for option, path in files.items():
+            if path is not None:
+                check_writable(path, option)
+        check_distinct(files)
+    except UserError as exc:
+        fail(str(exc))
+
+
+def check_airframe(vehicle_mass: float, rotor_radius: float) -> None:
+    require("--vehicle-mass", vehicle_mass, above=0)
+    require("--rotor-radius", rotor_radius, above=0)
 
 
 def command_line() -> str:
@@ -95,6 +150,8 @@ def calibrate(
     from eahrl.energy import calibration as cal
     from eahrl.energy.power_model import PowerParams
 
+    check_airframe(vehicle_mass, rotor_radius)
+    check_outputs({"--out": out, "--scaled-out": scaled_out, "--plot": plot})
     flights, _ = load_flights(data, fmt, columns)
     try:
         result = cal.calibrate(flights, vehicle_mass, rotor_radius, hover=hover)
@@ -150,6 +207,8 @@ def evaluate(
     from eahrl.energy import calibration as cal
     from eahrl.energy.power_model import PowerParams
 
+    check_airframe(vehicle_mass, rotor_radius)
+    check_outputs({"--plot": plot})
     flights, _ = load_flights(data, fmt, columns)
     try:
         p = PowerParams.load(params) if params is not None else None

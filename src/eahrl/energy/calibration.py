@@ -41,6 +41,7 @@ Sci. Data 8, 155, whose authors fitted the same data with vehicle mass 3.71 kg a
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -177,6 +178,14 @@ def fit(bins: list[Bins], base: PowerParams) -> Fit:
     return Fit(params, stderr, float(np.sqrt(np.mean(sol.fun**2))), n)
 
 
+def check_airframe(vehicle_mass: float, rotor_radius: float) -> None:
+    """Raise a one-line ValueError unless the logged vehicle's mass (kg) and rotor radius (m)
+    are finite and positive."""
+    for name, value in (("vehicle mass", vehicle_mass), ("rotor radius", rotor_radius)):
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a finite number above 0, got {value:g}")
+
+
 def _base(vehicle_mass: float, rotor_radius: float, avionics: float | None) -> PowerParams:
     base = PowerParams(airframe_mass_kg=vehicle_mass, rotor_radius_m=rotor_radius)
     if avionics is not None:
@@ -192,6 +201,7 @@ def calibrate(
     hover: bool = True,
 ) -> dict:
     """Fit on all flights; return coefficients, their uncertainty and diagnostics (JSON-able)."""
+    check_airframe(vehicle_mass, rotor_radius)
     if len(flights) < 2:
         raise ValueError("calibration needs at least two flights (the uncertainty is a jackknife)")
     bins = [flight_bins(f, vehicle_mass, dt, hover) for f in flights]
@@ -232,6 +242,7 @@ def evaluate(
     (leave-one-flight-out cross-validation); otherwise ``params`` predicts every flight. The
     prediction is given the flight's own speed, acceleration, turn rate and payload per bin.
     """
+    check_airframe(vehicle_mass, rotor_radius)
     bins = [flight_bins(f, vehicle_mass, dt, hover) for f in flights]
     if params is None and len(flights) < 2:
         raise ValueError("leave-one-flight-out evaluation needs at least two flights")

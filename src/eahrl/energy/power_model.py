@@ -32,6 +32,7 @@ best range (J/m) near 14 m/s, ~220 W at 20 m/s.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, fields
 from pathlib import Path
 
@@ -69,10 +70,14 @@ class PowerParams:
 
     @classmethod
     def from_dict(cls, data: dict) -> PowerParams:
+        """Coefficients from a mapping (a coefficient file's), each checked against its physical
+        range (:data:`COEFFICIENT_RANGES`); a bad one is a one-line ValueError."""
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"unknown power-model coefficient(s): {', '.join(unknown)}")
+        for key, value in data.items():
+            check_coefficient(key, value)
         return cls(**data)
 
     @classmethod
@@ -87,7 +92,54 @@ class PowerParams:
             data = data["coefficients"]
         if not isinstance(data, dict):
             raise ValueError(f"{path}: expected a JSON object of coefficients")
-        return cls.from_dict(data)
+        try:
+            return cls.from_dict(data)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+
+
+#: Physical range of each coefficient: (lowest, highest, whether the lowest is allowed).
+#: Masses, lengths, density, speeds and limits are positive; the loss coefficients and the
+#: avionics draw may be zero; the efficiency is a fraction in (0, 1].
+COEFFICIENT_RANGES: dict[str, tuple[float, float, bool]] = {
+    "airframe_mass_kg": (0.0, math.inf, False),
+    "rotor_radius_m": (0.0, math.inf, False),
+    "n_rotors": (1.0, math.inf, True),
+    "air_density": (0.0, math.inf, False),
+    "kappa_induced": (0.0, math.inf, True),
+    "c_profile": (0.0, math.inf, True),
+    "tip_speed_mps": (0.0, math.inf, False),
+    "flat_plate_area_m2": (0.0, math.inf, True),
+    "efficiency": (0.0, 1.0, False),
+    "avionics_w": (0.0, math.inf, True),
+    "thrust_coefficient": (0.0, math.inf, False),
+    "motor_max_power_w": (0.0, math.inf, False),
+    "motor_max_torque_nm": (0.0, math.inf, False),
+}
+
+
+def check_coefficient(key: str, value) -> None:
+    """Raise a one-line ValueError unless ``value`` is a finite number in the physical range of
+    coefficient ``key`` (``n_rotors``: a whole number of at least 1)."""
+    lo, hi, closed = COEFFICIENT_RANGES[key]
+    try:
+        if isinstance(value, bool | str | bytes) or value is None:
+            raise TypeError
+        value = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"power-model coefficient {key}: expected a number, got {value!r}"
+        ) from None
+    if key == "n_rotors" and not value.is_integer():
+        raise ValueError(f"power-model coefficient {key}: expected a whole number, got {value!r}")
+    ok = math.isfinite(value) and (value >= lo if closed else value > lo) and value <= hi
+    if not ok:
+        low = f"at least {lo:g}" if closed else f"above {lo:g}"
+        high = f" and at most {hi:g}" if math.isfinite(hi) else ""
+        raise ValueError(
+            f"power-model coefficient {key}: {value:g} is not physical "
+            f"(must be finite, {low}{high})"
+        )
 
 
 def _thrust(params: PowerParams, speed, mass, accel, turn_rate):

@@ -8,12 +8,18 @@ Sources:
 
 * ``m100``: the CMU DJI Matrice 100 delivery flights (Rodrigues et al., Sci. Data 8, 155, 2021),
   laid out as ``telemetry_{takeoff,cruise,landing}.csv``; the phase files are joined per flight
-  in time order and longitude/latitude become local metres.
+  in time order and longitude/latitude become local metres. A single file of that layout is
+  read on its own (its phase from its name, ``unknown`` when the name does not say).
 * ``crazyflie``: the Crazyflie 2.0 battery data (Craciun, CC BY-SA 4.0), one
-  ``flight_NNN_real.csv`` per flight, 10 ms rows, voltage only.
+  ``flight_NNN_real.csv`` per flight, 10 ms rows, voltage only (a folder, or one such file).
 * ``csv``: any CSV (one file per flight, or a ``flight`` column) with a column mapping and units.
 * ``sim``: the simulator's telemetry logs, which are CSVs in the schema's own column names
   (written by :func:`write_csv`).
+
+Every adapter checks every flight it reads against the same physical bounds
+(:func:`eahrl.telemetry.schema.check_physical`; the bounds are in that module's docstring), so
+a corrupt value (a velocity of 1e6 m/s, a power in mW) is refused with its file and row before
+any model sees it.
 """
 
 from __future__ import annotations
@@ -31,7 +37,7 @@ from eahrl.telemetry.schema import (
     Flight,
     TelemetryError,
     check_increasing,
-    check_range,
+    check_physical,
 )
 
 EARTH_RADIUS_M = 6_371_008.8  # IUGG mean Earth radius; local tangent-plane approximation
@@ -87,12 +93,14 @@ SCHEMA_COLUMNS = {
 
 
 def read_table(
-    path: Path, numeric: Iterable[str], text: Iterable[str] = ()
+    path: Path, numeric: Iterable[str], text: Iterable[str] = (), optional: Iterable[str] = ()
 ) -> dict[str, np.ndarray]:
     """Read the named columns of a CSV; numeric ones as float64, text ones as str arrays.
 
-    Raises a one-line :class:`TelemetryError` for an unreadable or empty file, a missing column,
-    a short row, or a cell that is not a finite number (naming its line and column).
+    ``optional`` numeric columns are read (and checked) when the header has them, and left out
+    of the result otherwise. Raises a one-line :class:`TelemetryError` for an unreadable or empty
+    file, a missing column, a short row, or a cell that is not a finite number (naming its line
+    and column).
     """
     numeric, text = list(numeric), list(text)
     try:
@@ -109,6 +117,7 @@ def read_table(
     data = rows[1:]
     if not data:
         raise TelemetryError(f"{path}: no data rows after the header")
+    numeric += [name for name in optional if name in header and name not in numeric]
     index = {}
     for name in numeric + text:
         if name not in header:
@@ -170,6 +179,8 @@ def _velocity_from_position(time: np.ndarray, position: np.ndarray) -> np.ndarra
 # --------------------------------------------------------------------------------------------
 
 M100_PHASE_FILES = (("takeoff", 1), ("cruise", 2), ("landing", 3))
+#: The M100's accelerometer (m/s^2, z includes gravity): checked against the bounds when present.
+M100_IMU_COLUMNS = ("acceleration_x", "acceleration_y", "acceleration_z")
 M100_COLUMNS = (
     "time",
     "position_x",
@@ -184,16 +195,28 @@ M100_COLUMNS = (
 )
 
 
+def m100_phase_of(path: Path) -> int:
+    """Phase code of an M100 file from its name (``telemetry_cruise.csv``: cruise), else 0."""
+    for name, code in M100_PHASE_FILES:
+        if path.name == f"telemetry_{name}.csv":
+            return code
+    return PHASES.index("unknown")
+
+
 def load_m100(directory: str | Path) -> list[Flight]:
-    """Flights from a directory laid out like the CMU M100 release (see module docstring)."""
+    """Flights from a directory laid out like the CMU M100 release (see module docstring), or
+    from one file of that layout (its phase from its name)."""
     directory = Path(directory)
-    if not directory.is_dir():
+    if directory.is_file():
+        present = [(directory, m100_phase_of(directory))]
+    elif not directory.is_dir():
         raise TelemetryError(f"{directory}: not a directory")
-    present = [
-        (directory / f"telemetry_{name}.csv", code)
-        for name, code in M100_PHASE_FILES
-        if (directory / f"telemetry_{name}.csv").exists()
-    ]
+    else:
+        present = [
+            (directory / f"telemetry_{name}.csv", code)
+            for name, code in M100_PHASE_FILES
+            if (directory / f"telemetry_{name}.csv").exists()
+        ]
     if not present:
         raise TelemetryError(
             f"{directory}: no telemetry_takeoff.csv, telemetry_cruise.csv or "
@@ -201,14 +224,25 @@ def load_m100(directory: str | Path) -> list[Flight]:
         )
     pieces: dict[str, list[tuple[dict[str, np.ndarray], int, Path, np.ndarray]]] = {}
     for path, code in present:
-        table = read_table(path, M100_COLUMNS)
-        check_range(table["payload"] * 1e-3, "payload", str(path))
-        check_range(table["y"], "power", str(path))
+        table = read_table(path, M100_COLUMNS, optional=M100_IMU_COLUMNS)
+        has_imu = all(c in table for c in M100_IMU_COLUMNS)
         flights = table["flight"]
         for fid in dict.fromkeys(flights.tolist()):
             rows = np.nonzero(flights == fid)[0]
             part = {k: v[rows] for k, v in table.items()}
             check_increasing(part["time"], str(path), lines=rows + 2)
+            check_physical(
+                str(path),
+                part["time"],
+                np.stack([part[f"twist_linear_{a}"] for a in "xyz"], axis=1),
+                part["y"],
+                "power",
+                payload_kg=part["payload"] * 1e-3,
+                rows=rows + 2,
+                imu_acceleration=(
+                    np.stack([part[c] for c in M100_IMU_COLUMNS], axis=1) if has_imu else None
+                ),
+            )
             pieces.setdefault(f"{fid:g}", []).append((part, code, path, rows + 2))
     out = []
     for fid, parts in pieces.items():
@@ -245,33 +279,46 @@ def load_m100(directory: str | Path) -> list[Flight]:
 # --------------------------------------------------------------------------------------------
 
 CRAZYFLIE_DT_S = 0.01  # one row every 10 ms (dataset README)
+CRAZYFLIE_COLUMNS = ("x_estimate", "y_estimate", "z_estimate", "battery_voltage")
 
 
 def load_crazyflie(directory: str | Path) -> list[Flight]:
-    """Flights from ``flight_NNN_real.csv`` files in ``directory`` or ``directory/flights``."""
+    """Flights from ``flight_NNN_real.csv`` files in ``directory`` or ``directory/flights``, or
+    from one such file."""
     directory = Path(directory)
-    if not directory.is_dir():
+    if directory.is_file():
+        paths = [directory]
+    elif not directory.is_dir():
         raise TelemetryError(f"{directory}: not a directory")
-    base = directory / "flights" if (directory / "flights").is_dir() else directory
-    paths = sorted(base.glob("flight_*_real.csv"))
+    else:
+        base = directory / "flights" if (directory / "flights").is_dir() else directory
+        paths = sorted(base.glob("flight_*_real.csv"))
     if not paths:
         raise TelemetryError(f"{directory}: no flight_*_real.csv files found")
     out = []
     for path in paths:
-        table = read_table(path, ("x_estimate", "y_estimate", "z_estimate", "battery_voltage"))
-        check_range(table["battery_voltage"], "voltage", str(path))
+        table = read_table(path, CRAZYFLIE_COLUMNS)
         n = len(table["battery_voltage"])
         if n < 2:
             raise TelemetryError(f"{path}: fewer than 2 data rows")
         time = CRAZYFLIE_DT_S * np.arange(n)
         pos = np.stack([table["x_estimate"], table["y_estimate"], table["z_estimate"]], axis=1)
         pos = pos - pos[0]
+        velocity = _velocity_from_position(time, pos)
+        check_physical(
+            str(path),
+            time,
+            velocity,
+            table["battery_voltage"],
+            "voltage",
+            velocity_from_position=True,
+        )
         out.append(
             Flight(
                 flight_id=path.stem.removeprefix("flight_").removesuffix("_real"),
                 time=time,
                 position=pos,
-                velocity=_velocity_from_position(time, pos),
+                velocity=velocity,
                 payload_kg=np.zeros(n),
                 signal=table["battery_voltage"],
                 signal_kind="voltage",
@@ -367,9 +414,6 @@ def load_csv(path: str | Path, mapping: dict[str, str]) -> list[Flight]:
         )
         cols = {k: table[parsed[k][0]] * parsed[k][1] for k in numeric_fields}
         cols.update({k: table[parsed[k][0]] for k in text_fields})
-        check_range(cols[signal_kind], signal_kind, str(file))
-        if "payload" in cols:
-            check_range(cols["payload"], "payload", str(file))
         n = len(cols["time"])
         groups = (
             {fid: np.nonzero(cols["flight"] == fid)[0] for fid in dict.fromkeys(cols["flight"])}
@@ -386,12 +430,21 @@ def load_csv(path: str | Path, mapping: dict[str, str]) -> list[Flight]:
                 east, north = part["x"] - part["x"][0], part["y"] - part["y"][0]
             up = part["z"] if "z" in part else np.zeros(len(rows))
             pos = np.stack([east, north, up], axis=1)
-            if all(k in part for k in ("vx", "vy")):
+            measured = all(k in part for k in ("vx", "vy"))
+            if measured:
                 vel = np.stack([part["vx"], part["vy"], part.get("vz", np.zeros(len(rows)))], 1)
             else:
                 vel = _velocity_from_position(part["time"], pos)
-            speed = np.hypot(vel[:, 0], vel[:, 1])
-            check_range(speed, "speed", where, rows=rows + 2)
+            check_physical(
+                where,
+                part["time"],
+                vel,
+                part[signal_kind],
+                signal_kind,
+                payload_kg=part.get("payload"),
+                rows=rows + 2,
+                velocity_from_position=not measured,
+            )
             phase = None
             if "phase" in part:
                 phase = _parse_phase(part["phase"], where, rows)
@@ -478,12 +531,33 @@ def load(path: str | Path, fmt: str, mapping: str | None = None) -> list[Flight]
     raise TelemetryError(f"unknown format {fmt!r} (formats: {', '.join(FORMATS)})")
 
 
+def _header(path: Path) -> set[str]:
+    """Column names of a CSV's first line (empty if it cannot be read)."""
+    try:
+        with open(path, newline="") as fh:
+            first = next(csv.reader(fh), [])
+    except (OSError, UnicodeDecodeError, csv.Error):
+        return set()
+    return {cell.strip() for cell in first}
+
+
 def detect_format(path: str | Path) -> str:
-    """Guess the format of a directory from its file names (for commands without --format)."""
+    """Guess the format (for commands without --format): of a directory from its file names, of
+    a single file from its name or, failing that, its header. Anything else is ``sim``."""
     path = Path(path)
     if path.is_dir():
         if any((path / f"telemetry_{n}.csv").exists() for n, _ in M100_PHASE_FILES):
             return "m100"
         if list(path.glob("flight_*_real.csv")) or list(path.glob("flights/flight_*_real.csv")):
+            return "crazyflie"
+    elif path.is_file():
+        if m100_phase_of(path):
+            return "m100"
+        if path.name.startswith("flight_") and path.name.endswith("_real.csv"):
+            return "crazyflie"
+        header = _header(path)
+        if set(M100_COLUMNS) <= header:
+            return "m100"
+        if set(CRAZYFLIE_COLUMNS) <= header:
             return "crazyflie"
     return "sim"

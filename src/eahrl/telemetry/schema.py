@@ -4,8 +4,37 @@ A :class:`Flight` is one continuous recording: time in seconds, position in loca
 (east, north, up relative to the first sample), velocity in m/s, payload in kg, and one battery
 signal, which is electrical power (W), battery voltage (V) or state of charge (fraction 0-1).
 Adapters (``eahrl.telemetry.adapters``) validate while they read, so a ``Flight`` that exists is
-known to be well-formed: strictly increasing time, finite values, consistent lengths. Anything
-that fails raises :class:`TelemetryError` with one line naming the file, the row and the problem.
+known to be well-formed: strictly increasing time, finite values, consistent lengths, and every
+value within the physical bounds of :data:`PLAUSIBLE` (one rule, :func:`check_physical`, that
+every adapter applies). Anything that fails raises :class:`TelemetryError` with one line naming
+the file, the row and the problem.
+
+The physical bounds, in schema units. They are generous on purpose: they catch a corrupt value
+or a unit that does not fit the numbers (km/h declared as m/s, mV as V, g as kg), not a
+merely unusual flight, so every row of the shipped data sets passes them by a wide margin
+(measured maxima in brackets: DJI M100 delivery flights, Crazyflie 2.0 flights, the simulator's
+logs of ``eahrl battery simulate``):
+
+=================  ====================  =================================================
+quantity           bounds                shipped data
+=================  ====================  =================================================
+power              -200 .. 20 000 W      M100 -4.7 .. 894 W; simulator 120 .. 640 W
+voltage            0 .. 100 V            Crazyflie 2.69 .. 4.13 V
+state of charge    0 .. 1                (none shipped)
+payload            0 .. 50 kg            M100 0 .. 0.5 kg; simulator 0 .. 0.175 kg
+speed              0 .. 150 m/s          M100 12.7; Crazyflie 51.5 (differentiated position
+                                         glitches); simulator 20.0 m/s
+acceleration       0 .. 100 m/s^2        M100 4.8; Crazyflie 2.7; simulator 17.4 m/s^2
+IMU acceleration   0 .. 100 m/s^2        M100 15.2 m/s^2 (includes gravity)
+=================  ====================  =================================================
+
+Speed is the magnitude of the 3-D velocity of each row (measured, or differentiated from
+position where the source logs none). Acceleration is the change of the mean velocity from one
+second of the log to the next (the models' 1 s step; a per-row derivative of a differentiated
+position would be dominated by sampling noise: up to 10^4 m/s^2 on the Crazyflie rows); the row
+named is the first row of the later second. The IMU acceleration is the magnitude of a logged
+accelerometer reading where a source has one (the M100's ``acceleration_x/y/z``). No source
+logs current, so there is no bound on it.
 """
 
 from __future__ import annotations
@@ -17,15 +46,29 @@ import numpy as np
 #: Unit of the battery signal for each kind; evaluation reports errors in these units.
 SIGNAL_UNITS: dict[str, str] = {"power": "W", "voltage": "V", "soc": "fraction"}
 
-#: Plausible ranges (in schema units) used to catch a unit that does not fit the numbers, e.g.
-#: payload written in grams where kilograms were declared, or voltage in millivolts.
+#: Physical bounds (in schema units) of every telemetry value (module docstring): a value
+#: outside is corrupt or in a unit that does not fit, e.g. payload written in grams where
+#: kilograms were declared, or voltage in millivolts.
 PLAUSIBLE: dict[str, tuple[float, float]] = {
     "power": (-200.0, 20000.0),
     "voltage": (0.0, 100.0),
     "soc": (0.0, 1.0),
     "payload": (0.0, 50.0),
     "speed": (0.0, 150.0),
+    "acceleration": (0.0, 100.0),
 }
+PHYSICAL_BOUNDS = PLAUSIBLE
+
+#: Unit of each bounded quantity, for messages.
+BOUND_UNITS: dict[str, str] = {
+    **SIGNAL_UNITS,
+    "payload": "kg",
+    "speed": "m/s",
+    "acceleration": "m/s^2",
+}
+
+#: Time base (s) of the acceleration bound: the change of the mean velocity between seconds.
+ACCELERATION_BASE_S = 1.0
 
 PHASES = ("unknown", "takeoff", "cruise", "landing")
 
@@ -119,18 +162,98 @@ def check_increasing(time: np.ndarray, where: str, lines: np.ndarray | None = No
         )
 
 
-def check_range(values: np.ndarray, quantity: str, where: str, rows: np.ndarray | None = None):
-    """Raise if values leave the plausible range of ``quantity`` (a unit that does not fit)."""
+def check_range(
+    values: np.ndarray,
+    quantity: str,
+    where: str,
+    rows: np.ndarray | None = None,
+    label: str | None = None,
+    note: str = "",
+) -> None:
+    """Raise if values leave the physical bounds of ``quantity`` (:data:`PLAUSIBLE`).
+
+    ``rows`` gives the file line of each value (default: value ``i`` on line ``i + 2``);
+    ``label`` names the value in the message (default: the quantity), ``note`` says after the
+    value how it was obtained.
+    """
     lo, hi = PLAUSIBLE[quantity]
-    bad = np.nonzero((values < lo) | (values > hi))[0]
+    values = np.asarray(values, dtype=np.float64)
+    bad = np.nonzero(~((values >= lo) & (values <= hi)))[0]
     if bad.size:
         i = int(bad[0])
         row = int(rows[i]) if rows is not None else i + 2
+        unit = BOUND_UNITS[quantity]
         raise TelemetryError(
-            f"{where}: row {row}: {quantity} value {values[i]:g} is outside [{lo:g}, {hi:g}] "
-            f"{SIGNAL_UNITS.get(quantity, 'kg' if quantity == 'payload' else 'm/s')}; "
-            "check the declared unit"
+            f"{where}: row {row}: {label or quantity} value {values[i]:g}{note} is outside "
+            f"[{lo:g}, {hi:g}] {unit}, its physical bounds; check the value and its unit"
         )
+
+
+def second_accelerations(time: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Acceleration (m/s^2) between consecutive seconds of a log, and the index of the first
+    sample of the later second of each.
+
+    The log is cut into bins of :data:`ACCELERATION_BASE_S` from its first sample; each bin's
+    velocity is the mean of its samples; the acceleration is the magnitude of the change of that
+    mean between consecutive non-empty bins over the time between their nominal centres.
+    ``time`` must be increasing.
+    """
+    time = np.asarray(time, dtype=np.float64)
+    velocity = np.asarray(velocity, dtype=np.float64)
+    if time.size < 2:
+        return np.zeros(0), np.zeros(0, dtype=np.int64)
+    k = np.floor((time - time[0]) / ACCELERATION_BASE_S).astype(np.int64)
+    bins, first, inv, counts = np.unique(
+        k, return_index=True, return_inverse=True, return_counts=True
+    )
+    if bins.size < 2:
+        return np.zeros(0), np.zeros(0, dtype=np.int64)
+    mean = np.stack(
+        [np.bincount(inv, weights=velocity[:, d]) / counts for d in range(velocity.shape[1])], 1
+    )
+    accel = np.linalg.norm(np.diff(mean, axis=0), axis=1) / (
+        np.diff(bins).astype(np.float64) * ACCELERATION_BASE_S
+    )
+    return accel, first[1:]
+
+
+def check_physical(
+    where: str,
+    time: np.ndarray,
+    velocity: np.ndarray,
+    signal: np.ndarray,
+    signal_kind: str,
+    payload_kg: np.ndarray | None = None,
+    rows: np.ndarray | None = None,
+    imu_acceleration: np.ndarray | None = None,
+    velocity_from_position: bool = False,
+) -> None:
+    """The one physical-bounds rule every adapter applies to each flight it reads (schema units,
+    ``time`` already checked increasing). Raises a one-line :class:`TelemetryError` naming the
+    file (``where``) and the line (``rows``, default: sample ``i`` on line ``i + 2``) of the
+    first offending value: payload, battery signal, speed, IMU acceleration (if given), then the
+    acceleration between seconds. Bounds: :data:`PLAUSIBLE` (module docstring).
+    """
+    rows = np.arange(len(time)) + 2 if rows is None else np.asarray(rows)
+    if payload_kg is not None:
+        check_range(payload_kg, "payload", where, rows)
+    check_range(signal, signal_kind, where, rows)
+    derived = "velocity differentiated from position" if velocity_from_position else ""
+    velocity = np.asarray(velocity, dtype=np.float64)
+    speed_note = f" ({derived})" if derived else ""
+    check_range(np.linalg.norm(velocity, axis=1), "speed", where, rows, note=speed_note)
+    if imu_acceleration is not None:
+        imu = np.linalg.norm(np.asarray(imu_acceleration, dtype=np.float64), axis=1)
+        check_range(imu, "acceleration", where, rows, "IMU acceleration")
+    accel, at = second_accelerations(time, velocity)
+    check_range(
+        accel,
+        "acceleration",
+        where,
+        rows[at],
+        note=" (change of the mean velocity from the previous second"
+        + (f"; {derived})" if derived else ")"),
+    )
 
 
 def resample(flight: Flight, dt: float) -> Flight:
@@ -144,6 +267,8 @@ def resample(flight: Flight, dt: float) -> Flight:
     gaps) take the interpolated signal. The phase is the one at the bin centre. A flight already
     sampled every ``dt`` is returned unchanged.
     """
+    if not (np.isfinite(dt) and dt > 0):
+        raise TelemetryError(f"resampling step {dt:g} s: must be a finite number above 0")
     steps = np.diff(flight.time)
     if np.allclose(steps, dt, rtol=1e-6, atol=1e-9):
         return flight  # already on the grid (e.g. simulator logs): keep the samples exactly
