@@ -95,3 +95,16 @@ def test_demo_draws_a_fresh_mission_each_time(tmp_path):
         assert result.exit_code == 0, result.output
         seeds.add(json.loads((tmp_path / str(i) / "metrics.json").read_text())["seed"])
     assert len(seeds) == 2
+
+
+def test_json_output_is_strict_json_even_when_a_figure_is_undefined():
+    # the random policy delivers nothing: energy per delivery is undefined (null, not NaN)
+    result = runner.invoke(app, ["evaluate", "--policy", "random", "--scenario", "E1",
+                                 "--episodes", "4", "--seed", "0", "--json"])
+    assert result.exit_code == 0, result.output
+
+    def refuse(name):
+        raise AssertionError(f"non-standard JSON constant {name}")
+
+    data = json.loads(result.output, parse_constant=refuse)
+    assert data["success_rate"] == 0.0 and data["energy_per_delivery_wh"] is None

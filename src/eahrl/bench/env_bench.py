@@ -62,7 +62,9 @@ def gym_steps_per_s(scenario: str, n_steps: int) -> float:
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     for _ in range(20):  # compile and warm up
-        env.step(rng.uniform(-1, 1, 2))
+        _, _, terminated, truncated, _ = env.step(rng.uniform(-1, 1, 2))
+        if terminated or truncated:
+            env.reset()
     env.reset(seed=1)
     start = time.perf_counter()
     for _ in range(n_steps):

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from eahrl.cli.common import UserError, progress_bar
+from eahrl.cli.common import UserError, echo_json, progress_bar
 from eahrl.cli.energy import (
     ColumnsOpt,
     DataOpt,
@@ -292,7 +291,7 @@ def fit(
         validation_curves(rows, w.unit, plot)
         predicted_vs_measured(w, best["oof"], cv_plot)
     if as_json:
-        typer.echo(json.dumps(doc, indent=2))
+        echo_json(doc)
         return
     _print_fit(doc, out, report)
 
@@ -383,7 +382,7 @@ def evaluate(
     if plot is not None:
         predicted_vs_measured(w, pred, plot)
     if as_json:
-        typer.echo(json.dumps(result, indent=2))
+        echo_json(result)
         return
     unit = result["unit"]
     typer.echo(
@@ -438,8 +437,7 @@ def simulate(
         "files": files,
         "command": command_line(),
     }
-    typer.echo(
-        json.dumps(doc, indent=2)
-        if as_json
-        else f"wrote {doc['flights']} flights ({doc['steps']} steps) to {out}"
-    )
+    if as_json:
+        echo_json(doc)
+    else:
+        typer.echo(f"wrote {doc['flights']} flights ({doc['steps']} steps) to {out}")

@@ -10,6 +10,16 @@ from collections.abc import Callable, Iterator
 import typer
 
 
+def echo_json(data) -> None:
+    """Print ``data`` as strict JSON (NaN and infinities as null, NumPy scalars as numbers):
+    what every ``--json`` output is, so any JSON parser reads it."""
+    import json
+
+    from eahrl.io import json_safe
+
+    typer.echo(json.dumps(json_safe(data), indent=2, allow_nan=False))
+
+
 class UserError(ValueError):
     """Bad input from the user: printed as one line, exit status 2."""
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import shlex
 import sys
@@ -11,7 +10,7 @@ from typing import Annotated
 
 import typer
 
-from eahrl.cli.common import UserError
+from eahrl.cli.common import UserError, echo_json
 from eahrl.cli.paths import check_distinct, check_writable
 
 app = typer.Typer(no_args_is_help=True)
@@ -164,7 +163,7 @@ def calibrate(
     if plot is not None:
         cal.plot_power(flights, PowerParams.from_dict(result["coefficients"]), plot, vehicle_mass)
     if as_json:
-        typer.echo(json.dumps(result, indent=2))
+        echo_json(result)
         return
     unc = result["uncertainty"]
     typer.echo(
@@ -222,7 +221,7 @@ def evaluate(
         )
         cal.plot_power(flights, fitted, plot, vehicle_mass)
     if as_json:
-        typer.echo(json.dumps(result, indent=2))
+        echo_json(result)
         return
     from rich.console import Console
     from rich.table import Table

@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from eahrl.cli.common import fail_cleanly
+from eahrl.cli.common import echo_json, fail_cleanly
 
 
 def register(app: typer.Typer) -> None:
@@ -41,7 +41,6 @@ def register(app: typer.Typer) -> None:
         Resumable: run the same command again after an interruption; finished runs and
         evaluations are kept.
         """
-        import json
 
         from eahrl.experiments.reproduce import run_reproduce
 
@@ -50,8 +49,8 @@ def register(app: typer.Typer) -> None:
         result = run_reproduce(budget, out, seeds=seeds, ablations=ablations, backend=backend,
                                address=address, jobs=jobs, command=command,
                                log=lambda line: typer.echo(line, err=True))
-        typer.echo(json.dumps({"out": result["out"], "wall_s": round(result["wall_s"], 1),
-                               "written": result["written"]}, indent=2))
+        echo_json({"out": result["out"], "wall_s": round(result["wall_s"], 1),
+                   "written": result["written"]})
 
     @app.command("export-agent")
     @fail_cleanly

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from eahrl.cli.common import fail_cleanly, progress_bar
+from eahrl.cli.common import echo_json, fail_cleanly, progress_bar
 
 ScenarioOpt = Annotated[str, typer.Option(
     "--scenario", "-s", help="Preset (train, E1, E2, E3, E4) or a TOML scenario file.")]
@@ -110,7 +109,7 @@ def register(app: typer.Typer) -> None:
         pilot = _agent(policy, checkpoint, pretrained)
         summary = fly_and_draw(scenario, seed, pilot.name, out, policy=pilot)
         if as_json:
-            typer.echo(json.dumps(summary, indent=2))
+            echo_json(summary)
         else:
             typer.echo(f"{summary['outcome']}; wrote {out}")
 
@@ -142,7 +141,7 @@ def register(app: typer.Typer) -> None:
 
             result.update(pol.diagnostics(scen.to_params(), mission_keys(seed, episodes)))
         if as_json:
-            typer.echo(json.dumps(result, indent=2))
+            echo_json(result)
         else:
             from rich.console import Console
             from rich.table import Table
@@ -184,7 +183,7 @@ def register(app: typer.Typer) -> None:
         report = None if as_json else typer.echo
         result = run_env_benchmark(scenario, sizes, scan_steps, gym_steps, progress=report)
         if as_json:
-            typer.echo(json.dumps(result, indent=2))
+            echo_json(result)
         else:
             typer.echo(f"batched core: {result['batched_steps_per_s']:,.0f} steps/s at batch "
                        f"{result['batch_size']}; gym loop: {result['gym_steps_per_s']:,.0f} "

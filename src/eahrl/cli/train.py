@@ -11,7 +11,7 @@ import typer
 import typer.core
 
 from eahrl.agents.algorithm import SHARED_OPTIONS as SHARED
-from eahrl.cli.common import fail_cleanly
+from eahrl.cli.common import echo_json, fail_cleanly
 
 
 def _describe_progress(info: dict, unit: str, total: int) -> tuple[str, int | None, str]:
@@ -197,7 +197,6 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Train any registered algorithm; write OUT/config.json, metrics.csv, checkpoints and
         summary.json."""
-        import json
 
         from eahrl.agents.registry import get_algorithm
         from eahrl.rl.driver import LoopConfig, RunSpec, run_training
@@ -258,8 +257,7 @@ def register(app: typer.Typer) -> None:
                 typer.echo(f"interrupted: {out} keeps its last checkpoint; continue with: "
                            f"{shlex.join(['eahrl', *again])}", err=True)
             raise typer.Exit(code=130) from None
-        typer.echo(json.dumps({"out": str(out), "across_seeds": summary["across_seeds"]},
-                              indent=2))
+        echo_json({"out": str(out), "across_seeds": summary["across_seeds"]})
 
 
 def register_bench(bench: typer.Typer) -> None:
@@ -286,7 +284,6 @@ def register_bench(bench: typer.Typer) -> None:
     ) -> None:
         """SAC training throughput (paper hyperparameters, one update per step) and return,
         with the bare jitted update timed between the loop's chunks."""
-        import json
 
         from eahrl.rl.bench import pendulum_sac_config, run_sac_benchmark
 
@@ -297,7 +294,7 @@ def register_bench(bench: typer.Typer) -> None:
         result = run_sac_benchmark(env, steps, seeds, chunk_steps, sac=sac, seed=seed,
                                    gym_eval_episodes=gym_eval_episodes)
         if as_json:
-            typer.echo(json.dumps(result, indent=2))
+            echo_json(result)
         else:
             typer.echo(f"{result['steps_per_s']:,.0f} steps/s "
                        f"({result['steps_per_s_excluding_compile']:,.0f} without the "

@@ -8,7 +8,7 @@ flies a straight segment at the mean of its old and new speed along its new head
 event of the step (collision, leaving the area, battery empty, survivor or station reached) is
 located exactly on that segment, so nothing is skipped at 20 m/s. A step on a finished mission
 (``state.done``) changes nothing and returns zero reward, which lets fixed-length scans run
-batches of missions that end at different times.
+batches of missions that end at different times (see :func:`step` for exactly what it returns).
 
 ``obs`` is the flat view (:func:`eahrl.sim.observations.flat_observation`); the hierarchical
 agents compute their own views from ``state``.
@@ -136,6 +136,35 @@ def _within_motor_limits(params: EnvParams, mass, v0, v_cmd, dpsi):
 
 
 def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
+    """One control step of one mission (vmap it for many).
+
+    Args:
+        key: unused (the dynamics are deterministic); it keeps the gymnax signature.
+        state: the mission in flight.
+        action: shape (2,): speed and heading commands, clipped to [-1, 1]. Any other shape
+            is refused with a ``ValueError`` at trace time (shapes are static under jit and
+            vmap, so the check costs nothing in the compiled step). Values are not checked
+            here (jit cannot raise on them): a NaN action flies NaN; the Gymnasium faces
+            (:mod:`eahrl.envs.gym_env`) refuse NaN and infinite actions.
+        params: the scenario's :class:`EnvParams`.
+
+    Returns:
+        ``(obs, state, reward, terminated, truncated, info)``. ``terminated`` on success,
+        collision (obstacle or the area's edge) or depletion; ``truncated`` when the step limit
+        is reached first; the step that ends a mission sets ``state.done``.
+
+    Stepping a finished mission (``state.done``) returns it frozen: the state comes back
+    unchanged (leaf for leaf), the observation is that state's, the reward is 0,
+    ``terminated`` and ``truncated`` are False (the end was reported once, on the step that
+    ended it), and ``info`` reports no event (``newly_delivered`` 0, no collision, depletion,
+    success or recharge, ``step_energy_wh`` and ``power_w`` 0) while its running totals
+    (``delivered``, ``battery_wh``, ``energy_wh``, ``time_s``, ...) are the final ones. This is
+    what lets fixed-length scans and vmapped batches run missions that end at different
+    times; a Gymnasium env on top keeps the flags set instead (see ``SarDeliveryEnv``).
+    """
+    if jnp.shape(action) != (2,):
+        raise ValueError(f"action: expected shape (2,) (speed and heading commands), got shape "
+                         f"{tuple(jnp.shape(action))}")
     del key  # the dynamics are deterministic; the key keeps the gymnax signature
     v1, dpsi, v_mean, power_w = commanded_motion(state, action, params)
     heading1 = geometry.wrap_angle(state.heading + dpsi)

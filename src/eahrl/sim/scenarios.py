@@ -25,6 +25,13 @@ from eahrl.sim.types import MAX_OBSTACLES, MAX_TARGETS, EnvParams
 
 DEFAULT_BATTERY_WH = 8.0
 
+# Physical ranges (see the Scenario docstring for why each bound is where it is).
+BATTERY_WH_RANGE = (0.1, 100.0)
+REACH_RADIUS_MIN_M = 0.5
+REACH_RADIUS_MAX_M = 50.0
+REACH_RADIUS_MAX_AREA_FRACTION = 0.1
+SAFETY_MARGIN_MAX = 1.0
+
 
 class ScenarioError(ValueError):
     """A scenario that cannot be generated; the message names the offending field."""
@@ -32,7 +39,29 @@ class ScenarioError(ValueError):
 
 @dataclass(frozen=True)
 class Scenario:
-    """A family of missions. Units are in the field names; see the README's simulator section."""
+    """A family of missions. Units are in the field names; see the README's simulator section.
+
+    Physical ranges (:func:`validate` refuses a value outside, with one line naming the key):
+
+    - ``battery_wh``: from 0.1 Wh to 100 Wh. 0.1 Wh (360 J) is under 3 s of hover for this
+      airframe (about 131 W), a tenth of the smallest pack a flying drone carries (Crazyflie:
+      250 mAh at 3.7 V, about 0.9 Wh); below it a mission ends before the drone has moved a few
+      metres. 100 Wh is over twelve times the paper's 8 Wh and what drones of several kg carry
+      (the M100's TB47D: 99.9 Wh); the model keeps the airframe's mass fixed, so a bigger pack
+      would fly weightless energy (and the float32 charge's rounding grows with the pack: about
+      2e-4 of a step's ~0.04 Wh at 100 Wh).
+    - ``reach_radius_m``: from 0.5 m to the smaller of 50 m and 10 % of ``area_m``. 0.5 m is
+      about the airframe's own size (four 0.254 m propellers); a smaller radius than the drone
+      is no delivery criterion. 50 m is the lidar's range: beyond it the drone would "deliver"
+      to survivors it cannot sense. 10 % of the side keeps each reach disc under about 3 % of
+      the area, so a mission is still a flight to each survivor (1000 m in a 400 m area
+      serves every survivor on the first step, at 0 Wh).
+    - ``safety_margin``: from 0 to 1, the safety zone's width as a fraction of the obstacle's
+      radius (0.5: 3.5 m for 7 m obstacles), and the zone (``safety_margin`` ×
+      ``obstacle_radius_m``) at most the 12 m that the generator keeps between every
+      survivor or start and any obstacle surface, so no survivor and no start lies inside
+      a safety zone.
+    """
 
     name: str = "custom"
     area_m: float = 400.0
@@ -130,24 +159,46 @@ def validate(s: Scenario) -> None:
             if not 0 < _number("start", c) < s.area_m:
                 raise ScenarioError(f"start: {list(s.start)} lies outside the {s.area_m} m area")
     _number("battery_wh", s.battery_wh)
-    if s.battery_wh <= 0:
-        raise ScenarioError(f"battery_wh: must be positive, got {s.battery_wh}")
+    low_wh, high_wh = BATTERY_WH_RANGE
+    if not low_wh <= s.battery_wh <= high_wh:
+        raise ScenarioError(f"battery_wh: must be between {low_wh:g} and {high_wh:g} Wh "
+                            f"(a physical pack for this airframe), got {s.battery_wh}")
     low, high = s.charge_range
     for c in (low, high):
         if not 0 < _number("initial_charge", c) <= 1:
             raise ScenarioError(f"initial_charge: fractions must be in (0, 1], got {c}")
     if low > high:
         raise ScenarioError(f"initial_charge: range [{low}, {high}] has low above high")
-    if _number("safety_margin", s.safety_margin) < 0:
-        raise ScenarioError(f"safety_margin: must be non-negative, got {s.safety_margin}")
-    if _number("reach_radius_m", s.reach_radius_m) <= 0:
-        raise ScenarioError(f"reach_radius_m: must be positive, got {s.reach_radius_m}")
+    _check_safety_margin(s)
+    _check_reach_radius(s)
     if _number("max_steps", s.max_steps, integer=True) < 1:
         raise ScenarioError(f"max_steps: must be at least 1, got {s.max_steps}")
     if _number("recharge_steps", s.recharge_steps, integer=True) < 0:
         raise ScenarioError(f"recharge_steps: must be non-negative, got {s.recharge_steps}")
     _check_room(s)
     _check_lift(s)
+
+
+def _check_safety_margin(s: Scenario) -> None:
+    if not 0 <= _number("safety_margin", s.safety_margin) <= SAFETY_MARGIN_MAX:
+        raise ScenarioError(f"safety_margin: must be between 0 and {SAFETY_MARGIN_MAX:g} (a "
+                            f"fraction of the obstacle radius), got {s.safety_margin}")
+    clearance = EnvParams().target_clearance_m
+    zone = s.safety_margin * s.obstacle_radius_m
+    if zone > clearance:
+        raise ScenarioError(
+            f"safety_margin: a zone of {s.safety_margin:g} x {s.obstacle_radius_m:g} m = "
+            f"{zone:g} m is wider than the {clearance:g} m kept clear around every survivor "
+            f"and the start (at most {clearance / s.obstacle_radius_m:.3g} here)")
+
+
+def _check_reach_radius(s: Scenario) -> None:
+    _number("reach_radius_m", s.reach_radius_m)
+    high = min(REACH_RADIUS_MAX_M, REACH_RADIUS_MAX_AREA_FRACTION * s.area_m)
+    if not REACH_RADIUS_MIN_M <= s.reach_radius_m <= high:
+        raise ScenarioError(
+            f"reach_radius_m: must be between {REACH_RADIUS_MIN_M:g} m and {high:g} m (the "
+            f"smaller of {REACH_RADIUS_MAX_M:g} m and 10 % of area_m), got {s.reach_radius_m}")
 
 
 def _check_room(s: Scenario) -> None:

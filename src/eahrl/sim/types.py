@@ -53,7 +53,7 @@ class EnvParams:
     start_in_corner: bool = True
     start_xy: jax.Array = struct.field(default_factory=lambda: jnp.array([10.0, 10.0]))
     corner_inset_m: float = 10.0
-    battery_wh: float = 8.0
+    battery_wh: float = 8.0  # a scenario keeps it in [0.1, 100] Wh (see Scenario)
     initial_charge_low: float = 0.5
     initial_charge_high: float = 1.0
     # Flight and sensing.
@@ -63,8 +63,12 @@ class EnvParams:
     max_yaw_rate_rps: float = float(jnp.pi / 6)  # |heading change| per second at action +-1
     lidar_range_m: float = 50.0
     lidar_sees_boundary: bool = True  # the area's edge shows on the lidar like a wall
-    safety_margin: float = 0.5  # safety zone width as a fraction of the obstacle radius
-    reach_radius_m: float = 5.0  # a survivor (or the station) within this distance is reached
+    # Safety zone width as a fraction of the obstacle radius; a scenario keeps it in [0, 1]
+    # and the zone within target_clearance_m (see Scenario).
+    safety_margin: float = 0.5
+    # A survivor (or the station) within this distance is reached; a scenario keeps it in
+    # [0.5 m, min(50 m, 10 % of area_m)] (see Scenario).
+    reach_radius_m: float = 5.0
     max_steps: int = 500
     recharge_steps: int = 30  # control steps a recharge takes (counted against max_steps)
     recharge_below_frac: float = 0.95  # arriving at the station below this charge recharges
