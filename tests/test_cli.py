@@ -108,3 +108,15 @@ def test_json_output_is_strict_json_even_when_a_figure_is_undefined():
 
     data = json.loads(result.output, parse_constant=refuse)
     assert data["success_rate"] == 0.0 and data["energy_per_delivery_wh"] is None
+
+
+def test_evaluation_sizes_and_seeds_are_bounded_before_any_flight():
+    for args, message in ((["--episodes", "99999999999999999999"],
+                           "error: --episodes: must be between 1 and 1,000,000"),
+                          (["--episodes", "10", "--seed", "-3"], "error: --seed: missions -3"),
+                          (["--episodes", "10", "--seed", str(2**32 - 5)],
+                           f"error: --seed: missions {2**32 - 5} .. {2**32 + 4} must lie")):
+        result = runner.invoke(app, ["evaluate", "--policy", "random", *args])
+        assert result.exit_code == 2 and result.output.startswith(message), result.output
+    result = runner.invoke(app, ["render", "--policy", "random", "--seed", str(2**32)])
+    assert result.exit_code == 2 and "error: --seed: missions" in result.output

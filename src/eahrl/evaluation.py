@@ -32,6 +32,13 @@ from eahrl.sim.scenarios import Scenario
 CHUNK = 250  # missions per rollout call: bounds the memory of the per-step records
 
 
+def check_mission_seeds(seed: int, n: int) -> None:
+    """Mission seeds are 32-bit: refuse a range that would wrap around (one line)."""
+    if not (0 <= seed and seed + n <= 2**32):
+        raise ValueError(f"--seed: missions {seed} .. {seed + n - 1} must lie in [0, 2^32) "
+                         "(mission seeds are 32-bit)")
+
+
 def mission_keys(seed: int, n: int) -> jax.Array:
     """Reset keys of the missions of seeds seed .. seed + n - 1 (as the Gymnasium env uses)."""
     seeds = jnp.arange(seed, seed + n, dtype=jnp.uint32)
@@ -93,11 +100,16 @@ def summarise(outcomes: dict[str, np.ndarray]) -> dict:
     }
 
 
+MAX_EPISODES = 1_000_000
+"""Largest evaluation suite (about an hour of the planner on this CPU)."""
+
+
 def evaluate(policy: Policy, scenario: Scenario, episodes: int, seed: int = 0,
              progress: Callable[[int], None] | None = None) -> dict[str, float]:
     """Fly ``episodes`` seeded missions and return :func:`summarise`'s figures."""
-    if episodes < 1:
-        raise ValueError(f"episodes: must be at least 1, got {episodes}")
+    if not 1 <= episodes <= MAX_EPISODES:
+        raise ValueError(f"--episodes: must be between 1 and {MAX_EPISODES:,}, got {episodes}")
+    check_mission_seeds(seed, episodes)
     params = scenario.to_params()
     parts = []
     for start in range(0, episodes, CHUNK):

@@ -51,7 +51,7 @@ def fly_and_draw(scenario_name: str, seed: int, policy_name: str, out: Path,
     named policy (``planner`` or ``random``). The dotted line joins the planner's waypoints
     for the planner, and the upper level's choices in order for a policy with ``upper_goal``.
     """
-    from eahrl.evaluation import mission_keys, mission_outcomes, summarise
+    from eahrl.evaluation import check_mission_seeds, mission_keys, mission_outcomes, summarise
     from eahrl.policies import get_policy
     from eahrl.rollout import rollout
     from eahrl.sim.batch import batched_reset
@@ -64,6 +64,7 @@ def fly_and_draw(scenario_name: str, seed: int, policy_name: str, out: Path,
         policy_name = policy.name
     else:
         policy = get_policy(policy_name)
+    check_mission_seeds(seed, 1)
     keys = mission_keys(seed, 1)
     final, infos = rollout(policy, params, keys)
     first = jax.tree.map(lambda x: x[0], jax.jit(batched_reset)(keys, params)[1])
