@@ -1,14 +1,26 @@
-"""Shared fixtures: small constructed missions for the physics tests."""
+"""Shared fixtures: small constructed missions for the physics tests.
+
+The suite shares JAX's persistent compilation cache (one folder for both pytest workers and
+the CLI subprocesses they start): many tests compile the same programs, and compilation is
+most of the suite's time. Set JAX_COMPILATION_CACHE_DIR to use another folder.
+"""
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
-import pytest
+import os
+import tempfile
+from pathlib import Path
 
-from eahrl import sim
-from eahrl.sim.mission import FAR_AWAY
-from eahrl.sim.types import MAX_OBSTACLES, MAX_TARGETS
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
+                      str(Path(tempfile.gettempdir()) / "eahrl-tests-jax-cache"))
+
+import jax  # noqa: E402  (after the cache folder is set)
+import jax.numpy as jnp  # noqa: E402
+import pytest  # noqa: E402
+
+from eahrl import sim  # noqa: E402
+from eahrl.sim.mission import FAR_AWAY  # noqa: E402
+from eahrl.sim.types import MAX_OBSTACLES, MAX_TARGETS  # noqa: E402
 
 
 def constructed_state(params, *, position=(50.0, 50.0), heading=0.0, speed=0.0,
