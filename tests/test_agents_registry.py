@@ -146,3 +146,20 @@ def test_train_refuses_what_the_algorithm_does_not_use(tmp_path, args, message):
     assert result.exit_code == 2
     assert f"error: {message}" in result.output
     assert not any(tmp_path.iterdir())  # refused before anything was written
+
+
+@pytest.mark.parametrize("algo, assignment, message", [
+    ("eahrl", "cruise_speed_mps=0", "cruise_speed_mps: must be finite and positive"),
+    ("eahrl", "hlc_updates_every=0", "hlc_updates_every: must be at least 1"),
+    ("eahrl", "margin_floor=5", "margin_floor: must be between 0 and 1"),
+    ("eahrl", "rewards.critical_battery_frac=-3", "rewards.critical_battery_frac: a battery"),
+    ("eahrl", "rewards.r_l5=0.1", "rewards.r_l5: the collision penalty must exceed"),
+    ("eahrl", "switch_min_episodes=-1", "switch_min_episodes: must be finite and non-negative"),
+    ("hac", "test_prob=1.5", "test_prob: must be between 0 and 1"),
+    ("hac", "horizon=0", "horizon: must be at least 1"),
+    ("hac", "subgoal_range_m=-100", "subgoal_range_m: must be finite and positive"),
+    ("sac", "sac.hidden=8,,8", "sac.hidden: expected comma-separated values"),
+])
+def test_configs_refuse_values_outside_their_ranges(algo, assignment, message):
+    with pytest.raises(ValueError, match=message):
+        get_algorithm(algo).build_config({}, [assignment])

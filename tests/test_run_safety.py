@@ -62,10 +62,13 @@ def test_a_second_writer_is_refused_and_a_stale_lock_is_taken_over(tmp_path):
     assert not (out / "run.lock").exists()  # released at the end
 
 
+COUNTS = "must be between 1 and 2,147,483,647 (the loop's 32-bit counters), got"
+
+
 @pytest.mark.parametrize("args, message", [
-    (["--episodes", "0"], "--episodes: must be at least 1, got 0"),
-    (["--episodes", "-5"], "--episodes: must be at least 1, got -5"),
-    (["--steps", "-10"], "--steps: must be at least 1, got -10"),
+    (["--episodes", "0"], f"--episodes: {COUNTS} 0"),
+    (["--episodes", "-5"], f"--episodes: {COUNTS} -5"),
+    (["--steps", "-10"], f"--steps: {COUNTS} -10"),
     (["--learning-rate", "nan"], "learning_rate: must be finite and positive"),
     (["--learning-rate", "-1e-3"], "learning_rate: must be finite and positive"),
     (["--hidden", "0"], "hidden: every width must be at least 1"),
@@ -185,3 +188,30 @@ def test_a_damaged_checkpoint_metadata_file_is_named(tmp_path):
     line = _error(_train("--out", str(out), "--checkpoint-every", "1", "--resume", str(out)))
     assert line.startswith(f"error: checkpoint {latest}: unreadable metadata {latest / 'meta'} "
                            "(JSONDecodeError: Invalid control character")
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--steps", "99999999999999999999"], "--steps: must be between 1 and 2,147,483,647"),
+    (["--seeds", "1000000000"], "--seeds: at most 256 at once"),
+    (["--n-envs", "1000000000"], "--n-envs: must be between 1 and 65,536"),
+    (["--eval-seed", "-1"], "--eval-seed: missions -1 .. 0 must lie in [0, 2^32)"),
+])
+def test_counts_and_seeds_have_upper_bounds_too(tmp_path, args, message):
+    line = _error(_train("--out", str(tmp_path / "x"), *args))
+    assert message in line, line
+
+
+def test_output_paths_under_a_file_are_refused_in_one_line(tmp_path):
+    blocker = tmp_path / "afile"
+    blocker.write_text("")
+    line = _error(_train("--out", str(blocker / "run")))
+    assert line.startswith(f"error: --out {blocker / 'run'}: cannot create the folder")
+    line = _error(runner.invoke(app, ["render", "--out", str(blocker / "m.png")]))
+    assert line.startswith(f"error: --out {blocker / 'm.png'}: cannot create the folder")
+
+
+def test_a_start_that_failed_before_its_first_chunk_does_not_block_the_next(tmp_path):
+    out = tmp_path / "x"
+    out.mkdir()
+    (out / "config.json").write_text("{}")  # what a start that died while compiling leaves
+    assert _train("--out", str(out)).exit_code == 0

@@ -45,7 +45,8 @@ from eahrl.agents.goal_conditioned import (
     reached_goal,
     sample_llc,
 )
-from eahrl.agents.rewards import HRLRewardConfig, llc_reward
+from eahrl.agents.rewards import HRLRewardConfig, check_rewards, llc_reward
+from eahrl.agents.settings import check_ranges
 from eahrl.policies import Policy
 from eahrl.rl import buffer as replay
 from eahrl.rl.driver import LoopConfig, loss_means
@@ -86,6 +87,13 @@ class HACConfig:
     """Windows with uniformly random subgoals before the upper level acts on its policy."""
     high_updates_every: int = 4
     """Environment steps between two upper-level updates."""
+
+    def __post_init__(self):
+        check_ranges(self, positive=("subgoal_range_m",),
+                     at_least_one=("horizon", "high_updates_every", "high_buffer_size"),
+                     non_negative=("n_sampled_goal", "high_learning_starts"),
+                     fractions=("test_prob", "penalty_fraction"))
+        check_rewards(self.rewards)
 
 
 def _core(env: EnvState, params: EnvParams) -> jax.Array:

@@ -63,6 +63,22 @@ class HRLRewardConfig:
     """Threshold of R5."""
 
 
+def check_rewards(cfg: HRLRewardConfig) -> None:
+    """The ranges the constants must keep (one line naming the first that does not)."""
+    import math
+
+    for name in ("critical_battery_frac", "needless_recharge_frac", "low_battery_frac"):
+        value = getattr(cfg, name)
+        if not 0 <= value <= 1:
+            raise ValueError(f"rewards.{name}: a battery fraction, between 0 and 1, got {value}")
+    for name, value in vars(cfg).items():
+        if not math.isfinite(value):
+            raise ValueError(f"rewards.{name}: must be finite, got {value}")
+    if not cfg.r_l5 > cfg.r_l4:
+        raise ValueError(f"rewards.r_l5: the collision penalty must exceed the safety-zone one "
+                         f"(paper: R_L5 > R_L4 = {cfg.r_l4}), got {cfg.r_l5}")
+
+
 def hlc_reward(cfg: HRLRewardConfig, *, chose_station, feasible, distance_m, predicted_frac,
                travelled_m, deliveries, mission_success, recharges_so_far, battery_frac):
     """Reward of one high-level decision, paid at the end of its option.

@@ -47,8 +47,10 @@ def _parse(tp, text: str, where: str):
         return _parse(options[0], text, where)
     if origin is tuple:
         item = typing.get_args(tp)[0] if typing.get_args(tp) else str
-        return tuple(_parse(item, part.strip(), where) for part in text.split(",")
-                     if part.strip())
+        parts = [part.strip() for part in text.split(",")]
+        if "" in parts and text.strip():
+            raise ValueError(f"{where}: expected comma-separated values, got {text!r}")
+        return tuple(_parse(item, part, where) for part in parts if part)
     try:
         if tp is bool:
             low = text.strip().lower()
@@ -164,3 +166,17 @@ def groups(cls: type) -> list[str]:
     """Top-level names of ``cls``'s settings, nested groups as ``name.*``."""
     return [f"{f.name}.*" if _is_dataclass_type(_hints(cls)[f.name]) else f.name
             for f in _fields(cls)]
+
+
+def check_ranges(config, *, positive=(), at_least_one=(), non_negative=(), fractions=()):
+    """One line naming the first field of ``config`` outside its range."""
+    import math
+
+    rules = ([(n, lambda v: v > 0, "finite and positive") for n in positive]
+             + [(n, lambda v: v >= 1, "at least 1") for n in at_least_one]
+             + [(n, lambda v: v >= 0, "finite and non-negative") for n in non_negative]
+             + [(n, lambda v: 0 <= v <= 1, "between 0 and 1") for n in fractions])
+    for name, ok, what in rules:
+        value = getattr(config, name)
+        if not (math.isfinite(value) and ok(value)):
+            raise ValueError(f"{name}: must be {what}, got {value}")

@@ -42,7 +42,10 @@ def register(app: typer.Typer) -> None:
         evaluations are kept.
         """
 
+        from eahrl.cli.paths import check_writable_dir
         from eahrl.experiments.reproduce import run_reproduce
+
+        check_writable_dir(out, "--out")
 
         command = shlex.join(["eahrl", *sys.argv[1:]]) if sys.argv[1:2] == ["reproduce"] \
             else None

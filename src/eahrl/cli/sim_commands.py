@@ -104,8 +104,10 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Draw one flown mission: obstacles, targets, station, the path coloured by battery,
         and the battery-over-time curve beside it."""
+        from eahrl.cli.paths import check_writable
         from eahrl.viz.flight import fly_and_draw
 
+        check_writable(out, "--out")
         pilot = _agent(policy, checkpoint, pretrained)
         summary = fly_and_draw(scenario, seed, pilot.name, out, policy=pilot)
         if as_json:

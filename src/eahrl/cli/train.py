@@ -13,6 +13,8 @@ import typer.core
 from eahrl.agents.algorithm import SHARED_OPTIONS as SHARED
 from eahrl.cli.common import echo_json, fail_cleanly
 
+MAX_SEEDS = 256  # seeds trained at once, each with its own replay buffer in memory
+
 
 def _describe_progress(info: dict, unit: str, total: int) -> tuple[str, int | None, str]:
     """(phase text, completed count or None, stats) of one progress event of the driver."""
@@ -222,15 +224,24 @@ def register(app: typer.Typer) -> None:
             if out != Path("runs/train"):
                 raise ValueError("--resume DIR continues in DIR; give the same --out or none")
             out = resume
+        if resume is not None and not resume.is_dir():
+            raise ValueError(f"--resume {resume}: no such run directory")
+        if out.resolve() == Path.cwd().resolve():
+            raise ValueError("--out: give a folder for the run, not the current directory")
         try:
             eval_points = tuple(int(x) for x in eval_at.split(",") if x.strip())
         except ValueError:
             raise ValueError("--eval-at takes comma-separated integers") from None
         loop = LoopConfig(n_envs=n_envs, chunk_steps=chunk_steps, eval_episodes=eval_episodes,
                           eval_seed=eval_seed)
+        if seeds > MAX_SEEDS:
+            raise ValueError(f"--seeds: at most {MAX_SEEDS} at once, got {seeds}")
         spec = RunSpec(episodes=episodes, total_steps=steps,
                        seeds=tuple(range(seed, seed + seeds)), eval_at=eval_points,
                        checkpoint_every=checkpoint_every)
+        from eahrl.cli.paths import check_writable_dir
+
+        check_writable_dir(out, "--out")
         trainer = algorithm.make_trainer(config, scenario, loop)
         unit = "episodes" if episodes is not None else "steps"
         if not quiet:

@@ -56,6 +56,7 @@ RUN_FILES = ("config.json", "metrics.csv", "summary.json", "timing.json", "check
              "tensorboard")
 """What a run directory holds (besides its lock): what ``overwrite`` clears."""
 LOCK_FILE = "run.lock"
+COUNT_LIMIT = 2**31 - 1  # episodes and steps are int32 counters in the training state
 ROW_HEAD = ("chunk", "seed", "global_step", "episodes")
 ROW_TAIL = ("charts/steps_per_s",)
 
@@ -74,8 +75,15 @@ class LoopConfig:
     """Seed of the first evaluation mission."""
 
     def __post_init__(self):
-        if self.n_envs < 1 or self.chunk_steps < 1 or self.eval_episodes < 1:
-            raise ValueError("n_envs, chunk_steps and eval_episodes must be at least 1")
+        for name, low, high in (("n_envs", 1, 65_536), ("chunk_steps", 1, 1_000_000),
+                                ("eval_episodes", 1, 1_000_000)):
+            value = getattr(self, name)
+            if not low <= value <= high:
+                raise ValueError(f"--{name.replace('_', '-')}: must be between {low} and "
+                                 f"{high:,}, got {value}")
+        if not (0 <= self.eval_seed and self.eval_seed + self.eval_episodes <= SEED_LIMIT):
+            raise ValueError(f"--eval-seed: missions {self.eval_seed} .. "
+                             f"{self.eval_seed + self.eval_episodes - 1} must lie in [0, 2^32)")
 
 
 class Trainer(Protocol):
@@ -127,8 +135,9 @@ class RunSpec:
             raise ValueError("give episodes or total_steps")
         for name, flag in (("episodes", "--episodes"), ("total_steps", "--steps")):
             value = getattr(self, name)
-            if value is not None and value < 1:
-                raise ValueError(f"{flag}: must be at least 1, got {value}")
+            if value is not None and not 1 <= value <= COUNT_LIMIT:
+                raise ValueError(f"{flag}: must be between 1 and {COUNT_LIMIT:,} (the loop's "
+                                 f"32-bit counters), got {value}")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
             raise ValueError("seeds must be distinct and at least one")
         if any(not 0 <= s < SEED_LIMIT for s in self.seeds):
@@ -233,8 +242,10 @@ def run_lock(out: Path):
 
 
 def holds_run(out: Path) -> list[str]:
-    """The run files in ``out`` (empty: no run there)."""
-    return [name for name in RUN_FILES if (Path(out) / name).exists()]
+    """The run files in ``out`` (empty: no run there). A ``config.json`` alone is a start that
+    failed before its first chunk, not a run: a fresh start replaces it."""
+    return [name for name in RUN_FILES if (Path(out) / name).exists()
+            and name not in ("config.json", "timing.json")]
 
 
 def claim_run_dir(out: Path, resume: bool, overwrite: bool) -> None:

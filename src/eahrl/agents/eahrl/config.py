@@ -9,7 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from eahrl.agents.rewards import HRLRewardConfig
+from eahrl.agents.rewards import HRLRewardConfig, check_rewards
+from eahrl.agents.settings import check_ranges
 from eahrl.battery.cruise_power import SOURCES
 from eahrl.rl.sac import SACConfig
 
@@ -67,6 +68,12 @@ class EAHRLConfig:
             raise ValueError(f"energy_source: lstm or physics, got {self.energy_source!r}")
         if self.horizon < 1:
             raise ValueError("horizon must be at least 1")
+        check_ranges(self, positive=("cruise_speed_mps",),
+                     at_least_one=("hlc_updates_every", "hlc_buffer_size"),
+                     non_negative=("energy_lambda", "switch_min_episodes", "n_sampled_goal",
+                                   "hlc_learning_starts"),
+                     fractions=("margin_floor",))
+        check_rewards(self.rewards)
 
     @property
     def effective_switch_mode(self) -> str:
