@@ -111,7 +111,10 @@ def test_ablations_and_budgets_are_config_overrides_of_registered_algorithms():
         assert config != get_algorithm(ablation.algo).build_config()
     command = train_command("eahrl_no_her", 1, BUDGETS["small"], "out")
     assert command[command.index("--set") + 1] == "use_her=false"
-    assert BUDGETS["small"].settings("hac")["n_envs"] == 1  # hac's loop takes one lane
+    # one data protocol: every algorithm gets the budget's lanes and episodes (issue 13)
+    small = {algo: BUDGETS["small"].settings(algo) for algo in ALGORITHMS}
+    assert {s["n_envs"] for s in small.values()} == {4}
+    assert {s["episodes"] for s in small.values()} == {1500}
 
 
 def test_train_help_lists_every_algorithm_and_its_settings():
@@ -136,7 +139,6 @@ def test_list_settings_prints_every_field_with_its_value_and_meaning():
 
 @pytest.mark.parametrize("args, message", [
     (["--algo", "hac", "--her-strategy", "future"], "--her-strategy: hac does not use it"),
-    (["--algo", "hac", "--n-envs", "4"], "--n-envs: hac trains at most 1"),
     (["--algo", "sac", "--no-predictor"], "--no-predictor: sac does not use it"),
     (["--algo", "eahrl", "--set", "horizon=x"], "horizon: expected int"),
     (["--algo", "bogus"], "--algo: unknown algorithm 'bogus' (known: eahrl, hac"),

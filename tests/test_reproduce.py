@@ -26,7 +26,7 @@ from eahrl.experiments.reproduce import ALGOS, TEST_ENVS, run_dir
 runner = CliRunner()
 FIGURES = ("fig5_reward.png", "fig6_success.png", "fig7_energy.png", "energy_vs_planner.png",
            "fig8_mission_E1.png", "fig9_mission_E2.png", "fig10_mission_E3.png",
-           "fig11_mission_E4.png")
+           "fig11_mission_E4.png", "failure_causes.png")
 
 
 def _eahrl(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:

@@ -64,7 +64,8 @@ def test_sim_tasks_train_and_evaluate(tmp_path, algo):
     config = algorithm.build_config(options)
     trainer = algorithm.make_trainer(config, "train", LoopConfig(n_envs=2, chunk_steps=40,
                                                                  eval_episodes=3))
-    spec = RunSpec(total_steps=80, seeds=(0,), eval_at=(), checkpoint_every=0)
+    # two chunks: 160 environment steps of 2 lanes in chunks of 40 vector steps
+    spec = RunSpec(total_steps=160, seeds=(0,), eval_at=(), checkpoint_every=0)
     summary = run_training(trainer, spec, tmp_path / algo)
     final = summary["per_seed"]["0"]["final"]
     assert final["episodes"] == 3 and 0.0 <= final["success_rate"] <= 1.0

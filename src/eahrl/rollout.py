@@ -84,7 +84,9 @@ def rollout(policy: Policy, params: EnvParams, keys: jax.Array, max_steps: int |
         :func:`eahrl.sim.core.step`) plus ``reward``, ``terminated``, ``truncated``, the
         ``action`` taken, and the ``position`` and ``speed`` after the step (the flown path).
         A mission's outcome: ``infos["is_success"].any(0)``, ``infos["collision"].any(0)``,
-        ``infos["depleted"].any(0)``; energy spent: ``final_states.energy_wh``.
+        ``infos["depleted"].any(0)``; energy spent: ``final_states.energy_wh``; why, where
+        and how fast it ended (``infos["out_of_bounds"]``, ``infos["speed_mps"]`` at the step
+        ``terminated | truncated``): :func:`eahrl.evaluation.mission_outcomes`.
     """
     keys = jnp.asarray(keys)
     n_steps = int(params.max_steps if max_steps is None else max_steps)

@@ -68,6 +68,12 @@ class Algorithm:
     """Which shared options it takes, and the fields they set."""
     max_envs: int | None = None
     """Largest ``n_envs`` its loop supports (None: any)."""
+    updates: Callable[[Any], Mapping[str, float]] | None = None
+    """config -> gradient updates per vector step of each level it trains (the data
+    protocol table of docs/reproduce.md); None: one SAC update per vector step."""
+
+    def updates_per_vector_step(self, config) -> dict[str, float]:
+        return dict(self.updates(config)) if self.updates else {"SAC": 1.0}
 
     def build_config(self, options: Mapping[str, Any] | None = None,
                      sets: list[str] | tuple[str, ...] = ()):

@@ -26,10 +26,17 @@ from eahrl import io
 from eahrl.agents.algorithm import Algorithm
 from eahrl.agents.rewards import HRLRewardConfig
 from eahrl.policies import Policy
-from eahrl.rl.buffer import HERConfig, ReplayBuffer, Transition, capacity_per_lane, relabel_goals
+from eahrl.rl.buffer import (
+    HERConfig,
+    ReplayBuffer,
+    Transition,
+    capacity_per_lane,
+    lane_head,
+    relabel_goals,
+)
 from eahrl.rl.driver import LoopConfig, select_parts
 from eahrl.rl.sac import Batch
-from eahrl.sim import geometry
+from eahrl.sim import goal_task
 from eahrl.sim.observations import llc_compose
 from eahrl.sim.scenarios import Scenario, from_dict, load_scenario
 from eahrl.sim.types import EnvParams
@@ -37,31 +44,31 @@ from eahrl.sim.types import EnvParams
 
 def reached_goal(goal_xy, p0, p1, reach_radius_m):
     """The step's swept segment passes within the reach radius of the goal (as the simulator
-    counts a delivery)."""
-    return geometry.point_segment_distance(goal_xy, p0, p1) <= reach_radius_m
+    counts a delivery; :func:`eahrl.sim.goal_task.goal_reached`)."""
+    return goal_task.goal_reached(goal_xy, p0, p1, reach_radius_m)
 
 
 def reached_batch(params: EnvParams, achieved_goal, goal, p0):
     """:func:`reached_goal` on batches of goal-space points (positions / area)."""
-    a = params.area_m
-    return jax.vmap(reached_goal, in_axes=(0, 0, 0, None))(
-        goal * a, p0 * a, achieved_goal * a, params.reach_radius_m)
+    return goal_task.reached_scaled(params, achieved_goal, goal, p0)
 
 
 def llc_reward_fn(params: EnvParams, cfg: HRLRewardConfig):
     """Eq. 20-21 for any goal: progress and reach from positions, the rest from ``extras``."""
     def reward(achieved_goal, goal, extras):
-        p0 = extras["p0"] * params.area_m
-        p1 = achieved_goal * params.area_m
-        g = goal * params.area_m
-        d0 = jnp.linalg.norm(g - p0, axis=-1)
-        d1 = jnp.linalg.norm(g - p1, axis=-1)
-        reached = reached_batch(params, achieved_goal, goal, extras["p0"])
-        return (cfg.progress_per_100m * (d0 - d1) / 100.0 + jnp.where(reached, cfg.r_l1, 0.0)
-                + extras["other"])
+        return goal_task.dense_reward(params, cfg.progress_per_100m, cfg.r_l1, achieved_goal,
+                                      goal, extras["p0"], extras["other"])
 
     return reward
 
+
+def goal_task_reward_fn(params: EnvParams, cfg: goal_task.GoalReward):
+    """The goal task's reward (:mod:`eahrl.sim.goal_task`) for any goal, from ``extras``."""
+    def reward(achieved_goal, goal, extras):
+        return goal_task.goal_reward(params, cfg, achieved_goal, goal, extras["p0"],
+                                     extras["other"])
+
+    return reward
 
 
 def goal_transition(params: EnvParams, obs, action, next_obs, p0, p1, goal_xy, other, crash,
@@ -85,8 +92,9 @@ def sample_llc(buffer: ReplayBuffer, key, batch_size: int, her: HERConfig | None
     cap = capacity_per_lane(buffer)
     k_lane, k_t, k_her = jax.random.split(key, 3)
     lane = jax.random.randint(k_lane, (batch_size,), 0, buffer.ep_start.shape[0])
-    t = jax.random.randint(k_t, (batch_size,), jnp.maximum(buffer.head - cap, 0),
-                           jnp.maximum(buffer.head, 1))
+    head = lane_head(buffer, lane)
+    t = jax.random.randint(k_t, (batch_size,), jnp.maximum(head - cap, 0),
+                           jnp.maximum(head, 1))
     sample = jax.tree_util.tree_map(lambda x: x[lane, t % cap], buffer.data)
     goal, reward, terminated = sample.goal, sample.reward, sample.terminated
     if her is not None:
@@ -134,13 +142,16 @@ class HierarchyHost:
         return {"task": f"{self.algo}/{self.scenario.name}", "task_config": self.describe()}
 
 
-def hierarchy_algorithm(trainer_cls, **record) -> Algorithm:
+def hierarchy_algorithm(trainer_cls, check=None, **record) -> Algorithm:
     """The registry record of a hierarchy whose trainer is ``trainer_cls(config, scenario,
-    loop)``: built from a scenario name, or rebuilt from :func:`describe_hierarchy`."""
+    loop)``: built from a scenario name, or rebuilt from :func:`describe_hierarchy`
+    (``check(build)`` first refuses descriptions the trainer can no longer rebuild)."""
     def make_trainer(config, scenario: str, loop: LoopConfig):
         return trainer_cls(config, load_scenario(scenario), loop)
 
     def from_description(build: dict):
+        if check is not None:
+            check(build)
         scenario, loop = hierarchy_from_description(build)
         return trainer_cls(algorithm.config_from_dict(build["config"]), scenario, loop)
 

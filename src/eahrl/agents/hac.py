@@ -1,34 +1,39 @@
 """``hac``: Hierarchical Actor-Critic with SAC at both levels (Levy et al., ICLR 2019), two levels.
 
-    trainer = HACTrainer(HACConfig(), load_scenario("train"), LoopConfig(chunk_steps=1000))
+    trainer = HACTrainer(HACConfig(), load_scenario("train"), LoopConfig(n_envs=4))
 
-- The **upper level** sees the goal-free view (the LLC's core: position, heading, velocity,
-  lidar, battery, payload) composed with the mission's current target (the simulator's
-  nearest unserved survivor) and proposes a subgoal position: an offset of at most
-  ``subgoal_range_m`` from the drone, every H steps or sooner (below). Its reward is HAC's
-  sparse one: 0 when the target is reached, else -1.
-- The **lower level** is goal-conditioned SAC toward the subgoal on the same eq. 19 view and
-  the same step reward as the proposed method's LLC (eq. 20-21 without the budget term,
-  which HAC has no budget for), with HER ``future`` within each subgoal window.
-- A window ends when the subgoal or the target is reached (HAC stops a level when any higher
+- **Upper level**: every window it proposes a subgoal, an offset of at most
+  ``subgoal_range_m`` per axis from the drone *in world coordinates*, toward the mission's
+  current target (the simulator's nearest unserved survivor). It sees the lower level's
+  goal-free view (position, heading, velocity, lidar, battery, payload) with the target in the
+  same world frame as its action: the target's position and its offset from the drone
+  (:func:`high_compose`), so "which way" is readable at speed 0.
+- **Its reward** is Levy et al.'s sparse one with its lower bound: 0 for the window that
+  reaches the target, else -1, and -H (H = the most windows a pursuit can take, mission steps
+  over the horizon) for a crash, a depletion or leaving the area, which end the pursuit. TD
+  targets are clipped to [-H, 0] (Levy et al. 4.3).
+- **Lower level**: goal-conditioned SAC toward the subgoal on the goal task
+  (:mod:`eahrl.sim.goal_task`: dense progress reward, reach bonus, time, safety-zone,
+  low-battery and crash costs), the same task and view SAC + HER learns, with HER ``future``
+  within each window.
+- A window ends when the subgoal or the target is reached (HAC stops a level when a higher
   level's goal is achieved), on a crash, after H steps, or when the mission ends.
 - **Hindsight action transitions**: the upper transition stores the subgoal the lower level
-  actually achieved (the offset to where the window ended), not the one proposed.
+  achieved (the offset to where the window ended), not the one proposed.
   **Hindsight goal transitions**: HER ``future`` on the upper buffer, whose episodes are the
   pursuits of one target. **Subgoal testing**: with probability ``test_prob`` a window is
-  flown by the deterministic lower policy; if it misses the subgoal, a transition with the
-  *proposed* subgoal and reward ``-H``, without bootstrap, goes to a penalty buffer mixed
-  into every upper batch.
+  flown by the deterministic lower policy; if it misses the subgoal (and did not reach the
+  target or crash, which the hindsight transition already scores), a transition with the
+  *proposed* subgoal, reward -H and no bootstrap goes to a penalty buffer, sampled into the
+  upper batches at its natural rate (as if it shared the upper buffer).
 
-One lane (environment) per seed: the upper level writes only at window ends, and the
-episode-tracking replay buffer writes all lanes at once.
-
-The lower level's view, reach test, reward and replay sampling are the proposed method's
-(:mod:`eahrl.agents.goal_conditioned`); nothing else is shared with it.
+Any number of environments per seed: the upper buffer keeps a write count per lane
+(``lane_heads``), since windows end at different steps in different lanes.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import jax
@@ -38,14 +43,13 @@ from flax import struct
 from eahrl.agents.algorithm import Option
 from eahrl.agents.goal_conditioned import (
     HierarchyHost,
+    goal_task_reward_fn,
     goal_transition,
     hierarchy_algorithm,
-    llc_reward_fn,
     reached_batch,
     reached_goal,
     sample_llc,
 )
-from eahrl.agents.rewards import HRLRewardConfig, check_rewards, llc_reward
 from eahrl.agents.settings import check_ranges
 from eahrl.policies import Policy
 from eahrl.rl import buffer as replay
@@ -53,12 +57,14 @@ from eahrl.rl.driver import LoopConfig, loss_means
 from eahrl.rl.loop import ChunkedLoop, MissionCounts, mission_row, zero_sums
 from eahrl.rl.sac import SAC, Batch, SACConfig, SACState
 from eahrl.sim.core import reset, step
-from eahrl.sim.observations import LLC_INPUT, current_goal, llc_compose, llc_core
+from eahrl.sim.goal_task import GoalReward, check_goal_reward, crashed, goal_free_reward
+from eahrl.sim.observations import LLC_CORE, LLC_INPUT, current_goal, llc_compose, llc_core
 from eahrl.sim.scenarios import Scenario
 from eahrl.sim.types import EnvParams, EnvState
 
 LOSS_KEYS = ("losses/low_qf_loss", "losses/low_actor_loss", "losses/high_qf_loss",
              "losses/high_actor_loss")
+HIGH_INPUT = LLC_CORE + 4  # core, target (/ area), target - position (/ area)
 
 
 @dataclass(frozen=True)
@@ -69,55 +75,67 @@ class HACConfig:
     """Lower-level SAC."""
     high: SACConfig = field(default_factory=lambda: SACConfig(learning_starts=0))
     """Upper-level SAC (its own warm-up is ``high_learning_starts`` windows)."""
-    rewards: HRLRewardConfig = field(default_factory=HRLRewardConfig)
-    """The lower level's step reward constants (shared with the proposed LLC)."""
+    rewards: GoalReward = field(default_factory=GoalReward)
+    """The lower level's goal-task reward constants (those SAC + HER learns with)."""
     horizon: int = 20
     """H: lower-level steps per subgoal at most (the proposed method's T_c)."""
     subgoal_range_m: float = 100.0
-    """Largest subgoal offset from the drone, per axis."""
+    """Largest subgoal offset from the drone, per axis, in world coordinates."""
     test_prob: float = 0.3
     """Probability that a window tests its subgoal (Levy et al.: 0.3)."""
     n_sampled_goal: int = 4
     """HER relabeled samples per real one, both levels."""
-    penalty_fraction: float = 0.25
-    """Share of each upper batch drawn from the subgoal-testing penalty buffer."""
     high_buffer_size: int = 100_000
-    """Upper replay capacity (windows), and that of the penalty buffer."""
+    """Upper replay capacity (windows, all lanes), and that of the penalty buffer."""
     high_learning_starts: int = 100
-    """Windows with uniformly random subgoals before the upper level acts on its policy."""
-    high_updates_every: int = 4
-    """Environment steps between two upper-level updates."""
+    """Windows (all lanes) with uniformly random subgoals before the upper level acts on its
+    policy."""
+    high_updates_every: int = 1
+    """Vector steps between two upper-level updates (1: each level gets as many updates per
+    environment step as a flat agent)."""
 
     def __post_init__(self):
         check_ranges(self, positive=("subgoal_range_m",),
                      at_least_one=("horizon", "high_updates_every", "high_buffer_size"),
                      non_negative=("n_sampled_goal", "high_learning_starts"),
-                     fractions=("test_prob", "penalty_fraction"))
-        check_rewards(self.rewards)
+                     fractions=("test_prob",))
+        check_goal_reward(self.rewards)
+
+
+def high_bound(params: EnvParams, horizon: int) -> float:
+    """H of the upper level: the most windows one pursuit can take."""
+    return float(math.ceil(int(params.max_steps) / horizon))
 
 
 def _core(env: EnvState, params: EnvParams) -> jax.Array:
     # HAC has no battery budget: the budget feature is the charge itself.
-    return llc_core(env, params, env.battery_wh - (env.energy_wh - env.energy_wh))
+    return llc_core(env, params, env.battery_wh)
+
+
+def high_compose(core: jax.Array, goal: jax.Array) -> jax.Array:
+    """The upper level's input: the goal-free core, the target and its offset from the drone,
+    all in world coordinates / area (the frame of the subgoal action)."""
+    return jnp.concatenate([core, goal, goal - core[..., 0:2]], axis=-1)
 
 
 def subgoal_from_action(action, position, params: EnvParams, range_m: float):
     return jnp.clip(position + action * range_m, 1.0, params.area_m - 1.0)
 
 
-def high_reward_fn(params: EnvParams):
-    """0 when the step that ended the window reached the goal, else -1; the penalty of a failed
-    subgoal test is -H (such transitions are never relabeled: they live in their own buffer)."""
+def high_reward_fn(params: EnvParams, bound: float):
+    """0 when the window's last step reaches the goal, -``bound`` when it crashed, else -1
+    (recomputed for relabeled goals; a failed test's -H lives in its own buffer)."""
     def reward(achieved_goal, goal, extras):
         hit = reached_batch(params, achieved_goal, goal, extras["p0"])
-        return jnp.where(hit, 0.0, -1.0).astype(jnp.float32)
+        return jnp.where(hit, 0.0, jnp.where(extras["crash"], -bound, -1.0)).astype(
+            jnp.float32)
 
     return reward
 
 
 @struct.dataclass
 class HACLane:
-    """The one environment of a seed and its current subgoal window."""
+    """One environment and its current subgoal window."""
 
     env: EnvState
     subgoal: jax.Array
@@ -125,7 +143,7 @@ class HACLane:
     action: jax.Array
     """[2] the proposed subgoal, in [-1, 1] (what a failed test penalises)."""
     start_core: jax.Array
-    """The upper level's view when the subgoal was proposed."""
+    """The goal-free view when the subgoal was proposed."""
     target: jax.Array
     """[2] m: the mission goal the subgoal was proposed toward."""
     steps: jax.Array
@@ -159,13 +177,14 @@ class HACState:
     low_buffer: replay.ReplayBuffer
     """Lower-level steps, one "episode" per window (HER future within it)."""
     high_buffer: replay.ReplayBuffer
-    """Upper-level windows, one "episode" per target pursuit."""
+    """Upper-level windows, one "episode" per target pursuit; a write count per lane."""
     penalties: replay.Ring
     """Failed subgoal tests (-H, no bootstrap), mixed into every upper batch."""
     lane: HACLane
+    """[L] lanes."""
     key: jax.Array
     steps: jax.Array
-    """Environment steps taken (one lane: vector steps are environment steps)."""
+    """Vector steps taken (environment steps / L)."""
     episodes: jax.Array
     """Missions finished."""
     successes: jax.Array
@@ -175,10 +194,6 @@ class HACState:
 def _zero_chunk() -> HACChunk:
     return zero_sums(HACChunk, LOSS_KEYS, "windows", "tests_failed", "low_updates",
                      "high_updates")
-
-
-def _lanes(tree):
-    return jax.tree_util.tree_map(lambda x: x[None], tree)
 
 
 COLUMNS = ("charts/episodes_in_chunk", "charts/episodic_return", "charts/episodic_length",
@@ -198,81 +213,72 @@ class HACTrainer(HierarchyHost, ChunkedLoop):
     policy_parts = ("low.actor_params", "high.actor_params")
 
     def __post_init__(self):
-        if self.loop.n_envs != 1:
-            raise ValueError("--n-envs: hac trains one environment per seed (use --seeds "
-                             "for more)")
         object.__setattr__(self, "params", self.scenario.to_params())
-        object.__setattr__(self, "n_envs", 1)
+        object.__setattr__(self, "n_envs", self.loop.n_envs)
         object.__setattr__(self, "chunk_steps", self.loop.chunk_steps)
         cfg = self.config
+        bound = high_bound(self.params, cfg.horizon)
+        object.__setattr__(self, "bound", bound)
         object.__setattr__(self, "low", SAC(cfg.low, obs_dim=LLC_INPUT, action_dim=2))
-        object.__setattr__(self, "high", SAC(cfg.high, obs_dim=LLC_INPUT, action_dim=2))
+        object.__setattr__(self, "high", SAC(cfg.high, obs_dim=HIGH_INPUT, action_dim=2,
+                                             target_bounds=(-bound, 0.0)))
         object.__setattr__(self, "her", replay.HERConfig(("future",), cfg.n_sampled_goal))
-        object.__setattr__(self, "low_reward", llc_reward_fn(self.params, cfg.rewards))
-        object.__setattr__(self, "high_reward", high_reward_fn(self.params))
+        object.__setattr__(self, "low_reward", goal_task_reward_fn(self.params, cfg.rewards))
+        object.__setattr__(self, "high_reward", high_reward_fn(self.params, bound))
 
     # -- proposing a subgoal --------------------------------------------------------------
 
-    def _propose(self, high_actor, key, env: EnvState, explore, deterministic=False):
+    def _lane(self, env, high_actor, key, explore, ep_return, ep_length) -> HACLane:
+        """A fresh window in one lane: the upper level's proposal toward the current target."""
         p, cfg = self.params, self.config
         k_a, k_r, k_t = jax.random.split(key, 3)
         core = _core(env, p)
         target = current_goal(env)
-        policy = self.high.act(high_actor, llc_compose(core, target / p.area_m), k_a,
-                               deterministic)
+        policy = self.high.act(high_actor, high_compose(core, target / p.area_m), k_a)
         action = jnp.where(explore, jax.random.uniform(k_r, (2,), minval=-1.0, maxval=1.0),
                            policy)
         testing = ~explore & (jax.random.uniform(k_t) < cfg.test_prob)
-        return action, core, target, testing
-
-    def _lane(self, env, high_actor, key, explore, ep_return, ep_length) -> HACLane:
-        action, core, target, testing = self._propose(high_actor, key, env, explore)
         return HACLane(env=env, action=action, start_core=core, target=target,
-                       subgoal=subgoal_from_action(action, env.position, self.params,
-                                                   self.config.subgoal_range_m),
+                       subgoal=subgoal_from_action(action, env.position, p,
+                                                   cfg.subgoal_range_m),
                        steps=jnp.int32(0), testing=testing, ep_return=ep_return,
                        ep_length=ep_length)
 
     def init(self, key) -> HACState:
-        cfg, p = self.config, self.params
+        cfg, p, n = self.config, self.params, self.n_envs
         k_low, k_high, k_env, k_lane, k_run = jax.random.split(key, 5)
         low, high = self.low.init(k_low), self.high.init(k_high)
-        env = reset(k_env, p)[1]
-        lane = self._lane(env, high.actor_params, k_lane, jnp.array(True), jnp.float32(0.0),
-                          jnp.float32(0.0))
-        example = self._transition(_core(env, p), jnp.zeros(2), _core(env, p), env.position,
-                                   env.position, env.position, jnp.float32(0.0),
-                                   jnp.array(False), jnp.array(False), jnp.array(False))
-        penalty = Batch(obs=jnp.zeros(LLC_INPUT), action=jnp.zeros(2), reward=jnp.float32(0.0),
-                        next_obs=jnp.zeros(LLC_INPUT), terminated=jnp.float32(0.0))
+        envs = jax.vmap(lambda k: reset(k, p)[1])(jax.random.split(k_env, n))
+        lanes = jax.vmap(lambda e, k: self._lane(e, high.actor_params, k, jnp.array(True),
+                                                 jnp.float32(0.0), jnp.float32(0.0)))(
+            envs, jax.random.split(k_lane, n))
+        env = jax.tree_util.tree_map(lambda x: x[0], envs)
+        core = _core(env, p)
+        example = goal_transition(p, core, jnp.zeros(2), core, env.position, env.position,
+                                  env.position, jnp.float32(0.0), jnp.array(False),
+                                  jnp.array(False), jnp.array(False))
+        penalty = Batch(obs=jnp.zeros(HIGH_INPUT), action=jnp.zeros(2),
+                        reward=jnp.float32(0.0), next_obs=jnp.zeros(HIGH_INPUT),
+                        terminated=jnp.float32(0.0))
         return HACState(
-            low=low, high=high, low_buffer=replay.buffer_init(cfg.low.buffer_size, 1, example),
-            high_buffer=replay.buffer_init(cfg.high_buffer_size, 1, example),
-            penalties=replay.ring_init(cfg.high_buffer_size, penalty), lane=lane, key=k_run,
+            low=low, high=high, low_buffer=replay.buffer_init(cfg.low.buffer_size, n, example),
+            high_buffer=replay.buffer_init(cfg.high_buffer_size, n, example, lane_heads=True),
+            penalties=replay.ring_init(cfg.high_buffer_size, penalty), lane=lanes, key=k_run,
             steps=jnp.int32(0), episodes=jnp.int32(0), successes=jnp.int32(0),
             chunk=_zero_chunk())
 
-    def _transition(self, core0, action, core1, p0, p1, goal_xy, other, crash, reached,
-                    ended) -> replay.Transition:
-        return goal_transition(self.params, core0, action, core1, p0, p1, goal_xy, other,
-                               crash, reached, ended)
-
     # -- one step -------------------------------------------------------------------------
 
-    def _step(self, rs: HACState, _):
+    def _lane_step(self, lane: HACLane, low_actor, high_actor, key, explore_low, explore_high):
+        """One environment step of one lane: the lower level's action, the transitions of
+        both levels, the penalty of a failed test, and the next window when this one ends."""
         cfg, p = self.config, self.params
-        key, k_act, k_rand, k_step, k_reset, k_prop, k_low, k_high = jax.random.split(rs.key, 8)
-        lane, env = rs.lane, rs.lane.env
-        explore_low = rs.steps < cfg.low.learning_starts
-        explore_high = rs.high_buffer.head < cfg.high_learning_starts
+        k_act, k_rand, k_step, k_reset, k_prop = jax.random.split(key, 5)
+        env = lane.env
         core0 = _core(env, p)
-        policy_action = self.low.act(rs.low.actor_params,
-                                     llc_compose(core0, lane.subgoal / p.area_m), k_act,
-                                     deterministic=False)
-        tested_action = self.low.act(rs.low.actor_params,
-                                     llc_compose(core0, lane.subgoal / p.area_m), k_act,
-                                     deterministic=True)
-        action = jnp.where(lane.testing, tested_action, policy_action)
+        low_in = llc_compose(core0, lane.subgoal / p.area_m)
+        action = jnp.where(lane.testing, self.low.act(low_actor, low_in, k_act, True),
+                           self.low.act(low_actor, low_in, k_act, False))
         action = jnp.where(explore_low, jax.random.uniform(k_rand, (2,), minval=-1.0,
                                                            maxval=1.0), action)
         _, env1, r_mission, terminated, truncated, info = step(k_step, env, action, p)
@@ -280,55 +286,64 @@ class HACTrainer(HierarchyHost, ChunkedLoop):
         p0, p1 = env.position, env1.position
         reached_sub = reached_goal(lane.subgoal, p0, p1, p.reach_radius_m)
         hit_target = reached_goal(lane.target, p0, p1, p.reach_radius_m)
-        crash = info["collision"] | info["depleted"]
+        crash = crashed(info)
         mission_done = terminated | truncated
         ended = (reached_sub | hit_target | crash | mission_done
                  | (lane.steps + 1 >= cfg.horizon))
-        other = llc_reward(cfg.rewards, distance_before_m=0.0, distance_after_m=0.0,
-                           reached=False, battery_wh=env1.battery_wh,
-                           battery_at_goal_wh=env1.battery_wh,
-                           predicted_battery_wh=env1.battery_wh, capacity_wh=p.battery_wh,
-                           in_safety_zone=info["in_safety_zone"], collision=crash)
-        low_t = self._transition(core0, action, core1, p0, p1, lane.subgoal, other, crash,
-                                 reached_sub, ended)
-        low_t = _lanes(low_t)
+        other = goal_free_reward(cfg.rewards, p, info)
+        low_t = goal_transition(p, core0, action, core1, p0, p1, lane.subgoal, other, crash,
+                                reached_sub, ended)
         low_t = low_t.replace(reward=self.low_reward(low_t.achieved_goal, low_t.goal,
                                                      low_t.extras))
-        low_buffer = replay.buffer_add(rs.low_buffer, low_t, cfg.horizon, track_episodes=True)
 
-        # Upper level at the window's end: the hindsight action transition, and the penalty
-        # of a failed test (with the proposed subgoal).
+        # The upper level at the window's end: the hindsight action transition, and the
+        # penalty of a failed test (with the proposed subgoal).
         hindsight = jnp.clip((p1 - lane.start_core[0:2] * p.area_m) / cfg.subgoal_range_m,
                              -1.0, 1.0)
-        high_t = self._transition(lane.start_core, hindsight, core1, p0, p1, lane.target,
-                                  0.0, crash, hit_target, mission_done)
-        high_t = _lanes(high_t)
+        high_t = goal_transition(p, lane.start_core, hindsight, core1, p0, p1, lane.target,
+                                 0.0, crash, hit_target, mission_done)
         high_t = high_t.replace(reward=self.high_reward(high_t.achieved_goal, high_t.goal,
                                                         high_t.extras))
-        high_buffer = jax.lax.cond(
-            ended, lambda b: replay.buffer_add(b, high_t, int(p.max_steps), track_episodes=True),
-            lambda b: b, rs.high_buffer)
-        failed_test = ended & lane.testing & ~reached_sub
+        failed_test = ended & lane.testing & ~reached_sub & ~hit_target & ~crash
         goal = lane.target / p.area_m
-        penalty = Batch(obs=llc_compose(lane.start_core, goal)[None], action=lane.action[None],
-                        reward=jnp.full((1,), -float(cfg.horizon)),
-                        next_obs=llc_compose(core1, goal)[None], terminated=jnp.ones(1))
-        penalties = replay.ring_add(rs.penalties, penalty, failed_test[None])
+        penalty = Batch(obs=high_compose(lane.start_core, goal), action=lane.action,
+                        reward=jnp.float32(-self.bound), next_obs=high_compose(core1, goal),
+                        terminated=jnp.float32(1.0))
 
         ep_return = lane.ep_return + r_mission
         ep_length = lane.ep_length + 1
         env_next = jax.lax.cond(mission_done, lambda _: reset(k_reset, p)[1], lambda _: env1,
                                 None)
-        renewed = self._lane(env_next, rs.high.actor_params, k_prop, explore_high,
+        renewed = self._lane(env_next, high_actor, k_prop, explore_high,
                              jnp.where(mission_done, 0.0, ep_return),
                              jnp.where(mission_done, 0.0, ep_length))
         continued = lane.replace(env=env1, steps=lane.steps + 1, ep_return=ep_return,
                                  ep_length=ep_length)
-        lane = jax.tree_util.tree_map(lambda a, b: jnp.where(ended, a, b), renewed, continued)
+        next_lane = jax.tree_util.tree_map(lambda a, b: jnp.where(ended, a, b), renewed,
+                                           continued)
+        events = {"ended": ended, "failed_test": failed_test, "mission_done": mission_done,
+                  "success": info["is_success"], "collision": info["collision"],
+                  "depleted": info["depleted"], "return": ep_return, "length": ep_length}
+        return next_lane, low_t, high_t, penalty, events
+
+    def _step(self, rs: HACState, _):
+        cfg, p, n = self.config, self.params, self.n_envs
+        key, k_lanes, k_low, k_high = jax.random.split(rs.key, 4)
+        # Warm-ups count environment steps (low) and windows (high), all lanes together.
+        explore_low = rs.steps * n < cfg.low.learning_starts
+        explore_high = jnp.sum(rs.high_buffer.head) < cfg.high_learning_starts
+        lane, low_t, high_t, penalty, ev = jax.vmap(
+            self._lane_step, in_axes=(0, None, None, 0, None, None))(
+            rs.lane, rs.low.actor_params, rs.high.actor_params, jax.random.split(k_lanes, n),
+            explore_low, explore_high)
+        low_buffer = replay.buffer_add(rs.low_buffer, low_t, cfg.horizon, track_episodes=True)
+        high_buffer = replay.buffer_add(rs.high_buffer, high_t, int(p.max_steps),
+                                        track_episodes=True, write=ev["ended"])
+        penalties = replay.ring_add(rs.penalties, penalty, ev["failed_test"])
 
         steps = rs.steps + 1
         losses = dict(rs.chunk.losses)
-        low_on = steps >= cfg.low.learning_starts
+        low_on = steps * n >= cfg.low.learning_starts
 
         def low_update(agent):
             batch = sample_llc(low_buffer, k_low, cfg.low.batch_size, self.her,
@@ -338,36 +353,48 @@ class HACTrainer(HierarchyHost, ChunkedLoop):
 
         zero2 = (jnp.float32(0.0),) * 2
         low, l_info = jax.lax.cond(low_on, low_update, lambda a: (a, zero2), rs.low)
-        high_on = ((high_buffer.head >= cfg.high.batch_size)
+        high_on = ((jnp.min(high_buffer.head) >= 1)
+                   & (jnp.sum(high_buffer.head) >= cfg.high.batch_size)
                    & (steps % cfg.high_updates_every == 0))
 
         def high_update(agent):
-            batch = sample_llc(high_buffer, k_high, cfg.high.batch_size, self.her,
-                               self.high_reward, p)
-            n_pen = max(1, int(cfg.high.batch_size * cfg.penalty_fraction))
-            pen = replay.ring_sample(penalties, jax.random.fold_in(k_high, 2), n_pen)
-            have = penalties.head > 0
+            size = cfg.high.batch_size
+            batch = sample_llc(high_buffer, k_high, size, self.her, self.high_reward, p,
+                               compose=high_compose)
+            # Penalties at their natural rate, as if they shared the upper buffer (Levy et
+            # al. store them with the other transitions): a row is one with probability
+            # penalties / (penalties + windows).
+            pen = replay.ring_sample(penalties, jax.random.fold_in(k_high, 2), size)
+            n_pen = jnp.minimum(penalties.head, cfg.high_buffer_size).astype(jnp.float32)
+            n_win = jnp.sum(jnp.minimum(high_buffer.head, replay.capacity_per_lane(
+                high_buffer))).astype(jnp.float32)
+            take = (jax.random.uniform(jax.random.fold_in(k_high, 3), (size,))
+                    < n_pen / (n_pen + n_win))
             batch = jax.tree_util.tree_map(
-                lambda b, q: b.at[:n_pen].set(jnp.where(
-                    have.reshape((1,) * b.ndim), q.astype(b.dtype), b[:n_pen])), batch, pen)
+                lambda b, q: jnp.where(take.reshape((size,) + (1,) * (b.ndim - 1)),
+                                       q.astype(b.dtype), b), batch, pen)
             agent, info = self.high.update(agent, batch, jax.random.fold_in(k_high, 1))
             return agent, (info["losses/qf_loss"], info["losses/actor_loss"])
 
         high, h_info = jax.lax.cond(high_on, high_update, lambda a: (a, zero2), rs.high)
         for name, v in zip(LOSS_KEYS, (*l_info, *h_info), strict=True):
             losses[name] = losses[name] + v
+        done = ev["mission_done"]
         c = rs.chunk
         chunk = c.replace(
-            missions=c.missions.add(mission_done, info["is_success"], info["collision"],
-                                    info["depleted"], jnp.where(mission_done, ep_return, 0.0),
-                                    jnp.where(mission_done, ep_length, 0.0)),
-            windows=c.windows + ended, tests_failed=c.tests_failed + failed_test,
+            missions=c.missions.add(jnp.sum(done), jnp.sum(ev["success"]),
+                                    jnp.sum(ev["collision"]), jnp.sum(ev["depleted"]),
+                                    jnp.sum(jnp.where(done, ev["return"], 0.0)),
+                                    jnp.sum(jnp.where(done, ev["length"], 0.0))),
+            windows=c.windows + jnp.sum(ev["ended"]),
+            tests_failed=c.tests_failed + jnp.sum(ev["failed_test"]),
             low_updates=c.low_updates + low_on, high_updates=c.high_updates + high_on,
             losses=losses)
         rs = HACState(low=low, high=high, low_buffer=low_buffer, high_buffer=high_buffer,
                       penalties=penalties, lane=lane, key=key, steps=steps,
-                      episodes=rs.episodes + mission_done,
-                      successes=rs.successes + info["is_success"], chunk=chunk)
+                      episodes=rs.episodes + jnp.sum(done).astype(jnp.int32),
+                      successes=rs.successes + jnp.sum(ev["success"]).astype(jnp.int32),
+                      chunk=chunk)
         return rs, None
 
     @staticmethod
@@ -419,8 +446,8 @@ def hac_policy(trainer: HACTrainer, low_actor, high_actor, name: str = "hac") ->
                  | reached_goal(ps.target, p0, p1, params.reach_radius_m))
         core = _core(state, params)
         target = current_goal(state)
-        proposal = trainer.high.act(high_actor, llc_compose(core, target / params.area_m), key,
-                                    deterministic=True)
+        proposal = trainer.high.act(high_actor, high_compose(core, target / params.area_m),
+                                    key, deterministic=True)
         subgoal = jnp.where(ended, subgoal_from_action(proposal, state.position, params,
                                                        cfg.subgoal_range_m), ps.subgoal)
         target = jnp.where(ended, target, ps.target)
@@ -431,6 +458,14 @@ def hac_policy(trainer: HACTrainer, low_actor, high_actor, name: str = "hac") ->
                                       steps=steps, started=jnp.array(True))
 
     return Policy(name, init, act, upper_goal=lambda ps: ps.subgoal)
+
+
+def check_description(build: dict) -> None:
+    """Refuse a run from before issue 13 (its upper level saw another view)."""
+    rewards = build.get("config", {}).get("rewards", {})
+    if "r_l1" in rewards:
+        raise ValueError("a hac run from before issue 13 (heading-relative upper view, "
+                         "another reward); retrain it")
 
 
 ALGORITHM = hierarchy_algorithm(
@@ -444,5 +479,5 @@ ALGORITHM = hierarchy_algorithm(
              "learning_rate": Option(("low.learning_rate", "high.learning_rate")),
              "learning_starts": Option(("low.learning_starts",)),
              "n_sampled_goal": Option(("n_sampled_goal",))},
-    max_envs=1)
-
+    updates=lambda c: {"low": 1.0, "high": 1.0 / c.high_updates_every},
+    check=check_description)

@@ -142,6 +142,7 @@ ALGORITHM = Algorithm(
     name="sac", label="SAC",
     summary="flat SAC (paper 5.2): one policy flies the whole mission",
     config_type=FlatSACConfig, make_trainer=make_trainer, from_description=from_description,
-    options=SAC_OPTIONS)
+    options=SAC_OPTIONS,
+    updates=lambda c: {"SAC": float(c.sac.updates_per_step)})
 
 

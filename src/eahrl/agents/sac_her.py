@@ -1,34 +1,40 @@
-"""``sac_her``: flat SAC with goal-conditioned observations and the hindsight replay buffer.
+"""``sac_her``: flat SAC + HER on the goal task (:mod:`eahrl.sim.goal_task`), one policy for the
+whole mission.
 
-The goal it chases in a multi-target mission is the simulator's *current goal*
-(:func:`eahrl.sim.observations.current_goal`): the nearest unserved survivor, chosen at reset
-and re-chosen each time the current one is served, the same ``desired_goal`` the Gymnasium
-face exposes. Its reward is sparse: 1 when the drone ends the step within the reach radius of
-the goal, else 0 (recomputed for relabeled goals). That is the Gymnasium face's
-``compute_reward`` (0 / -1) shifted by one, and the shift matters here: a crash ends the
-episode, and with -1 per step ending early *saves* penalties, so the agent learns to crash (the
-first reproduction measured 100 % collisions on E1-E4). With 0 / 1 a crash forfeits the goal's
-reward instead. A mission
-still ends on success (all served), collision, depletion or the step limit, and the agent is
-scored on the mission metrics by :func:`eahrl.evaluation.evaluate` like every other one.
+The goal it chases is the simulator's *current goal* (:func:`eahrl.sim.observations.current_goal`):
+the nearest unserved survivor, chosen at reset and re-chosen each time the current one is
+served (the Gymnasium goal env's ``desired_goal``). The mission runs on to its end (all
+served, a crash, depletion or the step limit) and is scored on the mission metrics by
+:func:`eahrl.evaluation.evaluate` like every other agent; what the agent *learns* from is the
+goal task, one "episode" of the hindsight buffer per goal phase:
 
-Observation: the flat view without its three goal-relative features, plus the position /
-area and the heading (sin, cos) — the goal-free part the buffer stores. ``compose`` appends
-the goal (/ area) and recomputes distance and relative bearing to it, so a relabeled goal
-gets a consistent observation.
+- reward: the goal task's dense reward (progress, reach bonus, and the costs of time, the
+  safety zone, a low battery and a crash), recomputed for every relabelled goal from
+  positions, the reach tested along the step's swept segment;
+- a goal phase ends on reaching its goal (terminal: no bootstrap past the goal; a relabelled
+  goal the step reaches is terminal too), on a crash (terminal) or when the mission ends
+  otherwise (truncated);
+- observation: the low level's goal-free view (:func:`eahrl.sim.observations.llc_core`:
+  position, heading, velocity, lidar, battery, payload; the budget feature is the charge),
+  composed with the goal as the LLC's eq. 19 input (:func:`~eahrl.sim.observations.llc_compose`).
+  Nothing in it points at any survivor but the goal, so a relabelled goal is consistent.
 
-The loop is :mod:`eahrl.rl.loop` with the hindsight buffer; ``--scenario pointgoal`` trains
-on the toy goal task (:mod:`eahrl.rl.toy_tasks`).
+This is HAC's lower level flying straight to the survivor, and the proposed method's LLC
+without its budget. Before issue 13 the reward was sparse (1 on reaching, else 0: nothing for
+crashing or time; reaching a goal was not terminal; the observation listed every target);
+runs from then are refused.
+
+The loop is :mod:`eahrl.rl.loop` with the task's ``store``/``sample`` hooks;
+``--scenario pointgoal`` trains on the toy goal task (:mod:`eahrl.rl.toy_tasks`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
-import jax
-import jax.numpy as jnp
-
+from eahrl import io
 from eahrl.agents.algorithm import Algorithm, Option
+from eahrl.agents.goal_conditioned import goal_task_reward_fn, goal_transition, sample_llc
 from eahrl.agents.sac import (
     SAC_OPTIONS,
     describe_loop,
@@ -37,22 +43,19 @@ from eahrl.agents.sac import (
     sim_policy,
     train_config,
 )
-from eahrl.envs.gym_env import GOAL_REACHED_REWARD, GOAL_STEP_REWARD
-from eahrl.rl.buffer import HERConfig
+from eahrl.rl.buffer import HERConfig, Transition
 from eahrl.rl.driver import LoopConfig
 from eahrl.rl.loop import Trainer, make_train
 from eahrl.rl.sac import SACConfig
 from eahrl.rl.task import Task
 from eahrl.rl.toy_tasks import point_goal_task
 from eahrl.sim.core import reset, step
-from eahrl.sim.observations import FLAT_FEATURES, flat_observation, goal_relative
+from eahrl.sim.goal_task import GoalReward, crashed, goal_free_reward, goal_reached
+from eahrl.sim.observations import LLC_INPUT, llc_compose, llc_core
 from eahrl.sim.scenarios import Scenario, load_scenario
 from eahrl.sim.types import EnvParams
 
-GOAL_RELATIVE = 3  # flat_observation starts with distance, sin and cos of the goal bearing
-CORE_FEATURES = FLAT_FEATURES - GOAL_RELATIVE + 4  # + position (2) + heading (sin, cos)
-HER_FEATURES = CORE_FEATURES + 2 + GOAL_RELATIVE
-
+HER_FEATURES = LLC_INPUT
 
 
 @dataclass(frozen=True)
@@ -61,6 +64,8 @@ class SACHERConfig:
 
     sac: SACConfig = field(default_factory=SACConfig)
     """SAC hyperparameters (paper Table 2)."""
+    rewards: GoalReward = field(default_factory=GoalReward)
+    """The goal task's reward constants (those of the proposed LLC)."""
     her_strategies: tuple[str, ...] = ("future",)
     """Relabeling strategies (rl/buffer.py): future, final, episode, failure."""
     n_sampled_goal: int = 4
@@ -71,53 +76,49 @@ class SACHERConfig:
 
 
 def her_observe(state, params: EnvParams):
+    """(goal-free core, achieved goal, current goal) of a state."""
     achieved, goal = goals(state, params)
-    core = jnp.concatenate([flat_observation(state, params)[GOAL_RELATIVE:], achieved,
-                            jnp.stack([jnp.sin(state.heading), jnp.cos(state.heading)])])
-    return core.astype(jnp.float32), achieved, goal
+    return llc_core(state, params, state.battery_wh), achieved, goal
 
 
-def compose_goal(core: jax.Array, goal: jax.Array) -> jax.Array:
-    """Network input: core, goal, and distance and bearing (sin, cos) to it from the heading."""
-    position, sin_h, cos_h = core[..., -4:-2], core[..., -2], core[..., -1]
-    return jnp.concatenate([core, goal, goal_relative(position, sin_h, cos_h, goal)], axis=-1)
-
-
-GOAL_REACHED, GOAL_MISSED = 1.0, 0.0  # the mission task's sparse reward (module docstring)
-
-
-def goal_reward(params: EnvParams, reached: float = GOAL_REACHED_REWARD,
-                missed: float = GOAL_STEP_REWARD):
-    """Sparse goal reward: ``reached`` within the reach radius, else ``missed`` (defaults:
-    the Gymnasium face's 0 / -1)."""
-    def reward(achieved_goal, goal, extras=None):
-        gap = jnp.linalg.norm(achieved_goal - goal, axis=-1) * params.area_m
-        return jnp.where(gap <= params.reach_radius_m, reached, missed).astype(jnp.float32)
-
-    return reward
-
-
-def her_task(scenario: Scenario, her: HERConfig | None = None, eval_episodes: int = 200,
+def her_task(scenario: Scenario, her: HERConfig | None = None,
+             rewards: GoalReward | None = None, eval_episodes: int = 200,
              eval_seed: int = 0) -> Task:
     params = scenario.to_params()
     her = her or HERConfig()
-    reward_fn = goal_reward(params, GOAL_REACHED, GOAL_MISSED)
+    rewards = rewards or GoalReward()
+    reward_fn = goal_task_reward_fn(params, rewards)
 
     def sim_step(key, state, action):
-        _, goal = goals(state, params)
-        _, state, _, terminated, truncated, info = step(key, state, action, params)
-        return state, reward_fn(state.position / params.area_m, goal), terminated, truncated, info
+        _, state, reward, terminated, truncated, info = step(key, state, action, params)
+        return state, reward, terminated, truncated, info  # the mission reward, for the charts
+
+    def store(t: Transition, state, next_state, info) -> Transition:
+        crash = crashed(info)
+        other = goal_free_reward(rewards, params, info)
+        goal_xy = t.goal * params.area_m
+        reached = goal_reached(goal_xy, state.position, next_state.position,
+                               params.reach_radius_m)
+        stored = goal_transition(params, t.obs, t.action, t.next_obs, state.position,
+                                 next_state.position, goal_xy, other, crash, reached,
+                                 t.terminated | t.truncated)
+        return stored.replace(reward=reward_fn(stored.achieved_goal, stored.goal,
+                                               stored.extras))
+
+    def sample(buffer, key, batch_size):
+        return sample_llc(buffer, key, batch_size, her, reward_fn, params)
 
     return Task(
         name=f"sac_her/{scenario.name}", obs_dim=HER_FEATURES, action_dim=2,
         max_episode_steps=int(params.max_steps),
         reset=lambda key: reset(key, params)[1], step=sim_step,
-        observe=lambda state: her_observe(state, params), compose=compose_goal,
-        reward_fn=reward_fn, her=her,
-        evaluate=sim_evaluator(scenario, "sac_her", her_observe, compose_goal, eval_episodes,
+        observe=lambda state: her_observe(state, params), compose=llc_compose,
+        reward_fn=reward_fn, her=her, store=store, sample=sample,
+        evaluate=sim_evaluator(scenario, "sac_her", her_observe, llc_compose, eval_episodes,
                                eval_seed),
-        policy=sim_policy("sac_her", her_observe, compose_goal),
-        describe={"scenario": scenario.to_dict(), "reward": "goal (1 reached / 0)",
+        policy=sim_policy("sac_her", her_observe, llc_compose),
+        describe={"scenario": scenario.to_dict(), "reward": "goal task (sim/goal_task.py)",
+                  "goal_reward": io.json_safe(asdict(rewards)),
                   "her": {"strategies": list(her.strategies),
                           "n_sampled_goal": her.n_sampled_goal},
                   "eval_episodes": eval_episodes, "eval_seed": eval_seed})
@@ -130,15 +131,21 @@ def make_trainer(config: SACHERConfig, scenario: str, loop: LoopConfig) -> Train
     if scenario == "pointgoal":
         task = point_goal_task(her=her, eval_episodes=loop.eval_episodes)
     else:
-        task = her_task(load_scenario(scenario), her, loop.eval_episodes, loop.eval_seed)
+        task = her_task(load_scenario(scenario), her, config.rewards, loop.eval_episodes,
+                        loop.eval_seed)
     return make_train(train_config(config.sac, loop), task, algo="sac_her")
 
 
 def from_description(build: dict) -> Trainer:
     scenario, sac, loop = describe_loop(build)
-    her = build["task_config"]["her"]
+    task_config = build["task_config"]
+    if "goal_reward" not in task_config:
+        raise ValueError("a sac_her run from before the goal-task reward (issue 13: sparse "
+                         "reward, every target in the view); retrain it")
+    her = task_config["her"]
+    rewards = GoalReward(**task_config["goal_reward"])
     task = her_task(scenario, HERConfig(tuple(her["strategies"]), her["n_sampled_goal"]),
-                    loop.eval_episodes, loop.eval_seed)
+                    rewards, loop.eval_episodes, loop.eval_seed)
     return make_train(train_config(sac, loop), task, algo="sac_her")
 
 
@@ -147,5 +154,6 @@ ALGORITHM = Algorithm(
     summary="SAC + HER: goal-conditioned flat SAC with hindsight replay",
     config_type=SACHERConfig, make_trainer=make_trainer, from_description=from_description,
     options={**SAC_OPTIONS, "her_strategy": Option(("her_strategies",)),
-             "n_sampled_goal": Option(("n_sampled_goal",))})
+             "n_sampled_goal": Option(("n_sampled_goal",))},
+    updates=lambda c: {"SAC": float(c.sac.updates_per_step)})
 

@@ -129,7 +129,8 @@ def register(app: typer.Typer) -> None:
         pretrained: PretrainedOpt = None,
     ) -> None:
         """Fly a fixed set of seeded missions and report success, collision, depletion,
-        reward, energy per delivery, path length and mission time."""
+        reward, energy per delivery, path length and mission time, and why each mission ended
+        (success, obstacle, boundary, depletion, timeout), at which leg and what speed."""
         from eahrl.evaluation import evaluate as run_evaluation
         from eahrl.sim.scenarios import load_scenario
 
@@ -151,8 +152,10 @@ def register(app: typer.Typer) -> None:
             table = Table(title=f"{policy} on {scen.name}, {episodes} missions from seed {seed}")
             table.add_column("metric")
             table.add_column("value", justify="right")
+            from eahrl.evaluation import END_KEYS, describe_ends
+
             for k, v in result.items():
-                if k == "ci95":
+                if k == "ci95" or k in END_KEYS:  # the end causes: the lines below
                     continue
                 text = f"{v:.4g}" if isinstance(v, float) else str(v)
                 if k in result["ci95"]:
@@ -160,6 +163,8 @@ def register(app: typer.Typer) -> None:
                     text += f"  [{low:.4g}, {high:.4g}]"
                 table.add_row(k, text)
             Console().print(table)
+            for line in describe_ends(result):
+                typer.echo(line)
 
     @bench.command("env")
     @fail_cleanly

@@ -63,7 +63,8 @@ class Budget:
     seeds: int
     """Default number of seeds (paper: 3)."""
     learning_starts: int = 100
-    """Random steps before updates start (shared option)."""
+    """Environment steps (all lanes of a seed) with random actions before updates start
+    (shared option)."""
     buffer_size: int = 1_000_000
     """Replay capacity per seed (shared option)."""
     chunk_steps: int = 1000
@@ -74,7 +75,7 @@ class Budget:
     """Episodes before the adaptive switch may happen (paper: after 1000; shared option of
     the algorithms that have a switch)."""
     n_envs: int = 1
-    """Environments per seed (one SAC update per vector step): on a CPU, where the updates
+    """Environments per seed (one update per vector step): on a CPU, where the updates
     dominate, 4 lanes give about 4x the episodes per wall-second for the same updates. An
     algorithm whose loop takes fewer (``Algorithm.max_envs``) gets its maximum."""
     per_algo: dict = field(default_factory=dict)
@@ -102,17 +103,35 @@ BUDGETS: dict[str, Budget] = {
     "smoke": Budget(episodes=2, eval_at=(1,), train_eval_missions=10, test_missions=10,
                     seeds=2, learning_starts=100, buffer_size=5_000, chunk_steps=250,
                     checkpoint_every=1, switch_min_episodes=1),
-    # What fitted this project's 2-core CPU in one session (about 1.5 h for everything): 1500
-    # episodes per run (HAC 500: its one-environment loop is about 4x slower per episode), the
-    # Table 5 points scaled to 20 % and 50 % of the run, 500 test missions per environment.
+    # What fits this project's 2-core CPU in one session: 1500 episodes per run for all four
+    # on one data protocol (issue 13: same episodes, 4 lanes, one update per vector step,
+    # warm-up in environment steps), the Table 5 points scaled to 20 % and 50 % of the run,
+    # 500 test missions per environment.
     "small": Budget(episodes=1500, eval_at=(300, 750), train_eval_missions=100,
                     test_missions=500, seeds=3, learning_starts=1000, buffer_size=300_000,
-                    checkpoint_every=100, switch_min_episodes=300, n_envs=4,
-                    per_algo={"hac": {"episodes": 500, "eval_at": [100, 250]}}),
+                    checkpoint_every=100, switch_min_episodes=300, n_envs=4),
     # The paper's protocol (section 5.3, Table 2): 10,000 episodes, Table 5 points, 3 seeds.
     "paper": Budget(episodes=10_000, eval_at=(2000, 5000), train_eval_missions=200,
                     test_missions=500, seeds=3),
 }
+
+
+def data_protocol(budget: Budget, algos=ALGOS) -> list[dict]:
+    """What each algorithm trains on under ``budget``: episodes, environments per seed,
+    gradient updates per environment step of each level, and the random warm-up in
+    environment steps (the table of docs/reproduce.md, printed in the report)."""
+    rows = []
+    for algo in algos:
+        settings = budget.settings(algo)
+        algorithm = get_algorithm(base_algo(algo))
+        config = algorithm.build_config({"learning_starts": settings["learning_starts"]},
+                                        ablation_sets(algo))
+        n_envs = settings["n_envs"]
+        updates = algorithm.updates_per_vector_step(config)
+        rows.append({"algo": algo, "episodes": settings["episodes"], "n_envs": n_envs,
+                     "updates_per_env_step": {k: v / n_envs for k, v in updates.items()},
+                     "warmup_env_steps": settings["learning_starts"]})
+    return rows
 
 
 def get_budget(name: str) -> Budget:

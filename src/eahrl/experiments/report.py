@@ -30,6 +30,7 @@ from eahrl.experiments.protocol import (
     ALGOS,
     TEST_ENVS,
     TEST_SEED,
+    data_protocol,
     eval_dir,
     label,
     paper_point,
@@ -276,6 +277,77 @@ def table6(out: Path, plan, evals: dict) -> dict:
     return {"csv": rows, "md": text}
 
 
+# --- why the missions ended ------------------------------------------------------------------
+
+
+def end_cause_shares(plan, evals: dict) -> tuple[dict, list[str]]:
+    """({env: {algo: {cause: mean share over seeds, "_seeds": n, "_obstacle_speed": m/s}
+    or None}}, notes): the planner last; evaluations without end causes (written before
+    they were recorded) are left out, each named in a note."""
+    from eahrl.evaluation import END_CAUSES
+
+    shares, notes = {}, []
+    for env in TEST_ENVS:
+        shares[env] = {}
+        for algo in list(plan.algos) + ["planner"]:
+            kept = []
+            for seed, result in evals[algo].items():
+                r = result[env]
+                if isinstance(r.get("end_causes"), dict):
+                    kept.append(r)
+                else:
+                    where = algo if seed is None else f"{algo}/seed{seed}"
+                    notes.append(f"eval/{where}/{env}.json has no end causes (written before "
+                                 f"they were recorded): left out")
+            if not kept:
+                shares[env][algo] = None
+                continue
+            cell = {c: float(np.mean([r["end_causes"].get(c) or 0.0 for r in kept]))
+                    for c in END_CAUSES}
+            speeds = _finite(r.get("end_speed_mps", {}).get("obstacle") for r in kept)
+            cell.update(_seeds=len(kept),
+                        _obstacle_speed=float(np.mean(speeds)) if speeds else float("nan"))
+            shares[env][algo] = cell
+    return shares, notes
+
+
+def end_cause_table(shares: dict, notes: list[str]) -> str:
+    """The Markdown table of :func:`end_cause_shares` (percent of missions)."""
+    from eahrl.evaluation import END_CAUSES
+
+    rows = []
+    for env, by_algo in shares.items():
+        for algo, cell in by_algo.items():
+            if cell is None:
+                rows.append([env, label(algo)] + ["n/a"] * (len(END_CAUSES) + 2))
+                continue
+            rows.append([env, label(algo)] + [_fmt(cell[c], True) for c in END_CAUSES]
+                        + [_fmt(cell["_obstacle_speed"], False), str(cell["_seeds"])])
+    header = ["env", "algorithm"] + [f"{c} (%)" for c in END_CAUSES] + [
+        "obstacle impact speed (m/s)", "evaluations"]
+    text = ("Why each test mission ended (exactly one cause per mission: success, obstacle "
+            "hit, area left, battery depleted, step limit reached; collision = obstacle + "
+            "boundary), in percent of missions, mean over the seeds' evaluations (the planner: "
+            "its one evaluation); the impact speed is the mean speed flown on the step that "
+            "hit an obstacle (`n/a`: none did). Missions per leg and per cause are in each "
+            "`eval/**/<env>.json` (`failures_by_leg`, `missions`).\n\n"
+            + _md_table(header, rows))
+    if notes:
+        text += "\n" + "\n".join(f"Note: {n}." for n in notes) + "\n"
+    return text
+
+
+def failure_causes_figure(out: Path, shares: dict) -> str:
+    """``failure_causes.png``: per test environment a stacked bar of the end causes per
+    algorithm and the planner (mean over seeds)."""
+    from eahrl.viz.failure_causes import failure_causes_figure as figure
+
+    labels = {algo: label(algo) for by_algo in shares.values() for algo in by_algo}
+    fig = figure(shares, labels=labels,
+                 title="why the test missions ended (mean over seeds; n/a: not recorded)")
+    return _save(fig, out / "failure_causes.png")
+
+
 # --- figures ---------------------------------------------------------------------------------
 
 
@@ -442,6 +514,19 @@ def _unit_walls(out: Path, plan) -> dict:
     return walls
 
 
+def data_protocol_table(budget, algos) -> str:
+    """The data every algorithm trains on (:func:`eahrl.experiments.protocol.data_protocol`)."""
+    rows = []
+    for r in data_protocol(budget, algos):
+        updates = ", ".join(f"{level} {rate:.4g}" for level, rate in
+                            r["updates_per_env_step"].items())
+        rows.append([label(r["algo"]), f"{r['episodes']:,}", str(r["n_envs"]), updates,
+                     f"{r['warmup_env_steps']:,}"])
+    return _md_table(["algorithm", "episodes", "environments per seed",
+                      "updates per environment step", "random warm-up (environment steps)"],
+                     rows)
+
+
 def write_all(out: Path, plan, units: list[dict], command: str | None, backend: str,
               jobs: int, wall_s: float, log) -> list[str]:
     from dataclasses import asdict
@@ -449,7 +534,11 @@ def write_all(out: Path, plan, units: list[dict], command: str | None, backend: 
 
     runs, evals = load_runs(out, plan), load_evals(out, plan)
     t5, t6 = table5(out, plan, runs), table6(out, plan, evals)
-    figures = training_figures(out, plan, runs) + [energy_figure(out, plan, evals)]
+    shares, end_notes = end_cause_shares(plan, evals)
+    for note in end_notes:
+        log(f"  {note}")
+    figures = training_figures(out, plan, runs) + [energy_figure(out, plan, evals),
+                                                   failure_causes_figure(out, shares)]
     missions = mission_figures(out, plan, log)
     walls = _unit_walls(out, plan)
     done = {u["status"] for u in units}
@@ -470,13 +559,18 @@ def write_all(out: Path, plan, units: list[dict], command: str | None, backend: 
         "Each run is an ordinary `eahrl train` run directory; the first one is, e.g.:", "",
         "    " + " ".join(plan.train_command(plan.algos[0], plan.seeds[0], out)), "",
         "## Budget", "", _md_table(["setting", "value"], budget_rows),
+        "## Data protocol", "", data_protocol_table(plan.budget, plan.algos),
         "## Table 5 (training)", "", t5["md"].split("\n", 2)[2],
         "## Table 6 (test environments)", "", t6["md"].split("\n", 2)[2],
+        "## Why the missions ended (test environments)", "",
+        end_cause_table(shares, end_notes),
         "## Figures", "",
         "- Fig. 5, average reward over training: ![](fig5_reward.png)",
         "- Fig. 6, success rate over training: ![](fig6_success.png)",
         "- Fig. 7, energy per delivery over training: ![](fig7_energy.png)",
         "- Energy relative to the planner: ![](energy_vs_planner.png)",
+        "- Why the test missions ended, per environment and algorithm: "
+        "![](failure_causes.png)",
     ] + [f"- Fig. {8 + i}, a mission of {env} flown by the proposed agent (seed "
          f"{plan.seeds[0]}): ![]({m})" for i, (env, m) in enumerate(zip(TEST_ENVS, missions,
                                                                        strict=True))] + [

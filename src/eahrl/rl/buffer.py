@@ -92,8 +92,14 @@ class ReplayBuffer:
     head: jax.Array  # transitions written per lane so far
 
 
-def buffer_init(capacity: int, n_lanes: int, example: Transition) -> ReplayBuffer:
-    """An empty buffer of ``capacity`` transitions (split over lanes) shaped like ``example``."""
+def buffer_init(capacity: int, n_lanes: int, example: Transition,
+                lane_heads: bool = False) -> ReplayBuffer:
+    """An empty buffer of ``capacity`` transitions (split over lanes) shaped like ``example``.
+
+    ``lane_heads``: every lane keeps its own write count, so :func:`buffer_add` can write
+    some lanes and not others (``write``): for transitions that end at different steps in
+    different lanes, as HAC's subgoal windows do. Otherwise all lanes write every step.
+    """
     per_lane = capacity // n_lanes
     if per_lane < 1:
         raise ValueError(f"buffer capacity {capacity} is smaller than the {n_lanes} lanes")
@@ -104,7 +110,12 @@ def buffer_init(capacity: int, n_lanes: int, example: Transition) -> ReplayBuffe
         ep_start=jnp.zeros((n_lanes, per_lane), jnp.int32),
         ep_end=jnp.full((n_lanes, per_lane), UNFINISHED, jnp.int32),
         lane_start=jnp.zeros(n_lanes, jnp.int32),
-        head=jnp.int32(0))
+        head=jnp.zeros(n_lanes, jnp.int32) if lane_heads else jnp.int32(0))
+
+
+def lane_head(buffer: ReplayBuffer, lane: jax.Array) -> jax.Array:
+    """Transitions written so far to each of the lanes ``lane``."""
+    return buffer.head[lane] if buffer.head.ndim else buffer.head
 
 
 def capacity_per_lane(buffer: ReplayBuffer) -> int:
@@ -112,13 +123,18 @@ def capacity_per_lane(buffer: ReplayBuffer) -> int:
 
 
 def buffer_add(buffer: ReplayBuffer, transitions: Transition, max_episode_steps: int,
-               track_episodes: bool = True) -> ReplayBuffer:
-    """Append one transition per lane (leaves [L, ...]).
+               track_episodes: bool = True, write: jax.Array | None = None) -> ReplayBuffer:
+    """Append one transition per lane (leaves [L, ...]), or only in the lanes where ``write``
+    ([L] bool) is set (a buffer with ``lane_heads``).
 
     With ``track_episodes`` the end of a finished episode is written back over the window of
     ``max_episode_steps`` slots from its start, so later samples can find it; without it
     (plain SAC) only the ring is written.
     """
+    if buffer.head.ndim:
+        return _add_lanes(buffer, transitions, max_episode_steps, track_episodes, write)
+    if write is not None:
+        raise ValueError("buffer_add(write=...) needs a buffer made with lane_heads=True")
     cap = capacity_per_lane(buffer)
     slot = buffer.head % cap
     data = jax.tree_util.tree_map(lambda d, x: d.at[:, slot].set(x), buffer.data, transitions)
@@ -138,8 +154,36 @@ def buffer_add(buffer: ReplayBuffer, transitions: Transition, max_episode_steps:
                         head=buffer.head + 1)
 
 
+def _add_lanes(buffer: ReplayBuffer, transitions: Transition, max_episode_steps: int,
+               track_episodes: bool, write: jax.Array | None) -> ReplayBuffer:
+    """:func:`buffer_add` with a write count per lane."""
+    cap = capacity_per_lane(buffer)
+    n_lanes = buffer.ep_start.shape[0]
+    write = jnp.ones(n_lanes, bool) if write is None else write
+    rows = jnp.arange(n_lanes)
+    slot = jnp.where(write, buffer.head % cap, cap)  # out of range: dropped
+    data = jax.tree_util.tree_map(lambda d, x: d.at[rows, slot].set(x, mode="drop"),
+                                  buffer.data, transitions)
+    ep_start = buffer.ep_start.at[rows, slot].set(buffer.lane_start, mode="drop")
+    ep_end = buffer.ep_end.at[rows, slot].set(UNFINISHED, mode="drop")
+    done = write & (transitions.terminated | transitions.truncated)
+    if track_episodes:
+        offsets = jnp.arange(min(max_episode_steps, cap))
+        absolute = buffer.lane_start[:, None] + offsets[None]  # [L, W]
+        back = done[:, None] & (absolute <= buffer.head[:, None])
+        slots = absolute % cap
+        old = jnp.take_along_axis(ep_end, slots, axis=1)
+        new = jnp.where(back, buffer.head[:, None], old)
+        ep_end = jax.vmap(lambda row, s, v: row.at[s].set(v))(ep_end, slots, new)
+    lane_start = jnp.where(done, buffer.head + 1, buffer.lane_start)
+    return ReplayBuffer(data=data, ep_start=ep_start, ep_end=ep_end, lane_start=lane_start,
+                        head=buffer.head + write.astype(jnp.int32))
+
+
 def buffer_size(buffer: ReplayBuffer) -> jax.Array:
     """Transitions held (all lanes)."""
+    if buffer.head.ndim:
+        return jnp.sum(jnp.minimum(buffer.head, capacity_per_lane(buffer)))
     return jnp.minimum(buffer.head, capacity_per_lane(buffer)) * buffer.ep_start.shape[0]
 
 
@@ -153,11 +197,12 @@ def relabel_goals(buffer: ReplayBuffer, key: jax.Array, lane: jax.Array, t: jax.
     cap = capacity_per_lane(buffer)
     d = buffer.data
     slot = t % cap
-    oldest = jnp.maximum(buffer.head - cap, 0)
+    head = lane_head(buffer, lane)
+    oldest = jnp.maximum(head - cap, 0)
     start = jnp.maximum(buffer.ep_start[lane, slot], oldest)
     stored_end = buffer.ep_end[lane, slot]
     finished = stored_end != UNFINISHED
-    end = jnp.where(finished, stored_end, buffer.head - 1)
+    end = jnp.where(finished, stored_end, head - 1)
     k_which, k_strategy, k_future, k_episode = jax.random.split(key, 4)
     n = t.shape[0]
     u_future = jax.random.uniform(k_future, (n,))

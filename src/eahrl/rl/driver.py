@@ -122,7 +122,7 @@ class RunSpec:
     episodes: int | None = None
     """Episodes per seed (the run ends when every seed has finished this many)."""
     total_steps: int | None = None
-    """Vector steps per seed instead of (or besides) episodes."""
+    """Environment steps per seed (all its lanes) instead of (or besides) episodes."""
     seeds: tuple[int, ...] = (0,)
     """Training seeds; seed s trains from PRNGKey(s), alone or beside others."""
     eval_at: tuple[int, ...] = PAPER_EVAL_POINTS
@@ -373,14 +373,14 @@ def _evaluate_due(trainer: Trainer, state, i: int, seed: int, episodes: int, ste
                   spec: RunSpec, host: dict, on_chunk) -> None:
     """Seed ``i``'s evaluations due at this chunk boundary (``steps``: vector steps)."""
     done_points = {e["at_episodes"] for e in host["evaluations"].get(str(seed), [])}
-    finished = spec.finished(episodes, steps)
+    env_steps = steps * trainer.n_envs
+    finished = spec.finished(episodes, env_steps)
     due = [p for p in spec.eval_at if p <= episodes and p not in done_points
            and (spec.episodes is None or p < spec.episodes)]
     if not due and not finished:
         return
     on_chunk({"phase": "evaluating", "seed": seed, "final": finished})
     metrics = io.json_safe(trainer.evaluate(state, i))
-    env_steps = steps * trainer.n_envs
     for point in due:
         host["evaluations"].setdefault(str(seed), []).append(
             {"at_episodes": point, "episodes": episodes, "steps": env_steps, "metrics": metrics})

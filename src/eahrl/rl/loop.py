@@ -182,9 +182,15 @@ class Trainer(ChunkedLoop):
 
     def _example_transition(self, env_state) -> Transition:
         obs, achieved, goal = self.task.observe(env_state)
-        return Transition(obs=obs, action=jnp.zeros(self.task.action_dim), reward=jnp.float32(0),
-                          next_obs=obs, terminated=jnp.array(False), truncated=jnp.array(False),
-                          success=jnp.array(False), achieved_goal=achieved, goal=goal)
+        action = jnp.zeros(self.task.action_dim)
+        example = Transition(obs=obs, action=action, reward=jnp.float32(0), next_obs=obs,
+                             terminated=jnp.array(False), truncated=jnp.array(False),
+                             success=jnp.array(False), achieved_goal=achieved, goal=goal)
+        if self.task.store is None:
+            return example
+        # a step only for its shapes (the info the hook reads)
+        next_state, _, _, _, info = self.task.step(jax.random.PRNGKey(0), env_state, action)
+        return self.task.store(example, env_state, next_state, info)
 
     def init(self, key: jax.Array) -> RunnerState:
         n = self.config.n_envs
@@ -206,8 +212,11 @@ class Trainer(ChunkedLoop):
 
         def one(agent, key):
             k_sample, k_update = jax.random.split(key)
-            batch = buffer_sample(buffer, k_sample, cfg.batch_size, task.her, task.reward_fn,
-                                  task.compose)
+            if task.sample is not None:
+                batch = task.sample(buffer, k_sample, cfg.batch_size)
+            else:
+                batch = buffer_sample(buffer, k_sample, cfg.batch_size, task.her,
+                                      task.reward_fn, task.compose)
             agent, info = self.sac.update(agent, batch, k_update)
             return agent, {k: info[k] for k in LOSS_KEYS}
 
@@ -221,15 +230,20 @@ class Trainer(ChunkedLoop):
         policy_action = self.sac.act(rs.agent.actor_params, task.compose(obs, goal), k_act)
         random_action = jax.random.uniform(k_random, (n, task.action_dim), minval=-1.0,
                                            maxval=1.0)
-        action = jnp.where(rs.steps < cfg.learning_starts, random_action, policy_action)
+        # The warm-up counts environment steps (all lanes), the same for every algorithm.
+        warming_up = rs.steps * n < cfg.learning_starts
+        action = jnp.where(warming_up, random_action, policy_action)
         next_state, reward, terminated, truncated, info = jax.vmap(task.step)(
             jax.random.split(k_step, n), rs.env_state, action)
         next_obs, achieved, _ = jax.vmap(task.observe)(next_state)
         success = info["is_success"]
-        buffer = buffer_add(rs.buffer, Transition(
+        stored = Transition(
             obs=obs, action=action, reward=reward, next_obs=next_obs, terminated=terminated,
-            truncated=truncated, success=success, achieved_goal=achieved, goal=goal),
-            task.max_episode_steps, track_episodes=task.her is not None)
+            truncated=truncated, success=success, achieved_goal=achieved, goal=goal)
+        if task.store is not None:
+            stored = jax.vmap(task.store)(stored, rs.env_state, next_state, info)
+        buffer = buffer_add(rs.buffer, stored, task.max_episode_steps,
+                            track_episodes=task.her is not None)
         done = terminated | truncated
         env_state = task.autoreset(k_reset, next_state, done)
         steps = rs.steps + 1
@@ -237,11 +251,11 @@ class Trainer(ChunkedLoop):
         n_updates = cfg.updates_per_step if cfg.updates_per_step else 0
         if n_updates:
             zero_losses = {k: jnp.float32(0.0) for k in LOSS_KEYS}
+            learning = steps * n >= cfg.learning_starts
             agent, losses = jax.lax.cond(
-                steps >= cfg.learning_starts,
-                lambda a: self._updates(a, buffer, k_update),
+                learning, lambda a: self._updates(a, buffer, k_update),
                 lambda a: (a, zero_losses), rs.agent)
-            did_update = (steps >= cfg.learning_starts).astype(jnp.int32) * n_updates
+            did_update = learning.astype(jnp.int32) * n_updates
         else:
             agent, losses, did_update = rs.agent, {k: 0.0 for k in LOSS_KEYS}, jnp.int32(0)
 

@@ -249,6 +249,9 @@ class SAC:
     obs_dim: int
     action_dim: int = 0
     n_actions: int = 0
+    target_bounds: tuple[float, float] | None = None
+    """Clip TD targets to [low, high]: the bound of HAC's upper level, whose rewards are in
+    [-H, 0] (Levy et al. 2019, section 4.3). None: no clip."""
     _nets: tuple = field(init=False, repr=False, compare=False, hash=False)
 
     def __post_init__(self):
@@ -343,8 +346,10 @@ class SAC:
             next_a, next_logp = self._sample(state.actor_params, batch.next_obs, key)
             next_q = self._q(state.target_critic_params, batch.next_obs, next_a)
             next_v = soft_value_continuous(next_q, next_logp, alpha)
-        target = jax.lax.stop_gradient(
-            td_target(batch.reward, batch.terminated, next_v, self.config.gamma))
+        target = td_target(batch.reward, batch.terminated, next_v, self.config.gamma)
+        if self.target_bounds is not None:
+            target = jnp.clip(target, *self.target_bounds)
+        target = jax.lax.stop_gradient(target)
         if self.discrete:
             q_all = self._q(critic_params, batch.obs)
             index = batch.action.astype(jnp.int32)[None, :, None]

@@ -4,7 +4,8 @@ A task bundles a single-environment ``reset``/``step`` (the simulator's signatur
 read the goal-free observation, the achieved goal and the current goal off a state
 (``observe``), how the network input is built from an observation and a goal (``compose``,
 identity for agents without goals), the reward function hindsight relabeling recomputes
-with, the HER strategies (None: plain replay), and a host-side ``evaluate``.
+with, the HER strategies (None: plain replay), and a host-side ``evaluate``. Optional hooks
+(``store``, ``sample``) let a task keep and replay something other than the raw steps.
 """
 
 from __future__ import annotations
@@ -45,6 +46,13 @@ class Task:
     missions (simulator tasks only)."""
     describe: dict | None = None
     """What identifies the task in checkpoints and summaries (scenario, reward, ...)."""
+    store: Callable[..., Any] | None = None
+    """(transition, state, next_state, info) -> the transition the buffer keeps, unbatched;
+    for tasks whose learning problem is not the episode's (SAC + HER stores goal phases with
+    the goal task's reward while the mission goes on). None: the step as it was."""
+    sample: Callable[..., Any] | None = None
+    """(buffer, key, batch_size) -> a :class:`~eahrl.rl.sac.Batch`; None: the buffer's own
+    sampling with ``her``, ``reward_fn`` and ``compose``."""
 
     def autoreset(self, key: jax.Array, states, done: jax.Array):
         """Fresh episodes in the lanes that finished (lanes stacked on axis 0).

@@ -157,10 +157,11 @@ def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
     unchanged (leaf for leaf), the observation is that state's, the reward is 0,
     ``terminated`` and ``truncated`` are False (the end was reported once, on the step that
     ended it), and ``info`` reports no event (``newly_delivered`` 0, no collision, depletion,
-    success or recharge, ``step_energy_wh`` and ``power_w`` 0) while its running totals
-    (``delivered``, ``battery_wh``, ``energy_wh``, ``time_s``, ...) are the final ones. This is
-    what lets fixed-length scans and vmapped batches run missions that end at different
-    times; a Gymnasium env on top keeps the flags set instead (see ``SarDeliveryEnv``).
+    success or recharge, ``step_energy_wh``, ``power_w`` and ``speed_mps`` 0) while its
+    running totals (``delivered``, ``battery_wh``, ``energy_wh``, ``time_s``, ...) are the
+    final ones. This is what lets fixed-length scans and vmapped batches run missions that end
+    at different times; a Gymnasium env on top keeps the flags set instead (see
+    ``SarDeliveryEnv``).
     """
     if jnp.shape(action) != (2,):
         raise ValueError(f"action: expected shape (2,) (speed and heading commands), got shape "
@@ -259,6 +260,10 @@ def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
         "energy_wh": new_state.energy_wh,
         "step_energy_wh": jnp.where(frozen, 0.0, energy_used),
         "power_w": jnp.where(frozen, 0.0, power_w),
+        # The speed flown on the step: the drone covers its segment at the mean of its old and
+        # new speed, so this is the speed at the step's end, a collision's or depletion's
+        # included (``state.speed`` is set to 0 on a failure and cannot tell it); 0 if frozen.
+        "speed_mps": jnp.where(frozen, 0.0, v_mean).astype(jnp.float32),
         "min_obstacle_distance_m": clearance,
         "in_safety_zone": clearance < params.safety_distance_m,
         "time_s": new_state.time_s,

@@ -349,7 +349,8 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
     def _step(self, rs: HRLState, _):
         cfg, n, p = self.config, self.n_envs, self.params
         key, k_lanes, k_reset, k_dec, k_llc, k_hlc = jax.random.split(rs.key, 6)
-        explore_llc = rs.steps < cfg.llc.learning_starts
+        # The warm-up counts environment steps (all lanes), as for every algorithm.
+        explore_llc = rs.steps * self.n_envs < cfg.llc.learning_starts
         explore_hlc = rs.hlc_buffer.head < cfg.hlc_learning_starts
         frac = self._margin_frac(rs.margin)
         switched = rs.switch.switched
@@ -410,7 +411,7 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
         steps = rs.steps + 1
 
         losses = dict(chunk.losses)
-        llc_on = steps >= cfg.llc.learning_starts
+        llc_on = steps * self.n_envs >= cfg.llc.learning_starts
 
         def llc_branch(agent):
             agent, info = self._llc_update(agent, llc_buffer, k_llc)
@@ -496,4 +497,5 @@ ALGORITHM = hierarchy_algorithm(
              "no_predictor": Option(("use_predictor",), lambda given: not given),
              "no_her": Option(("use_her",), lambda given: not given),
              "switch": Option(("switch_mode",)),
-             "switch_min_episodes": Option(("switch_min_episodes",))})
+             "switch_min_episodes": Option(("switch_min_episodes",))},
+    updates=lambda c: {"LLC": 1.0, "HLC": 1.0 / c.hlc_updates_every})
