@@ -119,9 +119,8 @@ def fly_until_the_end(env, action, limit=600):
     raise AssertionError("the mission did not end")
 
 
-@pytest.mark.parametrize("reward_mode", ["mission", "goal"])
-def test_step_after_termination_warns_and_keeps_terminated(reward_mode):
-    env = SarDeliveryEnv("E1", reward_mode=reward_mode)
+def test_step_after_termination_warns_and_keeps_terminated():
+    env = SarDeliveryEnv("E1")
     env.reset(seed=4)
     # Full throttle straight ahead: an obstacle or the far edge ends the mission.
     last_obs, _, terminated, truncated, _ = fly_until_the_end(env, np.array([1.0, 0.0]))

@@ -44,16 +44,14 @@ def test_core_and_gym_env_agree_step_by_step():
             break
 
 
-def test_compute_reward_is_vectorised_and_matches_goal_mode():
-    env = SarDeliveryEnv("E2", reward_mode="goal")
-    obs, _ = env.reset(seed=1)
-    _, r, _, _, info = env.step(np.zeros(2, np.float32))
-    assert r == env.compute_reward(obs["achieved_goal"] * 0 + env.state.position / 400.0,
-                                   obs["desired_goal"], info)
-    batch = env.compute_reward(np.zeros((5, 2)), np.zeros((5, 2)), [{}] * 5)
-    assert batch.shape == (5,) and np.all(batch == 0.0)
-    far = env.compute_reward(np.zeros((2, 2)), np.ones((2, 2)), [{}] * 2)
-    assert np.all(far == -1.0)
+def test_mission_env_is_not_a_goal_env_and_the_goal_mode_points_to_the_goal_env():
+    """Its reward is the mission reward, not a function of the goals: no compute_reward (the
+    goal task is eahrl/SarDeliveryGoal-v0, tests/test_gym_goal_env.py)."""
+    env = SarDeliveryEnv("E2")
+    assert not hasattr(env, "compute_reward")
+    assert not hasattr(SarDeliveryVectorEnv(2, "E2"), "compute_reward")
+    with pytest.raises(ValueError, match="eahrl/SarDeliveryGoal-v0"):
+        SarDeliveryEnv("E2", reward_mode="goal")
 
 
 def test_vector_env_runs_n_missions_with_autoreset():

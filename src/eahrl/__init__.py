@@ -1,6 +1,7 @@
 """eahrl: energy-aware hierarchical RL for search-and-rescue delivery drones.
 
-Importing the package registers the Gymnasium environment ``eahrl/SarDelivery-v0``.
+Importing the package registers the Gymnasium environments ``eahrl/SarDelivery-v0`` (one
+mission, the mission reward) and ``eahrl/SarDeliveryGoal-v0`` (one leg, the goal task).
 """
 
 __version__ = "0.1.0"
