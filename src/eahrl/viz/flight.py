@@ -43,6 +43,11 @@ def upper_choices(policy: Policy, params, reset_key) -> np.ndarray:
     return np.stack(goals)
 
 
+OUTCOME_WORDS = {"success": "success", "obstacle": "obstacle hit", "boundary": "left the area",
+                 "depletion": "battery depleted", "timeout": "timeout"}
+"""How a figure's title names each end of a mission (evaluation.END_CAUSES)."""
+
+
 def fly_and_draw(scenario_name: str, seed: int, policy_name: str, out: Path,
                  policy: Policy | None = None) -> dict:
     """Fly mission `seed` of a scenario and write its figure; return the mission's figures.
@@ -81,9 +86,9 @@ def fly_and_draw(scenario_name: str, seed: int, policy_name: str, out: Path,
         waypoints = plan_mission(first, params).waypoints
     elif policy.upper_goal is not None:
         waypoints = upper_choices(policy, params, keys[0])
-    summary = summarise(mission_outcomes(final, infos))
-    outcome = ("success" if summary["success_rate"] else "collision" if summary["collision_rate"]
-               else "battery depleted" if summary["depletion_rate"] else "timeout")
+    outcomes = mission_outcomes(final, infos)
+    summary = summarise(outcomes)
+    outcome = OUTCOME_WORDS[str(outcomes["end"][0])]
     title = (f"{scenario.name}, seed {seed}, {policy_name}: {outcome}; "
              f"{summary['mean_energy_wh']:.2f} Wh, {summary['mean_path_length_m']:.0f} m, "
              f"{summary['mean_mission_time_s']:.0f} s")
