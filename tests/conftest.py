@@ -59,3 +59,15 @@ def params():
 @pytest.fixture(scope="session")
 def jit_step():
     return jax.jit(sim.step)
+
+
+@pytest.fixture
+def sim_logs(tmp_path):
+    """Five short simulator-format flights (enough for 2-fold CV with tiny networks); the
+    input-check tests of the battery and energy commands share them."""
+    from test_input_checks import power_flight
+
+    from eahrl.telemetry import write_csv
+
+    write_csv([power_flight(str(i), 40 + 4 * i, i) for i in range(5)], tmp_path / "logs" / "a.csv")
+    return tmp_path / "logs"

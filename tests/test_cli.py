@@ -75,9 +75,18 @@ def test_bootstrap_interval_brackets_the_mean_and_is_reproducible():
     assert bootstrap_ci95(np.ones(10)) == [1.0, 1.0]
 
 
-def test_demo_without_a_shipped_agent_says_so_and_flies_the_planner(tmp_path):
-    result = runner.invoke(app, ["demo", "--pretrained", "no_such_agent", "--out",
-                                 str(tmp_path), "--scenario", "E2", "--seed", "4"])
+def _no_agents(tmp_path, monkeypatch):
+    """No shipped and no exported agent: what a demo without --pretrained meets then."""
+    from eahrl.agents import loading
+
+    monkeypatch.setattr(loading, "AGENTS_DIR", tmp_path / "no_shipped_agents")
+    monkeypatch.setenv("EAHRL_AGENTS_DIR", str(tmp_path / "no_user_agents"))
+
+
+def test_demo_without_a_shipped_agent_says_so_and_flies_the_planner(tmp_path, monkeypatch):
+    _no_agents(tmp_path, monkeypatch)
+    result = runner.invoke(app, ["demo", "--out", str(tmp_path), "--scenario", "E2",
+                                 "--seed", "4"])
     assert result.exit_code == 0, result.output
     notices = [line for line in result.output.splitlines() if "planner flies instead" in line]
     assert len(notices) == 1, result.output
@@ -87,11 +96,11 @@ def test_demo_without_a_shipped_agent_says_so_and_flies_the_planner(tmp_path):
     assert (tmp_path / "mission.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_demo_draws_a_fresh_mission_each_time(tmp_path):
+def test_demo_draws_a_fresh_mission_each_time(tmp_path, monkeypatch):
+    _no_agents(tmp_path, monkeypatch)
     seeds = set()
     for i in range(2):
-        result = runner.invoke(app, ["demo", "--pretrained", "no_such_agent", "--out",
-                                     str(tmp_path / str(i))])
+        result = runner.invoke(app, ["demo", "--out", str(tmp_path / str(i))])
         assert result.exit_code == 0, result.output
         seeds.add(json.loads((tmp_path / str(i) / "metrics.json").read_text())["seed"])
     assert len(seeds) == 2

@@ -112,13 +112,6 @@ def power_flight(fid: str, n: int, seed: int) -> Flight:
 
 
 @pytest.fixture
-def sim_logs(tmp_path: Path) -> Path:
-    """Five short simulator-format flights (enough for 2-fold CV with tiny networks)."""
-    write_csv([power_flight(str(i), 40 + 4 * i, i) for i in range(5)], tmp_path / "logs" / "a.csv")
-    return tmp_path / "logs"
-
-
-@pytest.fixture
 def no_work(monkeypatch):
     """Replace the long computations with functions that fail the test when called."""
     from eahrl.battery import simulate as sim_mod

@@ -20,7 +20,7 @@ from eahrl.cli.energy import (
     load_flights,
     require,
 )
-from eahrl.cli.paths import check_writable_dir
+from eahrl.cli.paths import check_dir_creatable
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -29,6 +29,11 @@ DtOpt = Annotated[
 ]
 #: Seeds go to NumPy (non-negative) and JAX (64-bit).
 SEED_MAX = 2**63 - 1
+#: Most missions one `battery simulate` flies: they fly as one batch, and all their logs stay in
+#: memory until written (up to some 40 kB per mission of 500 steps).
+MAX_MISSIONS = 100_000
+#: The paper's chosen setting (Table 4), what --no-grid trains unless told otherwise.
+PAPER_DROPOUT, PAPER_LEARNING_RATE = 0.5, 1e-3
 
 
 def use_all_cpu_cores() -> int:
@@ -92,15 +97,21 @@ def fit(
     ] = 1,
     dt: DtOpt = 1.0,
     dropout: Annotated[
-        float,
-        typer.Option(help="With --no-grid: dropout rate (paper's choice 0.5; 0 to 0.95)."),
-    ] = 0.5,
-    learning_rate: Annotated[
-        float,
+        float | None,
         typer.Option(
-            help="With --no-grid: Adam learning rate (paper's choice 0.001; above 0, at most 1)."
+            help="With --no-grid: dropout rate (default: the paper's choice 0.5; 0 to 0.95). "
+            "The grid tries its own.",
+            show_default=False,
         ),
-    ] = 1e-3,
+    ] = None,
+    learning_rate: Annotated[
+        float | None,
+        typer.Option(
+            help="With --no-grid: Adam learning rate (default: the paper's choice 0.001; above "
+            "0, at most 1). The grid tries its own.",
+            show_default=False,
+        ),
+    ] = None,
     hidden: Annotated[
         int,
         typer.Option(
@@ -145,6 +156,21 @@ def fit(
     """Cross-validate (grouped by flight), pick the best setting, train the final model to OUT."""
     # Every option and output path is checked before any work: a refusal costs a second, not
     # the training.
+    if grid:
+        given = [(o, i) for o, v, i in (("--dropout", dropout, 0),
+                                        ("--learning-rate", learning_rate, 1)) if v is not None]
+        if given:
+            from eahrl.battery.train import GRID
+
+            option, i = given[0]
+            tried = ", ".join(f"{v:g}" for v in sorted({g[i] for g in GRID}, reverse=True))
+            fail(f"{option}: the grid (--grid, the default) sets it, trying {tried}; give "
+                 "--no-grid to train one setting")
+        if not cv:
+            fail("--no-cv: the grid (--grid, the default) cross-validates every setting; "
+                 "give --no-grid --no-cv to train one setting without cross-validation")
+    dropout = PAPER_DROPOUT if dropout is None else dropout
+    learning_rate = PAPER_LEARNING_RATE if learning_rate is None else learning_rate
     require("--epochs", epochs, at_least=1)
     require("--folds", folds, at_least=2)
     require("--stride", stride, at_least=1)
@@ -401,8 +427,19 @@ def evaluate(
 
 @app.command()
 def simulate(
-    out: Annotated[Path, typer.Option("--out", help="Directory to write telemetry CSVs into.")],
-    missions: Annotated[int, typer.Option(help="Missions to fly (one flight each; >= 1).")] = 64,
+    out: Annotated[
+        Path,
+        typer.Option(
+            "--out", help="Directory to write telemetry CSVs into (created once they are flown)."
+        ),
+    ],
+    missions: Annotated[
+        int,
+        typer.Option(
+            help=f"Missions to fly (one flight each; 1 to {MAX_MISSIONS:,}: their logs are held "
+            "in memory until written)."
+        ),
+    ] = 64,
     seed: Annotated[int, typer.Option(help="Seed of the missions and the pilot (64-bit).")] = 0,
     scenario: Annotated[str, typer.Option(help="Scenario preset or TOML file.")] = "train",
     per_file: Annotated[int, typer.Option(help="Flights per CSV file (>= 1).")] = 16,
@@ -410,11 +447,11 @@ def simulate(
 ) -> None:
     """Fly seeded missions in the simulator with a stochastic pilot and write schema telemetry
     (read back with --format sim), for training the agents' predictor."""
-    require("--missions", missions, at_least=1)
+    require("--missions", missions, at_least=1, at_most=MAX_MISSIONS)
     require("--seed", seed, at_least=-SEED_MAX - 1, at_most=SEED_MAX)
     require("--per-file", per_file, at_least=1)
     try:
-        check_writable_dir(out, "--out")
+        check_dir_creatable(out, "--out")  # nothing is created until there is data to write
     except UserError as exc:
         fail(str(exc))
     from eahrl.battery.simulate import simulate_flights

@@ -24,6 +24,15 @@ class UserError(ValueError):
     """Bad input from the user: printed as one line, exit status 2."""
 
 
+def check_between(option: str, value: int, low: int, high: int, why: str = "") -> int:
+    """Refuse (:class:`UserError`, one line naming ``option``) a count outside [low, high];
+    ``why`` says where the upper bound comes from."""
+    if not low <= value <= high:
+        raise UserError(f"{option}: must be between {low:,} and {high:,}"
+                        f"{f' ({why})' if why else ''}, got {value}")
+    return value
+
+
 def fail_cleanly(command: Callable) -> Callable:
     """Turn the errors that bad input raises into `error: <one line>` and exit status 2.
 

@@ -11,7 +11,7 @@ from typing import Annotated
 import typer
 
 from eahrl.cli.common import UserError, echo_json
-from eahrl.cli.paths import check_distinct, check_writable
+from eahrl.cli.paths import FIGURE_FORMATS, check_distinct, check_figure, check_writable
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -83,13 +83,19 @@ def require(
     fail(f"{option} {shown}: must be {kind} {' and '.join(bounds)}")
 
 
+FIGURE_OPTIONS = ("--plot", "--cv-plot")
+"""The output options that are figures: their extension must name a format matplotlib saves."""
+PLOT_HELP = f"({', '.join('.' + f for f in FIGURE_FORMATS[:3])}, ...; none: png)"
+
+
 def check_outputs(files: dict[str, Path | None]) -> None:
-    """Before any work: every output file (option -> path, None: not written) can be written
-    and no two are the same file (:mod:`eahrl.cli.paths`); else one error line."""
+    """Before any work: every output file (option -> path, None: not written) can be written,
+    figures (:data:`FIGURE_OPTIONS`) in a format they can be saved in, and no two are the same
+    file (:mod:`eahrl.cli.paths`); else one error line."""
     try:
         for option, path in files.items():
             if path is not None:
-                check_writable(path, option)
+                (check_figure if option in FIGURE_OPTIONS else check_writable)(path, option)
         check_distinct(files)
     except UserError as exc:
         fail(str(exc))
@@ -138,7 +144,9 @@ def calibrate(
         bool, typer.Option(help="Add steady-hover bins from take-off/landing.")
     ] = True,
     plot: Annotated[
-        Path | None, typer.Option("--plot", help="Write the power-vs-speed figure here.")
+        Path | None, typer.Option(
+            "--plot", help=f"Write the power-vs-speed figure here {PLOT_HELP}."
+        )
     ] = None,
     as_json: JsonOpt = False,
 ) -> None:
@@ -197,7 +205,9 @@ def evaluate(
     rotor_radius: RadiusOpt = 0.175,
     hover: Annotated[bool, typer.Option(help="Add steady-hover bins when fitting.")] = True,
     plot: Annotated[
-        Path | None, typer.Option("--plot", help="Write the power-vs-speed figure here.")
+        Path | None, typer.Option(
+            "--plot", help=f"Write the power-vs-speed figure here {PLOT_HELP}."
+        )
     ] = None,
     as_json: JsonOpt = False,
 ) -> None:

@@ -64,6 +64,23 @@ def check_writable(path: str | Path, option: str) -> Path:
     return path
 
 
+#: Figure formats the plotting commands write (the file's extension picks one; none: png):
+#: what matplotlib saves with no extra software (pgf needs LaTeX, so it is not among them).
+FIGURE_FORMATS = ("png", "pdf", "svg", "svgz", "eps", "ps", "jpg", "jpeg", "tif", "tiff", "webp")
+
+
+def check_figure(path: str | Path, option: str) -> Path:
+    """:func:`check_writable`, and the extension names a format the figure can be saved in
+    (:data:`FIGURE_FORMATS`; no extension: png), so a figure written after the work cannot
+    fail on its name."""
+    path = check_writable(path, option)
+    ext = path.suffix.lstrip(".").lower()
+    if ext and ext not in FIGURE_FORMATS:
+        raise UserError(f"{option} {path}: cannot save a figure as .{ext}; give one of "
+                        f"{', '.join('.' + f for f in FIGURE_FORMATS)}")
+    return path
+
+
 def check_writable_dir(path: str | Path, option: str) -> Path:
     """Check that files can be written into the folder ``path`` (given as ``option``): it is a
     folder or can be created as one (it is created), and a file can be written in it."""
@@ -72,6 +89,21 @@ def check_writable_dir(path: str | Path, option: str) -> Path:
         raise UserError(f"{option} {path}: is a file; give a folder")
     _make_folder(path, option, path)
     _probe(path, option, path)
+    return path
+
+
+def check_dir_creatable(path: str | Path, option: str) -> Path:
+    """Like :func:`check_writable_dir`, but creates nothing: ``path`` is a folder or can be
+    created as one later (its nearest existing ancestor is a writable folder), so a command
+    that fails before writing leaves no empty folder behind."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise UserError(f"{option} {path}: is a file; give a folder")
+    existing = next(p for p in (path, *path.parents) if p.exists())  # "." or "/" at last
+    if not existing.is_dir():
+        raise UserError(f"{option} {path}: cannot create the folder {path} "
+                        f"({existing} is a file, not a folder)")
+    _probe(existing, option, path)
     return path
 
 

@@ -43,8 +43,9 @@ def register(app: typer.Typer) -> None:
         """
 
         from eahrl.cli.paths import check_writable_dir
-        from eahrl.experiments.reproduce import run_reproduce
+        from eahrl.experiments.reproduce import check_out_dir, run_reproduce
 
+        check_out_dir(out)
         check_writable_dir(out, "--out")
 
         command = shlex.join(["eahrl", *sys.argv[1:]]) if sys.argv[1:2] == ["reproduce"] \
@@ -74,9 +75,20 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Write the acting part of a trained agent (actor parameters and config, no replay
         buffer) so that `--pretrained NAME` loads it with no training run around."""
-        from eahrl.agents.loading import export_agent as export
+        import os
 
-        folder = export(checkpoint, name, seed_index, agents_dir, overwrite=overwrite,
-                        into_package=into_package)
+        from eahrl.agents.loading import export_agent as export
+        from eahrl.agents.loading import user_agents_dir
+        from eahrl.cli.paths import check_dir_creatable
+        from eahrl.rl.checkpoint import quiet_absl
+
+        if agents_dir is not None:  # checked before the run is read (created when written)
+            check_dir_creatable(agents_dir, "--agents-dir")
+        elif not into_package:
+            check_dir_creatable(user_agents_dir(), "$EAHRL_AGENTS_DIR" if os.environ.get(
+                "EAHRL_AGENTS_DIR") else "the agents folder")
+        with quiet_absl():
+            folder = export(checkpoint, name, seed_index, agents_dir, overwrite=overwrite,
+                            into_package=into_package)
         size = sum(p.stat().st_size for p in folder.iterdir())
         typer.echo(f"wrote {folder} ({size / 1024:.0f} KiB)")

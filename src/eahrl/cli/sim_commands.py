@@ -8,12 +8,19 @@ from typing import Annotated
 
 import typer
 
-from eahrl.cli.common import echo_json, fail_cleanly, progress_bar
+from eahrl.cli.common import check_between, echo_json, fail_cleanly, progress_bar
 
 ScenarioOpt = Annotated[str, typer.Option(
     "--scenario", "-s", help="Preset (train, E1, E2, E3, E4) or a TOML scenario file.")]
 PolicyOpt = Annotated[str, typer.Option(
     "--policy", "-p", help="Who flies: planner (classical reference) or random.")]
+
+
+MAX_BATCH = 65_536
+"""Largest batch of `bench env`: the most environments the training loop steps per seed
+(``LoopConfig.n_envs``); each holds a whole mission state in memory."""
+MAX_SCAN_STEPS = 1_000_000  # the training loop's longest chunk (``LoopConfig.chunk_steps``)
+MAX_GYM_STEPS = 10_000_000  # hours of the Python loop (about 1,100 steps/s on a CPU)
 
 
 PretrainedOpt = Annotated[str | None, typer.Option(
@@ -33,8 +40,10 @@ def _agent(policy_name: str, checkpoint: Path | None, pretrained: str | None):
         raise ValueError("give --checkpoint or --pretrained, not both")
     if checkpoint is not None:
         from eahrl.agents.loading import load_agent
+        from eahrl.rl.checkpoint import quiet_absl
 
-        return load_agent(checkpoint)[0]
+        with quiet_absl():  # a damaged checkpoint gets our one line, not orbax's log lines
+            return load_agent(checkpoint)[0]
     if pretrained is not None:
         from eahrl.agents.loading import load_pretrained
 
@@ -57,8 +66,9 @@ def register(app: typer.Typer) -> None:
         scenario: ScenarioOpt = "E1",
         seed: Annotated[int | None, typer.Option(
             help="Mission seed (default: a freshly drawn one, printed and saved).")] = None,
-        pretrained: Annotated[str, typer.Option(
-            help="Shipped agent that flies (name or exported folder).")] = "eahrl",
+        pretrained: Annotated[str | None, typer.Option(
+            help="Agent that flies: a shipped or exported agent's name, or an exported folder "
+                 "(default: the shipped eahrl agent, else the planner).")] = None,
     ) -> None:
         """Fly the shipped proposed agent through a freshly drawn mission of a test
         environment and write the mission figure and its metrics.
@@ -69,16 +79,22 @@ def register(app: typer.Typer) -> None:
         import secrets
 
         from eahrl.agents.loading import resolve_pretrained
+        from eahrl.cli.paths import check_dir_creatable
         from eahrl.io import json_safe, write_json
 
         start = time.perf_counter()
+        check_dir_creatable(out, "--out")  # created when the figure is written
         if seed is None:
             seed = secrets.randbelow(2**31)  # a new mission each time; --seed replays it
-        try:
+        if pretrained is not None:  # asked for by name: it flies, or the demo is refused
             policy = _agent("planner", None, str(resolve_pretrained(pretrained)))
-        except ValueError as exc:
-            typer.echo(f"{exc}; the planner flies instead", err=True)
-            policy = _policy("planner")
+        else:
+            pretrained = "eahrl"
+            try:
+                policy = _agent("planner", None, str(resolve_pretrained(pretrained)))
+            except ValueError as exc:
+                typer.echo(f"{exc}; the planner flies instead", err=True)
+                policy = _policy("planner")
         from eahrl.viz.flight import fly_and_draw
 
         summary = fly_and_draw(scenario, seed, policy.name, out / "mission.png", policy=policy)
@@ -95,7 +111,8 @@ def register(app: typer.Typer) -> None:
         scenario: ScenarioOpt = "E1",
         seed: Annotated[int, typer.Option(help="Mission seed.")] = 0,
         policy: PolicyOpt = "planner",
-        out: Annotated[Path, typer.Option(help="PNG to write.")] = Path("mission.png"),
+        out: Annotated[Path, typer.Option(
+            help="Figure to write (.png; or .pdf, .svg, ...).")] = Path("mission.png"),
         as_json: Annotated[bool, typer.Option("--json", help="Print the figures as JSON.")] = False,
         checkpoint: Annotated[Path | None, typer.Option(
             help="A trained agent instead of --policy (an `eahrl train` --out directory; "
@@ -104,10 +121,10 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Draw one flown mission: obstacles, targets, station, the path coloured by battery,
         and the battery-over-time curve beside it."""
-        from eahrl.cli.paths import check_writable
+        from eahrl.cli.paths import check_figure
         from eahrl.viz.flight import fly_and_draw
 
-        check_writable(out, "--out")
+        check_figure(out, "--out")
         pilot = _agent(policy, checkpoint, pretrained)
         summary = fly_and_draw(scenario, seed, pilot.name, out, policy=pilot)
         if as_json:
@@ -171,9 +188,12 @@ def register(app: typer.Typer) -> None:
     def bench_env(
         scenario: ScenarioOpt = "train",
         batch_sizes: Annotated[str, typer.Option(
-            help="Comma-separated batch sizes to sweep.")] = "64,256,1024,4096",
-        scan_steps: Annotated[int, typer.Option(help="Steps per timed scan.")] = 200,
-        gym_steps: Annotated[int, typer.Option(help="Steps of the Gymnasium loop.")] = 2000,
+            help=f"Comma-separated batch sizes to sweep (each 1 to {MAX_BATCH:,}, the "
+                 "largest --n-envs of `eahrl train`).")] = "64,256,1024,4096",
+        scan_steps: Annotated[int, typer.Option(
+            help=f"Steps per timed scan (1 to {MAX_SCAN_STEPS:,}).")] = 200,
+        gym_steps: Annotated[int, typer.Option(
+            help=f"Steps of the Gymnasium loop (1 to {MAX_GYM_STEPS:,}).")] = 2000,
         as_json: Annotated[bool, typer.Option("--json", help="Print the figures as JSON.")] = False,
     ) -> None:
         """Steps per second of the batched JAX core (vmapped, in a jitted scan, random actions)
@@ -187,6 +207,10 @@ def register(app: typer.Typer) -> None:
                 f"--batch-sizes: expected integers like 64,256, got {batch_sizes!r}") from None
         if not sizes or min(sizes) < 1:
             raise ValueError(f"--batch-sizes: expected positive integers, got {batch_sizes!r}")
+        check_between("--batch-sizes", max(sizes), 1, MAX_BATCH,
+                      "the largest --n-envs of eahrl train")
+        check_between("--scan-steps", scan_steps, 1, MAX_SCAN_STEPS)
+        check_between("--gym-steps", gym_steps, 1, MAX_GYM_STEPS)
         report = None if as_json else typer.echo
         result = run_env_benchmark(scenario, sizes, scan_steps, gym_steps, progress=report)
         if as_json:

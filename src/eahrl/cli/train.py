@@ -280,9 +280,10 @@ def register_bench(bench: typer.Typer) -> None:
         env: Annotated[str, typer.Option(help="Benchmark problem: pendulum.")] = "pendulum",
         steps: Annotated[int, typer.Option(help="Environment steps per seed.")] = 20_000,
         seeds: Annotated[int, typer.Option(help="Seeds trained at once (vmapped).")] = 1,
-        chunk_steps: Annotated[int, typer.Option(help="Steps per jitted chunk.")] = 1000,
-        seed: Annotated[int, typer.Option(help="First seed (seeds are seed, seed+1, ...).")]
-        = 0,
+        chunk_steps: Annotated[int, typer.Option(
+            help="Steps per jitted chunk (1 to 1,000,000).")] = 1000,
+        seed: Annotated[int, typer.Option(
+            help="First seed (seeds are seed, seed+1, ...; all in [0, 2^32)).")] = 0,
         target_update_interval: Annotated[int, typer.Option(
             help="Updates between target-critic moves (paper Table 2: 5; SBX and SB3 as "
                  "configured in benchmarks/sac_peers.py move them every update).")] = 5,
@@ -296,11 +297,18 @@ def register_bench(bench: typer.Typer) -> None:
         """SAC training throughput (paper hyperparameters, one update per step) and return,
         with the bare jitted update timed between the loop's chunks."""
 
+        from eahrl.cli.common import check_between
         from eahrl.rl.bench import pendulum_sac_config, run_sac_benchmark
+        from eahrl.rl.driver import COUNT_LIMIT, SEED_LIMIT
 
-        if steps < 1 or seeds < 1 or gym_eval_episodes < 0 or target_update_interval < 1:
-            raise ValueError("--steps, --seeds and --target-update-interval must be at least 1, "
-                             "--gym-eval-episodes >= 0")
+        check_between("--steps", steps, 1, COUNT_LIMIT, "the loop's 32-bit counters")
+        check_between("--seeds", seeds, 1, MAX_SEEDS)
+        check_between("--chunk-steps", chunk_steps, 1, 1_000_000)
+        check_between("--target-update-interval", target_update_interval, 1, COUNT_LIMIT)
+        check_between("--gym-eval-episodes", gym_eval_episodes, 0, 1_000_000)
+        if not 0 <= seed <= SEED_LIMIT - seeds:
+            raise ValueError(f"--seed: seeds {seed} .. {seed + seeds - 1} must lie in "
+                             "[0, 2^32)")
         sac = pendulum_sac_config(steps, target_update_interval=target_update_interval)
         result = run_sac_benchmark(env, steps, seeds, chunk_steps, sac=sac, seed=seed,
                                    gym_eval_episodes=gym_eval_episodes)

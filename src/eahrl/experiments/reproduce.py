@@ -251,6 +251,20 @@ def make_plan(budget_name: str, seeds: int | None, ablations: bool) -> Plan:
     return Plan(budget_name, budget, algos, tuple(range(n)))
 
 
+def check_out_dir(out: Path) -> None:
+    """Refuse an ``out`` that holds a single ``eahrl train`` run at its top (its
+    ``config.json``, ``summary.json``, ``checkpoints``, ...): a reproduction keeps its runs
+    under ``OUT/runs`` and never writes those names at the top, so such a folder is a
+    mistake (a reproduction's files would be mixed into that run's)."""
+    from eahrl.rl.driver import LOCK_FILE, RUN_FILES
+
+    found = [name for name in (*RUN_FILES, LOCK_FILE) if (Path(out) / name).exists()]
+    if found:
+        raise ValueError(f"--out {out}: holds an `eahrl train` run ({', '.join(found)}), not a "
+                         "reproduction; give a folder of its own (the reproduction's runs go "
+                         "in OUT/runs)")
+
+
 def run_reproduce(budget_name: str, out: Path, seeds: int | None = None,
                   ablations: bool = False, backend: str = "local", address: str | None = None,
                   jobs: int = 1, command: str | None = None,
@@ -266,6 +280,7 @@ def run_reproduce(budget_name: str, out: Path, seeds: int | None = None,
     if address is not None and backend != "ray":
         raise ValueError("--address is for --backend ray")
     plan = make_plan(budget_name, seeds, ablations)
+    check_out_dir(out)
     started = time.perf_counter()
     if backend == "ray":
         start_ray(address, jobs)

@@ -47,13 +47,31 @@ def digest(leaves: list[np.ndarray]) -> str:
     return h.hexdigest()
 
 
+@contextlib.contextmanager
+def quiet_absl():
+    """Hold orbax's absl log lines back during the block (only CRITICAL ones pass): a damaged
+    ``_CHECKPOINT_METADATA`` file (orbax's bookkeeping, not read by us) makes orbax log an
+    ERROR line per read, before or instead of the one-line error that says all there is."""
+    import logging
+
+    logger = logging.getLogger("absl")
+    level = logger.level
+    logger.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
+
+
+@contextlib.contextmanager
 def _manager(directory: Path):
     import orbax.checkpoint as ocp
 
     # synchronous: the driver goes on only once the checkpoint is complete on disk
     options = ocp.CheckpointManagerOptions(max_to_keep=2, enable_async_checkpointing=False)
-    return ocp.CheckpointManager(directory.resolve(), options=options,
-                                 item_names=("state", "meta"))
+    with quiet_absl(), ocp.CheckpointManager(directory.resolve(), options=options,
+                                             item_names=("state", "meta")) as manager:
+        yield manager
 
 
 @contextlib.contextmanager

@@ -169,8 +169,12 @@ def _lonlat_to_local(lon: np.ndarray, lat: np.ndarray, where: str) -> tuple[np.n
     return east, north
 
 
-def _velocity_from_position(time: np.ndarray, position: np.ndarray) -> np.ndarray:
-    """Central-difference velocity, for sources that log only position."""
+def _velocity_from_position(time: np.ndarray, position: np.ndarray, where: str,
+                            flight: str) -> np.ndarray:
+    """Central-difference velocity, for sources that log only position: needs two rows."""
+    if len(time) < 2:
+        raise TelemetryError(f"{where}: flight {flight} has {len(time)} data row(s); at least 2 "
+                             "are needed to differentiate velocity from position")
     return np.stack([np.gradient(position[:, k], time) for k in range(3)], axis=1)
 
 
@@ -304,7 +308,7 @@ def load_crazyflie(directory: str | Path) -> list[Flight]:
         time = CRAZYFLIE_DT_S * np.arange(n)
         pos = np.stack([table["x_estimate"], table["y_estimate"], table["z_estimate"]], axis=1)
         pos = pos - pos[0]
-        velocity = _velocity_from_position(time, pos)
+        velocity = _velocity_from_position(time, pos, str(path), path.stem)
         check_physical(
             str(path),
             time,
@@ -434,7 +438,7 @@ def load_csv(path: str | Path, mapping: dict[str, str]) -> list[Flight]:
             if measured:
                 vel = np.stack([part["vx"], part["vy"], part.get("vz", np.zeros(len(rows)))], 1)
             else:
-                vel = _velocity_from_position(part["time"], pos)
+                vel = _velocity_from_position(part["time"], pos, where, str(fid))
             check_physical(
                 where,
                 part["time"],

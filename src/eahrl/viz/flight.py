@@ -56,7 +56,13 @@ def fly_and_draw(scenario_name: str, seed: int, policy_name: str, out: Path,
     named policy (``planner`` or ``random``). The dotted line joins the planner's waypoints
     for the planner, and the upper level's choices in order for a policy with ``upper_goal``.
     """
-    from eahrl.evaluation import check_mission_seeds, mission_keys, mission_outcomes, summarise
+    from eahrl.evaluation import (
+        END_CAUSES,
+        check_mission_seeds,
+        mission_keys,
+        mission_outcomes,
+        summarise,
+    )
     from eahrl.policies import get_policy
     from eahrl.rollout import rollout
     from eahrl.sim.batch import batched_reset
@@ -88,7 +94,7 @@ def fly_and_draw(scenario_name: str, seed: int, policy_name: str, out: Path,
         waypoints = upper_choices(policy, params, keys[0])
     outcomes = mission_outcomes(final, infos)
     summary = summarise(outcomes)
-    outcome = OUTCOME_WORDS[str(outcomes["end"][0])]
+    outcome = OUTCOME_WORDS[END_CAUSES[int(outcomes["end"][0])]]
     title = (f"{scenario.name}, seed {seed}, {policy_name}: {outcome}; "
              f"{summary['mean_energy_wh']:.2f} Wh, {summary['mean_path_length_m']:.0f} m, "
              f"{summary['mean_mission_time_s']:.0f} s")
