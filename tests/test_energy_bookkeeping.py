@@ -24,7 +24,7 @@ from eahrl.envs import SarDeliveryEnv, SarDeliveryVectorEnv
 from eahrl.policies import get_policy
 from eahrl.rollout import init_policy_states
 from eahrl.sim.core import commanded_motion
-from eahrl.sim.geometry import wrap_angle
+from eahrl.sim.geometry import segment_circle_entry, wrap_angle
 from eahrl.sim.scenarios import PRESETS, with_overrides
 
 # ---------------------------------------------------------------------------------------------
@@ -83,6 +83,7 @@ def expected_step_energy(trace, params):
     power = params.power
     mass = power.airframe_mass_kg + np.sum(np.where(b.served, 0.0, b.payloads_kg), axis=-1)
     failed = info["collision"] | info["depleted"]
+    landed = info["recharged"]  # a recharge lands: the speed after it is 0, not the flown one
     dpsi = np.asarray(wrap_angle(a.heading - b.heading))
 
     # The commanded motion, used for v1 only where the flown speed is not recorded (failures).
@@ -90,10 +91,11 @@ def expected_step_energy(trace, params):
         jax.tree_util.tree_map(jnp.asarray, b), jnp.asarray(action), params)
     cmd_v1, cmd_dpsi = np.asarray(cmd_v1), np.asarray(cmd_dpsi)
     np.testing.assert_allclose(cmd_dpsi[live], dpsi[live], atol=2e-6)
-    ok = live & ~failed
+    ok = live & ~failed & ~landed
     np.testing.assert_allclose(cmd_v1[ok], a.speed[ok], atol=1e-6)
+    np.testing.assert_array_equal(a.speed[landed], 0.0)
     v0 = b.speed
-    v1 = np.where(failed, cmd_v1, a.speed)
+    v1 = np.where(failed | landed, cmd_v1, a.speed)
 
     # Where the command is within the motors' limits, it is flown exactly (no hidden cap).
     clipped = np.clip(action, -1.0, 1.0)
@@ -114,11 +116,19 @@ def expected_step_energy(trace, params):
     tau = np.where(terminated & moving, flown_m / np.where(moving, v_mean, 1.0), dt)
     depleted = info["depleted"]
     tau = np.where(depleted, b.battery_wh * 3600.0 / power_w, tau)
+    # A landing step flies until the segment enters the station's zone.
+    heading = np.stack([np.cos(a.heading), np.sin(a.heading)], -1)
+    p1 = b.position + (v_mean * dt)[:, None] * heading
+    s_station = np.asarray(jax.vmap(segment_circle_entry, in_axes=(0, 0, 0, None))(
+        jnp.asarray(b.position), jnp.asarray(p1), jnp.asarray(b.station),
+        params.reach_radius_m))
+    tau = np.where(landed, s_station * dt, tau)
     energy_wh = np.where(live, power_w * tau / 3600.0, 0.0)
 
     # The time flown is consistent with the segment: a whole step unless the mission ended.
     assert np.all(tau[live] <= dt + 1e-4)
-    full = live & ~terminated
+    full = live & ~terminated & ~landed
+    np.testing.assert_allclose(a.position[landed], b.station[landed])
     np.testing.assert_allclose(flown_m[full], v_mean[full] * dt, atol=1e-3)
     np.testing.assert_allclose(flown_m[depleted], (v_mean * tau)[depleted], atol=1e-3)
     # A depletion happens only when the whole step would need more than is left.

@@ -202,12 +202,20 @@ def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
     battery = jnp.maximum(state.battery_wh - energy_used, 0.0)
     terminated = success | failed
 
-    # Touch-and-go recharge: entering the station zone with a battery that is not full.
+    # A recharge is a landing (issue 14): entering the station zone with a charge below
+    # recharge_below_frac ends the step there; the drone lands on the station, recharges for
+    # recharge_steps and waits at rest (speed 0, heading kept) for its next command. (Before,
+    # recharging was touch-and-go at full speed, and from a station 10 m from two edges the
+    # next step often left the area.)
     s_station = geometry.segment_circle_entry(p0, p1, state.station, params.reach_radius_m)
     entered_station = ~state.at_station & (s_station <= s_end)
+    charge_on_arrival = state.battery_wh - jnp.minimum(s_station, 1.0) * step_energy_wh
     recharged = entered_station & ~terminated & (
-        battery < params.recharge_below_frac * params.battery_wh)
+        charge_on_arrival < params.recharge_below_frac * params.battery_wh)
+    energy_used = jnp.where(recharged, s_station * step_energy_wh, energy_used)
     battery = jnp.where(recharged, params.battery_wh, battery)
+    s_end = jnp.where(recharged, s_station, s_end)
+    p_end = jnp.where(recharged, state.station, p_end)
     extra_steps = jnp.where(recharged, params.recharge_steps, 0)
 
     step_count = state.step + 1 + extra_steps
@@ -224,7 +232,8 @@ def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
     goal_served = served[state.goal_index]
     new_state = state.replace(
         position=p_end,
-        speed=jnp.where(terminated, jnp.where(success, v1, 0.0), v1),
+        speed=jnp.where(terminated, jnp.where(success, v1, 0.0),
+                        jnp.where(recharged, 0.0, v1)),
         heading=heading1,
         battery_wh=battery,
         energy_wh=state.energy_wh + energy_used,
