@@ -5,8 +5,10 @@ Both fly toward a goal point handed down by their upper level, see the same view
 (:func:`eahrl.sim.observations.llc_core` stored, :func:`~eahrl.sim.observations.llc_compose`
 composed with the goal), store their steps in the episode replay buffer with one "episode"
 per option (or subgoal window, so HER's ``future`` stays within it), and are rewarded by
-paper eqs. 20-21 (:func:`llc_reward_fn`: progress and reach recomputed from positions for any
-relabeled goal, the goal-free rest carried in the transition's ``extras``). A goal counts as
+progress and reach recomputed from positions for any relabeled goal, the goal-free rest
+carried in the transition's ``extras``: paper eqs. 20-21 for the proposed LLC
+(:func:`llc_reward_fn`), the goal task of :mod:`eahrl.sim.goal_task` for HAC's lower level and
+SAC + HER (:func:`goal_task_reward_fn`). A goal counts as
 reached when the step's swept segment passes within the reach radius, as the simulator
 counts a delivery (:func:`reached_goal`).
 

@@ -6,7 +6,9 @@ enter in units of 100 m and battery quantities as fractions of the capacity, so 
 of comparable size.
 
 These are pure functions of the quantities the option loop tracks; the loop that calls them is
-:mod:`eahrl.agents.eahrl.trainer` (HAC's lower level shares ``llc_reward``).
+:mod:`eahrl.agents.eahrl.trainer`. HAC's lower level and SAC + HER learn the goal task of
+:mod:`eahrl.sim.goal_task` instead (the same progress, reach and cost terms with the LLC's
+default constants, no budget term, and an energy cost).
 """
 
 from __future__ import annotations

@@ -142,16 +142,24 @@ def buffer_add(buffer: ReplayBuffer, transitions: Transition, max_episode_steps:
     ep_end = buffer.ep_end.at[:, slot].set(UNFINISHED)
     done = transitions.terminated | transitions.truncated
     if track_episodes:
-        offsets = jnp.arange(min(max_episode_steps, cap))
-        absolute = buffer.lane_start[:, None] + offsets[None]  # [L, W]
-        write = done[:, None] & (absolute <= buffer.head)
-        slots = absolute % cap
-        old = jnp.take_along_axis(ep_end, slots, axis=1)
-        new = jnp.where(write, buffer.head, old)
-        ep_end = jax.vmap(lambda row, s, v: row.at[s].set(v))(ep_end, slots, new)
+        ep_end = _write_episode_ends(ep_end, buffer.lane_start, done, buffer.head,
+                                     max_episode_steps)
     lane_start = jnp.where(done, buffer.head + 1, buffer.lane_start)
     return ReplayBuffer(data=data, ep_start=ep_start, ep_end=ep_end, lane_start=lane_start,
                         head=buffer.head + 1)
+
+
+def _write_episode_ends(ep_end, lane_start, done, head, max_episode_steps: int):
+    """``ep_end`` with each finished lane's end index (``head``: scalar, or [L] per lane)
+    written over the window of ``max_episode_steps`` slots from its episode's start."""
+    cap = ep_end.shape[1]
+    head = jnp.reshape(head, (-1, 1))  # [1, 1] or [L, 1]
+    absolute = lane_start[:, None] + jnp.arange(min(max_episode_steps, cap))[None]  # [L, W]
+    write = done[:, None] & (absolute <= head)
+    slots = absolute % cap
+    old = jnp.take_along_axis(ep_end, slots, axis=1)
+    new = jnp.where(write, head, old)
+    return jax.vmap(lambda row, s, v: row.at[s].set(v))(ep_end, slots, new)
 
 
 def _add_lanes(buffer: ReplayBuffer, transitions: Transition, max_episode_steps: int,
@@ -168,13 +176,8 @@ def _add_lanes(buffer: ReplayBuffer, transitions: Transition, max_episode_steps:
     ep_end = buffer.ep_end.at[rows, slot].set(UNFINISHED, mode="drop")
     done = write & (transitions.terminated | transitions.truncated)
     if track_episodes:
-        offsets = jnp.arange(min(max_episode_steps, cap))
-        absolute = buffer.lane_start[:, None] + offsets[None]  # [L, W]
-        back = done[:, None] & (absolute <= buffer.head[:, None])
-        slots = absolute % cap
-        old = jnp.take_along_axis(ep_end, slots, axis=1)
-        new = jnp.where(back, buffer.head[:, None], old)
-        ep_end = jax.vmap(lambda row, s, v: row.at[s].set(v))(ep_end, slots, new)
+        ep_end = _write_episode_ends(ep_end, buffer.lane_start, done, buffer.head,
+                                     max_episode_steps)
     lane_start = jnp.where(done, buffer.head + 1, buffer.lane_start)
     return ReplayBuffer(data=data, ep_start=ep_start, ep_end=ep_end, lane_start=lane_start,
                         head=buffer.head + write.astype(jnp.int32))
