@@ -109,12 +109,12 @@ def test_switch_rule_on_synthetic_error_streams():
     # The critic's error falls from 0.5 to 0.01 of capacity; the predictor stays at 0.05.
     for episode in range(3000):
         td = 8.0 * max(0.5 * (1 - episode / 1500), 0.01)
-        state = update_switch(state, mode="adaptive", episode=episode, td_abs=td,
+        state = update_switch(state, mode="adaptive", episode=episode, hlc_abs=td,
                               predictor_abs=0.4, capacity_wh=8.0, min_episodes=1000)
     assert bool(state.switched)
     first = int(state.switch_episode)
     assert first >= 1000
-    assert float(state.td_error) < float(state.predictor_error)
+    assert float(state.hlc_error) < float(state.predictor_error)
     # The running means crossed near episode 1400; the switch happens there, not before.
     assert 1000 <= first <= 1600
 
@@ -122,11 +122,11 @@ def test_switch_rule_on_synthetic_error_streams():
 def test_switch_waits_for_min_episodes_and_modes_are_fixed():
     state = init_switch("adaptive")
     for episode in range(500):
-        state = update_switch(state, mode="adaptive", episode=episode, td_abs=0.0,
+        state = update_switch(state, mode="adaptive", episode=episode, hlc_abs=0.0,
                               predictor_abs=1.0, capacity_wh=8.0, min_episodes=1000)
     assert not bool(state.switched)
     never = init_switch("never")
-    never = update_switch(never, mode="never", episode=5000, td_abs=0.0, predictor_abs=1.0,
+    never = update_switch(never, mode="never", episode=5000, hlc_abs=0.0, predictor_abs=1.0,
                           capacity_wh=8.0)
     assert not bool(never.switched)
     assert bool(init_switch("always").switched)

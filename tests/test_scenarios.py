@@ -64,6 +64,10 @@ def test_toml_file_round_trip(tmp_path):
     ('n_targets = 2\npayloads_g = [25]\n', "payloads_g"),
     ('obstacle_radius_m = -7\n', "obstacle_radius_m"),
     ('n_obstacles = = 3\n', "TOML"),
+    ('n_targets = 3\npayloads_g = [25, 25, 25]\nmin_targets = 4\n', "min_targets"),
+    ('n_obstacles = 10\nmin_obstacles = 11\n', "min_obstacles"),
+    ('min_targets = 0\n', "min_targets"),
+    ('min_obstacles = 2.5\n', "min_obstacles"),
 ])
 def test_bad_toml_files_get_one_line_naming_the_problem(tmp_path, text, field):
     path = tmp_path / "bad.toml"
@@ -85,7 +89,9 @@ def test_generated_layouts_keep_every_target_reachable(name):
     keys = jax.random.split(jax.random.PRNGKey(11), 200)
     _, s = jax.jit(jax.vmap(sim.reset, in_axes=(0, None)))(keys, params)
     assert bool(s.layout_ok.all())
-    assert np.all(np.asarray(s.obstacle_mask.sum(-1)) == params.n_obstacles)
+    counts = np.asarray(s.obstacle_mask.sum(-1))
+    low = params.min_obstacles if params.min_obstacles >= 0 else params.n_obstacles
+    assert np.all((counts >= low) & (counts <= params.n_obstacles))
     r, gap, clear = params.obstacle_radius_m, params.obstacle_gap_m, params.target_clearance_m
     for i in range(0, 200, 7):
         obs = np.asarray(s.obstacles[i])[np.asarray(s.obstacle_mask[i])]
@@ -98,3 +104,24 @@ def test_generated_layouts_keep_every_target_reachable(name):
             for p in np.vstack([tgt, start[None]]):
                 assert np.linalg.norm(obs - p, axis=-1).min() - r >= clear - 1e-3
         assert len({tuple(t) for t in tgt.round(3)}) == len(tgt)
+
+
+def test_mission_counts_span_the_bounds_and_fixed_counts_keep_their_layouts():
+    """min_targets / min_obstacles: every count in the range occurs; fixed counts (the test
+    presets) draw exactly the layouts they drew before the range existed."""
+    wide = PRESETS["train-wide"].to_params()
+    keys = jax.random.split(jax.random.PRNGKey(5), 400)
+    _, s = jax.jit(jax.vmap(sim.reset, in_axes=(0, None)))(keys, wide)
+    targets = np.asarray(s.target_mask.sum(-1))
+    assert set(targets) == set(range(3, 9))
+    obstacles = np.asarray(s.obstacle_mask.sum(-1))
+    assert obstacles.min() >= 20 and obstacles.max() <= 60 and len(set(obstacles)) > 30
+    # Unserved payloads: only the drawn targets carry one.
+    assert np.all(np.asarray(s.payloads_kg)[~np.asarray(s.target_mask)] == 0)
+    fixed = PRESETS["E4"].to_params()
+    same = fixed.replace(min_targets=-1, min_obstacles=-1)
+    a = sim.reset(jax.random.PRNGKey(3), fixed)[1]
+    b = sim.reset(jax.random.PRNGKey(3), same)[1]
+    assert np.array_equal(np.asarray(a.obstacles), np.asarray(b.obstacles))
+    assert np.array_equal(np.asarray(a.targets), np.asarray(b.targets))
+

@@ -55,9 +55,12 @@ class CruisePower:
         return ((1 - t) * (1 - u) * p[i, j] + t * (1 - u) * p[i + 1, j]
                 + (1 - t) * u * p[i, j + 1] + t * u * p[i + 1, j + 1])
 
-    def leg_energy_wh(self, start, end, payload_kg, speed_mps: float):
-        """Energy (Wh) of flying straight from ``start`` to ``end`` at ``speed_mps``."""
-        dist = jnp.linalg.norm(jnp.asarray(end) - jnp.asarray(start), axis=-1)
+    def leg_energy_wh(self, start, end, payload_kg, speed_mps: float, length=None):
+        """Energy (Wh) of flying from ``start`` to ``end`` at ``speed_mps``: straight, or along
+        ``length(start, end)`` metres when a length function is given."""
+        start, end = jnp.broadcast_arrays(jnp.asarray(start), jnp.asarray(end))
+        dist = (jnp.linalg.norm(end - start, axis=-1) if length is None
+                else length(start, end))
         v = jnp.float32(speed_mps)
         return self(v, payload_kg) * dist / v * WH_PER_J
 

@@ -25,7 +25,7 @@ def register(app: typer.Typer) -> None:
             help="Seeds per algorithm (default: the budget's, 3 for small and paper).")] = None,
         ablations: Annotated[bool, typer.Option(
             "--ablations", help="Also train the proposed method without its predictor, HER "
-                                "and switching.")] = False,
+                                "and switching, and with the lidar speed governor.")] = False,
         backend: Annotated[str, typer.Option(
             help="local (this machine) or ray (Ray tasks; needs `pip install eahrl[ray]`).")]
         = "local",

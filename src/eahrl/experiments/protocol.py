@@ -36,7 +36,17 @@ ABLATIONS = {
     "eahrl_no_switch": Ablation("eahrl", ("switch_mode=never",), "HRL w/o switching"),
 }
 """``--ablations``: the proposed method without one of its parts."""
+VARIANTS = {
+    "eahrl_governor": Ablation("eahrl", ("governor=true",), "Proposed HRL + governor"),
+}
+"""Beyond the paper: the proposed method with the lidar speed governor (issue 14), trained
+with ``--ablations`` beside the parts it is compared with (governor off is the proposed row)."""
+EXTENSIONS = {**ABLATIONS, **VARIANTS}
 TEST_ENVS = ("E1", "E2", "E3", "E4")
+RECHARGE_ENVS = ("recharge",)
+"""Evaluated beside E1-E4 (issue 14): missions that need a recharge (5 x 75 g, half charge),
+which the paper's tests never do. Its own table; no paper figures."""
+EVAL_ENVS = TEST_ENVS + RECHARGE_ENVS
 TEST_SEED = 0
 """Seed of the first test mission: every agent and the planner fly the same missions, and
 ``eahrl evaluate --scenario E1 --episodes N --seed 0`` flies them again."""
@@ -141,18 +151,19 @@ def get_budget(name: str) -> Budget:
 
 
 def base_algo(algo: str) -> str:
-    """The registered algorithm of ``algo`` (itself, or the one an ablation changes)."""
-    return ABLATIONS[algo].algo if algo in ABLATIONS else algo
+    """The registered algorithm of ``algo`` (itself, or the one an ablation or variant
+    changes)."""
+    return EXTENSIONS[algo].algo if algo in EXTENSIONS else algo
 
 
 def ablation_sets(algo: str) -> tuple[str, ...]:
-    return ABLATIONS[algo].sets if algo in ABLATIONS else ()
+    return EXTENSIONS[algo].sets if algo in EXTENSIONS else ()
 
 
 def label(algo: str) -> str:
     """Name of an algorithm, ablation or the planner in tables and figures."""
-    if algo in ABLATIONS:
-        return ABLATIONS[algo].label
+    if algo in EXTENSIONS:
+        return EXTENSIONS[algo].label
     if algo in ALGORITHMS:
         return ALGORITHMS[algo].label
     return algo.capitalize()

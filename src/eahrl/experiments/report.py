@@ -26,8 +26,10 @@ import numpy as np
 
 from eahrl import io
 from eahrl.experiments.protocol import (
-    ABLATIONS,
     ALGOS,
+    EVAL_ENVS,
+    EXTENSIONS,
+    RECHARGE_ENVS,
     TEST_ENVS,
     TEST_SEED,
     data_protocol,
@@ -43,7 +45,7 @@ PALETTE = ("tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:
 
 def color(algo: str) -> str:
     """One color per algorithm and ablation, in the protocol's order; the planner gray."""
-    names = ALGOS + tuple(ABLATIONS)
+    names = ALGOS + tuple(EXTENSIONS)
     return PALETTE[names.index(algo) % len(PALETTE)] if algo in names else "tab:gray"
 
 
@@ -152,8 +154,10 @@ def load_evals(out: Path, plan) -> dict:
     evals = {}
     for algo, seeds in [(a, plan.seeds) for a in plan.algos] + [("planner", (None,))]:
         for seed in seeds:
-            for env in TEST_ENVS:
+            for env in EVAL_ENVS:
                 path = eval_dir(out, algo, seed) / f"{env}.json"
+                if not path.exists() and env in RECHARGE_ENVS:
+                    continue  # evaluations from before issue 14 have none: its table says so
                 if not path.exists():
                     raise ValueError(f"{path}: missing (the evaluation did not finish)")
                 evals.setdefault(algo, {}).setdefault(seed, {})[env] = json.loads(
@@ -275,6 +279,41 @@ def table6(out: Path, plan, evals: dict) -> dict:
             + _md_table(header, md_rows))
     io.write_text(out / "table6.md", text)
     return {"csv": rows, "md": text}
+
+
+# --- missions that need a recharge ----------------------------------------------------------
+
+RECHARGE_METRICS = ("success_rate", "collision_rate", "depletion_rate", "recharge_count",
+                    "energy_vs_planner")
+
+
+def recharge_table(plan, evals: dict) -> str:
+    """The ``recharge`` column (issue 14): success, crashes, depletions, recharges per
+    mission and energy against the planner, per algorithm (mean over seeds), planner last."""
+    header = ["env", "algorithm", "success %", "collisions %", "depletions %",
+              "recharges / mission", "energy / planner's"]
+    rows = []
+    for env in RECHARGE_ENVS:
+        planner = evals["planner"][None].get(env)
+        flown = all(env in result for algo in plan.algos for result in evals[algo].values())
+        if planner is None or not flown:
+            return (f"Not evaluated: these evaluations predate the `{env}` preset (issue 14); "
+                    f"a fresh `eahrl reproduce` run flies it.\n")
+        planner_energy = planner.get("energy_per_delivery_wh")
+        for algo in list(plan.algos) + ["planner"]:
+            cells = [env, label(algo)]
+            for metric in RECHARGE_METRICS:
+                if algo == "planner":
+                    value = 1.0 if metric == "energy_vs_planner" else planner.get(metric)
+                    st = {"mean": value, "ci_low": value, "ci_high": value, "n": 1}
+                else:
+                    values = [v for v in _per_seed_values(evals, algo, env, metric,
+                                                          planner_energy)
+                              if v is not None]
+                    st = seed_stats(values)
+                cells.append(_cell(st, metric in PERCENT))
+            rows.append(cells)
+    return _md_table(header, rows)
 
 
 # --- why the missions ended ------------------------------------------------------------------
@@ -562,6 +601,10 @@ def write_all(out: Path, plan, units: list[dict], command: str | None, backend: 
         "## Data protocol", "", data_protocol_table(plan.budget, plan.algos),
         "## Table 5 (training)", "", t5["md"].split("\n", 2)[2],
         "## Table 6 (test environments)", "", t6["md"].split("\n", 2)[2],
+        "## Missions that need a recharge", "",
+        f"{plan.budget.test_missions} seeded missions of the `recharge` preset (5 x 75 g, "
+        f"half charge; not in the paper).", "",
+        recharge_table(plan, evals),
         "## Why the missions ended (test environments)", "",
         end_cause_table(shares, end_notes),
         "## Figures", "",

@@ -28,10 +28,11 @@ from eahrl import io
 from eahrl.experiments.protocol import (
     ABLATIONS,
     ALGOS,
+    EVAL_ENVS,
     LOOP_SETTINGS,
-    TEST_ENVS,
     TEST_SEED,
     TRAIN_EVAL_SEED,
+    VARIANTS,
     Budget,
     ablation_sets,
     base_algo,
@@ -108,7 +109,8 @@ def train_unit(out: str, algo: str, seed: int, budget_name: str) -> dict:
 
 
 def eval_unit(out: str, algo: str, seed: int | None, budget_name: str) -> dict:
-    """Fly the budget's test missions of E1-E4 with a trained agent (or the planner)."""
+    """Fly the budget's test missions of E1-E4 and ``recharge`` with a trained agent (or the
+    planner)."""
     from eahrl.evaluation import evaluate
     from eahrl.sim.scenarios import load_scenario
 
@@ -117,7 +119,7 @@ def eval_unit(out: str, algo: str, seed: int | None, budget_name: str) -> dict:
     name = f"eval {algo}" + ("" if seed is None else f" seed {seed}")
     folder = eval_dir(out, algo, seed)
     todo = []
-    for env in TEST_ENVS:
+    for env in EVAL_ENVS:
         path = folder / f"{env}.json"
         if path.exists():
             if json.loads(path.read_text()).get("episodes") != budget.test_missions:
@@ -247,7 +249,7 @@ def make_plan(budget_name: str, seeds: int | None, ablations: bool) -> Plan:
     n = budget.seeds if seeds is None else seeds
     if n < 1:
         raise ValueError(f"--seeds: must be at least 1, got {n}")
-    algos = ALGOS + (tuple(ABLATIONS) if ablations else ())
+    algos = ALGOS + (tuple(ABLATIONS) + tuple(VARIANTS) if ablations else ())
     return Plan(budget_name, budget, algos, tuple(range(n)))
 
 
@@ -292,7 +294,7 @@ def run_reproduce(budget_name: str, out: Path, seeds: int | None = None,
 
     log(f"reproduce --budget {budget_name}: {len(plan.algos)} algorithms x "
         f"{len(plan.seeds)} seeds, {plan.budget.episodes} episodes each, then "
-        f"{plan.budget.test_missions} missions of each of {', '.join(TEST_ENVS)}; "
+        f"{plan.budget.test_missions} missions of each of {', '.join(EVAL_ENVS)}; "
         f"output in {out}")
     units = run(plan.train_calls(out)) + run(plan.eval_calls(out))
     if backend == "ray":

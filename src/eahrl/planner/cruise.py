@@ -1,10 +1,10 @@
 """Cruise speed and energy per metre as functions of the drone's total mass.
 
 The planner flies every leg at the speed that minimises energy per metre at that leg's mass
-(the best-range speed, ~14-15 m/s for the default airframe), and prices a leg as
-``length * P(v*, m) / v*``. Evaluating the JAX power model per mission would cost a dispatch
-per call, so a table over a fine mass grid is built once per power model and interpolated with
-NumPy on the host.
+(the best-range speed, ~10-11.4 m/s for the default airframe and 0-400 g of payload), and
+prices a leg as ``length * P(v*, m) / v*``. Evaluating the JAX power model per mission would
+cost a dispatch per call, so a table over a fine mass grid is built once per power model and
+interpolated with NumPy on the host.
 """
 
 from __future__ import annotations

@@ -77,3 +77,33 @@ def point_segment_distance(point, p0, p1):
     s = jnp.clip(s, 0.0, 1.0)
     closest = p0 + s[..., None] * d
     return jnp.linalg.norm(point - closest, axis=-1)
+
+
+def disc_detour_length(start, end, centres, mask, radius):
+    """Length (m) of flying from ``start`` to ``end`` around discs, each disc on its own.
+
+    For every disc the straight segment enters, the shortest way around that one disc is the
+    two tangents from the end points plus the arc between the tangent points; the extra over
+    the chord is summed over the discs. Exact for one disc in the way, an estimate for
+    several (overlapping detours are counted twice, a detour that meets another disc is not),
+    and within a few per cent of the visibility graph on the shipped scenarios
+    (``benchmarks/path_estimate.py``). It costs O(discs) per leg, so it runs inside jit.
+
+    start, end: [..., 2]; centres: [O, 2]; mask: [O] bool; radius: scalar (inflated radius).
+    """
+    start, end = start[..., None, :], end[..., None, :]
+    chord = jnp.linalg.norm(end - start, axis=-1)[..., 0]
+    blocked = point_segment_distance(centres, start, end) < radius  # [..., O]
+    a, b = start - centres, end - centres
+    da, db = jnp.linalg.norm(a, axis=-1), jnp.linalg.norm(b, axis=-1)
+    # An end point inside the disc (a drone in a safety zone) walks the disc's edge from there.
+    r = jnp.minimum(radius, jnp.minimum(da, db) - 1e-3)
+    r = jnp.maximum(r, 0.0)
+    cos_ab = jnp.sum(a * b, axis=-1) / jnp.maximum(da * db, 1e-9)
+    angle = jnp.arccos(jnp.clip(cos_ab, -1.0, 1.0))
+    arc = angle - jnp.arccos(jnp.clip(r / jnp.maximum(da, 1e-9), -1.0, 1.0)) \
+        - jnp.arccos(jnp.clip(r / jnp.maximum(db, 1e-9), -1.0, 1.0))
+    around = (jnp.sqrt(jnp.maximum(da**2 - r**2, 0.0)) + jnp.sqrt(jnp.maximum(db**2 - r**2, 0.0))
+              + r * jnp.maximum(arc, 0.0))
+    extra = jnp.where(blocked & mask, jnp.maximum(around - chord[..., None], 0.0), 0.0)
+    return chord + jnp.sum(extra, axis=-1)

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 from eahrl.sim.types import MAX_OBSTACLES, MAX_TARGETS, EnvParams
 
 FAR_AWAY = -1.0e4  # where empty obstacle slots park; masks exclude them anyway
+COUNT_STREAM = 1000  # fold_in tag of the per-mission counts' random stream
 JITTER_ROOM_M = 16.0  # free play of an obstacle inside its cell
 MAX_CELLS_PER_SIDE = 12  # fixed size for jit; a 400 m area with 7 m obstacles uses 10
 
@@ -69,6 +70,17 @@ def sample_start(key, params: EnvParams):
     return jnp.where(params.start_in_corner, corner, params.start_xy)
 
 
+def mission_counts(key, params: EnvParams):
+    """This mission's numbers of targets and obstacles, uniform between the scenario's bounds.
+    The key is folded apart from the layout's, so fixed counts leave every layout as it was."""
+    k_t, k_o = jax.random.split(jax.random.fold_in(key, COUNT_STREAM))
+    low_t = jnp.where(params.min_targets < 0, params.n_targets, params.min_targets)
+    low_o = jnp.where(params.min_obstacles < 0, params.n_obstacles, params.min_obstacles)
+    n_t = jax.random.randint(k_t, (), low_t, params.n_targets + 1)
+    n_o = jax.random.randint(k_o, (), low_o, params.n_obstacles + 1)
+    return n_t, n_o
+
+
 def sample_layout(key, params: EnvParams, start):
     """Targets and obstacles: (targets, target_mask, obstacles, obstacle_mask, ok)."""
     grid = Grid(params)
@@ -81,15 +93,16 @@ def sample_layout(key, params: EnvParams, start):
     order = jnp.argsort(priority)
     n_usable = jnp.sum(grid.exists & ~near_start)
 
+    n_targets, n_obstacles = mission_counts(key, params)
     target_cells = order[:MAX_TARGETS]
-    target_mask = jnp.arange(MAX_TARGETS) < params.n_targets
+    target_mask = jnp.arange(MAX_TARGETS) < n_targets
     t_lo, t_hi = grid.target_margin, grid.size - grid.target_margin
     targets = grid.origin(target_cells) + jax.random.uniform(
         k_tgt, (MAX_TARGETS, 2), minval=t_lo, maxval=t_hi)
 
     slots = jnp.arange(MAX_OBSTACLES)
-    obstacle_cells = order[jnp.minimum(params.n_targets + slots, order.shape[0] - 1)]
-    obstacle_mask = slots < params.n_obstacles
+    obstacle_cells = order[jnp.minimum(n_targets + slots, order.shape[0] - 1)]
+    obstacle_mask = slots < n_obstacles
     o_lo, o_hi = grid.obstacle_margin, grid.size - grid.obstacle_margin
     obstacles = grid.origin(obstacle_cells) + jax.random.uniform(
         k_obs, (MAX_OBSTACLES, 2), minval=o_lo, maxval=o_hi)

@@ -76,6 +76,8 @@ class Scenario:
     reach_radius_m: float = 5.0
     max_steps: int = 500
     recharge_steps: int = 30
+    min_targets: int | None = None
+    min_obstacles: int | None = None
     description: str = field(default="", compare=False)
 
     def __post_init__(self):
@@ -103,6 +105,9 @@ class Scenario:
             battery_wh=float(self.battery_wh), initial_charge_low=low, initial_charge_high=high,
             safety_margin=float(self.safety_margin), reach_radius_m=float(self.reach_radius_m),
             max_steps=int(self.max_steps), recharge_steps=int(self.recharge_steps),
+            min_targets=int(self.n_targets if self.min_targets is None else self.min_targets),
+            min_obstacles=int(self.n_obstacles if self.min_obstacles is None
+                              else self.min_obstacles),
             power=power,
         )
 
@@ -175,8 +180,23 @@ def validate(s: Scenario) -> None:
         raise ScenarioError(f"max_steps: must be at least 1, got {s.max_steps}")
     if _number("recharge_steps", s.recharge_steps, integer=True) < 0:
         raise ScenarioError(f"recharge_steps: must be non-negative, got {s.recharge_steps}")
+    _check_counts(s)
     _check_room(s)
     _check_lift(s)
+
+
+def _check_counts(s: Scenario) -> None:
+    """``min_targets`` / ``min_obstacles``: each mission draws its count between these and
+    ``n_targets`` / ``n_obstacles`` (None: always the maximum)."""
+    for name, top, floor in (("min_targets", s.n_targets, 1),
+                             ("min_obstacles", s.n_obstacles, 0)):
+        value = getattr(s, name)
+        if value is None:
+            continue
+        _number(name, value, integer=True)
+        if not floor <= value <= top:
+            raise ScenarioError(f"{name}: must be between {floor} and "
+                                f"{name.replace('min', 'n')} ({top}), got {value}")
 
 
 def _check_safety_margin(s: Scenario) -> None:
@@ -259,6 +279,15 @@ PRESETS: dict[str, Scenario] = {
     "recharge": Scenario(name="recharge", n_obstacles=30, n_targets=5,
                          payloads_g=(75.0,) * 5, start=(10.0, 10.0), initial_charge=0.5,
                          description="missions that need a recharge: 5 x 75 g, half charge"),
+    # The family the shipped agents train on (issue 14): every test preset's counts and more
+    # (up to 8 targets, the most a mission holds, and 60 obstacles, denser than E1), payloads
+    # up to the recharge preset's, and charges low enough to need the station.
+    "train-wide": Scenario(name="train-wide", n_obstacles=60, min_obstacles=20, n_targets=8,
+                           min_targets=3,
+                           payloads_g=(50.0, 75.0, 25.0, 75.0, 50.0, 25.0, 75.0, 50.0),
+                           initial_charge=(0.4, 1.0),
+                           description="training family: 3-8 targets of 25-75 g, 20-60 "
+                                       "obstacles, 40-100 % charge")
 }
 TEST_ENVIRONMENTS = ("E1", "E2", "E3", "E4")
 

@@ -70,6 +70,11 @@ class EnvParams:
     # [0.5 m, min(50 m, 10 % of area_m)] (see Scenario).
     reach_radius_m: float = 5.0
     max_steps: int = 500
+    # Each mission draws its number of targets (obstacles) uniformly from
+    # [min_targets, n_targets] ([min_obstacles, n_obstacles]); equal bounds fix it. Negative:
+    # the maximum (what EnvParams built directly in tests get).
+    min_targets: int = -1
+    min_obstacles: int = -1
     recharge_steps: int = 30  # control steps a recharge takes (counted against max_steps)
     recharge_below_frac: float = 0.95  # arriving at the station below this charge recharges
     # Mission generation (see sim/mission.py): gaps that keep every target reachable.

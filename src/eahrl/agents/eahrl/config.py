@@ -21,8 +21,11 @@ class EAHRLConfig:
 
     llc: SACConfig = field(default_factory=lambda: SACConfig(learning_rate=3e-4))
     """LLC SAC (Table 2: lr 3e-4)."""
-    hlc: SACConfig = field(default_factory=lambda: SACConfig(learning_rate=1e-4))
-    """HLC SAC, both heads (Table 2: lr 1e-4). Its ``gamma`` is the per-step discount."""
+    hlc: SACConfig = field(default_factory=lambda: SACConfig(learning_rate=1e-4,
+                                                             target_entropy_scale=0.3))
+    """HLC SAC, both heads (Table 2: lr 1e-4). Its ``gamma`` is the per-step discount. The
+    choice's entropy target is 0.3 ln(valid choices): the core's 0.98 ln(n) asks for a nearly
+    uniform pick, and its α ran from 0.2 to 0.79 in training (issue 14)."""
     rewards: HRLRewardConfig = field(default_factory=HRLRewardConfig)
     """R_H*, R_L*, w1, w2 (agents/rewards.py)."""
     horizon: int = 20
@@ -30,12 +33,23 @@ class EAHRLConfig:
     hindsight buffer, whose episodes are options."""
     energy_lambda: float = 10.0
     """λ of eq. 13, per Wh of predicted step energy (a step costs ~0.04-0.16 Wh)."""
+    energy_price: str = "per_metre"
+    """per_metre: λ prices the step's energy per metre flown (scaled to a step at
+    ``cruise_speed_mps``), least at the best-range speed; per_step: per step as eq. 13 reads,
+    least near hover-slow 6 m/s, which the time cost then has to fight (issue 14)."""
+    path_estimate: str = "detour"
+    """detour: B_est's leg length goes around the obstacles in the way, each disc on its own
+    (:func:`eahrl.sim.geometry.disc_detour_length`); straight: the straight line."""
+    governor: bool = False
+    """The lidar speed governor between the LLC and the drone, in training and test
+    (:mod:`eahrl.agents.eahrl.governor`; beyond the paper: the "+ governor" row)."""
     use_predictor: bool = True
     """False: the --no-predictor ablation (no B_est, no feasibility mask, no λ term)."""
     use_her: bool = True
     """False: the --no-her ablation (LLC replay without relabeling)."""
     switch_mode: str = "adaptive"
-    """never | always | adaptive (paper 4.2.3). --no-predictor forces always."""
+    """never | always | adaptive (paper 4.2.3): adaptive hands the budget to the HLC's ΔB once
+    its error in Wh on the flown legs is below the predictor's. --no-predictor forces always."""
     switch_min_episodes: int = 1000
     """Episodes before the adaptive switch may happen (paper: 1000)."""
     mask_infeasible: bool = True
@@ -66,6 +80,10 @@ class EAHRLConfig:
             raise ValueError(f"switch_mode: never, always or adaptive, got {self.switch_mode!r}")
         if self.energy_source not in SOURCES:
             raise ValueError(f"energy_source: lstm or physics, got {self.energy_source!r}")
+        if self.energy_price not in ("per_metre", "per_step"):
+            raise ValueError(f"energy_price: per_metre or per_step, got {self.energy_price!r}")
+        if self.path_estimate not in ("detour", "straight"):
+            raise ValueError(f"path_estimate: detour or straight, got {self.path_estimate!r}")
         if self.horizon < 1:
             raise ValueError("horizon must be at least 1")
         check_ranges(self, positive=("cruise_speed_mps",),

@@ -23,6 +23,7 @@ from eahrl.agents.eahrl.networks import (
 )
 from eahrl.agents.eahrl.options import OptionState
 from eahrl.battery.cruise_power import CruisePower, cruise_power
+from eahrl.sim.geometry import disc_detour_length
 from eahrl.sim.observations import N_CANDIDATES, hlc_observation
 from eahrl.sim.types import MAX_TARGETS, EnvParams, EnvState
 
@@ -47,8 +48,10 @@ def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,
     points = jnp.concatenate([state.targets, state.station[None]], axis=0)
     payload_now = jnp.sum(jnp.where(state.served, 0.0, state.payloads_kg))
     after = jnp.concatenate([payload_now - state.payloads_kg, payload_now[None]])
-    leg = energy.leg_energy_wh(state.position, points, payload_now, cfg.cruise_speed_mps)
-    back = energy.leg_energy_wh(points, state.station, after, cfg.cruise_speed_mps)
+    leg = energy.leg_energy_wh(state.position, points, payload_now, cfg.cruise_speed_mps,
+                               _length_fn(state, params, cfg))
+    back = energy.leg_energy_wh(points, state.station, after, cfg.cruise_speed_mps,
+                                _length_fn(state, params, cfg))
     is_station = jnp.arange(N_CANDIDATES) == STATION
     need = leg + jnp.where(is_station, 0.0, back)
     feasible = feasibility.feasible_candidates(need, state.battery_wh, obs.valid, margin_frac,
@@ -63,6 +66,15 @@ def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,
     return HLCView(obs=flat, mask=mask, leg_wh=leg, need_wh=need, feasible=feasible)
 
 
+def _length_fn(state: EnvState, params: EnvParams, cfg: EAHRLConfig):
+    """How B_est measures a leg: around the obstacles in the way (inflated by the safety
+    zone, each on its own), or straight."""
+    if cfg.path_estimate == "straight":
+        return None
+    radius = params.obstacle_radius_m + params.safety_distance_m
+    return lambda a, b: disc_detour_length(a, b, state.obstacles, state.obstacle_mask, radius)
+
+
 @struct.dataclass
 class Decision:
     """What the HLC chose and what its transition and rewards need later."""
@@ -73,6 +85,7 @@ class Decision:
     budget_action: jax.Array  # [1] ΔB in [-1, 1] actually used (the predictor's, pre-switch)
     budget_wh: jax.Array
     leg_wh: jax.Array  # predicted energy of reaching the goal
+    hlc_budget_wh: jax.Array  # the HLC's own ΔB for this choice, used or not (the switch)
     need_frac: jax.Array  # B_est of the choice / capacity (eq. 17)
     feasible: jax.Array
     goal_xy: jax.Array
@@ -101,7 +114,9 @@ def decide(agents: Agents, hlc_actor, budget_actor, key, state: EnvState, params
     stored = jnp.where(switched, b_action, action_from_budget_wh(predicted, battery)[None])
     goal = jnp.concatenate([state.targets, state.station[None]], axis=0)[k]
     return Decision(obs=view.obs, mask=view.mask, k=k, budget_action=stored, budget_wh=budget,
-                    leg_wh=view.leg_wh[k], need_frac=view.need_wh[k] / params.battery_wh,
+                    leg_wh=view.leg_wh[k],
+                    hlc_budget_wh=budget_wh_from_action(b_policy[0], battery),
+                    need_frac=view.need_wh[k] / params.battery_wh,
                     feasible=view.feasible[k], goal_xy=goal,
                     distance_m=jnp.linalg.norm(goal - state.position))
 

@@ -51,6 +51,7 @@ from eahrl.sim.observations import (
 from eahrl.sim.types import EnvParams
 
 WH_PER_J = 1.0 / 3600.0
+MIN_PRICED_SPEED_MPS = 2.0  # energy per metre below this is held at its value here
 HLC_ROW = CANDIDATE_FEATURES + 2  # + B_est / capacity, feasible flag
 HLC_OBS = N_CANDIDATES * HLC_ROW + HLC_GLOBAL_FEATURES
 BUDGET_OBS = HLC_ROW + HLC_GLOBAL_FEATURES
@@ -121,7 +122,7 @@ def action_from_budget_wh(budget_wh: jax.Array, battery_wh: jax.Array) -> jax.Ar
 
 
 def step_energy_from_obs(params: EnvParams, llc_input: jax.Array, action: jax.Array,
-                         energy: CruisePower | None = None):
+                         energy: CruisePower | None = None, per_metre_at: float | None = None):
     """Energy (Wh) of ``action`` over the next step from the LLC's own input, differentiably.
 
     Speed is |v| of the input, the payload its last feature; the motion is the simulator's
@@ -129,6 +130,10 @@ def step_energy_from_obs(params: EnvParams, llc_input: jax.Array, action: jax.Ar
     binds near full speed where the cost is already steep. With ``energy`` (a cruise-power
     table) the power is the table's at the step's mean speed, which is all the predictor can
     see; without it, the physical model's with the step's acceleration and turn.
+
+    With ``per_metre_at`` (a speed, m/s) the energy is priced per metre flown and scaled to a
+    step at that speed: ``E · v_ref / v_mean``, equal to E at ``v_ref`` and least at the
+    best-range speed (below 2 m/s the division is held at 2 m/s: hovering is not free).
     """
     v0 = jnp.linalg.norm(llc_input[..., 3:5], axis=-1) * params.max_speed_mps
     payload = llc_input[..., -1]
@@ -141,7 +146,10 @@ def step_energy_from_obs(params: EnvParams, llc_input: jax.Array, action: jax.Ar
         power = electrical_power(params.power, 0.5 * (v0 + v1),
                                  params.power.airframe_mass_kg + payload,
                                  (v1 - v0) / params.dt_s, turn)
-    return power * params.dt_s * WH_PER_J
+    wh = power * params.dt_s * WH_PER_J
+    if per_metre_at is not None:
+        wh = wh * per_metre_at / jnp.maximum(0.5 * (v0 + v1), MIN_PRICED_SPEED_MPS)
+    return wh
 
 
 @dataclass(frozen=True)
@@ -180,11 +188,13 @@ def make_agents(config: EAHRLConfig, params: EnvParams) -> Agents:
     hlc_core = replace(config.hlc, gamma=1.0)
     energy = cruise_power(config.energy_source, params)
     step_table = energy if config.energy_source == "lstm" else None
+    per_metre = config.cruise_speed_mps if config.energy_price == "per_metre" else None
     return Agents(
         hlc=CandidateSAC(hlc_core, obs_dim=HLC_OBS, n_actions=N_CANDIDATES),
         budget=SAC(hlc_core, obs_dim=BUDGET_OBS, action_dim=1),
         llc=EnergyAwareSAC(config.llc, obs_dim=LLC_INPUT, action_dim=2,
                            energy_cost=lambda obs, a: step_energy_from_obs(params, obs, a,
-                                                                            step_table),
+                                                                            step_table,
+                                                                            per_metre),
                            energy_lambda=config.effective_lambda),
         energy=energy)

@@ -2,7 +2,8 @@
 
 The HLC re-decides when the option ends, for the same causes as in training
 (:func:`~eahrl.agents.eahrl.options.option_end`), checked on the state the step left; the LLC
-flies toward the option's goal on the shared low-level view. The policy exposes the HLC's
+flies toward the option's goal on the shared low-level view, through the lidar speed governor
+when the config has it. The policy exposes the HLC's
 current goal (``upper_goal``, drawn by ``eahrl render``) and its pick statistics
 (``diagnostics``: how often an infeasible target was chosen).
 """
@@ -16,6 +17,7 @@ from flax import struct
 
 from eahrl.agents.eahrl.config import EAHRLConfig
 from eahrl.agents.eahrl.decisions import Decision, decide, fresh_option
+from eahrl.agents.eahrl.governor import govern
 from eahrl.agents.eahrl.networks import Agents
 from eahrl.agents.eahrl.options import OptionEnd, OptionState, option_end
 from eahrl.agents.goal_conditioned import reached_goal
@@ -68,6 +70,8 @@ def hierarchical_policy(agents: Agents, cfg: EAHRLConfig, llc_actor, hlc_actor, 
                                         fresh_option(d_new, state), ps.option)
         inp = llc_compose(option_core(state, params, option), option.goal_xy / params.area_m)
         action = agents.llc.act(llc_actor, inp, key, deterministic=True)
+        if cfg.governor:
+            action = govern(state, action, params)
         ps = PolicyState(option=option.replace(steps=option.steps + 1), decision=d,
                          prev_position=state.position, started=jnp.array(True),
                          decisions=ps.decisions + renew,

@@ -25,8 +25,11 @@ Each environment step of each lane:
 
 Before the switch (paper 4.2.3) the LLC's budget is the predicted leg energy plus the
 feasibility margin; after it, the HLC's own ΔB. The margin adapts to the prediction error
-seen on options that reached their goal; the switch compares the budget critic's relative RMS
-TD error with the predictor's relative leg error once ``switch_min_episodes`` passed.
+seen on options that reached their goal; the switch compares, on those same legs, the HLC's
+own ΔB and the predictor's B_est with the energy flown (both in Wh) once
+``switch_min_episodes`` passed. With ``governor`` the LLC's action passes the lidar speed
+governor before the simulator (:mod:`~eahrl.agents.eahrl.governor`); replay keeps the LLC's
+own action.
 
 The parts: settings (:mod:`~eahrl.agents.eahrl.config`), networks
 (:mod:`~eahrl.agents.eahrl.networks`), the HLC's view and decisions
@@ -48,6 +51,7 @@ from eahrl.agents.algorithm import Option
 from eahrl.agents.eahrl import feasibility, switching
 from eahrl.agents.eahrl.config import EAHRLConfig
 from eahrl.agents.eahrl.decisions import STATION, Decision, decide, fresh_option
+from eahrl.agents.eahrl.governor import govern
 from eahrl.agents.eahrl.networks import HLC_OBS, budget_obs, make_agents
 from eahrl.agents.eahrl.options import OptionEnd, OptionState, option_end
 from eahrl.agents.eahrl.policy import hierarchical_policy, option_core
@@ -86,7 +90,8 @@ LOSS_KEYS = ("losses/llc_qf_loss", "losses/llc_actor_loss", "losses/llc_alpha",
 COLUMNS = ("charts/episodes_in_chunk", "charts/episodic_return", "charts/episodic_length",
            "charts/success_rate", "charts/collision_rate", "charts/depletion_rate",
            "charts/hlc_decisions", "charts/hlc_infeasible_picks", "charts/switched",
-           "charts/switch_episode", "charts/margin", "charts/llc_updates", "charts/hlc_updates",
+           "charts/switch_episode", "charts/switch_hlc_error", "charts/switch_predictor_error",
+           "charts/margin", "charts/llc_updates", "charts/hlc_updates",
            *LOSS_KEYS)
 
 
@@ -124,7 +129,8 @@ class Lane:
     discount: jax.Array  # gamma^(steps so far)
     ep_return: jax.Array
     ep_length: jax.Array
-    ep_pred_error: jax.Array  # sum of |predicted - flown| / flown over scored legs
+    ep_pred_error: jax.Array  # sum of |predicted - flown| (Wh) over scored legs
+    ep_budget_error: jax.Array  # sum of |HLC's own ΔB - flown| (Wh) over the same legs
     ep_pred_count: jax.Array
     ep_infeasible: jax.Array
 
@@ -149,7 +155,6 @@ class HRLState:
     lanes: Lane
     switch: switching.SwitchState
     margin: feasibility.MarginState
-    td_rms: jax.Array  # budget critic's RMS TD error / (|Q| + 1) at the last HLC update
     key: jax.Array
     steps: jax.Array
     episodes: jax.Array
@@ -185,8 +190,8 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
 
     # -- lanes ----------------------------------------------------------------------------
 
-    def _start_lane(self, key, env: EnvState, rs_parts) -> Lane:
-        decision = self._decide(key, env, *rs_parts, explore=jnp.array(True))
+    def _start_lane(self, key, env: EnvState, rs_parts, explore) -> Lane:
+        decision = self._decide(key, env, *rs_parts, explore=explore)
         return self._lane_after_decision(env, decision, ep_reset=True)
 
     def _lane_after_decision(self, env: EnvState, decision: Decision, ep_reset: bool,
@@ -200,7 +205,8 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
                     start_delivered=jnp.sum(env.served & env.target_mask).astype(jnp.int32),
                     option_return=zero, discount=jnp.float32(1.0),
                     ep_return=keep("ep_return"), ep_length=keep("ep_length"),
-                    ep_pred_error=keep("ep_pred_error"), ep_pred_count=keep("ep_pred_count"),
+                    ep_pred_error=keep("ep_pred_error"), ep_budget_error=keep("ep_budget_error"),
+                    ep_pred_count=keep("ep_pred_count"),
                     ep_infeasible=keep("ep_infeasible"))
 
     def _decide(self, key, env, hlc_actor, budget_actor, switched, margin_frac, explore,
@@ -218,7 +224,7 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
         margin = feasibility.init_margin()
         frac = self._margin_frac(margin)
         parts = (hlc.actor_params, budget.actor_params, switch.switched, frac)
-        lanes = jax.vmap(lambda k, e: self._start_lane(k, e, parts))(
+        lanes = jax.vmap(lambda k, e: self._start_lane(k, e, parts, jnp.array(True)))(
             jax.random.split(k_dec, n), envs)
         one = jax.tree_util.tree_map(lambda x: x[0], lanes)
         llc_example = self._llc_transition(one, one, jnp.zeros(2), jnp.float32(0.0),
@@ -232,7 +238,7 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
             llc=llc, hlc=hlc, budget=budget,
             llc_buffer=buffer_init(cfg.llc.buffer_size, n, llc_example),
             hlc_buffer=ring_init(cfg.hlc_buffer_size, hlc_example), lanes=lanes,
-            switch=switch, margin=margin, td_rms=jnp.float32(jnp.inf), key=k_run,
+            switch=switch, margin=margin, key=k_run,
             steps=jnp.int32(0), episodes=jnp.int32(0), successes=jnp.int32(0),
             chunk=_zero_chunk())
 
@@ -260,7 +266,8 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
         action = jnp.where(explore_llc,
                            jax.random.uniform(k_rand, (2,), minval=-1.0, maxval=1.0),
                            self.agents.llc.act(llc_actor, inp, k_act))
-        _, env1, r_mission, terminated, truncated, info = step(k_step, env, action, p)
+        flown = govern(env, action, p) if cfg.governor else action
+        _, env1, r_mission, terminated, truncated, info = step(k_step, env, flown, p)
         reached = reached_goal(option.goal_xy, env.position, env1.position, p.reach_radius_m)
         crash = info["collision"] | info["depleted"]
         # Eq. 21: B_est is the charge the predictor expects at this point of the leg.
@@ -311,8 +318,9 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
         lane = stepped.replace(
             option_return=option_return, discount=discount,
             ep_return=lane.ep_return + r_mission, ep_length=lane.ep_length + 1,
-            ep_pred_error=lane.ep_pred_error + jnp.where(
-                scored, jnp.abs(d.leg_wh - spent) / jnp.maximum(spent, 1e-3), 0.0),
+            ep_pred_error=lane.ep_pred_error + jnp.where(scored, jnp.abs(d.leg_wh - spent), 0.0),
+            ep_budget_error=lane.ep_budget_error + jnp.where(
+                scored, jnp.abs(d.hlc_budget_wh - spent), 0.0),
             ep_pred_count=lane.ep_pred_count + scored)
         # The next option, unless the mission ended (then the seed step resets the lane).
         renewed = self._lane_after_decision(env1, next_d, ep_reset=False, lane=lane)
@@ -367,22 +375,23 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
         # Fold finished legs and episodes into the margin and the switch (lane by lane).
         def fold(carry, x):
             margin, switch, episodes = carry
-            lane_done, scored, predicted, flown, err, count = x
+            lane_done, scored, predicted, flown, pred_err, budget_err, count = x
             margin = jax.tree_util.tree_map(
                 lambda a, b: jnp.where(scored, a, b),
                 feasibility.update_margin(margin, predicted, flown), margin)
             folded = switching.update_switch(
-                switch, mode=cfg.effective_switch_mode, episode=episodes, td_abs=rs.td_rms,
-                predictor_abs=err / jnp.maximum(count, 1),
+                switch, mode=cfg.effective_switch_mode, episode=episodes,
+                hlc_abs=budget_err / jnp.maximum(count, 1),
+                predictor_abs=pred_err / jnp.maximum(count, 1), capacity_wh=p.battery_wh,
                 min_episodes=cfg.switch_min_episodes)
-            use = lane_done & (count > 0) & jnp.isfinite(rs.td_rms)
+            use = lane_done & (count > 0)
             switch = jax.tree_util.tree_map(lambda a, b: jnp.where(use, a, b), folded, switch)
             return (margin, switch, episodes + lane_done), None
 
         (margin, switch, _), _ = jax.lax.scan(
             fold, (rs.margin, rs.switch, rs.episodes),
             (done, out["scored"], out["predicted"], out["flown"], lanes.ep_pred_error,
-             lanes.ep_pred_count))
+             lanes.ep_budget_error, lanes.ep_pred_count))
 
         chunk = rs.chunk
         finished = jnp.sum(done).astype(jnp.int32)
@@ -401,12 +410,14 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
 
         def fresh(lanes):
             envs = jax.vmap(lambda k: reset(k, p)[1])(jax.random.split(k_reset, n))
-            new = jax.vmap(lambda k, e: self._start_lane(k, e, parts))(
+            new = jax.vmap(lambda k, e: self._start_lane(k, e, parts, explore_next))(
                 jax.random.split(k_dec, n), envs)
             return jax.tree_util.tree_map(
                 lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (b.ndim - 1)), a, b),
                 new, lanes)
 
+        # A fresh mission's first decision explores only while the HLC's replay warms up.
+        explore_next = hlc_buffer.head < cfg.hlc_learning_starts
         lanes = jax.lax.cond(jnp.any(done), fresh, lambda lanes: lanes, lanes)
         steps = rs.steps + 1
 
@@ -429,23 +440,18 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
             hlc, budget = args
             hlc, budget, ih, ib = self._hlc_update(hlc, budget, hlc_buffer, k_hlc)
             return hlc, budget, (ih["losses/qf_loss"], ih["losses/actor_loss"],
-                                 ih["losses/alpha"], ib["losses/qf_loss"],
-                                 ib["losses/qf_values"])
+                                 ih["losses/alpha"], ib["losses/qf_loss"])
 
-        zero5 = (jnp.float32(0.0),) * 5
-        hlc, budget, h_info = jax.lax.cond(hlc_on, hlc_branch, lambda a: (*a, zero5),
+        zero4 = (jnp.float32(0.0),) * 4
+        hlc, budget, h_info = jax.lax.cond(hlc_on, hlc_branch, lambda a: (*a, zero4),
                                            (rs.hlc, rs.budget))
-        for name, v in zip(LOSS_KEYS[3:], h_info[:4], strict=True):
+        for name, v in zip(LOSS_KEYS[3:], h_info, strict=True):
             losses[name] = losses[name] + v
-        # critic_mse sums 0.5 * mean(delta^2) over two critics: about mean(delta^2) itself.
-        # Relative to the size of the values, so that it compares with the predictor's
-        # relative error (hrl/switching.py).
-        td_rms = jnp.where(hlc_on, jnp.sqrt(h_info[3]) / (jnp.abs(h_info[4]) + 1.0), rs.td_rms)
         chunk = chunk.replace(llc_updates=chunk.llc_updates + llc_on,
                               hlc_updates=chunk.hlc_updates + hlc_on, losses=losses)
         rs = HRLState(llc=llc, hlc=hlc, budget=budget, llc_buffer=llc_buffer,
                       hlc_buffer=hlc_buffer, lanes=lanes, switch=switch, margin=margin,
-                      td_rms=td_rms, key=key, steps=steps, episodes=rs.episodes + finished,
+                      key=key, steps=steps, episodes=rs.episodes + finished,
                       successes=rs.successes + won, chunk=chunk)
         return rs, None
 
@@ -467,6 +473,8 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
                "charts/hlc_infeasible_picks": int(chunk.infeasible),
                "charts/switched": bool(switch.switched),
                "charts/switch_episode": int(switch.switch_episode),
+               "charts/switch_hlc_error": float(switch.hlc_error),
+               "charts/switch_predictor_error": float(switch.predictor_error),
                "charts/margin": float(self._margin_frac(margin)),
                "charts/llc_updates": llc, "charts/hlc_updates": hlc})
         row.update(loss_means(chunk.losses, LOSS_KEYS, "llc", llc, hlc))
@@ -482,8 +490,17 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
                                    parts.switch.switched, self._margin_frac(parts.margin), name)
 
 
+def check_description(build: dict) -> None:
+    """Refuse a run from before issue 14: its B_est was the straight line, its switch state
+    and lanes had other fields, and it learned with another crash penalty and λ."""
+    if "governor" not in build.get("config", {}):
+        raise ValueError("an eahrl run from before issue 14 (straight-line B_est, another "
+                         "switch rule, crash penalty and λ); retrain it")
+
+
 ALGORITHM = hierarchy_algorithm(
     HierarchicalTrainer,
+    check=check_description,
     name="eahrl", label="Proposed HRL",
     summary="the proposed energy-aware hierarchy (HLC + LLC, predictor, HER)",
     config_type=EAHRLConfig,

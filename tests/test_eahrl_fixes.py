@@ -1,0 +1,109 @@
+"""Issue 14's fixes to the proposed method: λ per metre, B_est around obstacles, the switch in
+Wh, the HLC's entropy target, and refusing runs from before them."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from eahrl.agents.eahrl.config import EAHRLConfig
+from eahrl.agents.eahrl.decisions import hlc_view
+from eahrl.agents.eahrl.governor import best_range_speed
+from eahrl.agents.eahrl.networks import step_energy_from_obs
+from eahrl.agents.eahrl.switching import init_switch, update_switch
+from eahrl.agents.eahrl.trainer import ALGORITHM, check_description
+from eahrl.sim.core import reset
+from eahrl.sim.geometry import disc_detour_length
+from eahrl.sim.scenarios import Scenario
+from eahrl.sim.types import MAX_OBSTACLES
+
+SCENARIO = Scenario(name="one", n_obstacles=1, n_targets=2, payloads_g=(25.0, 25.0),
+                    initial_charge=1.0)
+PARAMS = SCENARIO.to_params()
+
+
+def _input(speed):
+    return jnp.zeros(16).at[3].set(speed / PARAMS.max_speed_mps).at[-1].set(0.0)
+
+
+def test_lambda_per_metre_is_least_at_best_range_and_equal_at_the_reference_speed():
+    grid = jnp.linspace(0.5, 19.5, 381)
+    per_step = jax.vmap(lambda v: step_energy_from_obs(PARAMS, _input(v), jnp.zeros(2)))(grid)
+    per_metre = jax.vmap(lambda v: step_energy_from_obs(PARAMS, _input(v), jnp.zeros(2),
+                                                        per_metre_at=10.0))(grid)
+    best = float(best_range_speed(PARAMS, PARAMS.power.airframe_mass_kg))
+    assert abs(float(grid[jnp.argmin(per_metre)]) - best) < 0.2
+    assert float(grid[jnp.argmin(per_step)]) < best - 2.0  # per step: the slow minimum
+    at_ten = int(jnp.argmin(jnp.abs(grid - 10.0)))
+    np.testing.assert_allclose(float(per_metre[at_ten]), float(per_step[at_ten]), rtol=1e-6)
+
+
+def test_disc_detour_is_the_chord_when_clear_and_tangents_plus_arc_around_one_disc():
+    centres = jnp.full((MAX_OBSTACLES, 2), -1e4).at[0].set(jnp.array([50.0, 0.0]))
+    mask = jnp.zeros(MAX_OBSTACLES, bool).at[0].set(True)
+    a, b, r = jnp.array([0.0, 0.0]), jnp.array([100.0, 0.0]), 10.0
+    # straight through the centre: two tangents of sqrt(50² - 10²) and the arc between them
+    t = np.sqrt(50.0**2 - r**2)
+    arc = np.pi - 2 * np.arccos(r / 50.0)
+    want = 2 * t + r * arc
+    got = float(disc_detour_length(a, b, centres, mask, r))
+    assert got == pytest.approx(want, rel=1e-5)
+    assert got > 100.0
+    # a leg that passes 15 m from the centre is not blocked
+    clear = float(disc_detour_length(a + jnp.array([0.0, 15.0]), b + jnp.array([0.0, 15.0]),
+                                     centres, mask, r))
+    assert clear == pytest.approx(100.0, rel=1e-6)
+    # masked obstacles are ignored
+    assert float(disc_detour_length(a, b, centres, ~mask, r)) == pytest.approx(100.0)
+
+
+def test_b_est_goes_around_an_obstacle_in_the_way():
+    _, state = reset(jax.random.PRNGKey(0), PARAMS)
+    target = state.targets[0]
+    middle = 0.5 * (state.position + target)
+    state = state.replace(obstacles=state.obstacles.at[0].set(middle))
+    detour = hlc_view(state, PARAMS, EAHRLConfig(), jnp.float32(0.15))
+    straight = hlc_view(state, PARAMS, EAHRLConfig(path_estimate="straight"), jnp.float32(0.15))
+    assert float(detour.leg_wh[0]) > float(straight.leg_wh[0]) * 1.001
+    # a candidate the obstacle does not block keeps the straight estimate when nothing blocks
+    # its way back either: the station (no leg back)
+    np.testing.assert_allclose(float(detour.leg_wh[-1]), float(straight.leg_wh[-1]), rtol=1e-6)
+
+
+def test_switch_compares_errors_in_wh_and_fires_when_the_hlc_budget_is_better():
+    """The HLC's ΔB misses the flown energy by 0.2 Wh, the predictor by 0.5 Wh: the switch
+    fires right after the minimum episodes; with the errors the other way round it never
+    does."""
+    better, worse = init_switch("adaptive"), init_switch("adaptive")
+    for episode in range(400):
+        better = update_switch(better, mode="adaptive", episode=episode, hlc_abs=0.2,
+                               predictor_abs=0.5, capacity_wh=8.0, min_episodes=300)
+        worse = update_switch(worse, mode="adaptive", episode=episode, hlc_abs=0.5,
+                              predictor_abs=0.2, capacity_wh=8.0, min_episodes=300)
+    assert bool(better.switched) and int(better.switch_episode) == 300
+    assert float(better.hlc_error) == pytest.approx(0.2 / 8.0, rel=1e-5)
+    assert not bool(worse.switched) and int(worse.switch_episode) == -1
+
+
+def test_hlc_entropy_target_is_below_uniform():
+    cfg = EAHRLConfig()
+    assert cfg.hlc.target_entropy_scale == pytest.approx(0.3)
+    assert cfg.llc.target_entropy_scale == pytest.approx(0.98)  # the LLC is continuous anyway
+
+
+def test_runs_from_before_issue_14_are_refused_with_one_line():
+    build = {"config": {"horizon": 20, "rewards": {}}}
+    with pytest.raises(ValueError, match="before issue 14"):
+        check_description(build)
+    with pytest.raises(ValueError, match="before issue 14"):
+        ALGORITHM.from_description({"config": {}, "scenario": {}})
+    check_description({"config": {"governor": False}})  # a current run passes
+
+
+@pytest.mark.parametrize("field, value", [("energy_price", "per_second"),
+                                          ("path_estimate", "visibility")])
+def test_bad_choices_are_refused(field, value):
+    with pytest.raises(ValueError, match=field):
+        EAHRLConfig(**{field: value})

@@ -1,0 +1,113 @@
+"""The lidar speed governor: brakes for what the rays see on the path, caps at best range."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from eahrl.agents.eahrl.governor import (
+    STOP_SLACK_M,
+    best_range_speed,
+    free_range_along,
+    govern,
+    stopping_speed,
+)
+from eahrl.energy.power_model import electrical_power
+from eahrl.sim.core import reset, step
+from eahrl.sim.scenarios import load_scenario
+from eahrl.sim.types import MAX_OBSTACLES, N_LIDAR_RAYS
+
+PARAMS = load_scenario("E2").to_params()
+
+
+def _open_state(speed=0.0, obstacle=None):
+    """A drone mid-area heading east, with at most one obstacle (centre given)."""
+    s = reset(jax.random.PRNGKey(0), PARAMS)[1]
+    obstacles = jnp.full((MAX_OBSTACLES, 2), -1e4)
+    mask = jnp.zeros(MAX_OBSTACLES, bool)
+    if obstacle is not None:
+        obstacles = obstacles.at[0].set(jnp.asarray(obstacle, jnp.float32))
+        mask = mask.at[0].set(True)
+    return s.replace(position=jnp.array([200.0, 200.0]), heading=jnp.float32(0.0),
+                     speed=jnp.float32(speed), obstacles=obstacles, obstacle_mask=mask)
+
+
+def test_best_range_speed_minimises_energy_per_metre():
+    mass = PARAMS.power.airframe_mass_kg + 0.075
+    v = float(best_range_speed(PARAMS, mass))
+    grid = np.linspace(2.0, 20.0, 2000)
+    per_m = np.asarray(electrical_power(PARAMS.power, jnp.asarray(grid), mass)) / grid
+    assert abs(v - grid[np.argmin(per_m)]) < 0.1
+    assert 8.0 < v < 20.0
+
+
+def test_stopping_speed_stops_short_of_the_free_range():
+    for v0 in (0.0, 6.0, 12.0):
+        for free in (10.0, 30.0, 50.0):
+            v1 = float(stopping_speed(jnp.float32(v0), jnp.float32(free), PARAMS))
+            travelled = 0.5 * (v0 + v1) * PARAMS.dt_s + v1**2 / (2 * PARAMS.max_accel_mps2)
+            if v1 > 0:  # at the root the step plus a full brake ends at the zone's edge
+                assert travelled + PARAMS.safety_distance_m + STOP_SLACK_M == pytest.approx(
+                    free, abs=1e-3)
+    assert float(stopping_speed(jnp.float32(12.0), jnp.float32(5.0), PARAMS)) == 0.0
+
+
+def test_free_range_covers_the_path_not_the_side():
+    far = PARAMS.lidar_range_m
+    ranges = jnp.full(N_LIDAR_RAYS, far)
+    assert float(free_range_along(ranges, 0.0, PARAMS)) == pytest.approx(far)
+    ahead = ranges.at[3].set(20.0)  # the middle ray: straight ahead
+    assert float(free_range_along(ahead, 0.0, PARAMS)) == pytest.approx(20.0)
+    side = ranges.at[0].set(5.0)  # the ray 90 degrees to the right, 5 m lateral
+    assert float(free_range_along(side, 0.0, PARAMS)) == pytest.approx(far)
+    # A turn of 15 degrees toward the ray at 30 degrees puts it among the bracketing rays.
+    beside = ranges.at[4].set(30.0)
+    got = float(free_range_along(beside, float(np.pi / 12), PARAMS))
+    assert got == pytest.approx(30.0 * np.cos(np.pi / 12), rel=1e-4)
+
+
+def test_governor_only_lowers_speed_and_never_touches_the_turn():
+    keys = jax.random.split(jax.random.PRNGKey(1), 256)
+    states = jax.vmap(lambda k: reset(k, PARAMS)[1])(keys)
+    states = states.replace(speed=jax.random.uniform(keys[0], (256,), maxval=20.0))
+    actions = jax.random.uniform(keys[1], (256, 2), minval=-1.0, maxval=1.0)
+    out = jax.vmap(govern, in_axes=(0, 0, None))(states, actions, PARAMS)
+    assert np.all(np.asarray(out[:, 0]) <= np.asarray(actions[:, 0]) + 1e-6)
+    assert np.array_equal(np.asarray(out[:, 1]), np.asarray(actions[:, 1]))
+
+
+def test_governor_brakes_before_an_obstacle_ahead_and_stops_short_of_it():
+    """Full throttle at an obstacle 60 m ahead: the governed drone never enters its safety
+    zone; the ungoverned one hits it."""
+    state = _open_state(speed=12.0, obstacle=(200.0 + 60.0 + PARAMS.obstacle_radius_m, 200.0))
+    key = jax.random.PRNGKey(0)
+
+    def fly(governed):
+        s = state
+        zone = False
+        for _ in range(20):
+            a = jnp.array([1.0, 0.0])
+            a = govern(s, a, PARAMS) if governed else a
+            _, s, _, _, _, info = step(key, s, a, PARAMS)
+            zone |= bool(info["in_safety_zone"]) | bool(info["collision"])
+        return s, zone
+
+    governed, hit_governed = fly(True)
+    _, hit_free = fly(False)
+    assert hit_free and not hit_governed
+    assert float(governed.speed) < 1.0  # it came to rest in front of the obstacle
+
+
+def test_governor_caps_cruise_in_the_open():
+    """In the open the governor settles where it can still stop within the lidar's range,
+    never above best range."""
+    s = _open_state(speed=0.0)
+    key = jax.random.PRNGKey(0)
+    for _ in range(30):
+        a = govern(s, jnp.array([1.0, 0.0]), PARAMS)
+        _, s, *_ = step(key, s, a, PARAMS)
+        s = s.replace(position=jnp.array([200.0, 200.0]))  # stay mid-area
+    mass = s.total_mass_kg(PARAMS)
+    cap = min(float(best_range_speed(PARAMS, mass)),
+              float(stopping_speed(s.speed, jnp.float32(PARAMS.lidar_range_m), PARAMS)) + 0.5)
+    assert 9.0 < float(s.speed) <= cap + 1e-3
