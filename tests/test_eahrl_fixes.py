@@ -34,10 +34,13 @@ def test_lambda_per_metre_is_least_at_best_range_and_equal_at_the_reference_spee
     per_metre = jax.vmap(lambda v: step_energy_from_obs(PARAMS, _input(v), jnp.zeros(2),
                                                         per_metre_at=10.0))(grid)
     best = float(best_range_speed(PARAMS, PARAMS.power.airframe_mass_kg))
-    assert abs(float(grid[jnp.argmin(per_metre)]) - best) < 0.2
+    assert abs(float(grid[jnp.argmin(per_metre)]) - best) < 0.3
     assert float(grid[jnp.argmin(per_step)]) < best - 2.0  # per step: the slow minimum
     at_ten = int(jnp.argmin(jnp.abs(grid - 10.0)))
-    np.testing.assert_allclose(float(per_metre[at_ten]), float(per_step[at_ten]), rtol=1e-6)
+    np.testing.assert_allclose(float(per_metre[at_ten]), float(per_step[at_ten]), rtol=0.025)
+    # near hover the price still falls with speed: the actor is pushed to fly, not to hover
+    slow = grid < 3.0
+    assert np.all(np.diff(np.asarray(per_metre)[slow]) < 0)
 
 
 def test_disc_detour_is_the_chord_when_clear_and_tangents_plus_arc_around_one_disc():

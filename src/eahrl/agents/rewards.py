@@ -7,9 +7,8 @@ of comparable size.
 
 These are pure functions of the quantities the option loop tracks; the loop that calls them is
 :mod:`eahrl.agents.eahrl.trainer`. HAC's lower level and SAC + HER learn the goal task of
-:mod:`eahrl.sim.goal_task` instead (the same progress, reach and cost terms, no budget term,
-an energy cost, and the crash penalty of 20 the proposed LLC had until issue 14: the
-baselines were tuned in issue 13 and are not retuned here).
+:mod:`eahrl.sim.goal_task` instead (the same progress, reach and cost terms with the LLC's
+default constants, no budget term, and an energy cost).
 """
 
 from __future__ import annotations
@@ -60,9 +59,9 @@ class HRLRewardConfig:
     """Battery below the threshold."""
     r_l4: float = 0.5
     """Inside an obstacle's safety zone."""
-    r_l5: float = 50.0
-    """Collision (R_L5 > R_L4, as the paper requires): five reaches, so that no relabeled
-    crash nets a gain and a crash outweighs any option's progress (20 until issue 14)."""
+    r_l5: float = 20.0
+    """Collision (R_L5 > R_L4, as the paper requires). 50 was tried in issue 14: the LLC
+    learned to hover until the battery ran out (docs/hrl.md)."""
     low_battery_frac: float = 0.1
     """Threshold of R5."""
 

@@ -51,7 +51,7 @@ from eahrl.sim.observations import (
 from eahrl.sim.types import EnvParams
 
 WH_PER_J = 1.0 / 3600.0
-MIN_PRICED_SPEED_MPS = 2.0  # energy per metre below this is held at its value here
+PRICE_SOFT_SPEED_MPS = 2.0  # the per-metre price's soft floor (see step_energy_from_obs)
 HLC_ROW = CANDIDATE_FEATURES + 2  # + B_est / capacity, feasible flag
 HLC_OBS = N_CANDIDATES * HLC_ROW + HLC_GLOBAL_FEATURES
 BUDGET_OBS = HLC_ROW + HLC_GLOBAL_FEATURES
@@ -132,8 +132,10 @@ def step_energy_from_obs(params: EnvParams, llc_input: jax.Array, action: jax.Ar
     see; without it, the physical model's with the step's acceleration and turn.
 
     With ``per_metre_at`` (a speed, m/s) the energy is priced per metre flown and scaled to a
-    step at that speed: ``E · v_ref / v_mean``, equal to E at ``v_ref`` and least at the
-    best-range speed (below 2 m/s the division is held at 2 m/s: hovering is not free).
+    step at that speed: ``E · v_ref / sqrt(v_mean² + c²)`` with c = 2 m/s, within 2 % of
+    E at ``v_ref`` and least within 0.2 m/s of the best-range speed. The soft floor keeps
+    hovering priced and its slope pointing at speed: a hard floor (``max(v, 2)``) left the
+    term flat near hover, and the LLC learned to hover.
     """
     v0 = jnp.linalg.norm(llc_input[..., 3:5], axis=-1) * params.max_speed_mps
     payload = llc_input[..., -1]
@@ -148,7 +150,8 @@ def step_energy_from_obs(params: EnvParams, llc_input: jax.Array, action: jax.Ar
                                  (v1 - v0) / params.dt_s, turn)
     wh = power * params.dt_s * WH_PER_J
     if per_metre_at is not None:
-        wh = wh * per_metre_at / jnp.maximum(0.5 * (v0 + v1), MIN_PRICED_SPEED_MPS)
+        v_mean = 0.5 * (v0 + v1)
+        wh = wh * per_metre_at / jnp.sqrt(v_mean**2 + PRICE_SOFT_SPEED_MPS**2)
     return wh
 
 

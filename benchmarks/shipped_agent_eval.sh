@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# Fly a shipped (or exported) agent and the planner on the acceptance missions of issue 14:
+# E1-E4 and recharge (500 seeded missions each, seeds 0-499), and the two checks beyond the
+# presets, dense and many_targets (200 each), then print the table of results/... with ratios.
+#   benchmarks/shipped_agent_eval.sh eahrl results/shipped_agent
+#   benchmarks/shipped_agent_eval.sh eahrl-governor results/shipped_agent_governor
+# About 2-4 minutes per agent on 2 cores. EAHRL=path/to/eahrl overrides the CLI used.
+set -euo pipefail
+NAME=$1; OUT=$2; E=${EAHRL:-$(dirname "$0")/../.venv/bin/eahrl}
+S=$(dirname "$0")/../docs/scenarios
+mkdir -p "$OUT" "$OUT/planner"
+fly() {  # scenario label missions
+  $E evaluate --pretrained "$NAME" --scenario "$1" --episodes "$3" --seed 0 --json > "$OUT/$2.json.tmp"
+  mv "$OUT/$2.json.tmp" "$OUT/$2.json"
+  if [ ! -f "$OUT/planner/$2.json" ]; then
+    $E evaluate --policy planner --scenario "$1" --episodes "$3" --seed 0 --json > "$OUT/planner/$2.json.tmp"
+    mv "$OUT/planner/$2.json.tmp" "$OUT/planner/$2.json"
+  fi
+}
+for env in E1 E2 E3 E4 recharge; do fly "$env" "$env" 500; done
+fly "$S/dense.toml" dense 200
+fly "$S/many_targets.toml" many_targets 200
+python3 - "$OUT" <<'PY'
+import json, sys
+from pathlib import Path
+out = Path(sys.argv[1])
+print("| env | missions | success % | collisions % | depletion % | energy / delivery (Wh) | planner (Wh) | ratio | recharges / mission |")
+print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+for env in ("E1", "E2", "E3", "E4", "recharge", "dense", "many_targets"):
+    a = json.loads((out / f"{env}.json").read_text())
+    p = json.loads((out / "planner" / f"{env}.json").read_text())
+    e, pe = a.get("energy_per_delivery_wh"), p.get("energy_per_delivery_wh")
+    ratio = f"{e / pe:.2f}" if e and pe else "n/a"
+    print(f"| {env} | {a['episodes']} | {100 * a['success_rate']:.1f} | {100 * a['collision_rate']:.1f} | "
+          f"{100 * a['depletion_rate']:.1f} | {e if e is None else round(e, 3)} | {round(pe, 3)} | {ratio} | "
+          f"{a['recharge_count']:.2f} |")
+PY
