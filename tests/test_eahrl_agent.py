@@ -56,8 +56,12 @@ def test_candidate_scores_are_shared_and_order_free():
 
 
 def _low_battery_state(frac: float):
+    """Off the station (standing on it, the station is no choice), with ``frac`` of the
+    charge."""
     _, state = reset(jax.random.PRNGKey(3), PARAMS)
-    return state.replace(battery_wh=jnp.float32(frac * PARAMS.battery_wh))
+    centre = jnp.full(2, PARAMS.area_m / 2)
+    off = state.station + 30.0 * (centre - state.station) / jnp.linalg.norm(centre - state.station)
+    return state.replace(battery_wh=jnp.float32(frac * PARAMS.battery_wh), position=off)
 
 
 def test_feasibility_masks_targets_beyond_the_battery_and_never_the_station():

@@ -110,3 +110,13 @@ def test_runs_from_before_issue_14_are_refused_with_one_line():
 def test_bad_choices_are_refused(field, value):
     with pytest.raises(ValueError, match=field):
         EAHRLConfig(**{field: value})
+
+
+def test_the_station_is_no_choice_while_standing_on_it_unless_nothing_else_is():
+    _, state = reset(jax.random.PRNGKey(0), PARAMS)  # a mission starts on the station
+    view = hlc_view(state, PARAMS, EAHRLConfig(), jnp.float32(0.15))
+    assert not bool(view.mask[-1]) and bool(jnp.any(view.mask[:-1]))
+    away = state.replace(position=state.position + 50.0)
+    assert bool(hlc_view(away, PARAMS, EAHRLConfig(), jnp.float32(0.15)).mask[-1])
+    done = state.replace(served=jnp.ones_like(state.served))  # nothing left but the station
+    assert bool(hlc_view(done, PARAMS, EAHRLConfig(), jnp.float32(0.15)).mask[-1])

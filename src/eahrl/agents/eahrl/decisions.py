@@ -63,6 +63,12 @@ def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,
     mask = obs.valid
     if cfg.use_predictor and cfg.mask_infeasible:
         mask = mask & feasible
+    # The station is no choice while the drone stands on it (it recharged on arrival): an
+    # option toward it ends at once, and an HLC whose LLC still crashes learned to pick it
+    # on every step until the battery ran out (issue 14). Kept when nothing else is left.
+    on_station = jnp.linalg.norm(state.position - state.station) <= params.reach_radius_m
+    without = mask & ~(is_station & on_station)
+    mask = jnp.where(jnp.any(without), without, mask)
     return HLCView(obs=flat, mask=mask, leg_wh=leg, need_wh=need, feasible=feasible)
 
 
