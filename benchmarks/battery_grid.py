@@ -26,6 +26,8 @@ def main() -> None:
     ap.add_argument("--format", default="m100")
     ap.add_argument("--stride", type=int, default=1)
     ap.add_argument("--epochs", type=int, default=50)
+    ap.add_argument("--patience", type=int, default=0,
+                    help="early stopping (0: every epoch, the paper's 50; `battery fit` uses 3)")
     ap.add_argument("--dt", type=float, default=1.0)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--out", default=None, help="also write the JSON document here (atomically)")
@@ -45,7 +47,7 @@ def main() -> None:
     w = prepare(load(args.data, args.format), dt=args.dt)
     load_start = os.getloadavg()
     t0 = time.perf_counter()
-    grid = tr.grid_search(w, tr.GRID, 5, args.epochs, 128, args.stride, 0)
+    grid = tr.grid_search(w, tr.GRID, 5, args.epochs, 128, args.stride, 0, patience=args.patience)
     wall = time.perf_counter() - t0
     load_end = os.getloadavg()
     best = grid["rows"][grid["best"]]

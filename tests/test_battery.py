@@ -214,7 +214,11 @@ def test_cli_fit_and_evaluate(tmp_path: Path) -> None:
     )
     assert res.exit_code == 0, res.output
     doc = json.loads(res.output[res.output.index("{") :])
-    assert doc["chosen"] == {"dropout": 0.5, "learning_rate": 0.001}
+    assert {k: doc["chosen"][k] for k in ("dropout", "learning_rate")} == {
+        "dropout": 0.5,
+        "learning_rate": 0.001,
+    }
+    assert doc["chosen"]["inputs"] in {"paper", "relative", "relative+state"}
     assert "next_step_rmse" in doc["cv"] and out.exists() and out.with_suffix(".json").exists()
     cv = doc["cv"]
     assert cv["unit"] == "W" and cv["horizon_steps"] == 20 and len(doc["grid"][0]["fold_rmse"]) == 2

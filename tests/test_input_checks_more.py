@@ -185,15 +185,15 @@ def test_battery_simulate_leaves_no_folder_when_it_fails(tmp_path: Path, monkeyp
 
 @pytest.mark.parametrize(("option", "message"), [
     (["--learning-rate", "0.01"],
-     "--learning-rate: the grid (--grid, the default) sets it, trying 0.01, 0.001, 0.0001; "
-     "give --no-grid to train one setting"),
-    (["--dropout", "0.2"], "--dropout: the grid (--grid, the default) sets it, trying 0.5, 0.2"),
-    (["--no-cv"], "--no-cv: the grid (--grid, the default) cross-validates every setting"),
+     "--learning-rate: the grid (--grid) sets it, trying 0.01, 0.001, 0.0001; "
+     "leave out --grid to train one setting"),
+    (["--dropout", "0.2"], "--dropout: the grid (--grid) sets it, trying 0.5, 0.2"),
+    (["--no-cv"], "--no-cv: the grid (--grid) cross-validates every setting"),
 ])
 def test_battery_fit_grid_refuses_the_options_it_would_ignore(
         tmp_path: Path, sim_logs: Path, no_work, option, message) -> None:
     line = one_line_error(cli("battery", "fit", "--data", str(sim_logs), "--format", "sim",
-                              "--out", str(tmp_path / "m.msgpack"), *option))
+                              "--out", str(tmp_path / "m.msgpack"), "--grid", *option))
     assert line.startswith(f"error: {message}")
 
 

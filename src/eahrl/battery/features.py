@@ -24,6 +24,59 @@ from eahrl.telemetry import PHASES, Flight, resample
 FEATURES = ("battery_prev", "speed", "distance", "dt", "x", "y", "payload")
 N_FEATURES = len(FEATURES)
 SIGNAL = 0  # index of the battery channel
+#: Flight-state channels the network may see beside the rows, derived from the rows themselves
+#: (so a window, the agents' :class:`~eahrl.battery.agent.History` and every model file keep the
+#: seven raw columns above): the step's acceleration (change of speed from the row before, per
+#: second) and turn rate (angle between this step's displacement and the one before, per second;
+#: 0 where either step stands still). Payload is already a raw column.
+DERIVED = ("acceleration", "turn_rate")
+#: Every input channel a model with derived channels sees, in order.
+INPUTS = FEATURES + DERIVED
+
+#: The input configurations ``eahrl battery fit`` chooses among by grouped cross-validation
+#: (``--inputs auto``, the default). ``relative``: the battery history of every row but the last
+#: enters as its difference from the last reading (the level stays in the last row; see
+#: :class:`eahrl.battery.model.Norm`); ``drop``: channels zeroed at the input.
+#:
+#: * ``paper``: the paper's inputs as they are (plain standardised history, positions kept).
+#: * ``relative``: relative history, positions dropped (they identify a flight; random-waypoint
+#:   paths let the network memorise them).
+#: * ``relative+state``: ``relative`` plus the derived flight state (acceleration, turn rate).
+INPUT_CONFIGS: dict[str, dict] = {
+    "paper": {"relative": False, "drop": DERIVED},
+    "relative": {"relative": True, "drop": ("x", "y", *DERIVED)},
+    "relative+state": {"relative": True, "drop": ("x", "y")},
+}
+#: What ``--inputs`` uses without cross-validation to choose (``--no-cv``): the configuration
+#: that beat both baselines in grouped CV on both shipped data sets (docs/battery_and_energy.md).
+DEFAULT_INPUTS = "relative+state"
+
+
+def derived_channels(x_raw):
+    """Acceleration (m/s^2) and turn rate (rad/s) of every row of raw windows (..., W, F).
+
+    Pure ``jax.numpy``, differentiable everywhere (the agents take gradients through the
+    predictor with respect to an action): the turn of a step that stands still is 0, with the
+    ``where`` guarded so that its gradient is 0 and not NaN.
+    """
+    import jax.numpy as jnp
+
+    x_raw = jnp.asarray(x_raw)
+    i = {f: k for k, f in enumerate(FEATURES)}
+    dt = jnp.maximum(x_raw[..., i["dt"]], 1e-3)
+    speed = x_raw[..., i["speed"]]
+    pad = jnp.zeros_like(speed[..., :1])
+    accel = jnp.concatenate([pad, jnp.diff(speed, axis=-1)], axis=-1) / dt
+    pos = x_raw[..., [i["x"], i["y"]]]
+    d = jnp.diff(pos, axis=-2)  # displacement of rows 1.. (row 0's is unknown)
+    a, b = d[..., :-1, :], d[..., 1:, :]
+    cross = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    dot = a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
+    still = (jnp.abs(cross) + jnp.abs(dot)) < 1e-6
+    safe = jnp.arctan2(jnp.where(still, 0.0, cross), jnp.where(still, 1.0, dot))
+    ang = jnp.where(still, 0.0, safe)
+    turn = jnp.concatenate([pad, pad, ang], axis=-1)[..., : speed.shape[-1]] / dt
+    return jnp.stack([accel, turn], axis=-1)
 
 
 def flight_rows(flight: Flight) -> tuple[np.ndarray, np.ndarray]:

@@ -29,10 +29,13 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization, struct
 
-from eahrl.battery.features import FEATURES, N_FEATURES, SIGNAL
+from eahrl.battery.features import DERIVED, FEATURES, INPUTS, N_FEATURES, SIGNAL, derived_channels
 from eahrl.io import atomic_path
 
-FORMAT_VERSION = 1
+#: 2 added the derived flight-state channels, the input configuration's name, the CV stride and
+#: the selection record; files of version 1 load unchanged (what they lack has its old meaning).
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 
 
 class BiLSTM(nn.Module):
@@ -81,6 +84,11 @@ class Norm:
     flight and let the network memorise it). All are pytree leaves, so one compiled program
     serves every choice; model files written before these options load with ``keep = 1``,
     ``relative = 0`` (what they were trained with).
+
+    Derived flight-state channels (:data:`eahrl.battery.features.DERIVED`: acceleration, turn
+    rate) are appended to the inputs when ``keep`` is longer than the raw rows (a static shape,
+    so the switch costs nothing under ``jit``); ``dmean``/``dstd`` standardise them. Models
+    fitted before they existed have a ``keep`` of the raw width and see the raw rows only.
     """
 
     mean: jax.Array  # (F,)
@@ -91,6 +99,8 @@ class Norm:
     keep: jax.Array = struct.field(default_factory=lambda: jnp.ones(N_FEATURES, jnp.float32))
     relative: jax.Array = struct.field(default_factory=lambda: jnp.float32(0.0))
     rel_scale: jax.Array = struct.field(default_factory=lambda: jnp.float32(1.0))
+    dmean: jax.Array = struct.field(default_factory=lambda: jnp.zeros(len(DERIVED), jnp.float32))
+    dstd: jax.Array = struct.field(default_factory=lambda: jnp.ones(len(DERIVED), jnp.float32))
 
     @classmethod
     def fit(
@@ -100,17 +110,25 @@ class Norm:
         residual: bool,
         relative: bool = False,
         drop: tuple[str, ...] = (),
+        derived: bool = False,
     ) -> Norm:
         flat = x.reshape(-1, x.shape[-1]).astype(np.float64)
         mean = flat.mean(0)
         std = flat.std(0)
         std = np.where(std > 1e-6 * np.maximum(np.abs(mean), 1.0), std, 1.0)
+        names = INPUTS if derived else FEATURES
+        if derived:
+            dflat = np.asarray(derived_channels(x), np.float64).reshape(-1, len(DERIVED))
+            dmean, dstd = dflat.mean(0), dflat.std(0)
+            dstd = np.where(dstd > 1e-6, dstd, 1.0)
+        else:
+            dmean, dstd = np.zeros(len(DERIVED)), np.ones(len(DERIVED))
         base = float(np.mean(y))
         ref = x[:, -1, SIGNAL] if residual else base
         scale = max(float(np.sqrt(np.mean((y.astype(np.float64) - ref) ** 2))), 1e-6)
         dev = x[:, :-1, SIGNAL].astype(np.float64) - x[:, -1:, SIGNAL]
         rel_scale = max(float(np.sqrt(np.mean(dev**2))), 1e-6) if dev.size else 1.0
-        keep = np.array([0.0 if f in drop else 1.0 for f in FEATURES])
+        keep = np.array([0.0 if f in drop else 1.0 for f in names])
         f32 = jnp.float32
         return cls(
             jnp.asarray(mean, f32),
@@ -121,6 +139,8 @@ class Norm:
             jnp.asarray(keep, f32),
             f32(float(relative)),
             f32(rel_scale),
+            jnp.asarray(dmean, f32),
+            jnp.asarray(dstd, f32),
         )
 
     def inputs(self, x_raw):
@@ -132,7 +152,11 @@ class Norm:
         ch = jnp.where(
             earlier, self.relative * rel + (1.0 - self.relative) * xn[..., SIGNAL], xn[..., SIGNAL]
         )
-        return xn.at[..., SIGNAL].set(ch) * self.keep
+        xn = xn.at[..., SIGNAL].set(ch)
+        if self.keep.shape[-1] > N_FEATURES:  # static: the model was fitted with derived inputs
+            dn = (derived_channels(x_raw) - self.dmean) / self.dstd
+            xn = jnp.concatenate([xn, dn], axis=-1)
+        return xn * self.keep
 
     def reference(self, x_raw):
         return self.residual * x_raw[..., -1, SIGNAL] + (1.0 - self.residual) * self.base
@@ -157,14 +181,31 @@ class Config:
     residual: bool = True  # output predicts the change from the last reading (see Norm)
     relative_history: bool = False  # battery history as differences from the last reading
     dropped: tuple[str, ...] = ()  # features zeroed at the input (see Norm.keep)
+    derived_inputs: bool = False  # derived flight-state channels appended (see Norm)
+    inputs: str = ""  # name of the input configuration (features.INPUT_CONFIGS), "" if custom/old
+    cv_stride: int = 1  # every n-th window trained on (the final model too since version 2)
     batch_size: int = 128
     epochs: int = 50
     features: tuple[str, ...] = FEATURES
     trained_on: str = ""
     command: str = ""
+    #: JSON text: how the inputs, setting and epoch count were chosen (the grouped-CV table,
+    #: the baselines, the choice); "" when nothing was chosen by CV. See :func:`selection`.
+    selection: str = ""
+
+    @property
+    def n_inputs(self) -> int:
+        return len(INPUTS) if self.derived_inputs else N_FEATURES
 
     def module(self) -> BiLSTM:
         return BiLSTM(self.hidden, self.dense)
+
+
+def selection(config: Config) -> dict | None:
+    """The selection record a model file holds (parsed), or None."""
+    import json
+
+    return json.loads(config.selection) if config.selection else None
 
 
 def apply(module: BiLSTM, params, norm: Norm, x_raw, dropout_rate=0.0, key=None):
@@ -208,15 +249,15 @@ class Predictor:
 
 
 def init_params(config: Config, key) -> dict:
-    return _init_one(config.window, config.hidden, config.dense, key)
+    return _init_one(config.window, config.hidden, config.dense, config.n_inputs, key)
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1, 2))
-def _init_one(window: int, hidden: int, dense: int, key) -> dict:
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
+def _init_one(window: int, hidden: int, dense: int, n_inputs: int, key) -> dict:
     # Jitted: flax's eager init of an RNN traces and compiles its scans on every call (seconds
     # each), which for the grid's 30 models was minutes of CPU. Not vmapped over keys: the
     # batched QR of the orthogonal recurrent initialiser hangs on XLA CPU at 128 units.
-    x = jnp.zeros((1, window, N_FEATURES), jnp.float32)
+    x = jnp.zeros((1, window, n_inputs), jnp.float32)
     return BiLSTM(hidden, dense).init(key, x)
 
 
@@ -253,8 +294,13 @@ def load(path: str | Path) -> Predictor:
         raise ValueError(f"{path}: cannot read model file ({exc.strerror or exc})") from exc
     except Exception as exc:  # msgpack raises several types on corrupt input
         raise ValueError(f"{path}: not a battery model file ({type(exc).__name__})") from exc
-    if not isinstance(doc, dict) or doc.get("format_version") != FORMAT_VERSION:
-        raise ValueError(f"{path}: not a battery model file (format version {FORMAT_VERSION})")
+    if not isinstance(doc, dict) or "format_version" not in doc:
+        raise ValueError(f"{path}: not a battery model file (no format version)")
+    if doc["format_version"] not in READABLE_VERSIONS:
+        raise ValueError(
+            f"{path}: battery model file format version {doc['format_version']}, this code "
+            f"reads versions {', '.join(map(str, READABLE_VERSIONS))}; upgrade eahrl or refit"
+        )
     cfg = dict(doc["config"])
     cfg["features"] = tuple(cfg["features"])
     cfg["dropped"] = tuple(cfg.get("dropped", ()))

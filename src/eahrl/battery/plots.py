@@ -29,7 +29,7 @@ def _plt():
 
 
 def validation_curves(rows: list[dict], unit: str, path: str | Path) -> None:
-    """Mean validation RMSE over the folds against epoch, one line per grid setting."""
+    """Mean validation RMSE over the folds against epoch, one line per candidate."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for r in rows:
@@ -37,11 +37,11 @@ def validation_curves(rows: list[dict], unit: str, path: str | Path) -> None:
         ax.plot(
             np.arange(1, len(curve) + 1),
             curve,
-            label=f"dropout {r['dropout']}, lr {r['learning_rate']:g}",
+            label=f"{r.get('inputs', 'paper')}, dropout {r['dropout']}, lr {r['learning_rate']:g}",
         )
     ax.set_xlabel("epoch")
     ax.set_ylabel(f"validation RMSE ({unit}), mean over folds")
-    ax.set_title("Validation loss per setting (5-fold CV grouped by flight)")
+    ax.set_title("Validation loss per candidate (CV grouped by flight)")
     ax.legend(fontsize=8)
     fig.tight_layout()
     _save(fig, path)

@@ -1,14 +1,16 @@
-"""`eahrl battery ...` commands: fit (Table 4 grid, grouped CV), evaluate, simulate telemetry."""
+"""`eahrl battery ...` commands: fit (grouped CV; the Table 4 grid on request), evaluate,
+simulate telemetry."""
 
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from eahrl.cli.common import UserError, echo_json, progress_bar
+from eahrl.cli.common import UserError, echo_json
 from eahrl.cli.energy import (
     ColumnsOpt,
     DataOpt,
@@ -37,14 +39,19 @@ PAPER_DROPOUT, PAPER_LEARNING_RATE = 0.5, 1e-3
 
 
 def use_all_cpu_cores() -> int:
-    """Expose every CPU core as a JAX device, so the stacked fits split across cores (XLA runs
-    these small recurrent matmuls on one thread per device). Only possible before JAX has run
+    """Expose every CPU core this process may use (its affinity, e.g. under ``taskset``) as a
+    JAX device, so the stacked fits split across cores (XLA runs these small recurrent matmuls
+    on one thread per device). Only possible before JAX has run
     anything in this process (importing ``eahrl`` does run JAX today), otherwise it keeps what
     there is; ``JAX_NUM_CPU_DEVICES=N`` in the environment always works. Returns the count."""
     import jax
 
     try:
-        jax.config.update("jax_num_cpu_devices", os.cpu_count() or 1)
+        cores = len(os.sched_getaffinity(0))  # the cores this process may run on
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    try:
+        jax.config.update("jax_num_cpu_devices", cores)
     except RuntimeError:
         pass
     return len(jax.devices())
@@ -72,12 +79,20 @@ def fit(
         bool,
         typer.Option(
             "--grid/--no-grid",
-            help="Run the paper's Table 4 grid (dropout 0.2/0.5 x lr 0.01/0.001/0.0001), keep the "
-            "best; --no-grid trains the paper's chosen setting (dropout 0.5, lr 0.001) directly.",
+            help="Run the paper's Table 4 grid (dropout 0.2/0.5 x lr 0.01/0.001/0.0001) on the "
+            "chosen inputs and keep the best (slow: 6 settings x the folds); --no-grid (the "
+            "default since issue 17) trains the paper's chosen setting (dropout 0.5, lr 0.001), "
+            "still choosing the inputs by CV.",
         ),
-    ] = True,
+    ] = False,
     cv: Annotated[
-        bool, typer.Option("--cv/--no-cv", help="With --no-grid: still cross-validate the setting.")
+        bool,
+        typer.Option(
+            "--cv/--no-cv",
+            help="With --no-grid: cross-validate (choose the inputs and the epoch count); "
+            "--no-cv trains on all but one fold of flights, stopped early on that fold "
+            "(with --patience 0: on every flight for --epochs).",
+        ),
     ] = True,
     final: Annotated[
         bool,
@@ -86,15 +101,34 @@ def fit(
             help="Train and write the final model; --no-final writes only the CV report.",
         ),
     ] = True,
-    epochs: Annotated[int, typer.Option(help="Epochs per fit (paper: 50; >= 1).")] = 50,
-    folds: Annotated[int, typer.Option(help="Grouped cross-validation folds (>= 2).")] = 5,
-    stride: Annotated[
+    inputs: Annotated[
+        str,
+        typer.Option(
+            "--inputs",
+            help="Input configuration: 'auto' chooses by grouped CV among paper, relative, "
+            "relative+state (see docs/battery_and_energy.md); or one of those names. Without CV "
+            "'auto' means relative+state.",
+        ),
+    ] = "auto",
+    epochs: Annotated[
+        int, typer.Option(help="Most epochs per fit (paper: 50; >= 1); see --patience.")
+    ] = 50,
+    patience: Annotated[
         int,
         typer.Option(
-            help="Keep every n-th training window in cross-validation (metrics always use all "
-            "held-out windows); the final model trains on all windows (>= 1).",
+            help="Stop once the held-out loss has not improved for this many epochs, keeping "
+            "the best epoch (0: train every epoch; >= 0).",
         ),
-    ] = 1,
+    ] = 3,
+    folds: Annotated[int, typer.Option(help="Grouped cross-validation folds (>= 2).")] = 5,
+    stride: Annotated[
+        int | None,
+        typer.Option(
+            help="Train on every n-th window an epoch (the offset rotates over epochs; metrics "
+            "always use every held-out window; >= 1). Default: about 1500 windows a fold.",
+            show_default=False,
+        ),
+    ] = None,
     dt: DtOpt = 1.0,
     dropout: Annotated[
         float | None,
@@ -122,18 +156,20 @@ def fit(
         int, typer.Option(help="Seed of folds, initialisation, shuffling, dropout (>= 0).")
     ] = 0,
     relative_history: Annotated[
-        bool,
+        bool | None,
         typer.Option(
             "--relative-history/--level-history",
-            help="Give the network the battery history as differences from the last reading "
-            "(for signals whose steps are tiny next to their level, e.g. voltage).",
+            help="A custom input configuration instead of --inputs: the battery history as "
+            "differences from the last reading (or as levels), with --drop-feature.",
+            show_default=False,
         ),
-    ] = False,
+    ] = None,
     drop_feature: Annotated[
         list[str] | None,
         typer.Option(
             "--drop-feature",
-            help="Zero this input feature (repeatable), e.g. --drop-feature x --drop-feature y.",
+            help="A custom input configuration instead of --inputs: zero this input "
+            "(repeatable), e.g. --drop-feature x --drop-feature y.",
         ),
     ] = None,
     report: Annotated[
@@ -151,9 +187,13 @@ def fit(
             "default: OUT with _cv_fig4.png)."
         ),
     ] = None,
+    quiet: Annotated[
+        bool, typer.Option("--quiet", help="No progress lines on stderr.")
+    ] = False,
     as_json: JsonOpt = False,
 ) -> None:
-    """Cross-validate (grouped by flight), pick the best setting, train the final model to OUT."""
+    """Cross-validate (grouped by flight), choose the inputs, setting and epoch count, train the
+    final model to OUT. Progress goes to stderr as plain lines."""
     # Every option and output path is checked before any work: a refusal costs a second, not
     # the training.
     if grid:
@@ -164,28 +204,43 @@ def fit(
 
             option, i = given[0]
             tried = ", ".join(f"{v:g}" for v in sorted({g[i] for g in GRID}, reverse=True))
-            fail(f"{option}: the grid (--grid, the default) sets it, trying {tried}; give "
-                 "--no-grid to train one setting")
+            fail(f"{option}: the grid (--grid) sets it, trying {tried}; leave out --grid "
+                 "to train one setting")
         if not cv:
-            fail("--no-cv: the grid (--grid, the default) cross-validates every setting; "
-                 "give --no-grid --no-cv to train one setting without cross-validation")
+            fail("--no-cv: the grid (--grid) cross-validates every setting; leave out --grid "
+                 "to train one setting without cross-validation")
     dropout = PAPER_DROPOUT if dropout is None else dropout
     learning_rate = PAPER_LEARNING_RATE if learning_rate is None else learning_rate
     require("--epochs", epochs, at_least=1)
+    require("--patience", patience, at_least=0)
     require("--folds", folds, at_least=2)
-    require("--stride", stride, at_least=1)
+    if stride is not None:
+        require("--stride", stride, at_least=1)
     require("--dt", dt, above=0)
     require("--dropout", dropout, at_least=0, at_most=0.95)
     require("--learning-rate", learning_rate, above=0, at_most=1)
     require("--hidden", hidden, at_least=1)
     require("--seed", seed, at_least=0, at_most=SEED_MAX)
-    from eahrl.battery.features import FEATURES
+    from eahrl.battery.features import DEFAULT_INPUTS, INPUT_CONFIGS, INPUTS
 
     drop = tuple(drop_feature or ())
     for f in drop:
-        if f not in FEATURES:
-            fail(f"--drop-feature {f!r}: not a feature (one of {', '.join(FEATURES)})")
+        if f not in INPUTS:
+            fail(f"--drop-feature {f!r}: not a feature (one of {', '.join(INPUTS)})")
+    custom = relative_history is not None or bool(drop)
+    if inputs != "auto" and inputs not in INPUT_CONFIGS:
+        fail(f"--inputs {inputs!r}: one of auto, {', '.join(INPUT_CONFIGS)}")
+    if custom and inputs != "auto":
+        fail(f"--inputs {inputs}: give either --inputs or --relative-history/--level-history "
+             "and --drop-feature (a custom configuration), not both")
     with_cv = grid or cv
+    if custom:
+        names = ["custom"]
+    elif inputs == "auto":
+        names = list(INPUT_CONFIGS) if with_cv else [DEFAULT_INPUTS]
+    else:
+        names = [inputs]
+    custom_inputs = {"relative": bool(relative_history), "drop": drop} if custom else {}
     report = report or out.with_suffix(".json")
     plot = plot or out.with_name(out.stem + "_curves.png")
     cv_plot = cv_plot or out.with_name(out.stem + "_cv_fig4.png")
@@ -197,14 +252,21 @@ def fit(
             "--cv-plot": cv_plot if with_cv else None,
         }
     )
+    t_start = time.perf_counter()
     from eahrl.battery import save
     from eahrl.battery import train as tr
     from eahrl.battery.plots import predicted_vs_measured, validation_curves
+    from eahrl.battery.progress import (
+        TYPICAL_EPOCHS,
+        FitProgress,
+        expected_seconds,
+        fmt_seconds,
+    )
     from eahrl.energy.calibration import write_json
 
     n_devices = use_all_cpu_cores()
-    inputs = {"relative": relative_history, "drop": drop}
     w, fmt = _windows(data, fmt, columns, dt)
+    say = FitProgress(quiet=quiet, unit=w.unit)
     if with_cv:
         n_flights = len(w.flight_ids)
         if folds > n_flights:
@@ -212,10 +274,16 @@ def fit(
                 f"--folds {folds}: {data} has {n_flights} flight(s) long enough for a window, "
                 "and grouped cross-validation needs at least one flight per fold"
             )
-        if not (w.start % stride == 0).any():
+        if stride is not None and not (w.start % stride == 0).any():
             fail(f"--stride {stride}: keeps no training window of {data} ({len(w)} windows)")
-    n_settings = len(tr.GRID) if grid else (1 if cv else 0)
-    total = epochs * (n_settings + int(final))
+    n_fold_train = int(round(len(w) * (folds - 1) / folds))
+    cv_stride = stride or tr.auto_stride(n_fold_train)
+    timing = {"read_s": time.perf_counter() - t_start}
+    say.announce(
+        f"{len(w.flight_ids)} flights, {len(w)} windows of {w.signal_kind} ({w.unit}) at "
+        f"{dt:g} s, {n_devices} JAX device(s), read in "
+        f"{fmt_seconds(time.perf_counter() - t_start)}"
+    )
     doc: dict = {
         "data": str(data),
         "format": fmt,
@@ -227,81 +295,133 @@ def fit(
         "n_windows": len(w),
         "folds": folds,
         "epochs": epochs,
-        "cv_train_stride": stride,
+        "patience": patience,
+        "cv_train_stride": cv_stride,
         "devices": n_devices,
-        "relative_history": relative_history,
-        "dropped_features": list(drop),
+        "inputs_tried": names,
         "command": command_line(),
     }
+
+    def plan(what: str, n_models: int, n_windows: int, stage_stride: int,
+             n_epochs: int = epochs, stop: bool = True) -> None:
+        per_epoch = max(1, n_windows // stage_stride)
+        worst = expected_seconds(n_models, per_epoch, n_epochs, hidden, n_devices)
+        typical = expected_seconds(
+            n_models, per_epoch, min(n_epochs, TYPICAL_EPOCHS), hidden, n_devices
+        )
+        stops = stop and patience and n_epochs > TYPICAL_EPOCHS
+        say.announce(
+            f"{what}: {n_models} model(s) trained together, ~{per_epoch} windows each an epoch "
+            f"(stride {stage_stride}), {'at most ' if stop and patience else ''}{n_epochs} epochs"
+            + (f", stopping after {patience} without clear improvement" if stop and patience
+               else "")
+            + "; expected "
+            + (f"about {fmt_seconds(typical)} if it stops near epoch {TYPICAL_EPOCHS}, "
+               f"at most {fmt_seconds(worst)}" if stops else f"about {fmt_seconds(worst)}")
+            + " (at the rate measured on one core of the 2-core development machine)"
+        )
+
+    rows: list[dict] = []
+    best: dict = {"dropout": dropout, "learning_rate": learning_rate, "inputs": names[0]}
+    selection_rows: list[dict] = []
     try:
-        with progress_bar("training", total, quiet=as_json) as advance:
+        if with_cv:
+            d0, lr0 = (PAPER_DROPOUT, PAPER_LEARNING_RATE) if grid else (dropout, learning_rate)
+            what = (f"grouped {folds}-fold CV of {len(names)} input configuration(s) "
+                    f"({', '.join(names)}) at dropout {d0:g}, lr {lr0:g}")
+            plan(what, folds * len(names), n_fold_train, cv_stride)
+            say.stage("cv", tuple(names))
+            sel = tr.cross_validate(
+                w, d0, lr0, n_folds=folds, epochs=epochs, batch_size=128, stride=cv_stride,
+                seed=seed, progress=say, hidden=hidden,
+                inputs=names if not custom else "custom", patience=patience, **custom_inputs,
+            )
+            selection_rows = list(sel["rows"])
+            timing["cv_training_s"] = sel["train_seconds"]
+            best = sel["rows"][sel["best"]]
+            rows = [best]
+            _say_folds(say, w, folds, seed, sel["rows"])
+            say.say(f"inputs chosen by CV: {best['inputs']}")
             if grid:
+                chosen = best["inputs"]
+                todo = len(tr.GRID) - 1
+                plan(f"Table 4 grid on inputs {chosen}: {todo} more settings x {folds} folds",
+                     folds * todo, n_fold_train, cv_stride)
+                say.stage("grid", tuple(f"{d:g}/{lr:g}" for d, lr in tr.GRID
+                                        if (d, lr) != (d0, lr0)))
                 g = tr.grid_search(
-                    w, tr.GRID, folds, epochs, 128, stride, seed, advance, hidden=hidden, **inputs
+                    w, tr.GRID, folds, epochs, 128, cv_stride, seed, say, hidden=hidden,
+                    inputs=chosen if not custom else "custom", patience=patience,
+                    done={(d0, lr0): best}, **custom_inputs,
                 )
                 rows = g["rows"]
                 best = rows[g["best"]]
+                selection_rows += [r for r in rows if r is not sel["rows"][sel["best"]]]
                 doc["grid_seconds"] = g["seconds"]
-            elif cv:
-                rows = [
-                    tr.cross_validate(
-                        w,
-                        dropout,
-                        learning_rate,
-                        folds,
-                        epochs,
-                        128,
-                        stride,
-                        seed,
-                        advance,
-                        hidden=hidden,
-                        **inputs,
-                    )
-                ]
-                best = rows[0]
+            doc["cv_seconds"] = time.perf_counter() - t_start
+        timing["cv_s"] = time.perf_counter() - t_start - timing["read_s"]
+        predictor = None
+        t_final = time.perf_counter()
+        if final:
+            n_epochs = int(best.get("best_epoch", epochs)) if with_cv else epochs
+            selection = _selection_record(doc, selection_rows, best) if with_cv else ""
+            if with_cv:
+                plan(f"final model on all {len(w.flight_ids)} flights, {best['inputs']}, "
+                     f"dropout {best['dropout']:g}, lr {best['learning_rate']:g}, "
+                     f"{n_epochs} epochs (the count CV chose)", 1, len(w), cv_stride,
+                     n_epochs, False)
+            elif patience:
+                plan(f"model on {folds - 1} of {folds} folds of flights, {best['inputs']}, "
+                     "stopped early on the remaining fold", 1, n_fold_train, cv_stride)
             else:
-                rows, best = [], {"dropout": dropout, "learning_rate": learning_rate}
-            predictor = (
-                None
-                if not final
-                else tr.fit_final(
-                    w,
-                    best["dropout"],
-                    best["learning_rate"],
-                    epochs,
-                    128,
-                    seed,
-                    advance,
-                    trained_on=f"{fmt}:{data.name}",
-                    command=command_line(),
-                    hidden=hidden,
-                    **inputs,
-                )
+                plan(f"model on all {len(w.flight_ids)} flights, {best['inputs']}, "
+                     f"{epochs} epochs", 1, len(w), cv_stride, epochs, False)
+            say.stage("final", ("held-out fold",) if not with_cv and patience else ())
+            predictor = tr.fit_final(
+                w,
+                best["dropout"],
+                best["learning_rate"],
+                n_epochs,
+                128,
+                seed,
+                say,
+                trained_on=f"{fmt}:{data.name}",
+                command=command_line(),
+                hidden=hidden,
+                inputs=best["inputs"] if not custom else "custom",
+                stride=cv_stride,
+                holdout_folds=0 if with_cv else folds,
+                patience=patience,
+                selection=selection,
+                **custom_inputs,
             )
+            timing["final_s"] = time.perf_counter() - t_final
     except ValueError as exc:
         fail(f"{data}: {exc}")
     if predictor is not None:
         save(predictor, out)
+    doc["timing"] = timing
+    doc["seconds"] = time.perf_counter() - t_start
     doc["model"] = str(out) if predictor is not None else None
-    doc["grid"] = [
-        {
-            k: r[k]
-            for k in (
-                "dropout",
-                "learning_rate",
-                "batch_size",
-                "mean_mse",
-                "mean_rmse",
-                "fold_rmse",
-                "seconds",
-            )
-        }
-        for r in rows
+    keys = ("inputs", "relative_history", "dropped_features", "dropout", "learning_rate",
+            "batch_size", "best_epoch", "epochs_run", "mean_mse", "mean_rmse", "fold_rmse",
+            "seconds")
+    doc["grid"] = [{k: r[k] for k in keys if k in r} for r in rows]
+    doc["selection"] = [
+        {**{k: r[k] for k in keys if k in r}, "cv": r["cv"]} for r in selection_rows
     ]
-    doc["chosen"] = {"dropout": best["dropout"], "learning_rate": best["learning_rate"]}
+    doc["chosen"] = {
+        "inputs": best["inputs"],
+        "dropout": best["dropout"],
+        "learning_rate": best["learning_rate"],
+        "epochs": predictor.config.epochs if predictor is not None else best.get("best_epoch"),
+    }
     if rows:
         doc["cv"] = best["cv"]
-        doc["curves"] = {f"{r['dropout']}/{r['learning_rate']:g}": r["val_curve"] for r in rows}
+        doc["curves"] = {
+            f"{r['inputs']} {r['dropout']}/{r['learning_rate']:g}": r["val_curve"]
+            for r in selection_rows
+        }
         doc["paper_table4"] = [
             dict(
                 zip(
@@ -312,14 +432,68 @@ def fit(
             )
             for r in tr.PAPER_TABLE4
         ]
-    write_json(doc, report)
+    t_report = time.perf_counter()
     if rows:
-        validation_curves(rows, w.unit, plot)
+        validation_curves(selection_rows, w.unit, plot)
         predicted_vs_measured(w, best["oof"], cv_plot)
+    timing["figures_s"] = time.perf_counter() - t_report
+    write_json(doc, report)
+    say.say(f"done in {fmt_seconds(doc['seconds'])}")
     if as_json:
         echo_json(doc)
         return
     _print_fit(doc, out, report)
+
+
+def _say_folds(say, w, folds: int, seed: int, rows: list[dict]) -> None:
+    """One line per fold: its held-out flights and every candidate's RMSE on them."""
+    from eahrl.battery.train import fold_masks
+
+    _, val = fold_masks(w, folds, seed)
+    for k in range(folds):
+        n_f = len(set(w.group[val[k]].tolist()))
+        vals = ", ".join(f"{r['inputs']} {r['fold_rmse'][k]:.4g}" for r in rows)
+        say.say(f"cv fold {k + 1} of {folds} ({n_f} flights, {int(val[k].sum())} windows "
+                f"held out): RMSE [{w.unit}] {vals}")
+    for r in rows:
+        cv = r["cv"]
+        b = cv["baselines"]
+        say.say(
+            f"cv {r['inputs']}: out-of-fold next-step RMSE {cv['next_step_rmse']:.4g} {w.unit} "
+            f"at epoch {r['best_epoch']} (persistence {b['persistence']['next_step_rmse']:.4g}, "
+            f"linear trend {b['linear_trend']['next_step_rmse']:.4g})"
+        )
+
+
+def _selection_record(doc: dict, rows: list[dict], best: dict) -> str:
+    """What the model file keeps of how it was chosen (JSON text, see model.selection)."""
+    import json
+
+    from eahrl.io import json_safe
+
+    rec = {
+        "method": f"grouped {doc['folds']}-fold CV by flight",
+        "data": doc["data"],
+        "n_flights": doc["n_flights"],
+        "n_windows": doc["n_windows"],
+        "cv_train_stride": doc["cv_train_stride"],
+        "patience": doc["patience"],
+        "table": [
+            {
+                "inputs": r["inputs"],
+                "dropout": r["dropout"],
+                "learning_rate": r["learning_rate"],
+                "best_epoch": r["best_epoch"],
+                "mean_rmse": r["mean_rmse"],
+                "cv_next_step_rmse": r["cv"]["next_step_rmse"],
+                "cv_horizon_energy_rel_error": r["cv"]["horizon_energy_rel_error"],
+            }
+            for r in rows
+        ],
+        "baselines": rows[0]["cv"]["baselines"] if rows else {},
+        "chosen": {k: best[k] for k in ("inputs", "dropout", "learning_rate", "best_epoch")},
+    }
+    return json.dumps(json_safe(rec), sort_keys=True)
 
 
 def _print_fit(doc: dict, out: Path, report: Path) -> None:
@@ -328,15 +502,17 @@ def _print_fit(doc: dict, out: Path, report: Path) -> None:
 
     console = Console()
     unit = doc["unit"]
-    if doc["grid"]:
+    if doc["selection"]:
         t = Table(title=f"grouped {doc['folds']}-fold CV, {doc['n_flights']} flights")
-        for c in ("dropout", "lr", "batch", f"mean MSE ({unit}²)", f"mean RMSE ({unit})", "s"):
+        for c in ("inputs", "dropout", "lr", "epoch", f"mean MSE ({unit}²)",
+                  f"mean RMSE ({unit})", "s"):
             t.add_column(c, justify="right")
-        for r in doc["grid"]:
+        for r in doc["selection"]:
             t.add_row(
+                r["inputs"],
                 str(r["dropout"]),
                 f"{r['learning_rate']:g}",
-                str(r["batch_size"]),
+                str(r["best_epoch"]),
                 f"{r['mean_mse']:.4g}",
                 f"{r['mean_rmse']:.4g}",
                 f"{r['seconds']:.0f}",
@@ -344,14 +520,15 @@ def _print_fit(doc: dict, out: Path, report: Path) -> None:
         console.print(t)
     if "cv" in doc:
         cv = doc["cv"]
+        ch = doc["chosen"]
         console.print(
-            f"chosen dropout {doc['chosen']['dropout']}, lr {doc['chosen']['learning_rate']:g}: "
+            f"chosen inputs {ch['inputs']}, dropout {ch['dropout']}, lr "
+            f"{ch['learning_rate']:g}, {ch['epochs']} epochs: "
             f"CV next_step_rmse {cv['next_step_rmse']:.4g} {unit} "
             f"(persistence {cv['baselines']['persistence']['next_step_rmse']:.4g}, "
             f"linear_trend {cv['baselines']['linear_trend']['next_step_rmse']:.4g})"
         )
-    if "grid_seconds" in doc:
-        console.print(f"grid wall time {doc['grid_seconds']:.0f} s on {doc['devices']} device(s)")
+    console.print(f"wall time {doc['seconds']:.0f} s on {doc['devices']} device(s)")
     cores = os.cpu_count() or 1
     if doc["devices"] == 1 and cores > 1:
         console.print(
@@ -405,6 +582,8 @@ def evaluate(
         fail(str(exc))
     pred = result.pop("predictions")
     result["model"] = str(model) if model else "shipped"
+    result["model_inputs"] = predictor.config.inputs or "paper"
+    result["model_trained_on"] = predictor.config.trained_on
     if plot is not None:
         predicted_vs_measured(w, pred, plot)
     if as_json:
@@ -414,6 +593,8 @@ def evaluate(
     typer.echo(
         f"{result['n_flights']} flights, {result['n_windows']} windows, signal {result['signal']}"
     )
+    typer.echo(f"model {result['model']}: inputs {result['model_inputs']}, "
+               f"{predictor.config.epochs} epochs, trained on {predictor.config.trained_on or '?'}")
     typer.echo(f"{'':14s}{'rmse':>10s}{'mae':>10s}{'20-step energy err':>20s}")
     lines = [("model", result)] + list(result["baselines"].items())
     for name, r in lines:
