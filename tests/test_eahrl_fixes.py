@@ -96,13 +96,17 @@ def test_hlc_entropy_target_is_below_uniform():
     assert cfg.llc.target_entropy_scale == pytest.approx(0.98)  # the LLC is continuous anyway
 
 
-def test_runs_from_before_issue_14_are_refused_with_one_line():
-    build = {"config": {"horizon": 20, "rewards": {}}}
-    with pytest.raises(ValueError, match="before issue 14"):
-        check_description(build)
-    with pytest.raises(ValueError, match="before issue 14"):
-        ALGORITHM.from_description({"config": {}, "scenario": {}})
-    check_description({"config": {"governor": False}})  # a current run passes
+def test_runs_from_before_issue_14_load_as_they_were():
+    """An older config.json lacks the issue-14 fields: it is rebuilt with the straight-line
+    B_est, λ per step and no governor, whatever today's defaults are."""
+    old = check_description({"config": {"horizon": 20}})
+    assert old["config"] == {"horizon": 20, "path_estimate": "straight",
+                             "energy_price": "per_step", "governor": False}
+    current = {"config": {"governor": True, "path_estimate": "detour"}}
+    assert check_description(current) == current
+    trainer = ALGORITHM.from_description({
+        "config": {}, "scenario": SCENARIO.to_dict(), "n_envs": 1, "chunk_steps": 10})
+    assert trainer.config.path_estimate == "straight" and not trainer.config.governor
 
 
 @pytest.mark.parametrize("field, value", [("energy_price", "per_second"),

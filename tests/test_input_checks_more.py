@@ -222,7 +222,7 @@ def test_demo_refuses_an_unknown_agent_listing_the_known_ones(
         tmp_path: Path, monkeypatch, no_work) -> None:
     monkeypatch.setenv("EAHRL_AGENTS_DIR", str(tmp_path / "none"))
     line = one_line_error(cli("demo", "--pretrained", "nosuch", "--out", str(tmp_path / "d")))
-    assert line == "error: --pretrained: no agent 'nosuch' (known: eahrl)"
+    assert line == "error: --pretrained: no agent 'nosuch' (known: eahrl, eahrl-governor)"
     assert not (tmp_path / "d").exists()
 
 

@@ -21,7 +21,8 @@ import pytest
 from typer.testing import CliRunner
 
 from eahrl.cli import app
-from eahrl.experiments.reproduce import ALGOS, TEST_ENVS, run_dir
+from eahrl.experiments.protocol import RECHARGE_ENVS, TEST_ENVS
+from eahrl.experiments.reproduce import ALGOS, run_dir
 
 runner = CliRunner()
 FIGURES = ("fig5_reward.png", "fig6_success.png", "fig7_energy.png", "energy_vs_planner.png",
@@ -74,6 +75,12 @@ def test_tables_cover_every_algorithm_and_environment(smoke):
     assert all(planner[("success_rate", env)] > 0.5 for env in TEST_ENVS)
     assert all(0 <= float(r["mean"]) <= 1 for r in t6 + t5
                if r["metric"].endswith("_rate") and r["mean"] != "nan")
+    # the recharge column (issue 14): every algorithm and the planner flew it
+    for algo in ALGOS:
+        assert (smoke / "eval" / algo / "seed0" / f"{RECHARGE_ENVS[0]}.json").exists()
+    report = (smoke / "report.md").read_text()
+    section = report.split("## Missions that need a recharge", 1)[1].split("\n## ", 1)[0]
+    assert "| recharge | Planner |" in section and "Proposed HRL" in section
     for name in ("table5.md", "table6.md"):
         rows = _md_rows(smoke / name)
         header, body = rows[0], rows[2:]

@@ -147,13 +147,14 @@ class HierarchyHost:
 def hierarchy_algorithm(trainer_cls, check=None, **record) -> Algorithm:
     """The registry record of a hierarchy whose trainer is ``trainer_cls(config, scenario,
     loop)``: built from a scenario name, or rebuilt from :func:`describe_hierarchy`
-    (``check(build)`` first refuses descriptions the trainer can no longer rebuild)."""
+    (``check(build)`` first refuses descriptions the trainer can no longer rebuild, or returns
+    the description completed with what an older run did)."""
     def make_trainer(config, scenario: str, loop: LoopConfig):
         return trainer_cls(config, load_scenario(scenario), loop)
 
     def from_description(build: dict):
         if check is not None:
-            check(build)
+            build = check(build) or build
         scenario, loop = hierarchy_from_description(build)
         return trainer_cls(algorithm.config_from_dict(build["config"]), scenario, loop)
 

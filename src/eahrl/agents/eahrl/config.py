@@ -33,10 +33,11 @@ class EAHRLConfig:
     hindsight buffer, whose episodes are options."""
     energy_lambda: float = 10.0
     """λ of eq. 13, per Wh of predicted step energy (a step costs ~0.04-0.16 Wh)."""
-    energy_price: str = "per_metre"
-    """per_metre: λ prices the step's energy per metre flown (scaled to a step at
-    ``cruise_speed_mps``), least at the best-range speed; per_step: per step as eq. 13 reads,
-    least near hover-slow 6 m/s, which the time cost then has to fight (issue 14)."""
+    energy_price: str = "per_step"
+    """per_step: λ prices the step's energy as eq. 13 reads, least at the minimum-power speed
+    (~6 m/s), which the progress and time terms pull up; per_metre: per metre flown (scaled
+    to a step at ``cruise_speed_mps``), least at the best-range speed. Measured in issue 14
+    (docs/hrl.md): per_metre let the LLC cruise at ~14 m/s, 1.7-1.9 x the planner's energy."""
     path_estimate: str = "detour"
     """detour: B_est's leg length goes around the obstacles in the way, each disc on its own
     (:func:`eahrl.sim.geometry.disc_detour_length`); straight: the straight line."""

@@ -490,12 +490,18 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
                                    parts.switch.switched, self._margin_frac(parts.margin), name)
 
 
-def check_description(build: dict) -> None:
-    """Refuse a run from before issue 14: its B_est was the straight line, its switch state
-    and lanes had other fields, and it learned with another crash penalty and λ."""
-    if "governor" not in build.get("config", {}):
-        raise ValueError("an eahrl run from before issue 14 (straight-line B_est, another "
-                         "switch rule, crash penalty and λ); retrain it")
+PRE_ISSUE_14 = {"path_estimate": "straight", "energy_price": "per_step", "governor": False}
+"""What a run from before issue 14 did where its config.json is silent."""
+
+
+def check_description(build: dict) -> dict:
+    """A run from before issue 14 is rebuilt as it was: straight-line B_est, λ per step, no
+    governor (its other settings are all in its config.json). Its policy loads; its training
+    state does not resume (the switch and lane records changed; the fingerprint refuses)."""
+    config = build.get("config", {})
+    if "governor" in config:
+        return build
+    return {**build, "config": {**PRE_ISSUE_14, **config}}
 
 
 ALGORITHM = hierarchy_algorithm(
