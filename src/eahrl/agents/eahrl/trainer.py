@@ -410,14 +410,15 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
 
         def fresh(lanes):
             envs = jax.vmap(lambda k: reset(k, p)[1])(jax.random.split(k_reset, n))
-            new = jax.vmap(lambda k, e: self._start_lane(k, e, parts, explore_next))(
+            # A fresh mission's first decision is uniformly random, as in the paper's code
+            # path: deciding it by the policy after the warm-up was tried in issue 14 and
+            # cost the easy-scenario learning check 0.98 -> 0.58 success (docs/hrl.md).
+            new = jax.vmap(lambda k, e: self._start_lane(k, e, parts, jnp.array(True)))(
                 jax.random.split(k_dec, n), envs)
             return jax.tree_util.tree_map(
                 lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (b.ndim - 1)), a, b),
                 new, lanes)
 
-        # A fresh mission's first decision explores only while the HLC's replay warms up.
-        explore_next = hlc_buffer.head < cfg.hlc_learning_starts
         lanes = jax.lax.cond(jnp.any(done), fresh, lambda lanes: lanes, lanes)
         steps = rs.steps + 1
 
