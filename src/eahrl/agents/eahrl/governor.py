@@ -12,9 +12,9 @@ caps it at the power model's best-range speed for the current mass (the speed of
 per metre, where the planner cruises). Rays that cover the path: the two bracketing the new
 heading (or the one aligned with it), plus any ray within two ray spacings whose return lies
 within an obstacle radius plus the safety distance of the path's line, each return projected
-onto the path. A ray that sees nothing says the path is free up to the lidar's range, so in the
-open the governor settles at the speed that stops within that range (~11.6 m/s with the
-defaults: 50 m range, 2 m/s² braking, 3.5 m zone).
+onto the path. A ray that sees nothing says the path is free up to the lidar's range; stopping
+within it allows ~11.6 m/s (50 m range, 2 m/s² braking, 3.5 m zone), so in the open the
+best-range cap (9.9-11.4 m/s) binds first.
 
 The LLC's own action is what its replay stores: the governor is part of the world it learns
 in, as the motor limits are.

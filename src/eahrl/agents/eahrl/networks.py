@@ -134,8 +134,8 @@ def step_energy_from_obs(params: EnvParams, llc_input: jax.Array, action: jax.Ar
     With ``per_metre_at`` (a speed, m/s) the energy is priced per metre flown and scaled to a
     step at that speed: ``E · v_ref / sqrt(v_mean² + c²)`` with c = 2 m/s, within 2 % of
     E at ``v_ref`` and least within 0.2 m/s of the best-range speed. The soft floor keeps
-    hovering priced and its slope pointing at speed: a hard floor (``max(v, 2)``) left the
-    term flat near hover, and the LLC learned to hover.
+    hovering priced and its slope pointing at speed (a hard floor, ``max(v, 2)``, leaves the
+    term flat near hover).
     """
     v0 = jnp.linalg.norm(llc_input[..., 3:5], axis=-1) * params.max_speed_mps
     payload = llc_input[..., -1]
