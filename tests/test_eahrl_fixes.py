@@ -1,5 +1,6 @@
 """Issue 14's fixes to the proposed method: λ per metre, B_est around obstacles, the switch in
-Wh, the HLC's entropy target, and refusing runs from before them."""
+Wh, the HLC's entropy target, the landing on the station, and refusing runs from before
+them."""
 
 from __future__ import annotations
 
@@ -12,9 +13,10 @@ from eahrl.agents.eahrl.config import EAHRLConfig
 from eahrl.agents.eahrl.decisions import hlc_view
 from eahrl.agents.eahrl.governor import best_range_speed
 from eahrl.agents.eahrl.networks import step_energy_from_obs
+from eahrl.agents.eahrl.options import STATION_GOAL, OptionState, flown_action
 from eahrl.agents.eahrl.switching import init_switch, update_switch
 from eahrl.agents.eahrl.trainer import ALGORITHM, check_description
-from eahrl.sim.core import reset
+from eahrl.sim.core import reset, step
 from eahrl.sim.geometry import disc_detour_length
 from eahrl.sim.scenarios import Scenario
 from eahrl.sim.types import MAX_OBSTACLES
@@ -116,11 +118,42 @@ def test_bad_choices_are_refused(field, value):
         EAHRLConfig(**{field: value})
 
 
-def test_the_station_is_no_choice_while_standing_on_it_unless_nothing_else_is():
+def test_the_station_is_no_choice_while_standing_on_it_topped_up_unless_no_target_is_left():
     _, state = reset(jax.random.PRNGKey(0), PARAMS)  # a mission starts on the station
+    state = state.replace(battery_wh=jnp.float32(PARAMS.battery_wh))
     view = hlc_view(state, PARAMS, EAHRLConfig(), jnp.float32(0.15))
     assert not bool(view.mask[-1]) and bool(jnp.any(view.mask[:-1]))
     away = state.replace(position=state.position + 50.0)
     assert bool(hlc_view(away, PARAMS, EAHRLConfig(), jnp.float32(0.15)).mask[-1])
     done = state.replace(served=jnp.ones_like(state.served))  # nothing left but the station
     assert bool(hlc_view(done, PARAMS, EAHRLConfig(), jnp.float32(0.15)).mask[-1])
+    # Topped up on the pad with every target beyond the margin: the targets, not the station.
+    wide = hlc_view(state, PARAMS, EAHRLConfig(), jnp.float32(100.0))
+    assert not bool(jnp.any(wide.feasible[:-1]))
+    assert not bool(wide.mask[-1]) and bool(jnp.any(wide.mask[:-1]))
+    # Below the charge a recharge tops up, picking the station on the pad means landing there.
+    low = state.replace(battery_wh=jnp.float32(0.5 * PARAMS.battery_wh))
+    assert bool(hlc_view(low, PARAMS, EAHRLConfig(), jnp.float32(0.15)).mask[-1])
+
+
+@pytest.mark.parametrize("goal, charge_frac, offset, lands", [
+    (STATION_GOAL, 0.5, 0.0, True),
+    (STATION_GOAL, 0.99, 0.0, False),  # topped up: no recharge to land for
+    (STATION_GOAL, 0.5, 50.0, False),  # not on the pad yet: the LLC flies there
+    (0, 0.5, 0.0, False),  # an option to a survivor takes off
+])
+def test_an_option_to_the_station_lands_when_the_drone_is_on_the_pad(goal, charge_frac, offset,
+                                                                     lands):
+    _, state = reset(jax.random.PRNGKey(0), PARAMS)
+    state = state.replace(battery_wh=jnp.float32(charge_frac * PARAMS.battery_wh),
+                          position=state.station + offset)
+    option = OptionState(goal_xy=state.station, goal_index=jnp.int32(goal),
+                         budget_wh=jnp.float32(1.0), start_energy_wh=state.energy_wh,
+                         steps=jnp.int32(0))
+    llc = jnp.array([0.7, -0.4])
+    flown = flown_action(llc, state, PARAMS, option, governor=False)
+    expected = [-1.0, 0.0] if lands else [0.7, -0.4]
+    np.testing.assert_allclose(np.asarray(flown), expected)
+    if lands:  # and the simulator recharges it
+        info = step(jax.random.PRNGKey(0), state, flown, PARAMS)[-1]
+        assert bool(info["recharged"])

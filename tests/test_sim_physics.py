@@ -147,6 +147,33 @@ def test_recharge_refills_and_costs_time(params, jit_step):
     assert float(new.time_s) > params.recharge_steps * params.dt_s
 
 
+@pytest.mark.parametrize("speed, action, charge_frac, lands", [
+    (0.0, (-1.0, 0.0), 0.5, True),   # at rest on the pad, half charged: stopping is a landing
+    (1.5, (-1.0, 0.3), 0.5, True),   # braking to a stop in the zone lands too
+    (0.0, (0.5, 0.0), 0.5, False),   # taking off is no landing
+    (0.0, (-1.0, 0.0), 0.99, False),  # a topped-up battery is not recharged
+])
+def test_stopping_on_the_pad_below_the_recharge_charge_recharges(params, jit_step, speed,
+                                                                 action, charge_frac, lands):
+    """A drone already in the station zone lands by coming to rest there (issue 14): before,
+    a drone that started on the pad half charged had to fly out and back in to recharge."""
+    state = constructed_state(params, position=(100.0, 100.0), speed=speed,
+                              battery_wh=charge_frac * params.battery_wh)
+    assert bool(state.at_station)
+    _, new, _, terminated, _, info = jit_step(jax.random.PRNGKey(0), state,
+                                              jnp.asarray(action, jnp.float32), params)
+    assert bool(info["recharged"]) is lands and not bool(terminated)
+    assert int(new.recharge_count) == int(lands)
+    assert int(new.step) == 1 + (params.recharge_steps if lands else 0)
+    if lands:
+        assert float(new.battery_wh) == pytest.approx(params.battery_wh)
+        assert float(new.speed) == 0.0
+        assert float(new.heading) == pytest.approx(float(state.heading) + action[1]
+                                                   * float(params.max_yaw_rate_rps), abs=1e-6)
+    else:
+        assert float(new.battery_wh) < float(state.battery_wh)
+
+
 def test_delivery_lowers_mass_by_exactly_the_payload_and_power_with_it(params, jit_step):
     payloads = [0.075, 0.025]
     state = constructed_state(params, position=(100.0, 100.0), speed=10.0,

@@ -206,16 +206,22 @@ def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
     # recharge_below_frac ends the step there; the drone lands on the station, recharges for
     # recharge_steps and waits at rest (speed 0, heading kept) for its next command. (Before,
     # recharging was touch-and-go at full speed, and from a station 10 m from two edges the
-    # next step often left the area.)
+    # next step often left the area.) A drone already in the zone lands by stopping there: a
+    # step that ends at rest in the zone below that charge recharges too (before, a drone that
+    # started on the pad half charged had to fly out and back in to recharge).
     s_station = geometry.segment_circle_entry(p0, p1, state.station, params.reach_radius_m)
     entered_station = ~state.at_station & (s_station <= s_end)
     charge_on_arrival = state.battery_wh - jnp.minimum(s_station, 1.0) * step_energy_wh
-    recharged = entered_station & ~terminated & (
-        charge_on_arrival < params.recharge_below_frac * params.battery_wh)
-    energy_used = jnp.where(recharged, s_station * step_energy_wh, energy_used)
+    low = params.recharge_below_frac * params.battery_wh
+    arrived = entered_station & ~terminated & (charge_on_arrival < low)
+    stopped_on_pad = (state.at_station & (v1 <= 0.0)
+                      & (jnp.linalg.norm(p_end - state.station) <= params.reach_radius_m))
+    landed = ~entered_station & stopped_on_pad & ~terminated & (battery < low)
+    recharged = arrived | landed
+    energy_used = jnp.where(arrived, s_station * step_energy_wh, energy_used)
     battery = jnp.where(recharged, params.battery_wh, battery)
-    s_end = jnp.where(recharged, s_station, s_end)
-    p_end = jnp.where(recharged, state.station, p_end)
+    s_end = jnp.where(arrived, s_station, s_end)
+    p_end = jnp.where(arrived, state.station, p_end)
     extra_steps = jnp.where(recharged, params.recharge_steps, 0)
 
     step_count = state.step + 1 + extra_steps

@@ -21,13 +21,13 @@ from eahrl.agents.eahrl.networks import (
     budget_obs,
     budget_wh_from_action,
 )
-from eahrl.agents.eahrl.options import OptionState
+from eahrl.agents.eahrl.options import STATION_GOAL, OptionState
 from eahrl.battery.cruise_power import CruisePower, cruise_power
 from eahrl.sim.geometry import disc_detour_length
 from eahrl.sim.observations import N_CANDIDATES, hlc_observation
-from eahrl.sim.types import MAX_TARGETS, EnvParams, EnvState
+from eahrl.sim.types import EnvParams, EnvState
 
-STATION = MAX_TARGETS  # candidate index of the station
+STATION = STATION_GOAL  # candidate index of the station (after the MAX_TARGETS slots)
 
 
 @struct.dataclass
@@ -63,12 +63,20 @@ def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,
     mask = obs.valid
     if cfg.use_predictor and cfg.mask_infeasible:
         mask = mask & feasible
-    # The station is no choice while the drone stands on it (it recharged on arrival): an
-    # option toward it ends at once, and an HLC whose LLC still crashes learned to pick it
-    # on every step until the battery ran out (issue 14). Kept when nothing else is left.
+    # The station is no choice while the drone stands on it with a charge it would not top
+    # up (below recharge_below_frac, stopping on it is a landing and recharges): an option
+    # toward it ends at once, and an HLC whose LLC still crashes learned to pick it on every
+    # step until the battery ran out (issue 14). If every target then looks infeasible (the
+    # margin is conservative), the targets are tried anyway: the station cannot add charge,
+    # and offering it made the drone hover on the pad until a landing recharged it, again
+    # and again. Kept only when no target is left.
     on_station = jnp.linalg.norm(state.position - state.station) <= params.reach_radius_m
-    without = mask & ~(is_station & on_station)
-    mask = jnp.where(jnp.any(without), without, mask)
+    topped_up = state.battery_wh >= params.recharge_below_frac * params.battery_wh
+    on_pad_full = is_station & on_station & topped_up
+    without = mask & ~on_pad_full
+    targets_anyway = obs.valid & ~is_station & on_station & topped_up
+    mask = jnp.where(jnp.any(without), without,
+                     jnp.where(jnp.any(targets_anyway), targets_anyway, mask))
     return HLCView(obs=flat, mask=mask, leg_wh=leg, need_wh=need, feasible=feasible)
 
 

@@ -17,6 +17,11 @@ import enum
 import jax.numpy as jnp
 from flax import struct
 
+from eahrl.agents.eahrl.governor import govern
+from eahrl.sim.types import MAX_TARGETS, EnvParams, EnvState
+
+STATION_GOAL = MAX_TARGETS  # OptionState.goal_index of the station
+
 
 class OptionEnd(enum.IntEnum):
     """Why an option ended (0: it has not)."""
@@ -66,3 +71,17 @@ def option_return(rewards, valid, gamma: float):
     powers = gamma ** jnp.arange(rewards.shape[0])
     summed = jnp.sum(jnp.where(valid, rewards * powers, 0.0))
     return summed, gamma**k
+
+
+def flown_action(action, state: EnvState, params: EnvParams, option: OptionState,
+                 governor: bool):
+    """What the drone is commanded on this step of ``option``: the LLC's ``action``, through
+    the lidar speed governor when the config has it, and a landing (full brake, no turn)
+    when the option goes to the station and the drone is already in its zone below the charge
+    a recharge tops up: the simulator recharges a drone that stops on the pad, and an LLC left
+    to hover there drains the battery (issue 14). Replay keeps the LLC's own ``action``."""
+    flown = govern(state, action, params) if governor else action
+    on_pad = jnp.linalg.norm(state.position - state.station) <= params.reach_radius_m
+    low = state.battery_wh < params.recharge_below_frac * params.battery_wh
+    land = (option.goal_index == STATION_GOAL) & on_pad & low
+    return jnp.where(land, jnp.array([-1.0, 0.0], flown.dtype), flown)

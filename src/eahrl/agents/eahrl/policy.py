@@ -17,9 +17,8 @@ from flax import struct
 
 from eahrl.agents.eahrl.config import EAHRLConfig
 from eahrl.agents.eahrl.decisions import Decision, decide, fresh_option
-from eahrl.agents.eahrl.governor import govern
 from eahrl.agents.eahrl.networks import Agents
-from eahrl.agents.eahrl.options import OptionEnd, OptionState, option_end
+from eahrl.agents.eahrl.options import OptionEnd, OptionState, flown_action, option_end
 from eahrl.agents.goal_conditioned import reached_goal
 from eahrl.policies import Policy
 from eahrl.sim.core import reset, step
@@ -70,8 +69,7 @@ def hierarchical_policy(agents: Agents, cfg: EAHRLConfig, llc_actor, hlc_actor, 
                                         fresh_option(d_new, state), ps.option)
         inp = llc_compose(option_core(state, params, option), option.goal_xy / params.area_m)
         action = agents.llc.act(llc_actor, inp, key, deterministic=True)
-        if cfg.governor:
-            action = govern(state, action, params)
+        action = flown_action(action, state, params, option, cfg.governor)
         ps = PolicyState(option=option.replace(steps=option.steps + 1), decision=d,
                          prev_position=state.position, started=jnp.array(True),
                          decisions=ps.decisions + renew,

@@ -51,9 +51,8 @@ from eahrl.agents.algorithm import Option
 from eahrl.agents.eahrl import feasibility, switching
 from eahrl.agents.eahrl.config import EAHRLConfig
 from eahrl.agents.eahrl.decisions import STATION, Decision, decide, fresh_option
-from eahrl.agents.eahrl.governor import govern
 from eahrl.agents.eahrl.networks import HLC_OBS, budget_obs, make_agents
-from eahrl.agents.eahrl.options import OptionEnd, OptionState, option_end
+from eahrl.agents.eahrl.options import OptionEnd, OptionState, flown_action, option_end
 from eahrl.agents.eahrl.policy import hierarchical_policy, option_core
 from eahrl.agents.goal_conditioned import (
     HierarchyHost,
@@ -266,7 +265,7 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
         action = jnp.where(explore_llc,
                            jax.random.uniform(k_rand, (2,), minval=-1.0, maxval=1.0),
                            self.agents.llc.act(llc_actor, inp, k_act))
-        flown = govern(env, action, p) if cfg.governor else action
+        flown = flown_action(action, env, p, option, cfg.governor)
         _, env1, r_mission, terminated, truncated, info = step(k_step, env, flown, p)
         reached = reached_goal(option.goal_xy, env.position, env1.position, p.reach_radius_m)
         crash = info["collision"] | info["depleted"]
