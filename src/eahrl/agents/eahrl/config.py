@@ -44,6 +44,10 @@ class EAHRLConfig:
     governor: bool = False
     """The lidar speed governor between the LLC and the drone, in training and test
     (:mod:`eahrl.agents.eahrl.governor`; beyond the paper: the "+ governor" row)."""
+    tour_lookahead: bool = False
+    """Each candidate's row also carries the least energy of serving every survivor left
+    with that candidate next, and its excess over the best candidate's
+    (:mod:`eahrl.agents.eahrl.tour`; beyond the paper, whose HLC sees each candidate alone)."""
     use_predictor: bool = True
     """False: the --no-predictor ablation (no B_est, no feasibility mask, no λ term)."""
     use_her: bool = True

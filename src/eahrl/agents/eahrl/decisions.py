@@ -22,6 +22,7 @@ from eahrl.agents.eahrl.networks import (
     budget_wh_from_action,
 )
 from eahrl.agents.eahrl.options import STATION_GOAL, OptionState
+from eahrl.agents.eahrl.tour import energy_to_go_wh
 from eahrl.battery.cruise_power import CruisePower, cruise_power
 from eahrl.sim.geometry import disc_detour_length
 from eahrl.sim.observations import N_CANDIDATES, hlc_observation
@@ -58,6 +59,11 @@ def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,
                                                is_station)
     extra = jnp.stack([need / params.battery_wh, feasible.astype(jnp.float32)], axis=-1)
     extra = jnp.where(obs.valid[:, None] & cfg.use_predictor, extra, 0.0)
+    if cfg.tour_lookahead:
+        to_go = energy_to_go_wh(state, energy, cfg.cruise_speed_mps)
+        excess = to_go - jnp.min(jnp.where(obs.valid, to_go, jnp.inf))
+        tour = jnp.stack([to_go, excess], axis=-1) / params.battery_wh
+        extra = jnp.concatenate([extra, jnp.where(obs.valid[:, None], tour, 0.0)], axis=-1)
     rows = jnp.concatenate([obs.candidates, extra], axis=-1)
     flat = jnp.concatenate([rows.reshape(-1), obs.globals]).astype(jnp.float32)
     mask = obs.valid

@@ -53,8 +53,18 @@ from eahrl.sim.types import EnvParams
 WH_PER_J = 1.0 / 3600.0
 PRICE_SOFT_SPEED_MPS = 2.0  # the per-metre price's soft floor (see step_energy_from_obs)
 HLC_ROW = CANDIDATE_FEATURES + 2  # + B_est / capacity, feasible flag
+TOUR_FEATURES = 2  # with tour_lookahead: energy to go / capacity, its excess over the best
 HLC_OBS = N_CANDIDATES * HLC_ROW + HLC_GLOBAL_FEATURES
 BUDGET_OBS = HLC_ROW + HLC_GLOBAL_FEATURES
+
+
+def hlc_obs_dim(config: EAHRLConfig) -> int:
+    """Size of the HLC's observation: wider rows with the tour lookahead."""
+    return N_CANDIDATES * hlc_row(config) + HLC_GLOBAL_FEATURES
+
+
+def hlc_row(config: EAHRLConfig) -> int:
+    return HLC_ROW + (TOUR_FEATURES if config.tour_lookahead else 0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -62,10 +72,12 @@ BUDGET_OBS = HLC_ROW + HLC_GLOBAL_FEATURES
 
 
 def candidate_rows(obs: jax.Array) -> jax.Array:
-    """[..., HLC_OBS] -> [..., K, HLC_ROW + G]: each candidate's row with the globals."""
-    k_part = obs[..., : N_CANDIDATES * HLC_ROW]
-    rows = k_part.reshape(k_part.shape[:-1] + (N_CANDIDATES, HLC_ROW))
-    g = obs[..., N_CANDIDATES * HLC_ROW:]
+    """[..., HLC_OBS] -> [..., K, R + G]: each candidate's row with the globals (the row
+    width R follows from the observation's size)."""
+    row = (obs.shape[-1] - HLC_GLOBAL_FEATURES) // N_CANDIDATES
+    k_part = obs[..., : N_CANDIDATES * row]
+    rows = k_part.reshape(k_part.shape[:-1] + (N_CANDIDATES, row))
+    g = obs[..., N_CANDIDATES * row:]
     g = jnp.broadcast_to(g[..., None, :], rows.shape[:-1] + g.shape[-1:])
     return jnp.concatenate([rows, g], axis=-1)
 
@@ -95,8 +107,11 @@ class CandidateSAC(SAC):
     """The masked categorical SAC of the core with candidate-shared networks."""
 
     def __post_init__(self):
-        if self.n_actions != N_CANDIDATES or self.obs_dim != HLC_OBS:
-            raise ValueError(f"CandidateSAC: n_actions {N_CANDIDATES}, obs_dim {HLC_OBS}")
+        rows = self.obs_dim - HLC_GLOBAL_FEATURES
+        if (self.n_actions != N_CANDIDATES or rows % N_CANDIDATES
+                or rows // N_CANDIDATES < HLC_ROW):
+            raise ValueError(f"CandidateSAC: n_actions {N_CANDIDATES}, obs_dim "
+                             f"{N_CANDIDATES} x (at least {HLC_ROW}) + {HLC_GLOBAL_FEATURES}")
         hidden = tuple(self.config.hidden)
         object.__setattr__(self, "_nets", (CandidateActor(hidden), CandidateTwinQ(hidden)))
 
@@ -193,8 +208,8 @@ def make_agents(config: EAHRLConfig, params: EnvParams) -> Agents:
     step_table = energy if config.energy_source == "lstm" else None
     per_metre = config.cruise_speed_mps if config.energy_price == "per_metre" else None
     return Agents(
-        hlc=CandidateSAC(hlc_core, obs_dim=HLC_OBS, n_actions=N_CANDIDATES),
-        budget=SAC(hlc_core, obs_dim=BUDGET_OBS, action_dim=1),
+        hlc=CandidateSAC(hlc_core, obs_dim=hlc_obs_dim(config), n_actions=N_CANDIDATES),
+        budget=SAC(hlc_core, obs_dim=hlc_row(config) + HLC_GLOBAL_FEATURES, action_dim=1),
         llc=EnergyAwareSAC(config.llc, obs_dim=LLC_INPUT, action_dim=2,
                            energy_cost=lambda obs, a: step_energy_from_obs(params, obs, a,
                                                                             step_table,

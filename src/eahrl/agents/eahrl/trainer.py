@@ -51,7 +51,7 @@ from eahrl.agents.algorithm import Option
 from eahrl.agents.eahrl import feasibility, switching
 from eahrl.agents.eahrl.config import EAHRLConfig
 from eahrl.agents.eahrl.decisions import STATION, Decision, decide, fresh_option
-from eahrl.agents.eahrl.networks import HLC_OBS, budget_obs, make_agents
+from eahrl.agents.eahrl.networks import budget_obs, hlc_obs_dim, make_agents
 from eahrl.agents.eahrl.options import OptionEnd, OptionState, flown_action, option_end
 from eahrl.agents.eahrl.policy import hierarchical_policy, option_core
 from eahrl.agents.goal_conditioned import (
@@ -228,9 +228,10 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
         one = jax.tree_util.tree_map(lambda x: x[0], lanes)
         llc_example = self._llc_transition(one, one, jnp.zeros(2), jnp.float32(0.0),
                                            jnp.array(False), jnp.array(False), jnp.array(False))
+        obs_dim = hlc_obs_dim(cfg)
         hlc_example = HLCTransition(
-            obs=jnp.zeros(HLC_OBS), k=jnp.int32(0), budget_action=jnp.zeros(1),
-            reward=jnp.float32(0.0), next_obs=jnp.zeros(HLC_OBS), next_k=jnp.int32(0),
+            obs=jnp.zeros(obs_dim), k=jnp.int32(0), budget_action=jnp.zeros(1),
+            reward=jnp.float32(0.0), next_obs=jnp.zeros(obs_dim), next_k=jnp.int32(0),
             next_mask=jnp.zeros(N_CANDIDATES, bool), mask=jnp.zeros(N_CANDIDATES, bool),
             done=jnp.float32(0.0))
         return HRLState(

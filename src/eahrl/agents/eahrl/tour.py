@@ -1,0 +1,58 @@
+"""Tour lookahead for the HLC (issue 14, beyond the paper): the energy to serve every survivor
+left if a candidate comes next.
+
+The paper's HLC sees each candidate on its own (distance, bearing, payload, B_est), so the best
+it can learn is a one-step choice, and a one-step order flies 20-26 % farther than the
+planner's on E4's seven survivors. With ``EAHRLConfig.tour_lookahead`` each candidate's row
+also carries the least energy of serving all unserved survivors with that candidate next:
+straight legs at the cruise speed, each priced per metre at the mass still aboard (heavy
+payloads first saves energy), minimised exactly over the orders by dynamic programming over
+subsets of the MAX_TARGETS slots (256 subsets x 9 start points, MAX_TARGETS sweeps, inside
+jit). Recharges are not part of it: feasibility and the station stay the HLC's to weigh.
+Straight legs suffice: the visibility graph's paths are only 0.1-0.2 % longer on the presets
+(``benchmarks/path_estimate.py``).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from eahrl.battery.cruise_power import CruisePower
+from eahrl.sim.types import MAX_TARGETS, EnvState
+
+N_SUBSETS = 2**MAX_TARGETS
+_BITS = (jnp.arange(N_SUBSETS)[:, None] >> jnp.arange(MAX_TARGETS)[None, :]) & 1 == 1
+_WITHOUT = jnp.arange(N_SUBSETS)[:, None] ^ (1 << jnp.arange(MAX_TARGETS))[None, :]
+
+
+def energy_per_metre_wh(energy: CruisePower, speed_mps: float, payload_kg):
+    """Wh per metre of steady cruise at ``speed_mps`` carrying ``payload_kg``."""
+    return energy(jnp.float32(speed_mps), payload_kg) / speed_mps / 3600.0
+
+
+def energy_to_go_wh(state: EnvState, energy: CruisePower, speed_mps: float) -> jax.Array:
+    """[MAX_TARGETS + 1] Wh: serving every unserved survivor with each candidate next (each
+    target slot, then the station); 0 for a slot that is served or empty."""
+    open_ = state.target_mask & ~state.served
+    nodes = jnp.concatenate([state.targets, state.station[None]], axis=0)  # [T + 1, 2]
+    dist = jnp.linalg.norm(nodes[:, None, :] - state.targets[None, :, :], axis=-1)  # [T+1, T]
+    aboard = _BITS.astype(jnp.float32) @ state.payloads_kg  # [S] payload while S is left
+    per_metre = energy_per_metre_wh(energy, speed_mps, aboard)  # [S]
+
+    # h[S, j]: least energy to serve the targets of S starting at node j; each sweep makes it
+    # exact for one more target, so MAX_TARGETS sweeps give every subset.
+    def sweep(_, h):
+        after = h[_WITHOUT, jnp.arange(MAX_TARGETS)[None, :]]  # [S, i]: h[S - {i}, i]
+        legs = dist[None, :, :] * per_metre[:, None, None] + after[:, None, :]  # [S, j, i]
+        best = jnp.min(jnp.where(_BITS[:, None, :], legs, jnp.inf), axis=-1)
+        return jnp.where(jnp.arange(N_SUBSETS)[:, None] == 0, 0.0, best)
+
+    h = jax.lax.fori_loop(0, MAX_TARGETS, sweep, jnp.zeros((N_SUBSETS, MAX_TARGETS + 1)))
+    left = jnp.sum(jnp.where(open_, 1 << jnp.arange(MAX_TARGETS), 0))
+    here = jnp.linalg.norm(nodes - state.position, axis=-1)  # [T + 1]
+    first = here * per_metre[left]
+    targets = first[:MAX_TARGETS] + h[left ^ (1 << jnp.arange(MAX_TARGETS)),
+                                      jnp.arange(MAX_TARGETS)]
+    station = first[MAX_TARGETS] + h[left, MAX_TARGETS]
+    return jnp.concatenate([jnp.where(open_, targets, 0.0), station[None]])
