@@ -159,6 +159,7 @@ def run_peer(which: str, steps: int, seed: int) -> dict:
 
 def _single_thread_env() -> dict:
     return dict(os.environ, XLA_FLAGS=SINGLE_THREAD_XLA, OMP_NUM_THREADS="1",
+                EAHRL_COMPILE_CACHE="0",  # compile time is part of what is compared
                 MKL_NUM_THREADS="1")
 
 

@@ -2,7 +2,8 @@
 
 The suite shares JAX's persistent compilation cache (one folder for both pytest workers and
 the CLI subprocesses they start): many tests compile the same programs, and compilation is
-most of the suite's time. Set JAX_COMPILATION_CACHE_DIR to use another folder.
+most of the suite's time. Set JAX_COMPILATION_CACHE_DIR to use another folder. The `eahrl`
+processes the tests start use it too, never the user's cache folder.
 """
 
 from __future__ import annotations
@@ -13,6 +14,9 @@ from pathlib import Path
 
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
                       str(Path(tempfile.gettempdir()) / "eahrl-tests-jax-cache"))
+# "on" defers to JAX_COMPILATION_CACHE_DIR (eahrl.rl.compile_cache), always set here: every
+# `eahrl` process a test starts uses this folder or the one the test gives, never the user's
+os.environ["EAHRL_COMPILE_CACHE"] = "on"
 
 import jax  # noqa: E402  (after the cache folder is set)
 import jax.numpy as jnp  # noqa: E402

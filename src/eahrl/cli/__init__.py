@@ -86,4 +86,8 @@ app.add_typer(battery.app, name="battery", help="Fit and evaluate the Bi-LSTM ba
 
 
 def main() -> None:
+    from eahrl.rl.compile_cache import enable_compile_cache
+
+    # here, not in the app: in-process callers (the tests' CliRunner) keep their own cache
+    enable_compile_cache()
     app(prog_name="eahrl")  # also when started as `python -c` or `python -m`

@@ -272,7 +272,66 @@ def register(app: typer.Typer) -> None:
 
 
 def register_bench(bench: typer.Typer) -> None:
-    """`eahrl bench sac` (added to the `bench` group that sim_commands creates)."""
+    """`eahrl bench sac` and `eahrl bench train` (added to the `bench` group that
+    sim_commands creates)."""
+
+    @bench.command("train")
+    @fail_cleanly
+    def bench_train(
+        algo: Annotated[str, typer.Option(
+            help="Algorithm from the registry: eahrl, hac, sac, sac_her.")] = "sac",
+        scenario: Annotated[str, typer.Option(
+            "--scenario", "-s", help="Preset (train, E1..E4), a TOML scenario file, or a toy "
+                                     "(pendulum, pointgoal).")] = "train",
+        n_envs: Annotated[int, typer.Option(help="Environments per seed (lanes).")] = 4,
+        chunks: Annotated[int, typer.Option(
+            help="Chunks of the loop to time; a bare-update block of each level follows "
+                 "each chunk.")] = 4,
+        chunk_steps: Annotated[int, typer.Option(
+            help="Vector steps per jitted chunk (as `eahrl train --chunk-steps`).")] = 1000,
+        eval_missions: Annotated[int, typer.Option(
+            help="Seeded missions of the one timed evaluation (0: none).")] = 500,
+        seed: Annotated[int, typer.Option(help="Training seed (in [0, 2^32)).")] = 0,
+        buffer_size: Annotated[int | None, typer.Option(help=SHARED["buffer_size"])] = None,
+        set_: Annotated[list[str] | None, typer.Option(
+            "--set", help="FIELD=VALUE: any setting of the algorithm's config, as for `eahrl "
+                          "train` (repeatable).")] = None,
+        as_json: Annotated[bool, typer.Option("--json", help="Print the figures as JSON.")]
+        = False,
+        quiet: Annotated[bool, typer.Option(help="No progress lines on stderr.")] = False,
+    ) -> None:
+        """The training loop of an algorithm on the real task against the bare jitted updates
+        of its own networks (every level, at its own batch and size; blocks timed between the
+        loop's chunks), and the seconds of one checkpoint write and one evaluation. Figures:
+        updates/s (per level, that the loop really ran; compilation excluded and reported
+        apart), bare updates/s, loop/bare (the bare seconds the loop's own update counts would
+        take, over the loop's seconds), environment steps/s, seconds per checkpoint and per
+        evaluation, the load average at the start and the end (docs/rl.md)."""
+
+        from eahrl.cli.common import check_between
+        from eahrl.rl.driver import SEED_LIMIT
+
+        check_between("--n-envs", n_envs, 1, 65_536)
+        check_between("--chunks", chunks, 1, 10_000)
+        check_between("--chunk-steps", chunk_steps, 1, 1_000_000)
+        check_between("--eval-missions", eval_missions, 0, 1_000_000)
+        check_between("--seed", seed, 0, SEED_LIMIT - 1)
+        if buffer_size is not None:
+            check_between("--buffer-size", buffer_size, 1, 2**31 - 1)
+        from eahrl.experiments.train_bench import run_train_benchmark, summary_table
+
+        def say(line: str) -> None:
+            if not quiet:
+                typer.echo(f"[bench train] {line}", err=True)
+
+        result = run_train_benchmark(algo, scenario, n_envs=n_envs, chunks=chunks,
+                                     chunk_steps=chunk_steps, eval_missions=eval_missions,
+                                     seed=seed, options={"buffer_size": buffer_size},
+                                     sets=set_ or [], progress=say)
+        if as_json:
+            echo_json(result)
+        else:
+            typer.echo(summary_table(result))
 
     @bench.command("sac")
     @fail_cleanly

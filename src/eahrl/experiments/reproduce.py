@@ -17,7 +17,6 @@ figures and ``report.md`` are then rebuilt from the files (:mod:`eahrl.experimen
 from __future__ import annotations
 
 import json
-import os
 import sys
 import time
 from collections.abc import Callable
@@ -41,20 +40,9 @@ from eahrl.experiments.protocol import (
     run_dir,
     train_command,
 )
+from eahrl.rl.compile_cache import enable_compile_cache
 
 # --- the units -------------------------------------------------------------------------------
-
-
-def enable_compile_cache(out: Path) -> None:
-    """Share compiled XLA programs between units, processes and resumed runs (on disk under
-    ``OUT/cache/jax``): a second seed then skips the compilation the first one paid for."""
-    import jax
-
-    if jax.config.jax_compilation_cache_dir is None and not os.environ.get(
-            "JAX_COMPILATION_CACHE_DIR"):
-        jax.config.update("jax_compilation_cache_dir", str((Path(out) / "cache" / "jax")
-                                                           .resolve()))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 
 def make_unit_trainer(algo: str, budget: Budget):
@@ -77,7 +65,7 @@ def train_unit(out: str, algo: str, seed: int, budget_name: str) -> dict:
     from eahrl.rl.driver import RunSpec, run_training
 
     out = Path(out)
-    enable_compile_cache(out)
+    enable_compile_cache()  # also for workers that did not start from the CLI (Ray)
     budget = get_budget(budget_name)
     directory = run_dir(out, algo, seed)
     unit = {"budget": budget_name, "algo": algo, "seed": seed,
@@ -129,7 +117,7 @@ def eval_unit(out: str, algo: str, seed: int | None, budget_name: str) -> dict:
             todo.append(env)
     if not todo:
         return {"unit": name, "status": "kept"}
-    enable_compile_cache(out)
+    enable_compile_cache()
     started = time.perf_counter()
     if algo == "planner":
         from eahrl.policies import get_policy
@@ -301,7 +289,7 @@ def run_reproduce(budget_name: str, out: Path, seeds: int | None = None,
         import ray
 
         ray.shutdown()
-    enable_compile_cache(out)
+    enable_compile_cache()
     log("tables, figures and report ...")
     wall = time.perf_counter() - started
     written = report.write_all(out, plan, units, command=command, backend=backend, jobs=jobs,

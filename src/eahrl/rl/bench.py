@@ -15,13 +15,17 @@ virtual machine the speed of a core drifts by 10-20 % within a minute, and inter
 the loop and its ceiling see the same machine. The loop's share counts the updates it really
 ran (none during the first ``learning_starts`` steps). The load average (1 min) is recorded at
 the start and the end.
+
+:func:`bare_update_program` times the bare updates of any SAC levels (one network or several
+per level, each at its own batch size): ``eahrl bench train``
+(:mod:`eahrl.experiments.train_bench`) times every level of every algorithm with it.
 """
 
 from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -29,43 +33,62 @@ import numpy as np
 
 from eahrl.rl.loop import TrainConfig, make_train
 from eahrl.rl.programs import compile_seed_programs, seed_slice
-from eahrl.rl.sac import Batch, SACConfig, update_flops
+from eahrl.rl.sac import SAC, Batch, SACConfig, update_flops
 from eahrl.rl.toy_tasks import pendulum_task
 
 ENVS = ("pendulum",)
 
 
-def bare_update_program(trainer, n_updates: int = 1000) -> Callable[[], float]:
-    """A timer of the jitted update alone: each call runs ``n_updates`` updates and returns
-    their wall seconds (compiled once, before the first call).
+def random_batch(sac: SAC, batch_size: int, key: jax.Array) -> Batch:
+    """A fixed random batch of the shapes ``sac`` learns from: actions in [-1, 1] for a
+    squashed-Gaussian head, indices with every action valid for a categorical one."""
+    k = jax.random.split(key, 4)
+    obs = jax.random.normal(k[0], (batch_size, sac.obs_dim))
+    next_obs = jax.random.normal(k[3], (batch_size, sac.obs_dim))
+    reward, terminated = jax.random.normal(k[2], (batch_size,)), jnp.zeros(batch_size)
+    if sac.discrete:
+        mask = jnp.ones((batch_size, sac.n_actions), bool)
+        return Batch(obs=obs, action=jax.random.randint(k[1], (batch_size,), 0, sac.n_actions),
+                     reward=reward, next_obs=next_obs, terminated=terminated, mask=mask,
+                     next_mask=mask)
+    return Batch(obs=obs, action=jax.random.uniform(k[1], (batch_size, sac.action_dim),
+                                                    minval=-1, maxval=1),
+                 reward=reward, next_obs=next_obs, terminated=terminated)
 
-    The program is a scan of ``n_updates`` updates on one fixed batch of the loop's size, so
-    it holds only what any SAC must compute: no environment, buffer or policy step.
+
+def bare_update_program(parts: Sequence[tuple[SAC, int]],
+                        n_updates: int = 1000) -> Callable[[], float]:
+    """A timer of jitted updates alone: each call runs ``n_updates`` steps and returns their
+    wall seconds (compiled once, before the first call). A step updates every ``(sac,
+    batch_size)`` of ``parts`` in turn, each on its own fixed random batch: one level of an
+    algorithm, whose update may train several networks (the proposed HLC: choice and budget).
+
+    The program is a scan of updates on fixed batches, so it holds only what any SAC of these
+    sizes must compute: no environment, buffer or policy step.
     """
-    sac, cfg = trainer.sac, trainer.config.sac
-    state = jax.jit(sac.init)(jax.random.PRNGKey(0))
-    k = jax.random.split(jax.random.PRNGKey(1), 4)
-    batch = Batch(obs=jax.random.normal(k[0], (cfg.batch_size, sac.obs_dim)),
-                  action=jax.random.uniform(k[1], (cfg.batch_size, sac.action_dim),
-                                            minval=-1, maxval=1),
-                  reward=jax.random.normal(k[2], (cfg.batch_size,)),
-                  next_obs=jax.random.normal(k[3], (cfg.batch_size, sac.obs_dim)),
-                  terminated=jnp.zeros(cfg.batch_size))
+    states = tuple(jax.jit(sac.init)(jax.random.PRNGKey(i)) for i, (sac, _) in enumerate(parts))
+    batches = tuple(random_batch(sac, size, jax.random.fold_in(jax.random.PRNGKey(1), i))
+                    for i, (sac, size) in enumerate(parts))
 
-    def run(state, keys):
-        def one(s, key):
-            s, info = sac.update(s, batch, key)
-            return s, info["losses/qf_loss"]
+    def run(states, keys):
+        def one(states, key):
+            new, qf = [], 0.0
+            for i, ((sac, _), state, batch) in enumerate(zip(parts, states, batches,
+                                                             strict=True)):
+                state, info = sac.update(state, batch, jax.random.fold_in(key, i))
+                new.append(state)
+                qf = qf + info["losses/qf_loss"]
+            return tuple(new), qf
 
-        return jax.lax.scan(one, state, keys)
+        return jax.lax.scan(one, states, keys)
 
     keys = jax.random.split(jax.random.PRNGKey(2), n_updates)
-    compiled = jax.jit(run).lower(state, keys).compile()
-    jax.block_until_ready(compiled(state, keys))
+    compiled = jax.jit(run).lower(states, keys).compile()
+    jax.block_until_ready(compiled(states, keys))
 
     def seconds() -> float:
         t0 = time.perf_counter()
-        jax.block_until_ready(compiled(state, keys))
+        jax.block_until_ready(compiled(states, keys))
         return time.perf_counter() - t0
 
     return seconds
@@ -122,7 +145,7 @@ def run_sac_benchmark(env: str = "pendulum", steps: int = 20_000, seeds: int = 1
 
     load_start = os.getloadavg()[0]
     bare_updates = chunk_steps * sac.updates_per_step or 1  # one block per chunk
-    bare_block = bare_update_program(trainer, n_updates=bare_updates)
+    bare_block = bare_update_program([(trainer.sac, sac.batch_size)], bare_updates)
     bare_s = []  # seconds of each bare block, one after every chunk
     t_start = time.perf_counter()
     init, compiled = compile_seed_programs(trainer, keys)  # the programs `eahrl train` runs
