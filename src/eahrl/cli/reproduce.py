@@ -34,6 +34,21 @@ def register(app: typer.Typer) -> None:
         jobs: Annotated[int, typer.Option(
             help="Independent runs at once (processes, or CPUs of a local Ray instance).")]
         = 1,
+        dry_run: Annotated[bool, typer.Option(
+            "--dry-run", help="Train nothing, write nothing: print each unit's expected "
+                              "seconds from `eahrl bench train` figures, the CPU total and "
+                              "the wall time with --jobs.")] = False,
+        bench: Annotated[Path | None, typer.Option(
+            help="With --dry-run: a folder of `eahrl bench train --json` outputs named "
+                 "<algo>.json (default: measure each algorithm now, a few minutes each).")]
+        = None,
+        reference: Annotated[Path | None, typer.Option(
+            help="With --dry-run: a reproduction's runs folder whose metrics.csv give the "
+                 "steps per episode (default: the committed results/reproduction/runs; "
+                 "without one, the scenario's max_steps).")] = None,
+        as_json: Annotated[bool, typer.Option(
+            "--json", help="With --dry-run: print the projection as JSON (a run always "
+                           "prints JSON).")] = False,
     ) -> None:
         """Train the four algorithms on the `train` scenario, evaluate every final agent and
         the planner on E1-E4, and write Tables 5 and 6, the figures and report.md.
@@ -42,6 +57,14 @@ def register(app: typer.Typer) -> None:
         evaluations are kept.
         """
 
+        if dry_run:
+            _dry_run(budget, out, seeds, ablations, backend, address, jobs, bench, reference,
+                     as_json)
+            return
+        for flag, value in (("--bench", bench), ("--reference", reference),
+                            ("--json", as_json or None)):
+            if value is not None:
+                raise ValueError(f"{flag} is for --dry-run")
         from eahrl.cli.paths import check_writable_dir
         from eahrl.experiments.reproduce import check_out_dir, run_reproduce
 
@@ -92,3 +115,37 @@ def register(app: typer.Typer) -> None:
                             into_package=into_package)
         size = sum(p.stat().st_size for p in folder.iterdir())
         typer.echo(f"wrote {folder} ({size / 1024:.0f} KiB)")
+
+
+def _dry_run(budget: str, out: Path, seeds: int | None, ablations: bool, backend: str,
+             address: str | None, jobs: int, bench: Path | None, reference: Path | None,
+             as_json: bool) -> None:
+    # reads --out (units a rerun would keep) but never creates or writes it
+    from eahrl.experiments import projection
+    from eahrl.experiments.reproduce import check_out_dir, make_plan
+
+    if backend not in ("local", "ray"):
+        raise ValueError(f"--backend: unknown backend {backend!r} (local, ray)")
+    if jobs < 1:
+        raise ValueError(f"--jobs: must be at least 1, got {jobs}")
+    if address is not None and backend != "ray":
+        raise ValueError("--address is for --backend ray")
+    plan = make_plan(budget, seeds, ablations)
+    check_out_dir(out)
+    if reference is not None and not reference.is_dir():
+        raise FileNotFoundError(f"--reference {reference}: no such folder")
+    if bench is not None:
+        figures = projection.load_bench(bench, plan)
+    else:
+        typer.echo("[dry run] no --bench: measuring each algorithm now", err=True)
+        figures = projection.measure_bench(
+            plan, log=lambda line: typer.echo(f"[dry run] {line}", err=True))
+    result = projection.project(plan, figures, reference or
+                                projection.default_reference_dir(), jobs, out=out)
+    if address is not None:
+        result["notes"].append(f"--address {address}: the wall time assumes this "
+                               "machine's CPUs, not the cluster's")
+    if as_json:
+        echo_json(result)
+    else:
+        typer.echo(projection.format_projection(result))

@@ -120,9 +120,11 @@ BUDGETS: dict[str, Budget] = {
     "small": Budget(episodes=1500, eval_at=(300, 750), train_eval_missions=100,
                     test_missions=500, seeds=3, learning_starts=1000, buffer_size=300_000,
                     checkpoint_every=100, switch_min_episodes=300, n_envs=4),
-    # The paper's protocol (section 5.3, Table 2): 10,000 episodes, Table 5 points, 3 seeds.
+    # The paper's protocol (section 5.3, Table 2): 10,000 episodes, Table 5 points, 3 seeds,
+    # on the same data protocol as `small` (issue 15): 4 lanes per seed, one update per vector
+    # step, a warm-up of 1,000 environment steps.
     "paper": Budget(episodes=10_000, eval_at=(2000, 5000), train_eval_missions=200,
-                    test_missions=500, seeds=3),
+                    test_missions=500, seeds=3, learning_starts=1000, n_envs=4),
 }
 
 
