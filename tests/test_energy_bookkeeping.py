@@ -122,13 +122,16 @@ def expected_step_energy(trace, params):
     s_station = np.asarray(jax.vmap(segment_circle_entry, in_axes=(0, 0, 0, None))(
         jnp.asarray(b.position), jnp.asarray(p1), jnp.asarray(b.station),
         params.reach_radius_m))
-    tau = np.where(landed, s_station * dt, tau)
+    # Entering the zone ends the step there; a drone already in it lands by stopping, a
+    # whole step flown where it is.
+    entered = landed & ~np.asarray(b.at_station)
+    tau = np.where(entered, s_station * dt, tau)
     energy_wh = np.where(live, power_w * tau / 3600.0, 0.0)
 
     # The time flown is consistent with the segment: a whole step unless the mission ended.
     assert np.all(tau[live] <= dt + 1e-4)
-    full = live & ~terminated & ~landed
-    np.testing.assert_allclose(a.position[landed], b.station[landed])
+    full = live & ~terminated & ~entered
+    np.testing.assert_allclose(a.position[entered], b.station[entered])
     np.testing.assert_allclose(flown_m[full], v_mean[full] * dt, atol=1e-3)
     np.testing.assert_allclose(flown_m[depleted], (v_mean * tau)[depleted], atol=1e-3)
     # A depletion happens only when the whole step would need more than is left.
