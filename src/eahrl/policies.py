@@ -25,7 +25,8 @@ The classical planner is offered here as :data:`PLANNER` (built from :mod:`eahrl
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 import jax
@@ -46,6 +47,8 @@ class Policy:
             the world position (m) its upper level is currently sending the drone to.
         diagnostics: ``(params, keys) -> dict``: extra evaluation figures the policy computes
             for the missions of the [n] reset ``keys`` under ``params``.
+        weights, pure: for a learned policy (:func:`learned_policy`), its weights and the
+            ``(init, act)`` pair that takes them as first argument; ``None`` otherwise.
     """
 
     name: str
@@ -53,6 +56,23 @@ class Policy:
     act: Callable[..., tuple[jax.Array, Any]]
     upper_goal: Callable[[Any], jax.Array] | None = None
     diagnostics: Callable[[Any, jax.Array], dict] | None = None
+    weights: Any = field(default=None, compare=False)
+    pure: tuple[Callable, Callable] | None = field(default=None, compare=False)
+
+
+def learned_policy(name: str, init: Callable, act: Callable, weights: Any,
+                   **hooks) -> Policy:
+    """A policy of learned ``weights`` (a pytree of arrays): ``init(weights, key, state,
+    params)`` and ``act(weights, key, policy_state, state, params)``, both pure JAX.
+
+    Rollouts run the inits of all missions in one vmapped call that takes the weights as an
+    argument (a closure would make them constants, and every new set of weights would compile
+    it again), and can do the same for the steps (:data:`eahrl.rollout.WEIGHTS_AS_ARGUMENTS`).
+    Pass the same ``init`` and ``act`` objects for every policy of one agent, so that one
+    compiled program serves them all.
+    """
+    return Policy(name, partial(init, weights), partial(act, weights), weights=weights,
+                  pure=(init, act), **hooks)
 
 
 def _random_init(key, state, params):

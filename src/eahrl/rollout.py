@@ -7,6 +7,11 @@ key). Resets run vmapped under jit; each mission's ``policy.init`` runs on the h
 may use NumPy); then one jitted ``lax.scan`` over the steps applies the vmapped
 ``policy.act`` and ``step``. Finished missions are frozen by the simulator, so every mission
 runs the same number of steps and the per-step records stay aligned.
+
+A learned policy (:func:`eahrl.policies.learned_policy`) is pure JAX: its inits run vmapped
+in one jitted call (bit-identical to one call per mission), its weights an argument of that
+call. Its steps keep the weights as constants of the scan unless
+:data:`WEIGHTS_AS_ARGUMENTS` is set (see there).
 """
 
 from __future__ import annotations
@@ -21,6 +26,13 @@ from eahrl.policies import Policy
 from eahrl.sim.core import reset, step
 from eahrl.sim.types import EnvParams, EnvState
 
+WEIGHTS_AS_ARGUMENTS = False
+"""True: a learned policy's scan takes its weights as an argument, so one compiled program
+serves every evaluation of an agent (during training each evaluation compiles it again,
+20-40 s for eahrl under load). Off, because XLA's CPU dots round differently when the weights
+are constants of the program: the same eahrl checkpoint then flies positions up to 3e-5 m
+apart and mission rewards up to 6e-7 apart (docs/rl.md, "Training throughput"), so
+evaluations would no longer be bit-identical to those made before."""
 _INIT_SALT = 1  # policy.init key of mission i: fold_in(keys[i], _INIT_SALT)
 _ACT_SALT = 2  # policy.act key at step t: fold_in(fold_in(keys[i], _ACT_SALT), t)
 
@@ -31,22 +43,28 @@ def _reset_batch(keys, params):
 
 
 @lru_cache(maxsize=32)
-def _scan_fn(policy: Policy, n_steps: int):
-    def one_step(policy_state, state, key, t, params):
+def _scan_fn(act, n_steps: int):
+    """The rollout's scan for ``act``: a learned policy's pure ``act(weights, ...)``, or a
+    :class:`Policy` (whose ``act`` then ignores the ``weights`` argument, ``None``)."""
+    if isinstance(act, Policy):
+        act = _without_weights(act.act)
+
+    def one_step(weights, policy_state, state, key, t, params):
         act_key = jax.random.fold_in(key, t)
-        action, policy_state = policy.act(act_key, policy_state, state, params)
+        action, policy_state = act(weights, act_key, policy_state, state, params)
         _, state, reward, terminated, truncated, info = step(act_key, state, action, params)
         record = dict(info, reward=reward, terminated=terminated, truncated=truncated,
                       action=action, position=state.position, speed=state.speed)
         return policy_state, state, record
 
-    batched = jax.vmap(one_step, in_axes=(0, 0, 0, None, None))
+    batched = jax.vmap(one_step, in_axes=(None, 0, 0, 0, None, None))
 
     @jax.jit
-    def run(states, policy_states, act_keys, params):
+    def run(weights, states, policy_states, act_keys, params):
         def body(carry, t):
             policy_states, states = carry
-            policy_states, states, record = batched(policy_states, states, act_keys, t, params)
+            policy_states, states, record = batched(weights, policy_states, states, act_keys, t,
+                                                    params)
             return (policy_states, states), record
 
         (_, states), records = jax.lax.scan(body, (policy_states, states), jnp.arange(n_steps))
@@ -55,10 +73,26 @@ def _scan_fn(policy: Policy, n_steps: int):
     return run
 
 
+def _without_weights(act):
+    return lambda weights, *args: act(*args)
+
+
+@lru_cache(maxsize=32)
+def _init_batch(init):
+    return jax.jit(jax.vmap(init, in_axes=(None, 0, 0, None)))
+
+
+def _init_keys(keys):
+    return jax.vmap(lambda k: jax.random.fold_in(k, _INIT_SALT))(keys)
+
+
 def init_policy_states(policy: Policy, states: EnvState, params: EnvParams, keys):
-    """``policy.init`` for each mission of a batched state, on the host, stacked."""
+    """``policy.init`` for each mission of a batched state, on the host, stacked (a learned
+    policy's in one vmapped call)."""
+    if policy.pure is not None:
+        return _init_batch(policy.pure[0])(policy.weights, _init_keys(keys), states, params)
     host_states = jax.device_get(states)
-    init_keys = np.asarray(jax.vmap(lambda k: jax.random.fold_in(k, _INIT_SALT))(keys))
+    init_keys = np.asarray(_init_keys(keys))
     n = init_keys.shape[0]
     per_mission = [
         policy.init(init_keys[i], jax.tree.map(lambda x, i=i: x[i], host_states), params)
@@ -93,4 +127,7 @@ def rollout(policy: Policy, params: EnvParams, keys: jax.Array, max_steps: int |
     states = _reset_batch(keys, params)
     policy_states = init_policy_states(policy, states, params, keys)
     act_keys = jax.vmap(lambda k: jax.random.fold_in(k, _ACT_SALT))(keys)
-    return _scan_fn(policy, n_steps)(states, policy_states, act_keys, params)
+    if policy.pure is not None and WEIGHTS_AS_ARGUMENTS:
+        return _scan_fn(policy.pure[1], n_steps)(policy.weights, states, policy_states,
+                                                 act_keys, params)
+    return _scan_fn(policy, n_steps)(None, states, policy_states, act_keys, params)

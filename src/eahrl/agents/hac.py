@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import jax
 import jax.numpy as jnp
@@ -51,7 +52,7 @@ from eahrl.agents.goal_conditioned import (
     sample_llc,
 )
 from eahrl.agents.settings import check_ranges
-from eahrl.policies import Policy
+from eahrl.policies import Policy, learned_policy
 from eahrl.rl import buffer as replay
 from eahrl.rl.driver import LoopConfig, loss_means
 from eahrl.rl.loop import ChunkedLoop, MissionCounts, mission_row, zero_sums
@@ -269,9 +270,10 @@ class HACTrainer(HierarchyHost, ChunkedLoop):
 
     # -- one step -------------------------------------------------------------------------
 
-    def _lane_step(self, lane: HACLane, low_actor, high_actor, key, explore_low, explore_high):
+    def _lane_step(self, lane: HACLane, low_actor, key, explore_low):
         """One environment step of one lane: the lower level's action, the transitions of
-        both levels, the penalty of a failed test, and the next window when this one ends."""
+        both levels and the penalty of a failed test. The lane comes back continued; where
+        its window ended, :meth:`_renew_lanes` replaces it with the next window."""
         cfg, p = self.config, self.params
         k_act, k_rand, k_step, k_reset, k_prop = jax.random.split(key, 5)
         env = lane.env
@@ -312,19 +314,38 @@ class HACTrainer(HierarchyHost, ChunkedLoop):
 
         ep_return = lane.ep_return + r_mission
         ep_length = lane.ep_length + 1
-        env_next = jax.lax.cond(mission_done, lambda _: reset(k_reset, p)[1], lambda _: env1,
-                                None)
-        renewed = self._lane(env_next, high_actor, k_prop, explore_high,
-                             jnp.where(mission_done, 0.0, ep_return),
-                             jnp.where(mission_done, 0.0, ep_length))
         continued = lane.replace(env=env1, steps=lane.steps + 1, ep_return=ep_return,
                                  ep_length=ep_length)
-        next_lane = jax.tree_util.tree_map(lambda a, b: jnp.where(ended, a, b), renewed,
-                                           continued)
         events = {"ended": ended, "failed_test": failed_test, "mission_done": mission_done,
                   "success": info["is_success"], "collision": info["collision"],
-                  "depleted": info["depleted"], "return": ep_return, "length": ep_length}
-        return next_lane, low_t, high_t, penalty, events
+                  "depleted": info["depleted"], "return": ep_return, "length": ep_length,
+                  "k_reset": k_reset, "k_prop": k_prop}
+        return continued, low_t, high_t, penalty, events
+
+    def _renew_lanes(self, lanes: HACLane, ev, high_actor, explore_high) -> HACLane:
+        """The next window in the lanes whose window ended (a fresh mission first where the
+        mission ended). Inside the lane ``vmap`` a ``cond`` on one lane's flag runs both
+        branches, so the mission generator and the upper actor ran every step in every
+        lane; here each runs, for all lanes, only on the steps where some lane needs it (on
+        one seed: under the seeds' ``vmap`` both branches run, as before)."""
+        p = self.params
+        ended, done = ev["ended"], ev["mission_done"]
+
+        def renew(lanes):
+            def fresh(envs):
+                new = jax.vmap(lambda k: reset(k, p)[1])(ev["k_reset"])
+                return jax.tree_util.tree_map(lambda a, b: jnp.where(
+                    done.reshape(done.shape + (1,) * (a.ndim - 1)), a, b), new, envs)
+
+            envs = jax.lax.cond(jnp.any(done), fresh, lambda envs: envs, lanes.env)
+            renewed = jax.vmap(lambda e, k, r, n: self._lane(e, high_actor, k, explore_high,
+                                                             r, n))(
+                envs, ev["k_prop"], jnp.where(done, 0.0, ev["return"]),
+                jnp.where(done, 0.0, ev["length"]))
+            return jax.tree_util.tree_map(lambda a, b: jnp.where(
+                ended.reshape(ended.shape + (1,) * (a.ndim - 1)), a, b), renewed, lanes)
+
+        return jax.lax.cond(jnp.any(ended), renew, lambda lanes: lanes, lanes)
 
     def _step(self, rs: HACState, _):
         cfg, p, n = self.config, self.params, self.n_envs
@@ -333,9 +354,9 @@ class HACTrainer(HierarchyHost, ChunkedLoop):
         explore_low = rs.steps * n < cfg.low.learning_starts
         explore_high = jnp.sum(rs.high_buffer.head) < cfg.high_learning_starts
         lane, low_t, high_t, penalty, ev = jax.vmap(
-            self._lane_step, in_axes=(0, None, None, 0, None, None))(
-            rs.lane, rs.low.actor_params, rs.high.actor_params, jax.random.split(k_lanes, n),
-            explore_low, explore_high)
+            self._lane_step, in_axes=(0, None, 0, None))(
+            rs.lane, rs.low.actor_params, jax.random.split(k_lanes, n), explore_low)
+        lane = self._renew_lanes(lane, ev, rs.high.actor_params, explore_high)
         low_buffer = replay.buffer_add(rs.low_buffer, low_t, cfg.horizon, track_episodes=True)
         high_buffer = replay.buffer_add(rs.high_buffer, high_t, int(p.max_steps),
                                         track_episodes=True, write=ev["ended"])
@@ -431,15 +452,24 @@ class HACPolicyState:
 
 def hac_policy(trainer: HACTrainer, low_actor, high_actor, name: str = "hac") -> Policy:
     """Both levels, deterministic, with the training loop's window rule."""
+    init, act = _hac_policy_fns(trainer)
+    return learned_policy(name, init, act, (low_actor, high_actor),
+                          upper_goal=lambda ps: ps.subgoal)
+
+
+@lru_cache(maxsize=32)
+def _hac_policy_fns(trainer: HACTrainer):
+    # One pair per trainer: rollouts keep their compiled programs per pair (policies.py).
     cfg = trainer.config
 
-    def init(key, state, params):
+    def init(weights, key, state, params):
         return HACPolicyState(subgoal=jnp.asarray(state.position),
                               target=jnp.asarray(state.position),
                               prev_position=jnp.asarray(state.position), steps=jnp.int32(0),
                               started=jnp.array(False))
 
-    def act(key, ps: HACPolicyState, state, params):
+    def act(weights, key, ps: HACPolicyState, state, params):
+        low_actor, high_actor = weights
         p0, p1 = ps.prev_position, state.position
         ended = (~ps.started | (ps.steps >= cfg.horizon)
                  | reached_goal(ps.subgoal, p0, p1, params.reach_radius_m)
@@ -457,7 +487,7 @@ def hac_policy(trainer: HACTrainer, low_actor, high_actor, name: str = "hac") ->
         return action, HACPolicyState(subgoal=subgoal, target=target, prev_position=p1,
                                       steps=steps, started=jnp.array(True))
 
-    return Policy(name, init, act, upper_goal=lambda ps: ps.subgoal)
+    return init, act
 
 
 def check_description(build: dict) -> None:

@@ -16,12 +16,13 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import jax
 import jax.numpy as jnp
 
 from eahrl.agents.algorithm import Algorithm, Option
-from eahrl.policies import Policy
+from eahrl.policies import Policy, learned_policy
 from eahrl.rl.driver import LoopConfig
 from eahrl.rl.loop import TrainConfig, Trainer, make_train
 from eahrl.rl.sac import SAC, SACConfig
@@ -53,14 +54,21 @@ def flat_observe(state, params: EnvParams):
 
 def sac_policy(name: str, sac: SAC, actor_params, observe: Callable, compose: Callable) -> Policy:
     """A trained actor as a Policy: ``observe(state, params)``, deterministic actions."""
-    def init(key, state, params):
+    init, act = _sac_policy_fns(sac, observe, compose)
+    return learned_policy(name, init, act, actor_params)
+
+
+@lru_cache(maxsize=32)
+def _sac_policy_fns(sac: SAC, observe: Callable, compose: Callable):
+    # One pair per agent: rollouts keep their compiled programs per pair (policies.py).
+    def init(actor_params, key, state, params):
         return jnp.zeros(())
 
-    def act(key, policy_state, state, params):
+    def act(actor_params, key, policy_state, state, params):
         obs, _, goal = observe(state, params)
         return sac.act(actor_params, compose(obs, goal), key, deterministic=True), policy_state
 
-    return Policy(name, init, act)
+    return init, act
 
 
 def sim_evaluator(scenario: Scenario, name: str, observe: Callable, compose: Callable,

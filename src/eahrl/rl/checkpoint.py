@@ -10,6 +10,13 @@ every leaf's bytes in the JSON metadata beside it, so that restoring
 - from files damaged on disk (the digest differs, or orbax cannot read them)
 
 is refused with one line naming the checkpoint and the reason.
+
+A leaf of at least :data:`TRIM_BYTES` is stored without its tail of rows (along its longest
+axis) that repeat its last row, with that row beside it: a replay buffer is allocated whole
+and filled from the front, so a write costs what it holds, not its capacity. The digest
+covers what is stored (the kept rows, the tail row and their shapes), and restoring rebuilds
+the leaf exactly. A checkpoint without ``tails`` in its metadata (written before) stores its
+leaves whole and restores as it did.
 """
 
 from __future__ import annotations
@@ -37,6 +44,39 @@ class CheckpointError(ValueError):
 def _leaves(state) -> tuple[list[np.ndarray], str]:
     leaves, treedef = jax.tree_util.tree_flatten(state)
     return [np.asarray(x) for x in jax.device_get(leaves)], str(treedef)
+
+
+TRIM_BYTES = 1 << 20
+"""Leaves smaller than this are stored whole (trimming them saves nothing measurable)."""
+
+
+def _trim(x: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, int]:
+    """(kept rows, the repeated tail row or None, the axis): ``x`` along its longest axis
+    without the rows after the last one that differs from its final row."""
+    if x.nbytes < TRIM_BYTES or x.ndim == 0:
+        return x, None, 0
+    axis = int(np.argmax(x.shape))
+    rows = np.moveaxis(x, axis, 0)
+    last = rows[-1]
+    flat = rows.reshape(rows.shape[0], -1)
+    # Scanned from the end in blocks: the filled front of a buffer is never read.
+    block = max(1, (1 << 22) // max(1, flat.shape[1] * flat.itemsize))
+    kept = 0
+    for stop in range(flat.shape[0], 0, -block):
+        start = max(0, stop - block)
+        differs = np.flatnonzero(np.any(flat[start:stop] != flat[-1], axis=1))
+        if differs.size:
+            kept = start + int(differs[-1]) + 1
+            break
+    return np.moveaxis(rows[:kept], 0, axis), np.array(last), axis
+
+
+def _untrim(kept: np.ndarray, tail: np.ndarray, axis: int, shape) -> np.ndarray:
+    rows = np.moveaxis(kept, axis, 0)
+    full = np.empty((shape[axis],) + rows.shape[1:], kept.dtype)
+    full[:rows.shape[0]] = rows
+    full[rows.shape[0]:] = tail
+    return np.moveaxis(full, 0, axis)
 
 
 def digest(leaves: list[np.ndarray]) -> str:
@@ -101,11 +141,19 @@ def _save_checkpoint(directory: Path, step: int, state: Any, meta: dict) -> None
     import orbax.checkpoint as ocp
 
     leaves, treedef = _leaves(state)
-    meta = dict(meta, format=FORMAT, treedef=treedef, digest=digest(leaves),
-                shapes=[[str(x.dtype), list(x.shape)] for x in leaves])
-    # orbax refuses zero-size arrays (goal-free tasks have [0]-shaped goals): they are
-    # described in the metadata and rebuilt on restore
-    tree = {f"leaf_{i:05d}": x for i, x in enumerate(leaves) if x.size}
+    stored, tails = [], {}
+    for i, x in enumerate(leaves):
+        kept, tail, axis = _trim(x)
+        stored.append(kept)
+        if tail is not None:
+            tails[f"{i}"] = axis
+            stored.append(tail)
+    meta = dict(meta, format=FORMAT, treedef=treedef, digest=digest(stored),
+                shapes=[[str(x.dtype), list(x.shape)] for x in leaves],
+                tails=tails, stored=[list(x.shape) for x in stored])
+    # orbax refuses zero-size arrays (goal-free tasks have [0]-shaped goals, a buffer not
+    # written yet keeps no rows): they are described in the metadata and rebuilt on restore
+    tree = {f"leaf_{i:05d}": x for i, x in enumerate(stored) if x.size}
     with _manager(directory) as manager:
         manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(tree),
                                                    meta=ocp.args.JsonSave(meta)), force=True)
@@ -180,11 +228,19 @@ def restore_checkpoint(directory: Path, template: Any, fingerprint: str) -> tupl
                               f"differ); resume with the same options or use a fresh --out")
     if meta.get("treedef") != str(template_def) or len(meta["shapes"]) != len(template_leaves):
         raise CheckpointError(f"{where}: its state has another structure than this run's")
-    abstract = {f"leaf_{i:05d}": jax.ShapeDtypeStruct(tuple(s), np.dtype(d))
-                for i, (d, s) in enumerate(meta["shapes"]) if int(np.prod(s))}
     for (d, s), t in zip(meta["shapes"], template_leaves, strict=True):
         if tuple(s) != tuple(np.shape(t)) or np.dtype(d) != np.asarray(t).dtype:
             raise CheckpointError(f"{where}: its arrays have other shapes than this run's")
+    tails = {int(i): axis for i, axis in meta.get("tails", {}).items()}
+    dtypes = []  # of each stored array: a trimmed leaf is stored as (kept rows, tail row)
+    for i, (d, _) in enumerate(meta["shapes"]):
+        dtypes += [d, d] if i in tails else [d]
+    stored_shapes = meta.get("stored", [s for _, s in meta["shapes"]])
+    if len(stored_shapes) != len(dtypes):
+        raise CheckpointError(f"{where}: its metadata does not describe its arrays")
+    abstract = {f"leaf_{i:05d}": jax.ShapeDtypeStruct(tuple(s), np.dtype(d))
+                for i, (d, s) in enumerate(zip(dtypes, stored_shapes, strict=True))
+                if int(np.prod(s))}
     with _stderr_held() as failed:
         try:
             with _manager(directory) as manager:
@@ -194,9 +250,14 @@ def restore_checkpoint(directory: Path, template: Any, fingerprint: str) -> tupl
             failed()
             raise CheckpointError(f"{where}: unreadable arrays ({type(exc).__name__}); "
                                   "the files are damaged") from None
-    leaves = [np.asarray(restored[f"leaf_{i:05d}"]) if int(np.prod(s))
-              else np.zeros(tuple(s), np.dtype(d)) for i, (d, s) in enumerate(meta["shapes"])]
-    if digest(leaves) != meta["digest"]:
+    stored = [np.asarray(restored[f"leaf_{i:05d}"]) if int(np.prod(s))
+              else np.zeros(tuple(s), np.dtype(d))
+              for i, (d, s) in enumerate(zip(dtypes, stored_shapes, strict=True))]
+    if digest(stored) != meta["digest"]:
         raise CheckpointError(f"{where}: contents do not match their digest; the files are "
                               "damaged")
+    leaves, arrays = [], iter(stored)
+    for i, (_, s) in enumerate(meta["shapes"]):
+        x = next(arrays)
+        leaves.append(_untrim(x, next(arrays), tails[i], s) if i in tails else x)
     return jax.tree_util.tree_unflatten(template_def, leaves), meta

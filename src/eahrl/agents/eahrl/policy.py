@@ -10,6 +10,8 @@ current goal (``upper_goal``, drawn by ``eahrl render``) and its pick statistics
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -20,7 +22,7 @@ from eahrl.agents.eahrl.decisions import Decision, decide, fresh_option
 from eahrl.agents.eahrl.networks import Agents
 from eahrl.agents.eahrl.options import OptionEnd, OptionState, flown_action, option_end
 from eahrl.agents.goal_conditioned import reached_goal
-from eahrl.policies import Policy
+from eahrl.policies import Policy, learned_policy
 from eahrl.sim.core import reset, step
 from eahrl.sim.observations import llc_compose, llc_core
 from eahrl.sim.types import EnvParams, EnvState
@@ -45,16 +47,29 @@ def hierarchical_policy(agents: Agents, cfg: EAHRLConfig, llc_actor, hlc_actor, 
                         switched, margin_frac, name: str = "eahrl") -> Policy:
     """Both levels as one :class:`Policy`: the HLC re-decides when the option ends (same
     :func:`option_end` causes as in training, checked on the state the step left)."""
+    init, act = _policy_fns(agents, cfg)
+    weights = (llc_actor, hlc_actor, budget_actor, switched, margin_frac)
+    policy = learned_policy(name, init, act, weights,
+                            upper_goal=lambda ps: ps.decision.goal_xy,
+                            diagnostics=lambda params, keys: hlc_pick_stats(policy, params, keys))
+    return policy
+
+
+@lru_cache(maxsize=32)
+def _policy_fns(agents: Agents, cfg: EAHRLConfig):
+    # One pair per agent: rollouts keep their compiled programs per pair (policies.py).
 
     @jax.jit
-    def init(key, state, params):
+    def init(weights, key, state, params):
+        _, hlc_actor, budget_actor, switched, margin_frac = weights
         d = decide(agents, hlc_actor, budget_actor, key, state, params, cfg, switched,
                    margin_frac, jnp.array(False), True)
         return PolicyState(option=fresh_option(d, state), decision=d,
                            prev_position=state.position, started=jnp.array(False),
                            decisions=jnp.int32(0), infeasible=jnp.int32(0))
 
-    def act(key, ps: PolicyState, state, params):
+    def act(weights, key, ps: PolicyState, state, params):
+        llc_actor, hlc_actor, budget_actor, switched, margin_frac = weights
         reached = reached_goal(ps.option.goal_xy, ps.prev_position, state.position,
                                params.reach_radius_m)
         # option_end tests ``steps + 1 >= horizon`` on the count before the step.
@@ -76,14 +91,15 @@ def hierarchical_policy(agents: Agents, cfg: EAHRLConfig, llc_actor, hlc_actor, 
                          infeasible=ps.infeasible + (renew & ~d_new.feasible))
         return action, ps
 
-    policy = Policy(name, init, act, upper_goal=lambda ps: ps.decision.goal_xy,
-                    diagnostics=lambda params, keys: hlc_pick_stats(policy, params, keys))
-    return policy
+    return init, act
 
 
 def hlc_pick_stats(policy: Policy, params, keys) -> dict:
     """How often the HLC of an ``eahrl`` policy picked an infeasible target, over the missions
     of ``keys`` (steps after a mission's end are not counted)."""
+    # Flown again, by a program of its own: counting on the evaluation's own rollout gave
+    # other counts (2228 against 2226 decisions for the shipped governor agent on 300
+    # missions), as the two programs round the flights apart; kept as it was.
     states = jax.vmap(lambda k: reset(k, params)[1])(keys)
     ps = jax.vmap(policy.init, in_axes=(0, 0, None))(keys, states, params)
 

@@ -257,7 +257,17 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
     def _lane_step(self, lane: Lane, key, llc_actor, hlc_actor, budget_actor, switched,
                    margin_frac, explore_llc, explore_hlc):
         """One lane: LLC act + sim step + rewards + option end + the next decision (pre-reset
-        state). Returns the advanced lane and what the seed-level step stores."""
+        state). Returns the advanced lane and what the seed-level step stores. The seed-level
+        step runs these parts batched over its lanes, deciding only when an option ended."""
+        lane, out = self._lane_advance(lane, key, llc_actor, explore_llc)
+        next_d = self._decide(out["k_dec"], lane.env, hlc_actor, budget_actor, switched,
+                              margin_frac, explore_hlc)
+        return self._renew(lane, next_d, out["ended"]), self._with_next(out, next_d)
+
+    def _lane_advance(self, lane: Lane, key, llc_actor, explore_llc):
+        """One lane: LLC act + sim step + rewards + option end. Returns the advanced lane (its
+        option not yet renewed: :meth:`_renew` does that with the next decision) and what the
+        seed-level step stores, less what needs the next decision (:meth:`_with_next`)."""
         cfg, p, rcfg = self.config, self.params, self.config.rewards
         k_act, k_rand, k_step, k_dec = jax.random.split(key, 4)
         env, option, d = lane.env, lane.option, lane.decision
@@ -303,11 +313,9 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
             r_extrinsic + jnp.where(ended, r_decision, 0.0))
         discount = lane.discount * gamma
 
-        next_d = self._decide(k_dec, env1, hlc_actor, budget_actor, switched, margin_frac,
-                              explore_hlc)
         hlc_t = HLCTransition(
             obs=d.obs, k=d.k, budget_action=d.budget_action, reward=option_return,
-            next_obs=next_d.obs, next_k=next_d.k, next_mask=next_d.mask, mask=d.mask,
+            next_obs=None, next_k=None, next_mask=None, mask=d.mask,
             done=1.0 - discount * (1.0 - terminated.astype(jnp.float32)))
 
         spent = env1.energy_wh - option.start_energy_wh
@@ -322,15 +330,40 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
             ep_budget_error=lane.ep_budget_error + jnp.where(
                 scored, jnp.abs(d.hlc_budget_wh - spent), 0.0),
             ep_pred_count=lane.ep_pred_count + scored)
-        # The next option, unless the mission ended (then the seed step resets the lane).
-        renewed = self._lane_after_decision(env1, next_d, ep_reset=False, lane=lane)
-        renewed = renewed.replace(ep_infeasible=lane.ep_infeasible + ~next_d.feasible)
-        lane = jax.tree_util.tree_map(lambda n, o: jnp.where(ended, n, o), renewed, lane)
         out = {"llc": llc_t, "hlc": hlc_t, "ended": ended, "mission_done": mission_done,
                "success": info["is_success"], "collision": info["collision"],
                "depleted": info["depleted"], "scored": scored, "predicted": d.leg_wh,
-               "flown": spent, "infeasible_pick": ended & ~next_d.feasible}
+               "flown": spent, "k_dec": k_dec}
         return lane, out
+
+    @staticmethod
+    def _with_next(out: dict, next_d: Decision) -> dict:
+        hlc_t = out["hlc"].replace(next_obs=next_d.obs, next_k=next_d.k, next_mask=next_d.mask)
+        return {**out, "hlc": hlc_t, "infeasible_pick": out["ended"] & ~next_d.feasible}
+
+    def _renew(self, lane: Lane, next_d: Decision, ended) -> Lane:
+        """The lane's next option where its option ended (if its mission ended too, the seed
+        step then resets the lane)."""
+        renewed = self._lane_after_decision(lane.env, next_d, ep_reset=False, lane=lane)
+        renewed = renewed.replace(ep_infeasible=lane.ep_infeasible + ~next_d.feasible)
+        return jax.tree_util.tree_map(lambda n, o: jnp.where(ended, n, o), renewed, lane)
+
+    def _next_decisions(self, keys, envs: EnvState, ended, parts, explore) -> Decision:
+        """Every lane's next decision, computed only on the steps where some lane's option
+        ended (a lane whose option runs on ignores it). Inside the lane ``vmap`` the HLC's
+        forward over nine candidates, B_est's detours and the budget actor ran every step
+        for every lane; here the whole batch is skipped on the other steps (on one seed:
+        under the seeds' ``vmap`` the ``cond`` runs both branches, as before)."""
+
+        def decide_all(_):
+            return jax.vmap(lambda k, e: self._decide(k, e, *parts, explore=explore))(
+                keys, envs)
+
+        def none(_):
+            return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype),
+                                          jax.eval_shape(decide_all, None))
+
+        return jax.lax.cond(jnp.any(ended), decide_all, none, None)
 
     # -- updates --------------------------------------------------------------------------
 
@@ -362,9 +395,13 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
         explore_hlc = rs.hlc_buffer.head < cfg.hlc_learning_starts
         frac = self._margin_frac(rs.margin)
         switched = rs.switch.switched
-        lanes, out = jax.vmap(self._lane_step, in_axes=(0, 0) + (None,) * 7)(
-            rs.lanes, jax.random.split(k_lanes, n), rs.llc.actor_params, rs.hlc.actor_params,
-            rs.budget.actor_params, switched, frac, explore_llc, explore_hlc)
+        lanes, out = jax.vmap(self._lane_advance, in_axes=(0, 0, None, None))(
+            rs.lanes, jax.random.split(k_lanes, n), rs.llc.actor_params, explore_llc)
+        next_d = self._next_decisions(
+            out["k_dec"], lanes.env, out["ended"],
+            (rs.hlc.actor_params, rs.budget.actor_params, switched, frac), explore_hlc)
+        lanes = jax.vmap(self._renew)(lanes, next_d, out["ended"])
+        out = self._with_next(out, next_d)
         llc_t = out["llc"]
         llc_t = llc_t.replace(reward=self.reward_fn(llc_t.achieved_goal, llc_t.goal,
                                                     llc_t.extras))
