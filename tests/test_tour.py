@@ -26,6 +26,11 @@ SCENARIO = Scenario(name="five", n_obstacles=5, n_targets=5,
                     payloads_g=(75.0, 25.0, 50.0, 25.0, 75.0), initial_charge=1.0)
 PARAMS = SCENARIO.to_params()
 ENERGY = cruise_power("physics", PARAMS)
+SMALL_LOOKAHEAD = EAHRLConfig(tour_lookahead=True, hlc=SACConfig(hidden=(16,), batch_size=8),
+                              llc=SACConfig(hidden=(16,), batch_size=8, learning_starts=10,
+                                            buffer_size=2000),
+                              hlc_learning_starts=2, hlc_buffer_size=500, horizon=5,
+                              energy_source="physics")
 
 
 def _brute_force(state, first) -> float:
@@ -81,11 +86,7 @@ def test_heavy_payloads_first_is_cheaper_at_equal_distance():
 
 
 def test_the_lookahead_widens_the_rows_and_the_hlc_acts_on_them():
-    cfg = EAHRLConfig(tour_lookahead=True, hlc=SACConfig(hidden=(16,), batch_size=8),
-                      llc=SACConfig(hidden=(16,), batch_size=8, learning_starts=10,
-                                    buffer_size=2000),
-                      hlc_learning_starts=2, hlc_buffer_size=500, horizon=5,
-                      energy_source="physics")
+    cfg = SMALL_LOOKAHEAD
     _, state = reset(jax.random.PRNGKey(0), PARAMS)
     view = hlc_view(state, PARAMS, cfg, jnp.float32(0.15))
     assert view.obs.shape == (hlc_obs_dim(cfg),) and hlc_obs_dim(cfg) == HLC_OBS + 2 * 9
@@ -101,11 +102,7 @@ def test_the_lookahead_widens_the_rows_and_the_hlc_acts_on_them():
 
 @pytest.mark.slow
 def test_the_hierarchy_trains_and_flies_with_the_lookahead():
-    cfg = EAHRLConfig(tour_lookahead=True, hlc=SACConfig(hidden=(16,), batch_size=8),
-                      llc=SACConfig(hidden=(16,), batch_size=8, learning_starts=10,
-                                    buffer_size=2000),
-                      hlc_learning_starts=2, hlc_buffer_size=500, horizon=5,
-                      energy_source="physics")
+    cfg = SMALL_LOOKAHEAD
     trainer = HierarchicalTrainer(cfg, SCENARIO, LoopConfig(chunk_steps=60))
     rs = jax.jit(trainer.run_chunk)(jax.jit(trainer.init)(jax.random.PRNGKey(0)))
     assert int(rs.hlc_buffer.head) > 0

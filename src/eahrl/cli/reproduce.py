@@ -122,14 +122,9 @@ def _dry_run(budget: str, out: Path, seeds: int | None, ablations: bool, backend
              as_json: bool) -> None:
     # reads --out (units a rerun would keep) but never creates or writes it
     from eahrl.experiments import projection
-    from eahrl.experiments.reproduce import check_out_dir, make_plan
+    from eahrl.experiments.reproduce import check_out_dir, check_run_options, make_plan
 
-    if backend not in ("local", "ray"):
-        raise ValueError(f"--backend: unknown backend {backend!r} (local, ray)")
-    if jobs < 1:
-        raise ValueError(f"--jobs: must be at least 1, got {jobs}")
-    if address is not None and backend != "ray":
-        raise ValueError("--address is for --backend ray")
+    check_run_options(backend, address, jobs)
     plan = make_plan(budget, seeds, ablations)
     check_out_dir(out)
     if reference is not None and not reference.is_dir():

@@ -241,6 +241,16 @@ def make_plan(budget_name: str, seeds: int | None, ablations: bool) -> Plan:
     return Plan(budget_name, budget, algos, tuple(range(n)))
 
 
+def check_run_options(backend: str, address: str | None, jobs: int) -> None:
+    """The backend, its address and the number of jobs, before any work (the dry run too)."""
+    if backend not in ("local", "ray"):
+        raise ValueError(f"--backend: unknown backend {backend!r} (local, ray)")
+    if jobs < 1:
+        raise ValueError(f"--jobs: must be at least 1, got {jobs}")
+    if address is not None and backend != "ray":
+        raise ValueError("--address is for --backend ray")
+
+
 def check_out_dir(out: Path) -> None:
     """Refuse an ``out`` that holds a single ``eahrl train`` run at its top (its
     ``config.json``, ``summary.json``, ``checkpoints``, ...): a reproduction keeps its runs
@@ -263,12 +273,7 @@ def run_reproduce(budget_name: str, out: Path, seeds: int | None = None,
     from eahrl.experiments import report
 
     log = log or (lambda line: print(line, file=sys.stderr, flush=True))
-    if backend not in ("local", "ray"):
-        raise ValueError(f"--backend: unknown backend {backend!r} (local, ray)")
-    if jobs < 1:
-        raise ValueError(f"--jobs: must be at least 1, got {jobs}")
-    if address is not None and backend != "ray":
-        raise ValueError("--address is for --backend ray")
+    check_run_options(backend, address, jobs)
     plan = make_plan(budget_name, seeds, ablations)
     check_out_dir(out)
     started = time.perf_counter()
