@@ -110,3 +110,29 @@ def test_the_hierarchy_trains_and_flies_with_the_lookahead():
     policy = trainer.policy(select_parts(rs, trainer.policy_parts))
     result = evaluate(policy, SCENARIO, episodes=2, seed=0)
     assert result["episodes"] == 2
+
+
+def test_tour_prune_keeps_only_the_targets_near_the_best_tour_and_the_station():
+    """With ``tour_prune`` the HLC's mask keeps the targets whose energy to go is within the
+    tolerance of the best one's, and the station; without it, every served-free target."""
+    _, state = reset(jax.random.PRNGKey(3), PARAMS)
+    margin = jnp.float32(0.15)
+    base = EAHRLConfig(energy_source="physics")
+    free = np.asarray(hlc_view(state, PARAMS, base, margin).mask)
+    to_go = np.asarray(energy_to_go_wh(state, ENERGY, base.cruise_speed_mps))
+    open_targets = free[:8]
+    best = to_go[:8][open_targets].min()
+    for tolerance in (0.001, 0.05, 0.5):
+        cfg = EAHRLConfig(energy_source="physics", tour_prune=tolerance)
+        mask = np.asarray(hlc_view(state, PARAMS, cfg, margin).mask)
+        near = open_targets & (to_go[:8] <= best * (1 + tolerance))
+        assert mask[:8].tolist() == near.tolist()
+        assert mask[8] == free[8]  # the station is the feasibility mask's alone
+    strict = np.asarray(hlc_view(state, PARAMS, EAHRLConfig(energy_source="physics",
+                                                           tour_prune=0.001), margin).mask)
+    assert strict[:8].sum() == 1 and open_targets.sum() > 1  # the test can tell them apart
+
+
+def test_tour_prune_must_be_a_fraction():
+    with pytest.raises(ValueError, match="tour_prune"):
+        EAHRLConfig(tour_prune=-0.1)

@@ -126,16 +126,44 @@ def load_agent(run_dir: Path, seed_index: int = 0) -> tuple[Policy, dict]:
                                                     "seed_index": seed_index}
 
 
-def export_agent(run_dir: Path, name: str, seed_index: int = 0,
-                 agents_dir: Path | None = None, overwrite: bool = False,
-                 into_package: bool = False) -> Path:
-    """Write the acting part of a run's agent to ``agents_dir/name`` (default: the user's
-    folder, :func:`user_agents_dir`; ``into_package``: the package's shipped agents):
-    ``params.msgpack`` (flax msgpack) and ``config.json``. An existing agent of that name is
-    replaced only with ``overwrite``; a shipped agent's name is refused outside the package
-    (``--pretrained`` would load the shipped one)."""
-    from flax import serialization
+FLIGHT_SETTINGS = {"eahrl": ("adaptive_margin", "margin_floor", "tour_prune", "mask_infeasible")}
+"""Settings an agent may fly with other than those it was trained with (``--fly-with``): they
+change which choices the high level is offered, not the networks' shapes."""
 
+
+def with_flight_settings(config: dict, assignments: list[str] | tuple[str, ...]) -> dict:
+    """An agent's ``config.json`` with each ``FIELD=VALUE`` of :data:`FLIGHT_SETTINGS` set;
+    ``flown_with`` records the values flown, ``trained_with`` those it was trained with."""
+    if not assignments:
+        return config
+    from eahrl.agents.settings import from_dict, override
+
+    algo = config.get("algo")
+    allowed = FLIGHT_SETTINGS.get(algo, ())
+    if not allowed:
+        raise ValueError(f"--fly-with: a {algo} agent has no flight settings")
+    settings = dict(config["build"]["config"])
+    cfg = from_dict(get_algorithm(algo).config_type, settings)
+    flown, trained = dict(config.get("flown_with", {})), dict(config.get("trained_with", {}))
+    for item in assignments:
+        path, eq, value = (part.strip() for part in item.partition("="))
+        if not eq or not path:
+            raise ValueError(f"--fly-with: expected FIELD=VALUE, got {item!r}")
+        if path not in allowed:
+            raise ValueError(f"--fly-with {path}: not a flight setting of {algo} "
+                             f"(flight settings: {', '.join(allowed)})")
+        trained.setdefault(path, getattr(cfg, path))
+        cfg = override(cfg, path, value, f"--fly-with {path}")
+        flown[path] = settings[path] = getattr(cfg, path)
+    # only the settings given change: a field the file is silent on keeps its meaning (an
+    # older run's, filled in when the trainer is rebuilt)
+    build = {**config["build"], "config": settings}
+    return {**config, "build": build, "flown_with": flown, "trained_with": trained}
+
+
+def _agent_folder(name: str, agents_dir: Path | None, overwrite: bool,
+                  into_package: bool) -> Path:
+    """Where an agent called ``name`` is written, after the checks of :func:`export_agent`."""
     if not name or not all(c.isalnum() or c in "-_." for c in name) or name.startswith("."):
         raise ValueError(f"--name: letters, digits, '-', '_' and '.' only, got {name!r}")
     if agents_dir is not None and into_package:
@@ -150,12 +178,31 @@ def export_agent(run_dir: Path, name: str, seed_index: int = 0,
     if (root / name / "config.json").exists() and not overwrite:
         what = "a shipped agent" if shipped else "an agent"
         raise ValueError(f"{root / name} holds {what} already; replace it with --overwrite")
+    return root / name
+
+
+def _write_agent(out: Path, params: bytes, config: dict) -> Path:
+    with io.atomic_path(out / PARAMS_FILE) as tmp:
+        tmp.write_bytes(params)
+    io.write_json(out / "config.json", config)
+    return out
+
+
+def export_agent(run_dir: Path, name: str, seed_index: int = 0,
+                 agents_dir: Path | None = None, overwrite: bool = False,
+                 into_package: bool = False, fly_with: tuple[str, ...] = ()) -> Path:
+    """Write the acting part of a run's agent to ``agents_dir/name`` (default: the user's
+    folder, :func:`user_agents_dir`; ``into_package``: the package's shipped agents):
+    ``params.msgpack`` (flax msgpack) and ``config.json``. An existing agent of that name is
+    replaced only with ``overwrite``; a shipped agent's name is refused outside the package
+    (``--pretrained`` would load the shipped one). ``fly_with``: flight settings
+    (:func:`with_flight_settings`)."""
+    from flax import serialization
+
+    out = _agent_folder(name, agents_dir, overwrite, into_package)
     run_dir = Path(run_dir)
     algo, build, trainer, parts = _restore_parts(run_dir, seed_index)
-    out = root / name
     state = {path: serialization.to_state_dict(value) for path, value in parts.items()}
-    with io.atomic_path(out / PARAMS_FILE) as tmp:
-        tmp.write_bytes(serialization.msgpack_serialize(state))
     summary_path = run_dir / "summary.json"
     trained = {}
     if summary_path.exists():
@@ -164,11 +211,24 @@ def export_agent(run_dir: Path, name: str, seed_index: int = 0,
         per_seed = summary["per_seed"][str(seed)]
         trained = {"seed": seed, "episodes": per_seed["episodes"], "steps": per_seed["steps"],
                    "final_evaluation": per_seed["final"]}
-    io.write_json(out / "config.json", {
-        "format": FORMAT, "name": name, "algo": algo, "parts": list(trainer.policy_parts),
-        "build": build, "source": {"run_dir": str(run_dir), "seed_index": seed_index,
-                                   **trained}})
-    return out
+    config = {"format": FORMAT, "name": name, "algo": algo, "parts": list(trainer.policy_parts),
+              "build": build, "source": {"run_dir": str(run_dir), "seed_index": seed_index,
+                                         **trained}}
+    return _write_agent(out, serialization.msgpack_serialize(state),
+                        with_flight_settings(config, fly_with))
+
+
+def reexport_agent(name_or_path: str | Path, name: str, fly_with: tuple[str, ...] = (),
+                   agents_dir: Path | None = None, overwrite: bool = False,
+                   into_package: bool = False) -> Path:
+    """An exported or shipped agent written again as ``name``, with other flight settings:
+    the same parameters, checked to load first."""
+    folder = resolve_pretrained(name_or_path)
+    load_pretrained(folder, fly_with=fly_with)  # it loads and flies with these settings
+    out = _agent_folder(name, agents_dir, overwrite, into_package)
+    params = (folder / PARAMS_FILE).read_bytes()
+    config = with_flight_settings(_read_json(folder / "config.json"), fly_with)
+    return _write_agent(out, params, {**config, "name": name})
 
 
 def available_agents(agents_dir: Path | None = None) -> list[str]:
@@ -192,9 +252,10 @@ def resolve_pretrained(name_or_path: str | Path, agents_dir: Path | None = None)
                      f"({'known: ' + ', '.join(known) if known else 'none shipped yet'})")
 
 
-def load_pretrained(name_or_path: str | Path,
-                    agents_dir: Path | None = None) -> tuple[Policy, dict]:
-    """A shipped (or exported) agent as a Policy, and its ``config.json``; no network."""
+def load_pretrained(name_or_path: str | Path, agents_dir: Path | None = None,
+                    fly_with: tuple[str, ...] = ()) -> tuple[Policy, dict]:
+    """A shipped (or exported) agent as a Policy, and its ``config.json``; no network.
+    ``fly_with``: flight settings other than its own (:func:`with_flight_settings`)."""
     from flax import serialization
 
     folder = resolve_pretrained(name_or_path, agents_dir)
@@ -202,6 +263,7 @@ def load_pretrained(name_or_path: str | Path,
     if config.get("format") != FORMAT:
         raise ValueError(f"{folder}: not an exported eahrl agent (format "
                          f"{config.get('format')!r})")
+    config = with_flight_settings(config, fly_with)
     algo = config["algo"]
     trainer = _build(algo, config["build"])
     template = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))  # shapes only: no buffer

@@ -82,9 +82,13 @@ def register(app: typer.Typer) -> None:
     @app.command("export-agent")
     @fail_cleanly
     def export_agent(
-        checkpoint: Annotated[Path, typer.Option(
-            help="A training run directory (`eahrl train --out`, any algorithm).")],
         name: Annotated[str, typer.Option(help="Name to load it by (--pretrained NAME).")],
+        checkpoint: Annotated[Path | None, typer.Option(
+            help="A training run directory (`eahrl train --out`, any algorithm).")] = None,
+        pretrained: Annotated[str | None, typer.Option(
+            help="Instead of --checkpoint: an agent already exported or shipped, written "
+                 "again (with --fly-with: other flight settings, the same parameters).")]
+        = None,
         seed_index: Annotated[int, typer.Option(help="Which of the run's seeds.")] = 0,
         agents_dir: Annotated[Path | None, typer.Option(
             help="Where to write (default: $EAHRL_AGENTS_DIR, else "
@@ -95,24 +99,36 @@ def register(app: typer.Typer) -> None:
             "--into-package", help="Write among the package's shipped agents "
                                    "(src/eahrl/data/agents): for maintainers shipping one.")]
         = False,
+        fly_with: Annotated[list[str] | None, typer.Option(
+            "--fly-with", help="FIELD=VALUE: a flight setting other than the one trained with, "
+                               "recorded in config.json (eahrl: adaptive_margin, margin_floor, "
+                               "tour_prune, mask_infeasible; repeatable).")] = None,
     ) -> None:
         """Write the acting part of a trained agent (actor parameters and config, no replay
-        buffer) so that `--pretrained NAME` loads it with no training run around."""
+        buffer) so that `--pretrained NAME` loads it with no training run around; or write an
+        exported agent again (--pretrained) with other flight settings (--fly-with)."""
         import os
 
         from eahrl.agents.loading import export_agent as export
-        from eahrl.agents.loading import user_agents_dir
+        from eahrl.agents.loading import reexport_agent, user_agents_dir
         from eahrl.cli.paths import check_dir_creatable
         from eahrl.rl.checkpoint import quiet_absl
 
+        if (checkpoint is None) == (pretrained is None):
+            raise ValueError("give --checkpoint or --pretrained (one of them)")
         if agents_dir is not None:  # checked before the run is read (created when written)
             check_dir_creatable(agents_dir, "--agents-dir")
         elif not into_package:
             check_dir_creatable(user_agents_dir(), "$EAHRL_AGENTS_DIR" if os.environ.get(
                 "EAHRL_AGENTS_DIR") else "the agents folder")
-        with quiet_absl():
-            folder = export(checkpoint, name, seed_index, agents_dir, overwrite=overwrite,
-                            into_package=into_package)
+        settings = tuple(fly_with or ())
+        if pretrained is not None:
+            folder = reexport_agent(pretrained, name, settings, agents_dir, overwrite=overwrite,
+                                    into_package=into_package)
+        else:
+            with quiet_absl():
+                folder = export(checkpoint, name, seed_index, agents_dir, overwrite=overwrite,
+                                into_package=into_package, fly_with=settings)
         size = sum(p.stat().st_size for p in folder.iterdir())
         typer.echo(f"wrote {folder} ({size / 1024:.0f} KiB)")
 

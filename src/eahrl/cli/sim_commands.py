@@ -34,10 +34,19 @@ def _policy(name: str):
     return get_policy(name)
 
 
-def _agent(policy_name: str, checkpoint: Path | None, pretrained: str | None):
+FlyWithOpt = Annotated[list[str] | None, typer.Option(
+    "--fly-with", help="FIELD=VALUE: fly the --pretrained agent with another flight setting "
+                       "than its own (eahrl: adaptive_margin, margin_floor, tour_prune, "
+                       "mask_infeasible; repeatable).")]
+
+
+def _agent(policy_name: str, checkpoint: Path | None, pretrained: str | None,
+           fly_with: list[str] | None = None):
     """Who flies: a training run's agent, a shipped agent, or a named policy."""
     if checkpoint is not None and pretrained is not None:
         raise ValueError("give --checkpoint or --pretrained, not both")
+    if fly_with and pretrained is None:
+        raise ValueError("--fly-with: only with --pretrained")
     if checkpoint is not None:
         from eahrl.agents.loading import load_agent
         from eahrl.rl.checkpoint import quiet_absl
@@ -47,7 +56,7 @@ def _agent(policy_name: str, checkpoint: Path | None, pretrained: str | None):
     if pretrained is not None:
         from eahrl.agents.loading import load_pretrained
 
-        return load_pretrained(pretrained)[0]
+        return load_pretrained(pretrained, fly_with=tuple(fly_with or ()))[0]
     return _policy(policy_name)
 
 
@@ -144,6 +153,7 @@ def register(app: typer.Typer) -> None:
             help="A trained agent instead of --policy: an `eahrl train` --out directory of "
                  "any algorithm (its latest checkpoint, first seed).")] = None,
         pretrained: PretrainedOpt = None,
+        fly_with: FlyWithOpt = None,
     ) -> None:
         """Fly a fixed set of seeded missions and report success, collision, depletion,
         reward, energy per delivery, path length and mission time, and why each mission ended
@@ -152,7 +162,7 @@ def register(app: typer.Typer) -> None:
         from eahrl.sim.scenarios import load_scenario
 
         scen = load_scenario(scenario)
-        pol = _agent(policy, checkpoint, pretrained)
+        pol = _agent(policy, checkpoint, pretrained, fly_with)
         policy = pol.name
         with progress_bar(f"{policy} on {scen.name}", episodes, quiet=as_json) as advance:
             result = run_evaluation(pol, scen, episodes, seed, progress=advance)

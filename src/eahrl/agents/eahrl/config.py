@@ -48,6 +48,10 @@ class EAHRLConfig:
     """Each candidate's row also carries the least energy of serving every survivor left
     with that candidate next, and its excess over the best candidate's
     (:mod:`eahrl.agents.eahrl.tour`; beyond the paper, whose HLC sees each candidate alone)."""
+    tour_prune: float = 0.0
+    """Above 0: the HLC chooses only among the targets whose tour energy to go
+    (:mod:`eahrl.agents.eahrl.tour`) is within this fraction of the best choosable target's;
+    the station stays choosable when feasible (beyond the paper; 0 is off)."""
     use_predictor: bool = True
     """False: the --no-predictor ablation (no B_est, no feasibility mask, no λ term)."""
     use_her: bool = True
@@ -95,7 +99,7 @@ class EAHRLConfig:
                      at_least_one=("hlc_updates_every", "hlc_buffer_size"),
                      non_negative=("energy_lambda", "switch_min_episodes", "n_sampled_goal",
                                    "hlc_learning_starts"),
-                     fractions=("margin_floor",))
+                     fractions=("margin_floor", "tour_prune"))
         check_rewards(self.rewards)
 
     @property

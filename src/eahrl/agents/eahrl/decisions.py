@@ -59,8 +59,9 @@ def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,
                                                is_station)
     extra = jnp.stack([need / params.battery_wh, feasible.astype(jnp.float32)], axis=-1)
     extra = jnp.where(obs.valid[:, None] & cfg.use_predictor, extra, 0.0)
+    to_go = (energy_to_go_wh(state, energy, cfg.cruise_speed_mps)
+             if cfg.tour_lookahead or cfg.tour_prune > 0 else None)
     if cfg.tour_lookahead:
-        to_go = energy_to_go_wh(state, energy, cfg.cruise_speed_mps)
         excess = to_go - jnp.min(jnp.where(obs.valid, to_go, jnp.inf))
         tour = jnp.stack([to_go, excess], axis=-1) / params.battery_wh
         extra = jnp.concatenate([extra, jnp.where(obs.valid[:, None], tour, 0.0)], axis=-1)
@@ -69,6 +70,8 @@ def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,
     mask = obs.valid
     if cfg.use_predictor and cfg.mask_infeasible:
         mask = mask & feasible
+    if cfg.tour_prune > 0:
+        mask = mask & ~_off_tour(to_go, mask & ~is_station, cfg.tour_prune)
     # The station is no choice while the drone stands on it with a charge it would not top
     # up (below recharge_below_frac, stopping on it is a landing and recharges): an option
     # toward it ends at once, and an HLC whose LLC still crashes learned to pick it on every
@@ -84,6 +87,13 @@ def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,
     mask = jnp.where(jnp.any(without), without,
                      jnp.where(jnp.any(targets_anyway), targets_anyway, mask))
     return HLCView(obs=flat, mask=mask, leg_wh=leg, need_wh=need, feasible=feasible)
+
+
+def _off_tour(to_go_wh, targets, tolerance):
+    """[K] bool: the targets whose tour energy to go exceeds the best target's by more than
+    ``tolerance`` of it; the best one is never off, so a choosable target stays choosable."""
+    best = jnp.min(jnp.where(targets, to_go_wh, jnp.inf))
+    return targets & (to_go_wh > best * (1.0 + tolerance))
 
 
 def _length_fn(state: EnvState, params: EnvParams, cfg: EAHRLConfig):
