@@ -11,6 +11,7 @@ from eahrl.agents.eahrl.governor import (
     free_range_along,
     govern,
     stopping_speed,
+    turn_speed,
 )
 from eahrl.energy.power_model import electrical_power
 from eahrl.sim.core import reset, step
@@ -111,3 +112,50 @@ def test_governor_caps_cruise_in_the_open():
     cap = min(float(best_range_speed(PARAMS, mass)),
               float(stopping_speed(s.speed, jnp.float32(PARAMS.lidar_range_m), PARAMS)) + 0.5)
     assert 9.0 < float(s.speed) <= cap + 1e-3
+
+
+def test_turn_speed_is_free_ahead_and_bounds_the_circle_around_a_goal_beside():
+    s = _open_state(speed=10.0)
+    ahead = jnp.array([260.0, 200.0])
+    assert float(turn_speed(s, ahead, PARAMS)) == np.inf
+    beside = jnp.array([200.0, 215.0])  # 15 m to the left: inside the 19 m circle at 10 m/s
+    v = float(turn_speed(s, beside, PARAMS))
+    assert 0.0 < v < 10.0
+    # at that speed the tightest left turn passes the goal at half the reach radius
+    rho = v / PARAMS.max_yaw_rate_rps
+    centre = np.array([200.0, 200.0 + rho])
+    gap = rho - np.linalg.norm(np.asarray(beside) - centre)
+    assert gap == pytest.approx(0.5 * PARAMS.reach_radius_m, abs=1e-3)
+
+
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_the_turn_cap_ends_the_orbit_around_a_goal_inside_the_turning_circle(side):
+    """Held at 10 m/s with a full turn toward a survivor 15 m to one side, the drone orbits
+    it for ever (its tightest circle has a 19 m radius); with the turn cap it reaches it."""
+    state = _open_state(speed=10.0)
+    goal = jnp.array([200.0, 200.0 + side * 15.0])
+    targets = state.targets.at[0].set(goal)
+    state = state.replace(targets=targets, target_mask=jnp.arange(targets.shape[0]) == 0,
+                          served=jnp.zeros(targets.shape[0], bool))
+    key = jax.random.PRNGKey(0)
+
+    def reaches(capped):
+        s = state
+        for _ in range(40):
+            a = jnp.array([0.0, side])
+            a = govern(s, a, PARAMS, goal if capped else None)
+            _, s, _, _, _, info = step(key, s, a, PARAMS)
+            if bool(s.served[0]):
+                return True
+            s = s.replace(battery_wh=jnp.float32(PARAMS.battery_wh))  # it only circles
+        return False
+
+    assert not reaches(False) and reaches(True)
+
+
+def test_the_turn_cap_is_one_of_the_governors_caps():
+    from eahrl.agents.eahrl.config import EAHRLConfig
+
+    with pytest.raises(ValueError, match="turn_cap: only with governor=true"):
+        EAHRLConfig(turn_cap=True)
+    assert EAHRLConfig(turn_cap=True, governor=True).turn_cap

@@ -126,9 +126,11 @@ def load_agent(run_dir: Path, seed_index: int = 0) -> tuple[Policy, dict]:
                                                     "seed_index": seed_index}
 
 
-FLIGHT_SETTINGS = {"eahrl": ("adaptive_margin", "margin_floor", "tour_prune", "mask_infeasible")}
+FLIGHT_SETTINGS = {"eahrl": ("adaptive_margin", "margin_floor", "tour_prune", "turn_cap",
+                             "mask_infeasible")}
 """Settings an agent may fly with other than those it was trained with (``--fly-with``): they
-change which choices the high level is offered, not the networks' shapes."""
+change which choices the high level is offered, or how the governor caps the speed, not the
+networks' shapes."""
 
 
 def with_flight_settings(config: dict, assignments: list[str] | tuple[str, ...]) -> dict:

@@ -102,7 +102,7 @@ def register(app: typer.Typer) -> None:
         fly_with: Annotated[list[str] | None, typer.Option(
             "--fly-with", help="FIELD=VALUE: a flight setting other than the one trained with, "
                                "recorded in config.json (eahrl: adaptive_margin, margin_floor, "
-                               "tour_prune, mask_infeasible; repeatable).")] = None,
+                               "tour_prune, turn_cap, mask_infeasible; repeatable).")] = None,
     ) -> None:
         """Write the acting part of a trained agent (actor parameters and config, no replay
         buffer) so that `--pretrained NAME` loads it with no training run around; or write an

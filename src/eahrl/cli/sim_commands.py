@@ -37,7 +37,7 @@ def _policy(name: str):
 FlyWithOpt = Annotated[list[str] | None, typer.Option(
     "--fly-with", help="FIELD=VALUE: fly the --pretrained agent with another flight setting "
                        "than its own (eahrl: adaptive_margin, margin_floor, tour_prune, "
-                       "mask_infeasible; repeatable).")]
+                       "turn_cap, mask_infeasible; repeatable).")]
 
 
 def _agent(policy_name: str, checkpoint: Path | None, pretrained: str | None,

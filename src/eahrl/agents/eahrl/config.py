@@ -44,6 +44,10 @@ class EAHRLConfig:
     governor: bool = False
     """The lidar speed governor between the LLC and the drone, in training and test
     (:mod:`eahrl.agents.eahrl.governor`; beyond the paper: the "+ governor" row)."""
+    turn_cap: bool = False
+    """With the governor: also never faster than the tightest turn onto the option's goal
+    allows, so that a survivor inside the turning circle is not orbited
+    (:func:`eahrl.agents.eahrl.governor.turn_speed`; beyond the paper)."""
     tour_lookahead: bool = False
     """Each candidate's row also carries the least energy of serving every survivor left
     with that candidate next, and its excess over the best candidate's
@@ -93,6 +97,8 @@ class EAHRLConfig:
             raise ValueError(f"energy_price: per_metre or per_step, got {self.energy_price!r}")
         if self.path_estimate not in ("detour", "straight"):
             raise ValueError(f"path_estimate: detour or straight, got {self.path_estimate!r}")
+        if self.turn_cap and not self.governor:
+            raise ValueError("turn_cap: only with governor=true (it is one of its caps)")
         if self.horizon < 1:
             raise ValueError("horizon must be at least 1")
         check_ranges(self, positive=("cruise_speed_mps",),

@@ -64,14 +64,38 @@ def stopping_speed(v0, free_m, params: EnvParams) -> jax.Array:
     return jnp.where(disc >= 0, a * (-dt / 2 + jnp.sqrt(jnp.maximum(disc, 0.0))), 0.0)
 
 
-def govern(state: EnvState, action: jax.Array, params: EnvParams) -> jax.Array:
-    """``action`` with its speed command lowered to what the lidar and the best range allow."""
+def turn_speed(state: EnvState, goal_xy, params: EnvParams) -> jax.Array:
+    """The largest speed whose tightest turn still passes within half the reach radius of
+    ``goal_xy`` (inf when any speed does).
+
+    At speed v the tightest turn is a circle of radius rho = v / max_yaw_rate tangent to the
+    heading; a goal inside it by more than the reach radius is orbited for ever (issue 14:
+    the E4 depletions of the governor agent trained with ``tour_prune``, circling a survivor
+    18 m off at 10.3 m/s). With the goal at distance d and bearing b off the heading, and
+    r half the reach radius (the 1 s steps cut the circle's corners), the turn passes within
+    r when rho <= (d² - r²) / (2 (d |sin b| - r)), which holds at any speed when
+    d |sin b| <= r."""
+    r = 0.5 * params.reach_radius_m
+    offset = goal_xy - state.position
+    d = jnp.linalg.norm(offset)
+    lateral = jnp.abs(jnp.cos(state.heading) * offset[1] - jnp.sin(state.heading) * offset[0])
+    gap = lateral - r
+    rho = (d**2 - r**2) / (2.0 * jnp.maximum(gap, 1e-6))
+    return jnp.where(gap > 0, params.max_yaw_rate_rps * rho, jnp.inf)
+
+
+def govern(state: EnvState, action: jax.Array, params: EnvParams,
+           goal_xy: jax.Array | None = None) -> jax.Array:
+    """``action`` with its speed command lowered to what the lidar and the best range allow
+    (and, given the option's ``goal_xy``, the turn onto it: :func:`turn_speed`)."""
     action = jnp.clip(action, -1.0, 1.0)
     a, dt = params.max_accel_mps2, params.dt_s
     turn = action[1] * params.max_yaw_rate_rps * dt
     free = free_range_along(lidar(state, params), turn, params)
     cap = jnp.minimum(stopping_speed(state.speed, free, params),
                       best_range_speed(params, state.total_mass_kg(params)))
+    if goal_xy is not None:
+        cap = jnp.minimum(cap, turn_speed(state, goal_xy, params))
     wanted = jnp.clip(state.speed + action[0] * a * dt, 0.0, params.max_speed_mps)
     braked = jnp.clip((cap - state.speed) / (a * dt), -1.0, 1.0)
     return action.at[0].set(jnp.where(wanted > cap, jnp.minimum(braked, action[0]), action[0]))

@@ -74,13 +74,16 @@ def option_return(rewards, valid, gamma: float):
 
 
 def flown_action(action, state: EnvState, params: EnvParams, option: OptionState,
-                 governor: bool):
+                 governor: bool, turn_cap: bool = False):
     """What the drone is commanded on this step of ``option``: the LLC's ``action``, through
     the lidar speed governor when the config has it, and a landing (full brake, no turn)
     when the option goes to the station and the drone is already in its zone below the charge
     a recharge tops up: the simulator recharges a drone that stops on the pad, and an LLC left
-    to hover there drains the battery (issue 14). Replay keeps the LLC's own ``action``."""
-    flown = govern(state, action, params) if governor else action
+    to hover there drains the battery (issue 14). With ``turn_cap`` the governor also keeps
+    the speed at which the drone can still turn onto the option's goal. Replay keeps the
+    LLC's own ``action``."""
+    goal = option.goal_xy if turn_cap else None
+    flown = govern(state, action, params, goal) if governor else action
     on_pad = jnp.linalg.norm(state.position - state.station) <= params.reach_radius_m
     low = state.battery_wh < params.recharge_below_frac * params.battery_wh
     land = (option.goal_index == STATION_GOAL) & on_pad & low

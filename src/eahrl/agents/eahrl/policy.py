@@ -84,7 +84,8 @@ def _policy_fns(agents: Agents, cfg: EAHRLConfig):
                                         fresh_option(d_new, state), ps.option)
         inp = llc_compose(option_core(state, params, option), option.goal_xy / params.area_m)
         action = agents.llc.act(llc_actor, inp, key, deterministic=True)
-        action = flown_action(action, state, params, option, cfg.governor)
+        action = flown_action(action, state, params, option, cfg.governor,
+                             cfg.turn_cap)
         ps = PolicyState(option=option.replace(steps=option.steps + 1), decision=d,
                          prev_position=state.position, started=jnp.array(True),
                          decisions=ps.decisions + renew,
