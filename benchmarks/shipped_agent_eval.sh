@@ -20,18 +20,4 @@ fly() {  # scenario label missions
 for env in E1 E2 E3 E4 recharge; do fly "$env" "$env" 500; done
 fly "$S/dense.toml" dense 200
 fly "$S/many_targets.toml" many_targets 200
-python3 - "$OUT" <<'PY'
-import json, sys
-from pathlib import Path
-out = Path(sys.argv[1])
-print("| env | missions | success % | collisions % | depletion % | energy / delivery (Wh) | planner (Wh) | ratio | recharges / mission |")
-print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-for env in ("E1", "E2", "E3", "E4", "recharge", "dense", "many_targets"):
-    a = json.loads((out / f"{env}.json").read_text())
-    p = json.loads((out / "planner" / f"{env}.json").read_text())
-    e, pe = a.get("energy_per_delivery_wh"), p.get("energy_per_delivery_wh")
-    ratio = f"{e / pe:.2f}" if e and pe else "n/a"
-    print(f"| {env} | {a['episodes']} | {100 * a['success_rate']:.1f} | {100 * a['collision_rate']:.1f} | "
-          f"{100 * a['depletion_rate']:.1f} | {e if e is None else round(e, 3)} | {round(pe, 3)} | {ratio} | "
-          f"{a['recharge_count']:.2f} |")
-PY
+python3 "$(dirname "$0")/agent_table.py" "$OUT"
