@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# `eahrl bench train` for every registered algorithm on `train`, one after the other, into
+# OUT/<algo>.json (issue 15: the loop against its own bare updates; docs/rl.md):
+#   benchmarks/bench_train_all.sh results/bench_train
+# Run it on an otherwise idle machine: each JSON records the load average at its start and
+# end. About 2-4 minutes per algorithm on 2 cores. EAHRL=path/to/eahrl overrides the CLI.
+set -euo pipefail
+OUT=$1; E=${EAHRL:-$(dirname "$0")/../.venv/bin/eahrl}
+mkdir -p "$OUT"
+for algo in sac sac_her hac eahrl; do
+  $E bench train --algo "$algo" --scenario train --n-envs 4 --json --quiet > "$OUT/$algo.json.tmp"
+  mv "$OUT/$algo.json.tmp" "$OUT/$algo.json"
+done
+python3 - "$OUT" <<'PY'
+import json, sys
+from pathlib import Path
+out = Path(sys.argv[1])
+print("| algo | loop/bare | median chunk | env steps/s | checkpoint s | evaluation s | load start → end |")
+print("| --- | --- | --- | --- | --- | --- | --- |")
+for algo in ("sac", "sac_her", "hac", "eahrl"):
+    r = json.loads((out / f"{algo}.json").read_text())
+    load = r.get("load_average_start_end")
+    print(f"| {algo} | {r['loop_vs_bare']:.3f} | {r.get('loop_vs_bare_median_chunk', float('nan')):.3f} | "
+          f"{r['env_steps_per_s']:.0f} | {r['checkpoint_s']:.1f} | {r['evaluation_s']:.1f} | "
+          f"{load[0]:.1f} → {load[1]:.1f} |")
+PY
