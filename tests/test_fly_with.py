@@ -17,25 +17,30 @@ runner = CliRunner()
 
 
 def test_reexport_keeps_the_parameters_and_records_the_settings(tmp_path):
-    folder = reexport_agent("eahrl", "eahrl-fixed", ("adaptive_margin=false",),
+    before = json.loads((AGENTS_DIR / "eahrl" / "config.json").read_text())
+    floor = before["build"]["config"]["margin_floor"]
+    folder = reexport_agent("eahrl", "eahrl-wider", (f"margin_floor={floor + 0.05}",),
                             agents_dir=tmp_path)
     assert (folder / "params.msgpack").read_bytes() == (
         AGENTS_DIR / "eahrl" / "params.msgpack").read_bytes()
-    before = json.loads((AGENTS_DIR / "eahrl" / "config.json").read_text())
     after = json.loads((folder / "config.json").read_text())
-    assert after["name"] == "eahrl-fixed"
-    assert after["flown_with"] == {"adaptive_margin": False}
-    assert after["trained_with"] == {"adaptive_margin": True}
+    assert after["name"] == "eahrl-wider"
+    # what it flew with and was trained with before keeps its record; the new one joins it
+    assert after["flown_with"] == {**before.get("flown_with", {}),
+                                   "margin_floor": pytest.approx(floor + 0.05)}
+    assert after["trained_with"] == {**before.get("trained_with", {}), "margin_floor": floor}
     # only that field changed: fields an older run's file is silent on stay silent, so the
     # trainer still fills them in with what that run did
     changed = {k for k in before["build"]["config"]
                if before["build"]["config"][k] != after["build"]["config"][k]}
-    assert changed == {"adaptive_margin"}
+    assert changed == {"margin_floor"}
     assert set(after["build"]["config"]) == set(before["build"]["config"])
-    again = reexport_agent(folder, "eahrl-fixed2", ("margin_floor=0.2",), agents_dir=tmp_path)
+    again = reexport_agent(folder, "eahrl-wider2", (f"margin_floor={floor}",),
+                           agents_dir=tmp_path)
     twice = json.loads((again / "config.json").read_text())
-    assert twice["flown_with"] == {"adaptive_margin": False, "margin_floor": 0.2}
-    assert twice["trained_with"] == {"adaptive_margin": True, "margin_floor": 0.15}
+    assert twice["flown_with"]["margin_floor"] == floor
+    assert twice["trained_with"]["margin_floor"] == floor  # the first record is kept
+    assert twice["build"]["config"] == before["build"]["config"]
 
 
 def test_a_flight_setting_changes_how_the_agent_flies_and_loading_equals_reexporting(tmp_path):
