@@ -138,13 +138,15 @@ def test_the_turn_cap_ends_the_orbit_around_a_goal_inside_the_turning_circle(sid
     state = state.replace(targets=targets, target_mask=jnp.arange(targets.shape[0]) == 0,
                           served=jnp.zeros(targets.shape[0], bool))
     key = jax.random.PRNGKey(0)
+    fly = jax.jit(lambda s, a: step(key, s, a, PARAMS)[1])
+    capped_action = jax.jit(lambda s, a: govern(s, a, PARAMS, goal))
+    plain_action = jax.jit(lambda s, a: govern(s, a, PARAMS))
 
     def reaches(capped):
         s = state
         for _ in range(40):
-            a = jnp.array([0.0, side])
-            a = govern(s, a, PARAMS, goal if capped else None)
-            _, s, _, _, _, info = step(key, s, a, PARAMS)
+            a = (capped_action if capped else plain_action)(s, jnp.array([0.0, side]))
+            s = fly(s, a)
             if bool(s.served[0]):
                 return True
             s = s.replace(battery_wh=jnp.float32(PARAMS.battery_wh))  # it only circles
