@@ -21,7 +21,7 @@ from eahrl.experiments.projection import (
     schedule,
     steps_for_episodes,
 )
-from eahrl.experiments.protocol import ALGOS, EVAL_ENVS, Budget, run_dir
+from eahrl.experiments.protocol import ALGOS, EVAL_ENVS, VARIANTS, Budget, run_dir
 from eahrl.experiments.reproduce import make_plan
 
 runner = CliRunner()
@@ -100,7 +100,8 @@ def test_project_arithmetic(tmp_path):
     budget = plan.budget
     train = [u for u in p["units"] if u["kind"] == "train"]
     evals = [u for u in p["units"] if u["kind"] == "eval"]
-    assert len(train) == len(ALGOS) * 2 and len(evals) == len(ALGOS) * 2 + 1
+    rows = len(ALGOS) + len(VARIANTS)  # the four and the governor row
+    assert len(plan.algos) == rows and len(train) == rows * 2 and len(evals) == rows * 2 + 1
     per_chunk = budget.chunk_steps * budget.n_envs
     steps = math.ceil((8000 + 16_000 + 3 * (budget.episodes - 50) * 200) / 2 / per_chunk) \
         * per_chunk
@@ -157,7 +158,7 @@ def test_cli_dry_run_writes_nothing(tmp_path):
     assert result.exit_code == 0, result.output
     data = json.loads(result.stdout)
     assert data["jobs"] == 2 and data["reference"] == str(reference)
-    assert len(data["units"]) == 2 * 3 * len(ALGOS) + 1
+    assert len(data["units"]) == 2 * 3 * (len(ALGOS) + len(VARIANTS)) + 1
     assert data["wall_s"] > 0 and data["total_cpu_s"] > 0
     text = runner.invoke(app, args)
     assert text.exit_code == 0, text.output

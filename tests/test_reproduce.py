@@ -22,7 +22,9 @@ from typer.testing import CliRunner
 
 from eahrl.cli import app
 from eahrl.experiments.protocol import RECHARGE_ENVS, TEST_ENVS
-from eahrl.experiments.reproduce import ALGOS, run_dir
+from eahrl.experiments.reproduce import ALGOS, VARIANTS, run_dir
+
+ROWS = ALGOS + tuple(VARIANTS)  # the four and the governor row (issue 14)
 
 runner = CliRunner()
 FIGURES = ("fig5_reward.png", "fig6_success.png", "fig7_energy.png", "energy_vs_planner.png",
@@ -60,10 +62,10 @@ def _md_rows(path: Path) -> list[list[str]]:
 
 def test_tables_cover_every_algorithm_and_environment(smoke):
     t5, t6 = _csv(smoke / "table5.csv"), _csv(smoke / "table6.csv")
-    assert {r["algo"] for r in t5} == set(ALGOS)
+    assert {r["algo"] for r in t5} == set(ROWS)
     assert {r["metric"] for r in t5} == {"success_rate", "collision_rate"}
     assert {int(r["episodes"]) for r in t5} == {1, 2}  # smoke: eval at 1, final at 2
-    assert {r["algo"] for r in t6} == set(ALGOS) | {"planner"}
+    assert {r["algo"] for r in t6} == set(ROWS) | {"planner"}
     assert {r["env"] for r in t6} == set(TEST_ENVS)
     for rows in (t5, t6):
         assert all(v.strip() for r in rows for v in r.values()), "an empty csv cell"
@@ -76,7 +78,7 @@ def test_tables_cover_every_algorithm_and_environment(smoke):
     assert all(0 <= float(r["mean"]) <= 1 for r in t6 + t5
                if r["metric"].endswith("_rate") and r["mean"] != "nan")
     # the recharge column (issue 14): every algorithm and the planner flew it
-    for algo in ALGOS:
+    for algo in ROWS:
         assert (smoke / "eval" / algo / "seed0" / f"{RECHARGE_ENVS[0]}.json").exists()
     report = (smoke / "report.md").read_text()
     section = report.split("## Missions that need a recharge", 1)[1].split("\n## ", 1)[0]
@@ -87,7 +89,8 @@ def test_tables_cover_every_algorithm_and_environment(smoke):
         assert len(body) == (4 if name == "table5.md" else 6 * 4)
         assert all(len(r) == len(header) and all(r) for r in body), name
         text = (smoke / name).read_text()
-        assert all(label in text for label in ("Proposed HRL", "HAC+SAC", "SAC+HER"))
+        assert all(label in text for label in ("Proposed HRL", "HAC+SAC", "SAC+HER",
+                                                "Proposed HRL + governor"))
     assert "| 92.4 |" in (smoke / "table5.md").read_text()  # the paper's numbers beside ours
     assert "90.1" in (smoke / "table6.md").read_text()
 
@@ -121,7 +124,7 @@ def test_second_call_keeps_everything(smoke):
     result = _eahrl("reproduce", "--budget", "smoke", "--out", str(smoke))
     wall = time.perf_counter() - started
     assert "trained" not in result.stderr and "evaluated" not in result.stderr
-    assert result.stderr.count(": kept") == len(ALGOS) * 2 * 2 + 1
+    assert result.stderr.count(": kept") == len(ROWS) * 2 * 2 + 1
     for p in kept:
         if p.name.startswith("table"):  # rewritten, identical
             assert p.read_bytes() == before[p][1], p

@@ -25,7 +25,8 @@ def register(app: typer.Typer) -> None:
             help="Seeds per algorithm (default: the budget's, 3 for small and paper).")] = None,
         ablations: Annotated[bool, typer.Option(
             "--ablations", help="Also train the proposed method without its predictor, HER "
-                                "and switching, and with the lidar speed governor.")] = False,
+                                "and switching (the governor row is always trained).")]
+        = False,
         backend: Annotated[str, typer.Option(
             help="local (this machine) or ray (Ray tasks; needs `pip install eahrl[ray]`).")]
         = "local",
@@ -50,8 +51,9 @@ def register(app: typer.Typer) -> None:
             "--json", help="With --dry-run: print the projection as JSON (a run always "
                            "prints JSON).")] = False,
     ) -> None:
-        """Train the four algorithms on the `train` scenario, evaluate every final agent and
-        the planner on E1-E4, and write Tables 5 and 6, the figures and report.md.
+        """Train the four algorithms and the governor row on the `train` scenario, evaluate
+        every final agent and the planner on E1-E4, and write Tables 5 and 6, the figures and
+        report.md.
 
         Resumable: run the same command again after an interruption; finished runs and
         evaluations are kept.

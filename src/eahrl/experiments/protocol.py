@@ -36,11 +36,15 @@ ABLATIONS = {
     "eahrl_no_switch": Ablation("eahrl", ("switch_mode=never",), "HRL w/o switching"),
 }
 """``--ablations``: the proposed method without one of its parts."""
+GOVERNOR_RECIPE = ("governor=true", "energy_price=per_metre", "adaptive_margin=false",
+                   "tour_prune=0.02", "turn_cap=true")
+"""The shipped governor agent's settings (README, issue 14): the lidar speed governor with its
+turn cap, λ per metre, the fixed margin and the pruned delivery order."""
 VARIANTS = {
-    "eahrl_governor": Ablation("eahrl", ("governor=true",), "Proposed HRL + governor"),
+    "eahrl_governor": Ablation("eahrl", GOVERNOR_RECIPE, "Proposed HRL + governor"),
 }
-"""Beyond the paper: the proposed method with the lidar speed governor (issue 14), trained
-with ``--ablations`` beside the parts it is compared with (governor off is the proposed row)."""
+"""Beyond the paper: the proposed method as the governor agent is trained (issue 14), its own
+row in every reproduction beside the four algorithms (on the same ``train`` scenario)."""
 EXTENSIONS = {**ABLATIONS, **VARIANTS}
 TEST_ENVS = ("E1", "E2", "E3", "E4")
 RECHARGE_ENVS = ("recharge",)

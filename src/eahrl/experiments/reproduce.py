@@ -237,7 +237,7 @@ def make_plan(budget_name: str, seeds: int | None, ablations: bool) -> Plan:
     n = budget.seeds if seeds is None else seeds
     if n < 1:
         raise ValueError(f"--seeds: must be at least 1, got {n}")
-    algos = ALGOS + (tuple(ABLATIONS) + tuple(VARIANTS) if ablations else ())
+    algos = ALGOS + tuple(VARIANTS) + (tuple(ABLATIONS) if ablations else ())
     return Plan(budget_name, budget, algos, tuple(range(n)))
 
 
