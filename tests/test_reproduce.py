@@ -56,8 +56,7 @@ def _csv(path: Path) -> list[dict]:
 
 
 def _md_rows(path: Path) -> list[list[str]]:
-    lines = [line for line in path.read_text().splitlines() if line.startswith("|")]
-    return [[c.strip() for c in line.strip("|").split("|")] for line in lines]
+    return _md_rows_text(path.read_text())
 
 
 def test_tables_cover_every_algorithm_and_environment(smoke):
@@ -201,3 +200,62 @@ def test_ray_backend_gives_the_same_tables(smoke, tmp_path):
            "--jobs", "2", env={"JAX_COMPILATION_CACHE_DIR": str(smoke / "cache" / "jax")})
     for name in ("table5.csv", "table6.csv"):
         assert (out / name).read_text() == (smoke / name).read_text(), name
+
+
+def test_only_picks_rows_in_the_protocols_order():
+    from eahrl.experiments.reproduce import ABLATIONS, make_plan
+
+    plan = make_plan("small", 3, False, only=("eahrl_no_margin", "eahrl", "eahrl_no_her"))
+    assert plan.algos == ("eahrl", "eahrl_no_her", "eahrl_no_margin")  # the full method leads
+    assert make_plan("small", 1, True).algos == ROWS + tuple(ABLATIONS)
+    for bad in (("eahrl", "no_such_row"), ()):
+        with pytest.raises(ValueError, match="--only"):
+            make_plan("small", 1, False, only=bad)
+    result = runner.invoke(app, ["reproduce", "--only", "eahrl,nope", "--dry-run"])
+    assert result.exit_code == 2 and "nope" in result.output
+    # the evaluation units fly the plan's missions, not the named budget's
+    plan = make_plan("small", 1, False, only=("eahrl",), test_missions=200)
+    assert plan.budget.test_missions == 200 and plan.budget.episodes == 1500
+    assert {args[-1] for _, args in plan.eval_calls(Path("out"))} == {200}
+    with pytest.raises(ValueError, match="--test-missions"):
+        make_plan("small", 1, False, test_missions=0)
+
+
+def test_ablation_table_reads_each_rows_evaluations(smoke, tmp_path):
+    """The ablation study's table, on the smoke run's evaluations copied under two ablation
+    names, one of them edited: its rows, means and differences from the full method."""
+    import shutil
+
+    from eahrl.experiments import report
+    from eahrl.experiments.reproduce import eval_dir, make_plan
+
+    rows = ("eahrl", "eahrl_no_margin", "eahrl_plus_governor")
+    plan = make_plan("smoke", 2, False, only=rows)
+    for algo in rows:
+        shutil.copytree(eval_dir(smoke, "eahrl", None), eval_dir(tmp_path, algo, None))
+    shutil.copytree(eval_dir(smoke, "planner", None), eval_dir(tmp_path, "planner", None))
+    for seed in plan.seeds:  # every E1-E4 mission of the no-margin row fails
+        for env in TEST_ENVS:
+            path = eval_dir(tmp_path, "eahrl_no_margin", seed) / f"{env}.json"
+            result = json.loads(path.read_text())
+            path.write_text(json.dumps({**result, "success_rate": 0.0}))
+    evals = report.load_evals(tmp_path, plan)
+    text = report.ablation_table(tmp_path, plan, evals)
+    full = np.mean([[evals["eahrl"][s][env]["success_rate"] for env in TEST_ENVS]
+                    for s in plan.seeds])
+    success = text.split("### success (%)", 1)[1].split("###", 1)[0]
+    body = _md_rows_text(success)[2:]
+    assert [r[0] for r in body] == ["Proposed HRL", "HRL w/o safety margin",
+                                    "HRL + governor alone"]
+    assert body[1][1:6] == ["0.0"] * 5 and body[1][6] == f"-{100 * full:.1f}"
+    assert body[2][6] in ("+0.0", "-0.0")  # the same evaluations as the full method's
+    assert "margin_floor=0" in text and (tmp_path / "ablations.md").exists()
+    csv_rows = _csv(tmp_path / "ablations.csv")
+    assert {r["algo"] for r in csv_rows} == set(rows)
+    assert report.ablation_table(tmp_path, make_plan("smoke", 2, False, only=("eahrl",)),
+                                 evals) is None  # no ablation rows: no table
+
+
+def _md_rows_text(text: str) -> list[list[str]]:
+    lines = [line for line in text.splitlines() if line.startswith("|")]
+    return [[c.strip() for c in line.strip("|").split("|")] for line in lines]

@@ -24,9 +24,17 @@ def register(app: typer.Typer) -> None:
         seeds: Annotated[int | None, typer.Option(
             help="Seeds per algorithm (default: the budget's, 3 for small and paper).")] = None,
         ablations: Annotated[bool, typer.Option(
-            "--ablations", help="Also train the proposed method without its predictor, HER "
-                                "and switching (the governor row is always trained).")]
+            "--ablations", help="Also train the proposed method without its predictor, HER, "
+                                "switching or safety margin, and with the governor alone "
+                                "(the governor row is always trained).")]
         = False,
+        only: Annotated[str | None, typer.Option(
+            help="Comma-separated rows to train instead of the whole plan, e.g. the ablation "
+                 "study: eahrl,eahrl_no_predictor,eahrl_no_her,eahrl_no_switch,"
+                 "eahrl_no_margin,eahrl_plus_governor.")] = None,
+        test_missions: Annotated[int | None, typer.Option(
+            help="Seeded missions per test environment instead of the budget's (500 for "
+                 "small and paper).")] = None,
         backend: Annotated[str, typer.Option(
             help="local (this machine) or ray (Ray tasks; needs `pip install eahrl[ray]`).")]
         = "local",
@@ -59,9 +67,10 @@ def register(app: typer.Typer) -> None:
         evaluations are kept.
         """
 
+        rows = None if only is None else tuple(r.strip() for r in only.split(",") if r.strip())
         if dry_run:
             _dry_run(budget, out, seeds, ablations, backend, address, jobs, bench, reference,
-                     as_json)
+                     as_json, rows, test_missions)
             return
         for flag, value in (("--bench", bench), ("--reference", reference),
                             ("--json", as_json or None)):
@@ -76,7 +85,8 @@ def register(app: typer.Typer) -> None:
         command = shlex.join(["eahrl", *sys.argv[1:]]) if sys.argv[1:2] == ["reproduce"] \
             else None
         result = run_reproduce(budget, out, seeds=seeds, ablations=ablations, backend=backend,
-                               address=address, jobs=jobs, command=command,
+                               address=address, jobs=jobs, command=command, only=rows,
+                               test_missions=test_missions,
                                log=lambda line: typer.echo(line, err=True))
         echo_json({"out": result["out"], "wall_s": round(result["wall_s"], 1),
                    "written": result["written"]})
@@ -137,13 +147,14 @@ def register(app: typer.Typer) -> None:
 
 def _dry_run(budget: str, out: Path, seeds: int | None, ablations: bool, backend: str,
              address: str | None, jobs: int, bench: Path | None, reference: Path | None,
-             as_json: bool) -> None:
+             as_json: bool, only: tuple[str, ...] | None,
+             test_missions: int | None) -> None:
     # reads --out (units a rerun would keep) but never creates or writes it
     from eahrl.experiments import projection
     from eahrl.experiments.reproduce import check_out_dir, check_run_options, make_plan
 
     check_run_options(backend, address, jobs)
-    plan = make_plan(budget, seeds, ablations)
+    plan = make_plan(budget, seeds, ablations, only, test_missions)
     check_out_dir(out)
     if reference is not None and not reference.is_dir():
         raise FileNotFoundError(f"--reference {reference}: no such folder")

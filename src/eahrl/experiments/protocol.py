@@ -34,8 +34,13 @@ ABLATIONS = {
     "eahrl_no_predictor": Ablation("eahrl", ("use_predictor=false",), "HRL w/o predictor"),
     "eahrl_no_her": Ablation("eahrl", ("use_her=false",), "HRL w/o HER"),
     "eahrl_no_switch": Ablation("eahrl", ("switch_mode=never",), "HRL w/o switching"),
+    "eahrl_no_margin": Ablation("eahrl", ("margin_floor=0", "adaptive_margin=false"),
+                                "HRL w/o safety margin"),
+    "eahrl_plus_governor": Ablation("eahrl", ("governor=true",), "HRL + governor alone"),
 }
-"""``--ablations``: the proposed method without one of its parts."""
+"""``--ablations``: the proposed method without one of its parts, and with the lidar speed
+governor as its one addition (the governor row, :data:`VARIANTS`, adds four settings at once,
+so it cannot say what the governor alone buys)."""
 GOVERNOR_RECIPE = ("governor=true", "energy_price=per_metre", "adaptive_margin=false",
                    "tour_prune=0.02", "turn_cap=true")
 """The shipped governor agent's settings (README, issue 14): the lidar speed governor with its

@@ -26,6 +26,7 @@ import numpy as np
 
 from eahrl import io
 from eahrl.experiments.protocol import (
+    ABLATIONS,
     ALGOS,
     EVAL_ENVS,
     EXTENSIONS,
@@ -279,6 +280,57 @@ def table6(out: Path, plan, evals: dict) -> dict:
             + _md_table(header, md_rows))
     io.write_text(out / "table6.md", text)
     return {"csv": rows, "md": text}
+
+
+# --- the ablations ---------------------------------------------------------------------------
+
+ABLATION_METRICS = ("success_rate", "collision_rate", "depletion_rate", "energy_vs_planner")
+
+
+def ablation_table(out: Path, plan, evals: dict) -> str | None:
+    """What each part of the proposed method buys (issue 15): per ablation row, success,
+    collisions, depletions and energy against the planner on each of E1-E4 (mean over seeds),
+    their mean over the four, and that mean's difference from the full method's. None when
+    the plan has no ablation rows or no full ``eahrl`` row to compare them with."""
+    rows_in = [a for a in plan.algos if a in ABLATIONS]
+    if not rows_in or "eahrl" not in plan.algos:
+        return None
+    csv_rows, sections = [], []
+    for metric in ABLATION_METRICS:
+        means = {}
+        for algo in ["eahrl", *rows_in]:
+            means[algo] = []
+            for env in TEST_ENVS:
+                planner_energy = evals["planner"][None][env].get("energy_per_delivery_wh")
+                st = seed_stats(_per_seed_values(evals, algo, env, metric, planner_energy))
+                means[algo].append(st["mean"])
+                csv_rows.append({"metric": metric, "env": env, "algo": algo,
+                                 "mean": _csv_number(st["mean"]),
+                                 "ci95_low": _csv_number(st["ci_low"]),
+                                 "ci95_high": _csv_number(st["ci_high"]), "n_seeds": st["n"]})
+        full = float(np.mean(means["eahrl"]))
+        md_rows = []
+        for algo, values in means.items():
+            mean = float(np.mean(values))
+            delta = "" if algo == "eahrl" else (
+                "n/a" if not math.isfinite(mean - full) else
+                f"{'+' if mean >= full else '-'}{_fmt(abs(mean - full), metric in PERCENT)}")
+            md_rows.append([label(algo), *(_fmt(v, metric in PERCENT) for v in values),
+                            _fmt(mean, metric in PERCENT), delta])
+        sections.append(f"### {METRIC_LABELS[metric]}\n\n" + _md_table(
+            ["row", *TEST_ENVS, "mean E1-E4", "against the full method"], md_rows))
+    _write_csv(out / "ablations.csv", csv_rows)
+    changes = "\n".join(f"- {label(a)}: `{' '.join('--set ' + s for s in ABLATIONS[a].sets)}`"
+                        for a in rows_in)
+    text = (f"# Ablations: what each part of the proposed method buys\n\n"
+            f"Each row is the proposed method (`eahrl`, trained as in Table 5) with one change, "
+            f"evaluated on {plan.budget.test_missions} seeded missions of each of E1-E4; mean "
+            f"over {len(plan.seeds)} seeds (per-seed intervals are in ablations.csv). Rates in "
+            f"percent; energy over the planner's on the same missions. The last column is the "
+            f"row's mean over E1-E4 minus the full method's.\n\n{changes}\n\n"
+            + "\n".join(sections))
+    io.write_text(out / "ablations.md", text)
+    return text
 
 
 # --- missions that need a recharge ----------------------------------------------------------
@@ -579,6 +631,7 @@ def write_all(out: Path, plan, units: list[dict], command: str | None, backend: 
     figures = training_figures(out, plan, runs) + [energy_figure(out, plan, evals),
                                                    failure_causes_figure(out, shares)]
     missions = mission_figures(out, plan, log)
+    ablations = ablation_table(out, plan, evals)
     walls = _unit_walls(out, plan)
     done = {u["status"] for u in units}
     budget = asdict(plan.budget)
@@ -605,6 +658,7 @@ def write_all(out: Path, plan, units: list[dict], command: str | None, backend: 
         f"{plan.budget.test_missions} seeded missions of the `recharge` preset (5 x 75 g, "
         f"half charge; not in the paper).", "",
         recharge_table(plan, evals),
+    ] + ([] if ablations is None else ["## Ablations", "", ablations.split("\n", 2)[2]]) + [
         "## Why the missions ended (test environments)", "",
         end_cause_table(shares, end_notes),
         "## Figures", "",
@@ -623,4 +677,4 @@ def write_all(out: Path, plan, units: list[dict], command: str | None, backend: 
     ]
     io.write_text(out / "report.md", "\n".join(lines) + "\n")
     return ["table5.md", "table5.csv", "table6.md", "table6.csv", *figures, *missions,
-            "report.md"]
+            *([] if ablations is None else ["ablations.md", "ablations.csv"]), "report.md"]

@@ -20,7 +20,7 @@ import json
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from eahrl import io
@@ -96,23 +96,24 @@ def train_unit(out: str, algo: str, seed: int, budget_name: str) -> dict:
             "wall_s": time.perf_counter() - started}
 
 
-def eval_unit(out: str, algo: str, seed: int | None, budget_name: str) -> dict:
-    """Fly the budget's test missions of E1-E4 and ``recharge`` with a trained agent (or the
-    planner)."""
+def eval_unit(out: str, algo: str, seed: int | None, budget_name: str,
+              missions: int | None = None) -> dict:
+    """Fly the budget's test missions (or ``missions`` of them, ``--test-missions``) of E1-E4
+    and ``recharge`` with a trained agent (or the planner)."""
     from eahrl.evaluation import evaluate
     from eahrl.sim.scenarios import load_scenario
 
     out = Path(out)
-    budget = get_budget(budget_name)
+    missions = get_budget(budget_name).test_missions if missions is None else missions
     name = f"eval {algo}" + ("" if seed is None else f" seed {seed}")
     folder = eval_dir(out, algo, seed)
     todo = []
     for env in EVAL_ENVS:
         path = folder / f"{env}.json"
         if path.exists():
-            if json.loads(path.read_text()).get("episodes") != budget.test_missions:
-                raise ValueError(f"{path} has another number of missions than budget "
-                                 f"{budget_name!r}; use a fresh --out")
+            if json.loads(path.read_text()).get("episodes") != missions:
+                raise ValueError(f"{path} has another number of missions than {missions} "
+                                 f"(budget {budget_name!r}); use a fresh --out")
         else:
             todo.append(env)
     if not todo:
@@ -129,7 +130,7 @@ def eval_unit(out: str, algo: str, seed: int | None, budget_name: str) -> dict:
         source = run_dir(out, algo, seed)
         policy, _ = load_agent(source)
     for env in todo:
-        result = evaluate(policy, load_scenario(env), budget.test_missions, seed=TEST_SEED)
+        result = evaluate(policy, load_scenario(env), missions, seed=TEST_SEED)
         result.update(algo=algo, train_seed=seed, run_dir=None if source is None
                       else str(source.relative_to(out)))
         io.write_json(folder / f"{env}.json", io.json_safe(result))
@@ -227,17 +228,35 @@ class Plan:
                 for s in self.seeds for a in self.algos]
 
     def eval_calls(self, out: Path):
-        return ([(eval_unit, (str(out), a, s, self.budget_name))
+        missions = self.budget.test_missions
+        return ([(eval_unit, (str(out), a, s, self.budget_name, missions))
                  for a in self.algos for s in self.seeds]
-                + [(eval_unit, (str(out), "planner", None, self.budget_name))])
+                + [(eval_unit, (str(out), "planner", None, self.budget_name, missions))])
 
 
-def make_plan(budget_name: str, seeds: int | None, ablations: bool) -> Plan:
+def make_plan(budget_name: str, seeds: int | None, ablations: bool,
+              only: tuple[str, ...] | None = None, test_missions: int | None = None) -> Plan:
+    """The rows and seeds to train: the four algorithms and the variants, with the ablations
+    if asked; ``only`` picks rows by name instead (the ablation study trains ``eahrl`` and
+    its ablations alone), kept in the protocol's order so that the proposed method leads.
+    ``test_missions`` replaces the budget's missions per test environment."""
     budget = get_budget(budget_name)
     n = budget.seeds if seeds is None else seeds
     if n < 1:
         raise ValueError(f"--seeds: must be at least 1, got {n}")
-    algos = ALGOS + tuple(VARIANTS) + (tuple(ABLATIONS) if ablations else ())
+    if test_missions is not None:
+        if test_missions < 1:
+            raise ValueError(f"--test-missions: must be at least 1, got {test_missions}")
+        budget = replace(budget, test_missions=test_missions)
+    every = ALGOS + tuple(VARIANTS) + tuple(ABLATIONS)
+    if only is not None:
+        unknown = [name for name in only if name not in every]
+        if unknown or not only:
+            raise ValueError(f"--only: unknown row(s) {', '.join(unknown) or '(none given)'} "
+                             f"(known: {', '.join(every)})")
+        algos = tuple(name for name in every if name in only)
+    else:
+        algos = ALGOS + tuple(VARIANTS) + (tuple(ABLATIONS) if ablations else ())
     return Plan(budget_name, budget, algos, tuple(range(n)))
 
 
@@ -267,14 +286,15 @@ def check_out_dir(out: Path) -> None:
 
 def run_reproduce(budget_name: str, out: Path, seeds: int | None = None,
                   ablations: bool = False, backend: str = "local", address: str | None = None,
-                  jobs: int = 1, command: str | None = None,
+                  jobs: int = 1, command: str | None = None, only: tuple[str, ...] | None = None,
+                  test_missions: int | None = None,
                   log: Callable[[str], None] | None = None) -> dict:
     """Train, evaluate, and write the tables, figures and report; see the module docstring."""
     from eahrl.experiments import report
 
     log = log or (lambda line: print(line, file=sys.stderr, flush=True))
     check_run_options(backend, address, jobs)
-    plan = make_plan(budget_name, seeds, ablations)
+    plan = make_plan(budget_name, seeds, ablations, only, test_missions)
     check_out_dir(out)
     started = time.perf_counter()
     if backend == "ray":
