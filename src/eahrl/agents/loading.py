@@ -25,6 +25,7 @@ import numpy as np
 
 from eahrl import io
 from eahrl.agents.registry import ALGORITHMS, get_algorithm
+from eahrl.agents.settings import FLIGHT_SETTINGS
 from eahrl.policies import Policy
 from eahrl.rl.driver import get_path, parts_namespace
 
@@ -126,16 +127,12 @@ def load_agent(run_dir: Path, seed_index: int = 0) -> tuple[Policy, dict]:
                                                     "seed_index": seed_index}
 
 
-FLIGHT_SETTINGS = {"eahrl": ("adaptive_margin", "margin_floor", "tour_prune", "turn_cap",
-                             "mask_infeasible")}
-"""Settings an agent may fly with other than those it was trained with (``--fly-with``): they
-change which choices the high level is offered, or how the governor caps the speed, not the
-networks' shapes."""
 
 
 def with_flight_settings(config: dict, assignments: list[str] | tuple[str, ...]) -> dict:
-    """An agent's ``config.json`` with each ``FIELD=VALUE`` of :data:`FLIGHT_SETTINGS` set;
-    ``flown_with`` records the values flown, ``trained_with`` those it was trained with."""
+    """An agent's ``config.json`` with each ``FIELD=VALUE`` of
+    :data:`~eahrl.agents.settings.FLIGHT_SETTINGS` set; ``flown_with`` records the values
+    flown, ``trained_with`` those it was trained with."""
     if not assignments:
         return config
     from eahrl.agents.settings import from_dict, override

@@ -22,6 +22,16 @@ import typing
 from typing import Any
 
 TRUE, FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
+FLIGHT_SETTINGS = {"eahrl": ("adaptive_margin", "margin_floor", "tour_prune", "turn_cap",
+                             "mask_infeasible")}
+"""Settings an agent may fly with other than those it was trained with (``--fly-with``): they
+change which choices the high level is offered, or how the governor caps the speed, not the
+networks' shapes. Here, with no JAX import, so that the CLI's help can list them."""
+
+
+def flight_settings_text() -> str:
+    """``eahrl: adaptive_margin, ...`` for the CLI's ``--fly-with`` help."""
+    return "; ".join(f"{algo}: {', '.join(names)}" for algo, names in FLIGHT_SETTINGS.items())
 
 
 @functools.cache

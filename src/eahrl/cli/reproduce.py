@@ -9,6 +9,7 @@ from typing import Annotated
 
 import typer
 
+from eahrl.agents.settings import flight_settings_text
 from eahrl.cli.common import echo_json, fail_cleanly
 
 
@@ -113,8 +114,8 @@ def register(app: typer.Typer) -> None:
         = False,
         fly_with: Annotated[list[str] | None, typer.Option(
             "--fly-with", help="FIELD=VALUE: a flight setting other than the one trained with, "
-                               "recorded in config.json (eahrl: adaptive_margin, margin_floor, "
-                               "tour_prune, turn_cap, mask_infeasible; repeatable).")] = None,
+                               f"recorded in config.json ({flight_settings_text()}; "
+                               "repeatable).")] = None,
     ) -> None:
         """Write the acting part of a trained agent (actor parameters and config, no replay
         buffer) so that `--pretrained NAME` loads it with no training run around; or write an

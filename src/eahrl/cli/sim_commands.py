@@ -8,6 +8,7 @@ from typing import Annotated
 
 import typer
 
+from eahrl.agents.settings import flight_settings_text
 from eahrl.cli.common import check_between, echo_json, fail_cleanly, progress_bar
 
 ScenarioOpt = Annotated[str, typer.Option(
@@ -36,8 +37,7 @@ def _policy(name: str):
 
 FlyWithOpt = Annotated[list[str] | None, typer.Option(
     "--fly-with", help="FIELD=VALUE: fly the --pretrained agent with another flight setting "
-                       "than its own (eahrl: adaptive_margin, margin_floor, tour_prune, "
-                       "turn_cap, mask_infeasible; repeatable).")]
+                       f"than its own ({flight_settings_text()}; repeatable).")]
 
 
 def _agent(policy_name: str, checkpoint: Path | None, pretrained: str | None,
