@@ -96,11 +96,21 @@ def test_feasibility_masks_targets_beyond_the_battery_and_never_the_station():
     assert np.all(rows[:, 7:] == 0.0)
 
 
+def _one_lane_step(trainer, lane, key, llc_actor, hlc_actor, budget_actor, switched,
+                   margin_frac, explore_llc, explore_hlc):
+    """One lane of the trainer's seed-level step, deciding on every step (the trainer decides
+    only where an option ended): LLC act, sim step, rewards, option end, next decision."""
+    lane, out = trainer._lane_advance(lane, key, llc_actor, explore_llc)
+    next_d = trainer._decide(out["k_dec"], lane.env, hlc_actor, budget_actor, switched,
+                             margin_frac, explore_hlc)
+    return trainer._renew(lane, next_d, out["ended"]), trainer._with_next(out, next_d)
+
+
 def test_hlc_transition_spans_the_option_with_discounted_reward_and_next_state():
     cfg = small_config(horizon=5)
     trainer = HierarchicalTrainer(cfg, SCENARIO, LoopConfig(chunk_steps=1))
     rs = jax.jit(trainer.init)(jax.random.PRNGKey(0))
-    lane_step = jax.jit(trainer._lane_step)
+    lane_step = jax.jit(lambda *a: _one_lane_step(trainer, *a))
     sim_step = jax.jit(step, static_argnums=())
     lane = jax.tree_util.tree_map(lambda x: x[0], rs.lanes)
     # a target, so the option runs to the horizon (it cannot be reached in five steps)

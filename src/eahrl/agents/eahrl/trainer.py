@@ -254,16 +254,6 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
                                after.env.position, before.option.goal_xy, other, crash,
                                reached, ended)
 
-    def _lane_step(self, lane: Lane, key, llc_actor, hlc_actor, budget_actor, switched,
-                   margin_frac, explore_llc, explore_hlc):
-        """One lane: LLC act + sim step + rewards + option end + the next decision (pre-reset
-        state). Returns the advanced lane and what the seed-level step stores. The seed-level
-        step runs these parts batched over its lanes, deciding only when an option ended."""
-        lane, out = self._lane_advance(lane, key, llc_actor, explore_llc)
-        next_d = self._decide(out["k_dec"], lane.env, hlc_actor, budget_actor, switched,
-                              margin_frac, explore_hlc)
-        return self._renew(lane, next_d, out["ended"]), self._with_next(out, next_d)
-
     def _lane_advance(self, lane: Lane, key, llc_actor, explore_llc):
         """One lane: LLC act + sim step + rewards + option end. Returns the advanced lane (its
         option not yet renewed: :meth:`_renew` does that with the next decision) and what the
