@@ -221,37 +221,36 @@ def test_only_picks_rows_in_the_protocols_order():
         make_plan("small", 1, False, test_missions=0)
 
 
-def test_ablation_table_reads_each_rows_evaluations(smoke, tmp_path):
-    """The ablation study's table, on the smoke run's evaluations copied under two ablation
-    names, one of them edited: its rows, means and differences from the full method."""
-    import shutil
-
+def test_ablation_table_reads_each_rows_evaluations(tmp_path):
+    """The ablation study's table on made-up evaluation files: its rows, means over seeds and
+    environments, energy over the planner's, and differences from the full method."""
     from eahrl.experiments import report
     from eahrl.experiments.reproduce import eval_dir, make_plan
 
     rows = ("eahrl", "eahrl_no_margin", "eahrl_plus_governor")
     plan = make_plan("smoke", 2, False, only=rows)
-    for algo in rows:
-        shutil.copytree(eval_dir(smoke, "eahrl", None), eval_dir(tmp_path, algo, None))
-    shutil.copytree(eval_dir(smoke, "planner", None), eval_dir(tmp_path, "planner", None))
-    for seed in plan.seeds:  # every E1-E4 mission of the no-margin row fails
-        for env in TEST_ENVS:
-            path = eval_dir(tmp_path, "eahrl_no_margin", seed) / f"{env}.json"
-            result = json.loads(path.read_text())
-            path.write_text(json.dumps({**result, "success_rate": 0.0}))
+    success = {"eahrl": 0.9, "eahrl_no_margin": 0.5, "eahrl_plus_governor": 0.9}
+    for algo, seed in [(a, s) for a in rows for s in plan.seeds] + [("planner", None)]:
+        for j, env in enumerate(TEST_ENVS):
+            rate = 1.0 if algo == "planner" else success[algo] + 0.02 * (seed or 0)
+            energy = 1.0 + 0.1 * j  # the planner's; every agent spends 1.5 x it
+            result = {"episodes": 10, "success_rate": rate, "collision_rate": 1.0 - rate,
+                      "depletion_rate": 0.0,
+                      "energy_per_delivery_wh": energy * (1.0 if algo == "planner" else 1.5)}
+            eval_dir(tmp_path, algo, seed).mkdir(parents=True, exist_ok=True)
+            (eval_dir(tmp_path, algo, seed) / f"{env}.json").write_text(json.dumps(result))
     evals = report.load_evals(tmp_path, plan)
     text = report.ablation_table(tmp_path, plan, evals)
-    full = np.mean([[evals["eahrl"][s][env]["success_rate"] for env in TEST_ENVS]
-                    for s in plan.seeds])
-    success = text.split("### success (%)", 1)[1].split("###", 1)[0]
-    body = _md_rows_text(success)[2:]
+    section = text.split("### success (%)", 1)[1].split("###", 1)[0]
+    body = _md_rows_text(section)[2:]
     assert [r[0] for r in body] == ["Proposed HRL", "HRL w/o safety margin",
                                     "HRL + governor alone"]
-    assert body[1][1:6] == ["0.0"] * 5 and body[1][6] == f"-{100 * full:.1f}"
-    assert body[2][6] in ("+0.0", "-0.0")  # the same evaluations as the full method's
+    assert body[0][1:6] == ["91.0"] * 5 and body[1][1:6] == ["51.0"] * 5  # seeds 0.9, 0.92
+    assert body[1][6] == "-40.0" and body[2][6] in ("+0.0", "-0.0")
+    energy = _md_rows_text(text.split("### energy / planner's", 1)[1])[2:]
+    assert all(r[1:6] == ["1.5"] * 5 for r in energy)
     assert "margin_floor=0" in text and (tmp_path / "ablations.md").exists()
-    csv_rows = _csv(tmp_path / "ablations.csv")
-    assert {r["algo"] for r in csv_rows} == set(rows)
+    assert {r["algo"] for r in _csv(tmp_path / "ablations.csv")} == set(rows)
     assert report.ablation_table(tmp_path, make_plan("smoke", 2, False, only=("eahrl",)),
                                  evals) is None  # no ablation rows: no table
 
