@@ -147,7 +147,9 @@ def test_sigint_exits_130_and_says_how_to_resume(tmp_path):
 
     out = tmp_path / "x"
     args = list(TINY) + ["--out", str(out)]
-    args[args.index("--steps") + 1] = "100000"
+    # far more steps than it can run before the signal: 100,000 once finished first (a warm
+    # compile cache on an idle machine), and a finished run exits 0
+    args[args.index("--steps") + 1] = "5000000"
     args[args.index("--checkpoint-every") + 1] = "1"
     proc = subprocess.Popen(_cli(*args), stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 240
