@@ -147,11 +147,12 @@ def test_sigint_exits_130_and_says_how_to_resume(tmp_path):
 
     out = tmp_path / "x"
     args = list(TINY) + ["--out", str(out)]
-    # far more steps than it can run before the signal: 100,000 once finished first (a warm
-    # compile cache on an idle machine), and a finished run exits 0
-    args[args.index("--steps") + 1] = "5000000"
+    args[args.index("--steps") + 1] = "100000"
     args[args.index("--checkpoint-every") + 1] = "1"
-    proc = subprocess.Popen(_cli(*args), stderr=subprocess.PIPE, text=True)
+    # the child gets SIGINT's default action: a pytest-xdist worker may ignore SIGINT, a child
+    # inherits that, and Python then never raises KeyboardInterrupt (the run ran to its end)
+    proc = subprocess.Popen(_cli(*args), stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 240
     while time.time() < deadline and not any(
             p.name.isdigit() for p in (out / "checkpoints").glob("*")):
