@@ -17,9 +17,20 @@ from pathlib import Path
 from eahrl.experiments.protocol import TEST_ENVS, label
 
 
-def _rows(path: Path) -> list[dict]:
+def _read(path: Path, column: str) -> tuple[list[str], dict, list[str]]:
+    """A table's algorithms in order, its rows by (metric, ``column``, algo), and the
+    header and rule of a Markdown table with one column per algorithm."""
     with path.open() as f:
-        return list(csv.DictReader(f))
+        rows = list(csv.DictReader(f))
+    algos = list(dict.fromkeys(r["algo"] for r in rows))
+    cell = {(r["metric"], r[column], r["algo"]): r for r in rows}
+    lines = [f"| {'episodes' if column == 'episodes' else column} | "
+             + " | ".join(label(a) for a in algos) + " |", "| --- |" + " --- |" * len(algos)]
+    return algos, cell, lines
+
+
+def _paper(success: dict, collision: dict) -> str:
+    return "" if success["paper"] == "n/a" else f" ({success['paper']} / {collision['paper']})"
 
 
 def _pct(value: str) -> str:
@@ -27,28 +38,18 @@ def _pct(value: str) -> str:
 
 
 def table5(out: Path) -> str:
-    rows = _rows(out / "table5.csv")
-    algos = list(dict.fromkeys(r["algo"] for r in rows))
-    cell = {(r["metric"], r["episodes"], r["algo"]): r for r in rows}
-    points = list(dict.fromkeys(r["episodes"] for r in rows))
-    lines = ["| episodes | " + " | ".join(label(a) for a in algos) + " |",
-             "| --- |" + " --- |" * len(algos)]
-    for point in points:
+    algos, cell, lines = _read(out / "table5.csv", "episodes")
+    for point in dict.fromkeys(point for _, point, _ in cell):
         cells = []
         for algo in algos:
             s, c = cell[("success_rate", point, algo)], cell[("collision_rate", point, algo)]
-            paper = "" if s["paper"] == "n/a" else f" ({s['paper']} / {c['paper']})"
-            cells.append(f"{_pct(s['mean'])} / {_pct(c['mean'])}{paper}")
+            cells.append(f"{_pct(s['mean'])} / {_pct(c['mean'])}{_paper(s, c)}")
         lines.append(f"| {int(point):,} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
 def table6(out: Path) -> str:
-    rows = _rows(out / "table6.csv")
-    algos = list(dict.fromkeys(r["algo"] for r in rows))
-    cell = {(r["metric"], r["env"], r["algo"]): r for r in rows}
-    lines = ["| env | " + " | ".join(label(a) for a in algos) + " |",
-             "| --- |" + " --- |" * len(algos)]
+    algos, cell, lines = _read(out / "table6.csv", "env")
     for env in TEST_ENVS:
         cells = []
         for algo in algos:
@@ -57,9 +58,8 @@ def table6(out: Path) -> str:
             if algo != "planner":
                 d = cell[("depletion_rate", env, algo)]
                 energy = cell[("energy_vs_planner", env, algo)]["mean"]
-                paper = "" if s["paper"] == "n/a" else f" ({s['paper']} / {c['paper']})"
                 ratio = "n/a" if energy == "nan" else f"{float(energy):.2f}×"
-                text += f" / {_pct(d['mean'])}{paper}; {ratio}"
+                text += f" / {_pct(d['mean'])}{_paper(s, c)}; {ratio}"
             cells.append(text)
         lines.append(f"| {env} | " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -96,15 +96,13 @@ def train_unit(out: str, algo: str, seed: int, budget_name: str) -> dict:
             "wall_s": time.perf_counter() - started}
 
 
-def eval_unit(out: str, algo: str, seed: int | None, budget_name: str,
-              missions: int | None = None) -> dict:
-    """Fly the budget's test missions (or ``missions`` of them, ``--test-missions``) of E1-E4
-    and ``recharge`` with a trained agent (or the planner)."""
+def eval_unit(out: str, algo: str, seed: int | None, budget_name: str, missions: int) -> dict:
+    """Fly ``missions`` seeded missions (the plan's: the budget's or ``--test-missions``) of
+    each of E1-E4 and ``recharge`` with a trained agent (or the planner)."""
     from eahrl.evaluation import evaluate
     from eahrl.sim.scenarios import load_scenario
 
     out = Path(out)
-    missions = get_budget(budget_name).test_missions if missions is None else missions
     name = f"eval {algo}" + ("" if seed is None else f" seed {seed}")
     folder = eval_dir(out, algo, seed)
     todo = []
