@@ -21,7 +21,6 @@ from __future__ import annotations
 
 from dataclasses import asdict
 
-import jax
 import jax.numpy as jnp
 
 from eahrl import io
@@ -32,9 +31,7 @@ from eahrl.rl.buffer import (
     HERConfig,
     ReplayBuffer,
     Transition,
-    capacity_per_lane,
-    lane_head,
-    relabel_goals,
+    sample_rows,
 )
 from eahrl.rl.driver import LoopConfig, select_parts
 from eahrl.rl.sac import Batch
@@ -91,16 +88,9 @@ def sample_llc(buffer: ReplayBuffer, key, batch_size: int, her: HERConfig | None
     termination recomputed (reaching the relabeled goal ends that option, as a real arrival
     does). ``extras`` must hold ``p0`` (position / area before the step) and ``crash``."""
     compose = llc_compose if compose is None else compose
-    cap = capacity_per_lane(buffer)
-    k_lane, k_t, k_her = jax.random.split(key, 3)
-    lane = jax.random.randint(k_lane, (batch_size,), 0, buffer.ep_start.shape[0])
-    head = lane_head(buffer, lane)
-    t = jax.random.randint(k_t, (batch_size,), jnp.maximum(head - cap, 0),
-                           jnp.maximum(head, 1))
-    sample = jax.tree_util.tree_map(lambda x: x[lane, t % cap], buffer.data)
-    goal, reward, terminated = sample.goal, sample.reward, sample.terminated
+    sample, goal, relabeled = sample_rows(buffer, key, batch_size, her)
+    reward, terminated = sample.reward, sample.terminated
     if her is not None:
-        goal, relabeled = relabel_goals(buffer, k_her, lane, t, her)
         reward = jnp.where(relabeled, reward_fn(sample.achieved_goal, goal, sample.extras),
                            reward)
         hit = reached_batch(params, sample.achieved_goal, goal, sample.extras["p0"])

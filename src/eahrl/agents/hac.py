@@ -347,7 +347,33 @@ class HACTrainer(HierarchyHost, ChunkedLoop):
 
         return jax.lax.cond(jnp.any(ended), renew, lambda lanes: lanes, lanes)
 
+    @property
+    def fast_block_steps(self) -> int:
+        return self.config.high_updates_every
+
+    def _fast_ready(self, rs: HACState) -> jax.Array:
+        # The low level learns from the block's first step on; the upper buffer is full
+        # enough now, so also at the block's end (its heads only grow).
+        cfg = self.config
+        return (((rs.steps + 1) * self.n_envs >= cfg.low.learning_starts)
+                & (jnp.min(rs.high_buffer.head) >= 1)
+                & (jnp.sum(rs.high_buffer.head) >= cfg.high.batch_size))
+
+    def _fast_block(self, rs: HACState) -> HACState:
+        """``high_updates_every`` steps, the low level updating at each and the upper level
+        at the last, none of them behind a ``cond`` (ChunkedLoop)."""
+        rs, k_high = jax.lax.scan(lambda rs, _: self._advance(rs, low_learning=True), rs,
+                                  None, length=self.fast_block_steps)
+        return self._high_phase(rs, k_high[-1], high_on=True)
+
     def _step(self, rs: HACState, _):
+        """One vector step, each update behind a ``cond`` on its schedule."""
+        rs, k_high = self._advance(rs, low_learning=None)
+        return self._high_phase(rs, k_high, high_on=None), None
+
+    def _advance(self, rs: HACState, low_learning: bool | None):
+        """One vector step up to the low level's update (``low_learning=True``: known to be
+        on, no ``cond``); also returns the step's key for the upper update."""
         cfg, p, n = self.config, self.params, self.n_envs
         key, k_lanes, k_low, k_high = jax.random.split(rs.key, 4)
         # Warm-ups count environment steps (low) and windows (high), all lanes together.
@@ -373,10 +399,35 @@ class HACTrainer(HierarchyHost, ChunkedLoop):
             return agent, (info["losses/qf_loss"], info["losses/actor_loss"])
 
         zero2 = (jnp.float32(0.0),) * 2
-        low, l_info = jax.lax.cond(low_on, low_update, lambda a: (a, zero2), rs.low)
-        high_on = ((jnp.min(high_buffer.head) >= 1)
-                   & (jnp.sum(high_buffer.head) >= cfg.high.batch_size)
-                   & (steps % cfg.high_updates_every == 0))
+        if low_learning:
+            low, l_info = low_update(rs.low)
+            low_on = jnp.array(True)
+        else:
+            low, l_info = jax.lax.cond(low_on, low_update, lambda a: (a, zero2), rs.low)
+        for name, v in zip(LOSS_KEYS[:2], l_info, strict=True):
+            losses[name] = losses[name] + v
+        done = ev["mission_done"]
+        c = rs.chunk
+        chunk = c.replace(
+            missions=c.missions.add(jnp.sum(done), jnp.sum(ev["success"]),
+                                    jnp.sum(ev["collision"]), jnp.sum(ev["depleted"]),
+                                    jnp.sum(jnp.where(done, ev["return"], 0.0)),
+                                    jnp.sum(jnp.where(done, ev["length"], 0.0))),
+            windows=c.windows + jnp.sum(ev["ended"]),
+            tests_failed=c.tests_failed + jnp.sum(ev["failed_test"]),
+            low_updates=c.low_updates + low_on, losses=losses)
+        rs = HACState(low=low, high=rs.high, low_buffer=low_buffer, high_buffer=high_buffer,
+                      penalties=penalties, lane=lane, key=key, steps=steps,
+                      episodes=rs.episodes + jnp.sum(done).astype(jnp.int32),
+                      successes=rs.successes + jnp.sum(ev["success"]).astype(jnp.int32),
+                      chunk=chunk)
+        return rs, k_high
+
+    def _high_phase(self, rs: HACState, k_high, high_on: bool | None) -> HACState:
+        """The upper level's update of the step just taken: every ``high_updates_every``
+        steps once its buffer holds a batch (``high_on=True``: known to be due, no ``cond``)."""
+        cfg, p = self.config, self.params
+        high_buffer, penalties = rs.high_buffer, rs.penalties
 
         def high_update(agent):
             size = cfg.high.batch_size
@@ -397,26 +448,20 @@ class HACTrainer(HierarchyHost, ChunkedLoop):
             agent, info = self.high.update(agent, batch, jax.random.fold_in(k_high, 1))
             return agent, (info["losses/qf_loss"], info["losses/actor_loss"])
 
-        high, h_info = jax.lax.cond(high_on, high_update, lambda a: (a, zero2), rs.high)
-        for name, v in zip(LOSS_KEYS, (*l_info, *h_info), strict=True):
+        if high_on:
+            high, h_info = high_update(rs.high)
+            high_on = jnp.array(True)
+        else:
+            high_on = ((jnp.min(high_buffer.head) >= 1)
+                       & (jnp.sum(high_buffer.head) >= cfg.high.batch_size)
+                       & (rs.steps % cfg.high_updates_every == 0))
+            zero2 = (jnp.float32(0.0),) * 2
+            high, h_info = jax.lax.cond(high_on, high_update, lambda a: (a, zero2), rs.high)
+        losses = dict(rs.chunk.losses)
+        for name, v in zip(LOSS_KEYS[2:], h_info, strict=True):
             losses[name] = losses[name] + v
-        done = ev["mission_done"]
-        c = rs.chunk
-        chunk = c.replace(
-            missions=c.missions.add(jnp.sum(done), jnp.sum(ev["success"]),
-                                    jnp.sum(ev["collision"]), jnp.sum(ev["depleted"]),
-                                    jnp.sum(jnp.where(done, ev["return"], 0.0)),
-                                    jnp.sum(jnp.where(done, ev["length"], 0.0))),
-            windows=c.windows + jnp.sum(ev["ended"]),
-            tests_failed=c.tests_failed + jnp.sum(ev["failed_test"]),
-            low_updates=c.low_updates + low_on, high_updates=c.high_updates + high_on,
-            losses=losses)
-        rs = HACState(low=low, high=high, low_buffer=low_buffer, high_buffer=high_buffer,
-                      penalties=penalties, lane=lane, key=key, steps=steps,
-                      episodes=rs.episodes + jnp.sum(done).astype(jnp.int32),
-                      successes=rs.successes + jnp.sum(ev["success"]).astype(jnp.int32),
-                      chunk=chunk)
-        return rs, None
+        chunk = rs.chunk.replace(high_updates=rs.chunk.high_updates + high_on, losses=losses)
+        return rs.replace(high=high, chunk=chunk)
 
     @staticmethod
     def _zero_chunk() -> HACChunk:

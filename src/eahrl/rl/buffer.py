@@ -237,6 +237,52 @@ def relabel_goals(buffer: ReplayBuffer, key: jax.Array, lane: jax.Array, t: jax.
     return goals, relabeled
 
 
+def sample_rows(buffer: ReplayBuffer, key: jax.Array, batch_size: int,
+                her: HERConfig | None = None) -> tuple[Transition, jax.Array, jax.Array | None]:
+    """(rows, goals, relabeled) of a uniform batch: the stored transitions, their goals
+    (relabeled where ``her`` says; ``relabeled`` is None without it). Only reads and integer
+    work, behind a fence (:func:`fenced_read`); the rewards are the caller's."""
+
+    def read(buffer, key):
+        cap = capacity_per_lane(buffer)
+        n_lanes = buffer.ep_start.shape[0]
+        k_lane, k_t, k_her = jax.random.split(key, 3)
+        if n_lanes == 1:  # the same zeros randint would give, without hashing for them
+            lane = jnp.zeros(batch_size, jnp.int32)
+        else:
+            lane = jax.random.randint(k_lane, (batch_size,), 0, n_lanes)
+        head = lane_head(buffer, lane)
+        t = jax.random.randint(k_t, (batch_size,), jnp.maximum(head - cap, 0),
+                               jnp.maximum(head, 1))
+        rows = jax.tree_util.tree_map(lambda x: x[lane, t % cap], buffer.data)
+        if her is None:
+            return rows, rows.goal, None
+        goal, relabeled = relabel_goals(buffer, k_her, lane, t, her)
+        return rows, goal, relabeled
+
+    return fenced_read(read, buffer, key)
+
+
+def fenced_read(read, buffer, *args):
+    """``read(buffer, *args)`` behind a ``lax.cond`` on the buffer holding anything.
+
+    Why: a step that writes to a loop-carried buffer and then samples from it, with no
+    ``cond`` around the sampling (:class:`eahrl.rl.loop.ChunkedLoop`'s fast blocks), lets
+    XLA's CPU compiler fuse the write into the gather; the fused gather then reads the buffer
+    as it was before the write, so the in-place write needs a copy of every buffer it
+    touches, every step (a 1,000,000-row buffer: some 50 ms). A ``cond`` is a fusion boundary
+    (an optimisation barrier is not: the CPU pipeline removes them before fusing); its
+    operands are only read, so nothing is copied. Keep float arithmetic out of ``read``:
+    computed inside the fence it fuses differently, and its results change in the last bit.
+    An empty buffer reads zeros, which no caller samples.
+    """
+    def empty(buffer, *args):
+        return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype),
+                                      jax.eval_shape(read, buffer, *args))
+
+    return jax.lax.cond(jnp.sum(buffer.head) > 0, read, empty, buffer, *args)
+
+
 def buffer_sample(buffer: ReplayBuffer, key: jax.Array, batch_size: int,
                   her: HERConfig | None = None,
                   reward_fn: Callable[[jax.Array, jax.Array, Any], jax.Array] | None = None,
@@ -250,22 +296,11 @@ def buffer_sample(buffer: ReplayBuffer, key: jax.Array, batch_size: int,
     reward of relabeled samples; ``mask_fn(extras) -> (mask, next_mask)`` hands action
     masks to a categorical head.
     """
-    cap = capacity_per_lane(buffer)
-    n_lanes = buffer.ep_start.shape[0]
-    k_lane, k_t, k_her = jax.random.split(key, 3)
-    if n_lanes == 1:  # the same zeros randint would give, without hashing for them
-        lane = jnp.zeros(batch_size, jnp.int32)
-    else:
-        lane = jax.random.randint(k_lane, (batch_size,), 0, n_lanes)
-    oldest = jnp.maximum(buffer.head - cap, 0)
-    t = jax.random.randint(k_t, (batch_size,), oldest, jnp.maximum(buffer.head, 1))
-    slot = t % cap
-    sample = jax.tree_util.tree_map(lambda x: x[lane, slot], buffer.data)
-    goal, reward = sample.goal, sample.reward
+    if her is not None and reward_fn is None:
+        raise ValueError("hindsight relabeling needs the environment's reward_fn")
+    sample, goal, relabeled = sample_rows(buffer, key, batch_size, her)
+    reward = sample.reward
     if her is not None:
-        if reward_fn is None:
-            raise ValueError("hindsight relabeling needs the environment's reward_fn")
-        goal, relabeled = relabel_goals(buffer, k_her, lane, t, her)
         recomputed = reward_fn(sample.achieved_goal, goal, sample.extras)
         reward = jnp.where(relabeled, recomputed, reward)
     mask = next_mask = None
@@ -312,3 +347,4 @@ def ring_sample(ring: Ring, key, batch_size: int) -> Any:
     index = jax.random.randint(key, (batch_size,), 0, jnp.maximum(
         jnp.minimum(ring.head, capacity), 1))
     return jax.tree_util.tree_map(lambda x: x[index], ring.data)
+

@@ -28,7 +28,13 @@ import jax.numpy as jnp
 from flax import struct
 
 from eahrl.policies import Policy
-from eahrl.rl.buffer import ReplayBuffer, Transition, buffer_add, buffer_init, buffer_sample
+from eahrl.rl.buffer import (
+    ReplayBuffer,
+    Transition,
+    buffer_add,
+    buffer_init,
+    buffer_sample,
+)
 from eahrl.rl.sac import SAC, SACConfig, SACState
 from eahrl.rl.task import Task
 
@@ -137,14 +143,49 @@ def mission_row(counts: MissionCounts) -> dict:
 
 
 class ChunkedLoop:
-    """The chunk skeleton of every loop: ``chunk_steps`` of ``_step`` in one ``lax.scan``,
-    the chunk's metric sums restarted from ``_zero_chunk()``."""
+    """The chunk skeleton of every loop: ``chunk_steps`` steps, the chunk's metric sums
+    restarted from ``_zero_chunk()``.
+
+    A loop's ``_step`` gates each level's update with a ``lax.cond`` on its schedule (the
+    warm-up, a full enough buffer, every k-th step). On the CPU a ``cond`` whose branch holds
+    an update costs about a fifth of the update itself, taken or not: its operands, the
+    level's parameters and optimiser state, are copied in and out. Every gate opens once and
+    stays open (steps and buffer heads only grow), so a loop may also give:
+
+    - ``fast_block_steps``: a block length, the period of its least frequent update;
+    - ``_fast_ready(rs)``: whether every gate is open for the next block's steps, given that
+      ``rs.steps`` is a multiple of the block;
+    - ``_fast_block(rs)``: those steps with every update run unconditionally, no ``cond``.
+
+    The chunk then runs ``_step`` until the fast block may run, whole fast blocks after it,
+    and ``_step`` for the steps left over. Both paths compute the same updates in the same
+    order, so a run's results are the same bit for bit (tests/test_fast_blocks.py).
+    """
+
+    fast_block_steps: int = 0
 
     def run_chunk(self, rs):
         """``chunk_steps`` steps; the chunk's metric sums start from zero."""
         rs = rs.replace(chunk=self._zero_chunk())
-        rs, _ = jax.lax.scan(self._step, rs, None, length=self.chunk_steps)
-        return rs
+        total, block = self.chunk_steps, self.fast_block_steps
+        if not block:
+            rs, _ = jax.lax.scan(self._step, rs, None, length=total)
+            return rs
+
+        def one_step(carry):
+            i, rs = carry
+            return i + 1, self._step(rs, None)[0]
+
+        def ready(rs):
+            return (rs.steps % block == 0) & self._fast_ready(rs)
+
+        carry = jax.lax.while_loop(lambda c: (c[0] < total) & ~ready(c[1]), one_step,
+                                   (jnp.int32(0), rs))
+        carry = jax.lax.while_loop(lambda c: c[0] + block <= total,
+                                   lambda c: (c[0] + block, self._fast_block(c[1])), carry)
+        if total % block:  # a chunk that is not whole blocks ends one step at a time
+            carry = jax.lax.while_loop(lambda c: c[0] < total, one_step, carry)
+        return carry[1]
 
     def train(self, key: jax.Array, n_chunks: int):
         """The whole run in one program (no metrics streamed): for benchmarks and tests."""
@@ -220,10 +261,26 @@ class Trainer(ChunkedLoop):
             agent, info = self.sac.update(agent, batch, k_update)
             return agent, {k: info[k] for k in LOSS_KEYS}
 
-        agent, infos = jax.lax.scan(one, agent, jax.random.split(key, cfg.updates_per_step))
+        keys = jax.random.split(key, cfg.updates_per_step)
+        if cfg.updates_per_step == 1:
+            # No scan of one: a loop that holds the replay buffer (read-only) is handed a
+            # copy of it, every step, once the update runs outside a cond (ChunkedLoop)
+            return one(agent, keys[0])
+        agent, infos = jax.lax.scan(one, agent, keys)
         return agent, {k: jnp.sum(v) for k, v in infos.items()}
 
-    def _step(self, rs: RunnerState, _):
+    @property
+    def fast_block_steps(self) -> int:
+        return 1 if self.config.sac.updates_per_step else 0
+
+    def _fast_ready(self, rs: RunnerState) -> jax.Array:
+        return (rs.steps + 1) * self.config.n_envs >= self.config.sac.learning_starts
+
+    def _fast_block(self, rs: RunnerState) -> RunnerState:
+        return self._step(rs, None, learning=True)[0]
+
+    def _step(self, rs: RunnerState, _, learning: bool | None = None):
+        """One vector step; ``learning=True``: the warm-up is known to be over (no ``cond``)."""
         cfg, task, n = self.config.sac, self.task, self.config.n_envs
         key, k_act, k_random, k_step, k_reset, k_update = jax.random.split(rs.key, 6)
         obs, _, goal = jax.vmap(task.observe)(rs.env_state)
@@ -250,12 +307,16 @@ class Trainer(ChunkedLoop):
 
         n_updates = cfg.updates_per_step if cfg.updates_per_step else 0
         if n_updates:
-            zero_losses = {k: jnp.float32(0.0) for k in LOSS_KEYS}
-            learning = steps * n >= cfg.learning_starts
-            agent, losses = jax.lax.cond(
-                learning, lambda a: self._updates(a, buffer, k_update),
-                lambda a: (a, zero_losses), rs.agent)
-            did_update = learning.astype(jnp.int32) * n_updates
+            if learning:
+                agent, losses = self._updates(rs.agent, buffer, k_update)
+                did_update = jnp.int32(n_updates)
+            else:
+                zero_losses = {k: jnp.float32(0.0) for k in LOSS_KEYS}
+                learning = steps * n >= cfg.learning_starts
+                agent, losses = jax.lax.cond(
+                    learning, lambda a: self._updates(a, buffer, k_update),
+                    lambda a: (a, zero_losses), rs.agent)
+                did_update = learning.astype(jnp.int32) * n_updates
         else:
             agent, losses, did_update = rs.agent, {k: 0.0 for k in LOSS_KEYS}, jnp.int32(0)
 

@@ -378,7 +378,35 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
 
     # -- one seed-level step --------------------------------------------------------------
 
+    @property
+    def fast_block_steps(self) -> int:
+        return self.config.hlc_updates_every
+
+    def _fast_ready(self, rs: HRLState) -> jax.Array:
+        # The LLC learns from the block's first step on; the HLC's buffer is full enough now,
+        # so also at the block's end (it only grows).
+        return (((rs.steps + 1) * self.n_envs >= self.config.llc.learning_starts)
+                & (rs.hlc_buffer.head >= self.config.hlc.batch_size))
+
+    def _fast_block(self, rs: HRLState) -> HRLState:
+        """``hlc_updates_every`` steps with the LLC updating at each and the HLC at the last,
+        none of them behind a ``cond`` (ChunkedLoop)."""
+        # The last step inline, not in the scan: its LLC update and the HLC's share one
+        # computation, and XLA runs them side by side (~3 % of a chunk on 2 cores)
+        if self.fast_block_steps > 1:
+            rs, _ = jax.lax.scan(lambda rs, _: self._advance(rs, llc_learning=True), rs, None,
+                                 length=self.fast_block_steps - 1)
+        rs, k_hlc = self._advance(rs, llc_learning=True)
+        return self._hlc_phase(rs, k_hlc, hlc_on=True)
+
     def _step(self, rs: HRLState, _):
+        """One vector step, each update behind a ``cond`` on its schedule."""
+        rs, k_hlc = self._advance(rs, llc_learning=None)
+        return self._hlc_phase(rs, k_hlc, hlc_on=None), None
+
+    def _advance(self, rs: HRLState, llc_learning: bool | None):
+        """One vector step up to the LLC's update (``llc_learning=True``: known to be on, no
+        ``cond``); also returns the step's key for the HLC's update (:meth:`_hlc_phase`)."""
         cfg, n, p = self.config, self.n_envs, self.params
         key, k_lanes, k_reset, k_dec, k_llc, k_hlc = jax.random.split(rs.key, 6)
         # The warm-up counts environment steps (all lanes), as for every algorithm.
@@ -458,31 +486,46 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
             return agent, (info["losses/qf_loss"], info["losses/actor_loss"],
                            info["losses/alpha"])
 
-        zero3 = (jnp.float32(0.0),) * 3
-        llc, l_info = jax.lax.cond(llc_on, llc_branch, lambda a: (a, zero3), rs.llc)
+        if llc_learning:
+            llc, l_info = llc_branch(rs.llc)
+            llc_on = jnp.array(True)
+        else:
+            zero3 = (jnp.float32(0.0),) * 3
+            llc, l_info = jax.lax.cond(llc_on, llc_branch, lambda a: (a, zero3), rs.llc)
         for name, v in zip(LOSS_KEYS[:3], l_info, strict=True):
             losses[name] = losses[name] + v
+        chunk = chunk.replace(llc_updates=chunk.llc_updates + llc_on, losses=losses)
+        rs = rs.replace(llc=llc, llc_buffer=llc_buffer, hlc_buffer=hlc_buffer, lanes=lanes,
+                        switch=switch, margin=margin, key=key, steps=steps,
+                        episodes=rs.episodes + finished, successes=rs.successes + won,
+                        chunk=chunk)
+        return rs, k_hlc
 
-        hlc_on = (hlc_buffer.head >= cfg.hlc.batch_size) & (steps % cfg.hlc_updates_every == 0)
+    def _hlc_phase(self, rs: HRLState, k_hlc, hlc_on: bool | None) -> HRLState:
+        """The HLC's update of the step just taken: every ``hlc_updates_every`` steps once
+        its buffer holds a batch (``hlc_on=True``: known to be due, no ``cond``)."""
+        cfg = self.config
 
         def hlc_branch(args):
             hlc, budget = args
-            hlc, budget, ih, ib = self._hlc_update(hlc, budget, hlc_buffer, k_hlc)
+            hlc, budget, ih, ib = self._hlc_update(hlc, budget, rs.hlc_buffer, k_hlc)
             return hlc, budget, (ih["losses/qf_loss"], ih["losses/actor_loss"],
                                  ih["losses/alpha"], ib["losses/qf_loss"])
 
-        zero4 = (jnp.float32(0.0),) * 4
-        hlc, budget, h_info = jax.lax.cond(hlc_on, hlc_branch, lambda a: (*a, zero4),
-                                           (rs.hlc, rs.budget))
+        if hlc_on:
+            hlc, budget, h_info = hlc_branch((rs.hlc, rs.budget))
+            hlc_on = jnp.array(True)
+        else:
+            hlc_on = ((rs.hlc_buffer.head >= cfg.hlc.batch_size)
+                      & (rs.steps % cfg.hlc_updates_every == 0))
+            zero4 = (jnp.float32(0.0),) * 4
+            hlc, budget, h_info = jax.lax.cond(hlc_on, hlc_branch, lambda a: (*a, zero4),
+                                               (rs.hlc, rs.budget))
+        losses = dict(rs.chunk.losses)
         for name, v in zip(LOSS_KEYS[3:], h_info, strict=True):
             losses[name] = losses[name] + v
-        chunk = chunk.replace(llc_updates=chunk.llc_updates + llc_on,
-                              hlc_updates=chunk.hlc_updates + hlc_on, losses=losses)
-        rs = HRLState(llc=llc, hlc=hlc, budget=budget, llc_buffer=llc_buffer,
-                      hlc_buffer=hlc_buffer, lanes=lanes, switch=switch, margin=margin,
-                      key=key, steps=steps, episodes=rs.episodes + finished,
-                      successes=rs.successes + won, chunk=chunk)
-        return rs, None
+        chunk = rs.chunk.replace(hlc_updates=rs.chunk.hlc_updates + hlc_on, losses=losses)
+        return rs.replace(hlc=hlc, budget=budget, chunk=chunk)
 
     @staticmethod
     def _zero_chunk() -> Chunk:
