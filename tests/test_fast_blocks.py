@@ -4,7 +4,8 @@
 ``lax.cond`` on its schedule, until every gate is open, then whole blocks with every update
 unconditional, then single steps for what is left of the chunk. Each algorithm's run is
 checked against the same trainer with the fast blocks switched off, on chunks that are not
-whole blocks (so all three phases run), to the last bit of every leaf of the state.
+whole blocks (so all three phases run) and with buffers small enough to wrap, to the last
+bit of every leaf of the state.
 """
 
 from __future__ import annotations
@@ -16,11 +17,11 @@ import pytest
 from eahrl.agents.registry import get_algorithm
 from eahrl.rl.driver import LoopConfig
 
-SMALL = {"hidden": "8", "buffer_size": 600, "batch_size": 4, "learning_starts": 12}
+SMALL = {"hidden": "8", "buffer_size": 64, "batch_size": 4, "learning_starts": 12}  # 32 rows a lane
 CASES = {  # algo: (--set, chunk steps): chunks that are not whole blocks (but sac_her's)
-    "eahrl": (["hlc_updates_every=4", "hlc.batch_size=4"], 10),
+    "eahrl": (["hlc_updates_every=4", "hlc.batch_size=4", "hlc_buffer_size=8"], 10),
     "hac": (["horizon=3", "high_updates_every=2", "high.batch_size=4",
-             "high_learning_starts=4"], 7),
+             "high_learning_starts=4", "high_buffer_size=8"], 7),
     "sac_her": ([], 9),
 }
 
