@@ -360,20 +360,16 @@ class HACTrainer(HierarchyHost, ChunkedLoop):
                 & (jnp.sum(rs.high_buffer.head) >= cfg.high.batch_size))
 
     def _fast_block(self, rs: HACState) -> HACState:
-        """``high_updates_every`` steps, the low level updating at each and the upper level
-        at the last, none of them behind a ``cond`` (ChunkedLoop)."""
-        rs, k_high = jax.lax.scan(lambda rs, _: self._advance(rs, low_learning=True), rs,
-                                  None, length=self.fast_block_steps)
-        return self._high_phase(rs, k_high[-1], high_on=True)
+        """Every step of the block in the scan: with the last one written out (ChunkedLoop's
+        way), the upper update fused differently and a run with ``high_updates_every`` above 1
+        came out other in the last bits than its gated steps (tests/test_fast_blocks.py)."""
+        rs, keys = jax.lax.scan(lambda rs, _: self._advance(rs, learning=True), rs, None,
+                                length=self.fast_block_steps)
+        return self._periodic_update(rs, keys[-1], due=True)
 
-    def _step(self, rs: HACState, _):
-        """One vector step, each update behind a ``cond`` on its schedule."""
-        rs, k_high = self._advance(rs, low_learning=None)
-        return self._high_phase(rs, k_high, high_on=None), None
-
-    def _advance(self, rs: HACState, low_learning: bool | None):
-        """One vector step up to the low level's update (``low_learning=True``: known to be
-        on, no ``cond``); also returns the step's key for the upper update."""
+    def _advance(self, rs: HACState, learning: bool | None):
+        """One vector step up to the low level's update (``learning=True``: known to be on,
+        no ``cond``); also returns the step's key for the upper update (ChunkedLoop)."""
         cfg, p, n = self.config, self.params, self.n_envs
         key, k_lanes, k_low, k_high = jax.random.split(rs.key, 4)
         # Warm-ups count environment steps (low) and windows (high), all lanes together.
@@ -399,7 +395,7 @@ class HACTrainer(HierarchyHost, ChunkedLoop):
             return agent, (info["losses/qf_loss"], info["losses/actor_loss"])
 
         zero2 = (jnp.float32(0.0),) * 2
-        if low_learning:
+        if learning:
             low, l_info = low_update(rs.low)
             low_on = jnp.array(True)
         else:
@@ -423,9 +419,9 @@ class HACTrainer(HierarchyHost, ChunkedLoop):
                       chunk=chunk)
         return rs, k_high
 
-    def _high_phase(self, rs: HACState, k_high, high_on: bool | None) -> HACState:
+    def _periodic_update(self, rs: HACState, k_high, due: bool | None) -> HACState:
         """The upper level's update of the step just taken: every ``high_updates_every``
-        steps once its buffer holds a batch (``high_on=True``: known to be due, no ``cond``)."""
+        steps once its buffer holds a batch (``due=True``: known to be due, no ``cond``)."""
         cfg, p = self.config, self.params
         high_buffer, penalties = rs.high_buffer, rs.penalties
 
@@ -448,7 +444,7 @@ class HACTrainer(HierarchyHost, ChunkedLoop):
             agent, info = self.high.update(agent, batch, jax.random.fold_in(k_high, 1))
             return agent, (info["losses/qf_loss"], info["losses/actor_loss"])
 
-        if high_on:
+        if due:
             high, h_info = high_update(rs.high)
             high_on = jnp.array(True)
         else:

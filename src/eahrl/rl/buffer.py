@@ -347,4 +347,3 @@ def ring_sample(ring: Ring, key, batch_size: int) -> Any:
     index = jax.random.randint(key, (batch_size,), 0, jnp.maximum(
         jnp.minimum(ring.head, capacity), 1))
     return jax.tree_util.tree_map(lambda x: x[index], ring.data)
-

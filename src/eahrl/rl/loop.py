@@ -28,13 +28,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from eahrl.policies import Policy
-from eahrl.rl.buffer import (
-    ReplayBuffer,
-    Transition,
-    buffer_add,
-    buffer_init,
-    buffer_sample,
-)
+from eahrl.rl.buffer import ReplayBuffer, Transition, buffer_add, buffer_init, buffer_sample
 from eahrl.rl.sac import SAC, SACConfig, SACState
 from eahrl.rl.task import Task
 
@@ -146,23 +140,42 @@ class ChunkedLoop:
     """The chunk skeleton of every loop: ``chunk_steps`` steps, the chunk's metric sums
     restarted from ``_zero_chunk()``.
 
-    A loop's ``_step`` gates each level's update with a ``lax.cond`` on its schedule (the
-    warm-up, a full enough buffer, every k-th step). On the CPU a ``cond`` whose branch holds
-    an update costs about a fifth of the update itself, taken or not: its operands, the
-    level's parameters and optimiser state, are copied in and out. Every gate opens once and
-    stays open (steps and buffer heads only grow), so a loop may also give:
-
-    - ``fast_block_steps``: a block length, the period of its least frequent update;
-    - ``_fast_ready(rs)``: whether every gate is open for the next block's steps, given that
-      ``rs.steps`` is a multiple of the block;
-    - ``_fast_block(rs)``: those steps with every update run unconditionally, no ``cond``.
-
-    The chunk then runs ``_step`` until the fast block may run, whole fast blocks after it,
-    and ``_step`` for the steps left over. Both paths compute the same updates in the same
-    order, so a run's results are the same bit for bit (tests/test_fast_blocks.py).
+    A loop gives ``_advance(rs, learning)``: one vector step up to and including its
+    every-step updates, and the key of the step; and ``_periodic_update(rs, key, due)``: the
+    update of its least frequent level, every ``fast_block_steps`` steps (none by default).
+    With ``learning=None`` / ``due=None`` each update sits behind a ``lax.cond`` on its
+    schedule (the warm-up, a full enough buffer, every k-th step): that is ``_step``. On the
+    CPU a ``cond`` whose branch holds an update costs about a fifth of the update itself,
+    taken or not: its operands, the level's parameters and optimiser state, are copied in and
+    out. Every gate opens once and stays open (steps and buffer heads only grow), so a loop
+    with ``fast_block_steps`` also gives ``_fast_ready(rs)``: whether every gate is open for
+    the next block's steps, given that ``rs.steps`` is a multiple of the block. The chunk then
+    runs ``_step`` until the fast block may run, whole ``_fast_block``s after it (every
+    update unconditional, ``learning=True`` / ``due=True``), and ``_step`` for the steps left
+    over. Both paths compute the same updates in the same order, so a run's results are the
+    same bit for bit (tests/test_fast_blocks.py).
     """
 
     fast_block_steps: int = 0
+
+    def _periodic_update(self, rs, key, due: bool | None):
+        return rs
+
+    def _step(self, rs, _):
+        """One vector step, each update behind a ``cond`` on its schedule."""
+        rs, key = self._advance(rs, learning=None)
+        return self._periodic_update(rs, key, due=None), None
+
+    def _fast_block(self, rs):
+        """``fast_block_steps`` steps, every update unconditional, the periodic one at the
+        last. The last step is written out, not scanned, so that its every-step updates and
+        the periodic one share one computation and XLA runs them side by side (eahrl: ~3 %
+        of a chunk on 2 cores)."""
+        if self.fast_block_steps > 1:
+            rs, _ = jax.lax.scan(lambda rs, _: self._advance(rs, learning=True), rs, None,
+                                 length=self.fast_block_steps - 1)
+        rs, key = self._advance(rs, learning=True)
+        return self._periodic_update(rs, key, due=True)
 
     def run_chunk(self, rs):
         """``chunk_steps`` steps; the chunk's metric sums start from zero."""
@@ -261,12 +274,7 @@ class Trainer(ChunkedLoop):
             agent, info = self.sac.update(agent, batch, k_update)
             return agent, {k: info[k] for k in LOSS_KEYS}
 
-        keys = jax.random.split(key, cfg.updates_per_step)
-        if cfg.updates_per_step == 1:
-            # No scan of one: a loop that holds the replay buffer (read-only) is handed a
-            # copy of it, every step, once the update runs outside a cond (ChunkedLoop)
-            return one(agent, keys[0])
-        agent, infos = jax.lax.scan(one, agent, keys)
+        agent, infos = jax.lax.scan(one, agent, jax.random.split(key, cfg.updates_per_step))
         return agent, {k: jnp.sum(v) for k, v in infos.items()}
 
     @property
@@ -276,10 +284,7 @@ class Trainer(ChunkedLoop):
     def _fast_ready(self, rs: RunnerState) -> jax.Array:
         return (rs.steps + 1) * self.config.n_envs >= self.config.sac.learning_starts
 
-    def _fast_block(self, rs: RunnerState) -> RunnerState:
-        return self._step(rs, None, learning=True)[0]
-
-    def _step(self, rs: RunnerState, _, learning: bool | None = None):
+    def _advance(self, rs: RunnerState, learning: bool | None):
         """One vector step; ``learning=True``: the warm-up is known to be over (no ``cond``)."""
         cfg, task, n = self.config.sac, self.task, self.config.n_envs
         key, k_act, k_random, k_step, k_reset, k_update = jax.random.split(rs.key, 6)

@@ -388,25 +388,9 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
         return (((rs.steps + 1) * self.n_envs >= self.config.llc.learning_starts)
                 & (rs.hlc_buffer.head >= self.config.hlc.batch_size))
 
-    def _fast_block(self, rs: HRLState) -> HRLState:
-        """``hlc_updates_every`` steps with the LLC updating at each and the HLC at the last,
-        none of them behind a ``cond`` (ChunkedLoop)."""
-        # The last step inline, not in the scan: its LLC update and the HLC's share one
-        # computation, and XLA runs them side by side (~3 % of a chunk on 2 cores)
-        if self.fast_block_steps > 1:
-            rs, _ = jax.lax.scan(lambda rs, _: self._advance(rs, llc_learning=True), rs, None,
-                                 length=self.fast_block_steps - 1)
-        rs, k_hlc = self._advance(rs, llc_learning=True)
-        return self._hlc_phase(rs, k_hlc, hlc_on=True)
-
-    def _step(self, rs: HRLState, _):
-        """One vector step, each update behind a ``cond`` on its schedule."""
-        rs, k_hlc = self._advance(rs, llc_learning=None)
-        return self._hlc_phase(rs, k_hlc, hlc_on=None), None
-
-    def _advance(self, rs: HRLState, llc_learning: bool | None):
-        """One vector step up to the LLC's update (``llc_learning=True``: known to be on, no
-        ``cond``); also returns the step's key for the HLC's update (:meth:`_hlc_phase`)."""
+    def _advance(self, rs: HRLState, learning: bool | None):
+        """One vector step up to the LLC's update (``learning=True``: known to be on, no
+        ``cond``); also returns the step's key for the HLC's update (ChunkedLoop)."""
         cfg, n, p = self.config, self.n_envs, self.params
         key, k_lanes, k_reset, k_dec, k_llc, k_hlc = jax.random.split(rs.key, 6)
         # The warm-up counts environment steps (all lanes), as for every algorithm.
@@ -486,7 +470,7 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
             return agent, (info["losses/qf_loss"], info["losses/actor_loss"],
                            info["losses/alpha"])
 
-        if llc_learning:
+        if learning:
             llc, l_info = llc_branch(rs.llc)
             llc_on = jnp.array(True)
         else:
@@ -501,9 +485,9 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
                         chunk=chunk)
         return rs, k_hlc
 
-    def _hlc_phase(self, rs: HRLState, k_hlc, hlc_on: bool | None) -> HRLState:
+    def _periodic_update(self, rs: HRLState, k_hlc, due: bool | None) -> HRLState:
         """The HLC's update of the step just taken: every ``hlc_updates_every`` steps once
-        its buffer holds a batch (``hlc_on=True``: known to be due, no ``cond``)."""
+        its buffer holds a batch (``due=True``: known to be due, no ``cond``)."""
         cfg = self.config
 
         def hlc_branch(args):
@@ -512,7 +496,7 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
             return hlc, budget, (ih["losses/qf_loss"], ih["losses/actor_loss"],
                                  ih["losses/alpha"], ib["losses/qf_loss"])
 
-        if hlc_on:
+        if due:
             hlc, budget, h_info = hlc_branch((rs.hlc, rs.budget))
             hlc_on = jnp.array(True)
         else:
