@@ -89,6 +89,8 @@ def test_schedule_longest_first_and_core_share():
     assert schedule([3, 3, 5, 3, 4], 2) == 10  # 5+3 | 4+3+3: longest first, not optimal (9)
     assert schedule([3, 3, 5, 3, 4], 1) == 18
     assert schedule([3, 3, 5], 8) == 5
+    assert schedule([3, 3, 5, 3, 4], 2, in_order=True) == 10  # 3+5 | 3+3+4
+    assert schedule([3, 3, 4, 5], 2, in_order=True) == 8  # 3+4 | 3+5
     assert core_share(1, 2) == core_share(2, 2) == 1.0
     assert core_share(4, 2) == 0.5
 
@@ -119,11 +121,15 @@ def test_project_arithmetic(tmp_path):
     assert evals[-1]["algo"] == "planner" and evals[-1]["seconds"] is None
     seconds = [u["seconds"] for u in train], [u["seconds"] for u in evals[:-1]]
     assert p["total_cpu_s"] == pytest.approx(sum(seconds[0]) + sum(seconds[1]))
-    assert p["wall_s"] == pytest.approx(schedule(seconds[0], 2) + schedule(seconds[1], 2))
+    # the trainings longest first, then the evaluations onto whichever worker frees up first
+    in_turn = sorted(seconds[0], reverse=True) + sorted(seconds[1], reverse=True)
+    assert p["wall_s"] == pytest.approx(schedule(in_turn, 2, in_order=True))
+    assert p["train_wall_s"] == pytest.approx(schedule(seconds[0], 2))
+    assert p["train_wall_s"] + p["eval_wall_s"] == pytest.approx(p["wall_s"])
+    assert p["wall_s"] < schedule(seconds[0], 2) + schedule(seconds[1], 2) + 1e-9
     # four workers on two cores: each at half a core
     four = project(plan, _figures(), reference, jobs=4, cpus=2, max_steps=500)
-    assert four["wall_s"] == pytest.approx(2 * (schedule(seconds[0], 4)
-                                                + schedule(seconds[1], 4)))
+    assert four["wall_s"] == pytest.approx(2 * schedule(in_turn, 4, in_order=True))
     assert four["total_cpu_s"] == pytest.approx(p["total_cpu_s"])
     assert not any("env(s) per seed" in n for n in p["notes"])  # bench at the budget's lanes
     one_lane = dataclasses.replace(plan, budget=dataclasses.replace(budget, n_envs=1))

@@ -216,7 +216,7 @@ def test_only_picks_rows_in_the_protocols_order():
     # the evaluation units fly the plan's missions, not the named budget's
     plan = make_plan("small", 1, False, only=("eahrl",), test_missions=200)
     assert plan.budget.test_missions == 200 and plan.budget.episodes == 1500
-    assert {args[-1] for _, args in plan.eval_calls(Path("out"))} == {200}
+    assert {task.args[-1] for task in plan.eval_tasks(Path("out"))} == {200}
     with pytest.raises(ValueError, match="--test-missions"):
         make_plan("small", 1, False, test_missions=0)
 

@@ -16,6 +16,11 @@ from eahrl.cli.common import echo_json, fail_cleanly
 MAX_SEEDS = 256  # seeds trained at once, each with its own replay buffer in memory
 
 
+CPU_THREADS_HELP = ("Cores for this process (XLA's CPU threads), set before JAX starts; results "
+                    "depend on the count, so `eahrl reproduce` gives each unit 1 (default: all "
+                    "the process may use).")
+
+
 def _describe_progress(info: dict, unit: str, total: int) -> tuple[str, int | None, str]:
     """(phase text, completed count or None, stats) of one progress event of the driver."""
     phase = info.get("phase")
@@ -195,10 +200,16 @@ def register(app: typer.Typer) -> None:
         tensorboard: Annotated[bool, typer.Option(
             help="Also write the metrics as TensorBoard events to OUT/tensorboard "
                  "(needs tensorboardX).")] = False,
+        cpu_threads: Annotated[int | None, typer.Option(help=CPU_THREADS_HELP)] = None,
         quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
     ) -> None:
         """Train any registered algorithm; write OUT/config.json, metrics.csv, checkpoints and
         summary.json."""
+
+        if cpu_threads is not None:
+            from eahrl.rl.cpu_threads import limit_cpu_threads
+
+            limit_cpu_threads(cpu_threads)
 
         from eahrl.agents.registry import get_algorithm
         from eahrl.rl.driver import LoopConfig, RunSpec, run_training
@@ -298,6 +309,7 @@ def register_bench(bench: typer.Typer) -> None:
                           "train` (repeatable).")] = None,
         as_json: Annotated[bool, typer.Option("--json", help="Print the figures as JSON.")]
         = False,
+        cpu_threads: Annotated[int | None, typer.Option(help=CPU_THREADS_HELP)] = None,
         quiet: Annotated[bool, typer.Option(help="No progress lines on stderr.")] = False,
     ) -> None:
         """The training loop of an algorithm on the real task against the bare jitted updates
@@ -308,6 +320,10 @@ def register_bench(bench: typer.Typer) -> None:
         take, over the loop's seconds), environment steps/s, seconds per checkpoint and per
         evaluation, the load average at the start and the end (docs/rl.md)."""
 
+        if cpu_threads is not None:
+            from eahrl.rl.cpu_threads import limit_cpu_threads
+
+            limit_cpu_threads(cpu_threads)
         from eahrl.cli.common import check_between
         from eahrl.rl.driver import SEED_LIMIT
 

@@ -18,10 +18,12 @@ its base algorithm's. Without a reference every episode is charged the scenario'
 and its missions of every test environment at the bench's seconds per mission; the planner
 has no bench figure and is left out of the totals (said in the notes).
 
-Training units all run before any evaluation unit (:func:`eahrl.experiments.reproduce.
-run_reproduce`), so the wall time is the two phases' schedules one after the other, each
-longest-first onto ``jobs`` workers; with more workers than cores each runs at cores/jobs of
-one core (the bench figures are for one process on its own core).
+Training units start longest-first and every evaluation unit as soon as a worker is free after
+them (:func:`eahrl.experiments.reproduce.run_reproduce`), so the wall time is that list
+schedule onto ``jobs`` workers; "evaluation" in the total is what the evaluations add after
+the last training ends. With more workers than cores each runs at cores/jobs of one core (the
+bench figures are for one process on its own core: ``eahrl bench train --cpu-threads 1``, as a
+unit of the ``paper`` budget runs).
 """
 
 from __future__ import annotations
@@ -66,6 +68,8 @@ class BenchFigures:
     scenario: str = "train"
     buffer_size: int | None = None
     load: tuple[float, float] | None = None
+    cpu_threads: int | None = None
+    """Cores the bench's process had (None: an older bench that did not say)."""
 
     @classmethod
     def from_json(cls, data: object, source: str) -> BenchFigures:
@@ -87,7 +91,9 @@ class BenchFigures:
                           scenario=str(data.get("scenario", "train")),
                           buffer_size=data.get("buffer_size"),
                           load=tuple(data["load_average_start_end"])
-                          if data.get("load_average_start_end") else None)
+                          if data.get("load_average_start_end") else None,
+                          cpu_threads=None if data.get("cpu_threads") is None
+                          else int(data["cpu_threads"]))
         except (TypeError, ValueError) as exc:
             raise ValueError(f"{source}: a figure is not a number ({exc})") from None
         if figures.env_steps_per_s <= 0 or figures.eval_missions < 1 or min(
@@ -225,10 +231,11 @@ def expected_steps(algo: str, budget: Budget, reference: Path | None,
 # --- units and schedule ----------------------------------------------------------------------
 
 
-def schedule(seconds: Iterable[float], workers: int) -> float:
-    """Makespan of ``seconds`` placed longest-first, each on the worker free first."""
+def schedule(seconds: Iterable[float], workers: int, in_order: bool = False) -> float:
+    """Makespan of ``seconds`` placed longest-first (or ``in_order``), each on the worker free
+    first."""
     loads = [0.0] * max(1, workers)
-    for s in sorted(seconds, reverse=True):
+    for s in (seconds if in_order else sorted(seconds, reverse=True)):
         loads[loads.index(min(loads))] += s
     return max(loads)
 
@@ -299,6 +306,11 @@ def project(plan: Plan, bench: dict[str, BenchFigures], reference: Path | None, 
             notes.append(f"{algo}: the bench ran {figures.n_envs} env(s) per seed, the budget "
                          f"trains {n_envs}: its env steps/s is not the run's (`eahrl bench "
                          f"train --algo {algo} --n-envs {n_envs} --json`)")
+        if budget.cpu_threads is not None and figures.cpu_threads != budget.cpu_threads:
+            had = "an unknown number of" if figures.cpu_threads is None else figures.cpu_threads
+            notes.append(f"{algo}: the bench ran on {had} core(s), each unit runs on "
+                         f"{budget.cpu_threads} (`eahrl bench train --algo {algo} "
+                         f"--cpu-threads {budget.cpu_threads} --json`)")
         if figures.scenario != "train":
             notes.append(f"{algo}: the bench ran on {figures.scenario!r}, the units on 'train'")
         if figures.buffer_size not in (None, budget.buffer_size):
@@ -326,7 +338,13 @@ def project(plan: Plan, bench: dict[str, BenchFigures], reference: Path | None, 
         return [u["seconds"] for u in units if u["kind"] == kind and u["seconds"] is not None]
 
     share = core_share(jobs, cpus)
-    train_wall, eval_wall = (schedule(phase(k), jobs) / share for k in ("train", "eval"))
+    # the trainings longest first, then each evaluation as a worker frees up (the evaluations
+    # of the first agents trained overlap the last trainings; this ignores that an evaluation
+    # waits for its own training, which matters only when the evaluations outlast it)
+    train_wall = schedule(phase("train"), jobs) / share
+    wall = schedule(sorted(phase("train"), reverse=True) + sorted(phase("eval"), reverse=True),
+                    jobs, in_order=True) / share
+    eval_wall = wall - train_wall
     return {"budget": plan.budget_name, "algos": list(plan.algos), "seeds": list(plan.seeds),
             "episodes": budget.episodes, "jobs": jobs, "cpus": cpus, "core_share": share,
             "reference": None if reference is None else str(reference),
@@ -374,6 +392,6 @@ def format_projection(p: dict) -> str:
                   f"{_hms(p['total_cpu_s'])} at one core",
               f"expected wall time with --jobs {p['jobs']} on {p['cpus']} CPUs "
               f"({p['core_share']:.2g} of a core per worker, units longest-first): training "
-              f"{p['train_wall_s']:,.0f} s + evaluation {p['eval_wall_s']:,.0f} s = "
+              f"{p['train_wall_s']:,.0f} s + evaluation after it {p['eval_wall_s']:,.0f} s = "
               f"{_hms(p['wall_s'])} (the tables, figures and report after them not included)"]
     return "\n".join(lines + [f"note: {n}" for n in p["notes"]])

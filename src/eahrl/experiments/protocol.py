@@ -62,9 +62,14 @@ TEST_SEED = 0
 TRAIN_EVAL_SEED = 0
 PAPER_POINTS = (2000, 5000, 10_000)  # Table 5's columns
 LOOP_SETTINGS = ("episodes", "eval_at", "eval_episodes", "chunk_steps", "checkpoint_every",
-                 "n_envs")
-"""The settings of :meth:`Budget.settings` that shape the loop; the others are shared options
-of the algorithms' configs (:data:`eahrl.agents.algorithm.SHARED_OPTIONS`)."""
+                 "n_envs", "cpu_threads")
+"""The settings of :meth:`Budget.settings` that shape the loop or its process; the others are
+shared options of the algorithms' configs (:data:`eahrl.agents.algorithm.SHARED_OPTIONS`)."""
+TRAIN_COST = {"eahrl": 1.0, "hac": 0.95, "sac": 0.6, "sac_her": 0.4}
+"""Relative wall time of one training unit per algorithm, from the paper-scale reproduction
+(results/paper/runs/*/seed*/timing.json, steps per unit times seconds per step). Only the order
+of the units depends on it: the longest start first, so no worker idles at the end while
+another finishes a long one."""
 
 
 @dataclass(frozen=True)
@@ -97,6 +102,10 @@ class Budget:
     """Environments per seed (one update per vector step): on a CPU, where the updates
     dominate, 4 lanes give about 4x the episodes per wall-second for the same updates. An
     algorithm whose loop takes fewer (``Algorithm.max_envs``) gets its maximum."""
+    cpu_threads: int | None = None
+    """Cores per unit (``eahrl train --cpu-threads``); None: the process's own. The compiled
+    programs, so the bits of a result, depend on it (:mod:`eahrl.rl.cpu_threads`): fixed, a
+    unit's result is the same with any ``--jobs`` and on any machine with that many cores."""
     per_algo: dict = field(default_factory=dict)
     """Extra settings per algorithm, e.g. {"hac": {"learning_starts": 500}}."""
 
@@ -113,6 +122,8 @@ class Budget:
                 "n_envs": n_envs}
         if "switch_min_episodes" in algorithm.options:
             base["switch_min_episodes"] = self.switch_min_episodes
+        if self.cpu_threads is not None:
+            base["cpu_threads"] = self.cpu_threads
         base.update(self.per_algo.get(algo, {}))
         return base
 
@@ -131,9 +142,11 @@ BUDGETS: dict[str, Budget] = {
                     checkpoint_every=100, switch_min_episodes=300, n_envs=4),
     # The paper's protocol (section 5.3, Table 2): 10,000 episodes, Table 5 points, 3 seeds,
     # on the same data protocol as `small` (issue 15): 4 lanes per seed, one update per vector
-    # step, a warm-up of 1,000 environment steps.
+    # step, a warm-up of 1,000 environment steps. One core per unit (issue 15): two units
+    # pinned one core each run 23 % faster than two that share both.
     "paper": Budget(episodes=10_000, eval_at=(2000, 5000), train_eval_missions=200,
-                    test_missions=500, seeds=3, learning_starts=1000, n_envs=4),
+                    test_missions=500, seeds=3, learning_starts=1000, n_envs=4,
+                    cpu_threads=1),
 }
 
 

@@ -30,6 +30,7 @@ from eahrl.experiments.protocol import (
     EVAL_ENVS,
     LOOP_SETTINGS,
     TEST_SEED,
+    TRAIN_COST,
     TRAIN_EVAL_SEED,
     VARIANTS,
     Budget,
@@ -80,7 +81,7 @@ def train_unit(out: str, algo: str, seed: int, budget_name: str) -> dict:
             raise ValueError(f"{directory} was made with other settings ({', '.join(differ)} "
                              f"differ); use a fresh --out or the same budget")
         if (directory / "summary.json").exists():
-            return {"unit": f"train {algo} seed {seed}", "status": "kept"}
+            return {"unit": _train_name(algo, seed), "status": "kept"}
     from eahrl.rl.checkpoint import latest_step
 
     resume = unit_path.exists() and latest_step(directory / "checkpoints") is not None
@@ -92,7 +93,7 @@ def train_unit(out: str, algo: str, seed: int, budget_name: str) -> dict:
     # the unit owns its directory: a start that never reached a checkpoint starts again
     run_training(make_unit_trainer(algo, budget), spec, directory, resume=resume,
                  overwrite=not resume)
-    return {"unit": f"train {algo} seed {seed}", "status": "resumed" if resume else "trained",
+    return {"unit": _train_name(algo, seed), "status": "resumed" if resume else "trained",
             "wall_s": time.perf_counter() - started}
 
 
@@ -138,36 +139,79 @@ def eval_unit(out: str, algo: str, seed: int | None, budget_name: str, missions:
 # --- backends --------------------------------------------------------------------------------
 
 
-def _run_local(calls: list[tuple[Callable, tuple]], jobs: int, log) -> list[dict]:
-    results = []
-    if jobs == 1:
-        for i, (fn, args) in enumerate(calls, 1):
-            results.append(fn(*args))
-            _log_result(log, i, len(calls), results[-1])
+@dataclass(frozen=True)
+class Task:
+    """One unit to run: ``fn(*args)``, once the unit named ``after`` (if any) has finished."""
+
+    name: str
+    fn: Callable
+    args: tuple
+    after: str | None = None
+
+
+def _take_ready(pending: list[Task], done: set[str]) -> Task | None:
+    """The first pending task whose prerequisite is done (the list is in priority order)."""
+    for i, task in enumerate(pending):
+        if task.after is None or task.after in done:
+            return pending.pop(i)
+    return None
+
+
+def _run_local(tasks: list[Task], jobs: int, log, cpu_threads: int | None = None) -> list[dict]:
+    """Run the tasks in their order, each as soon as its prerequisite is done and a worker is
+    free; with ``cpu_threads``, every task runs in a worker process pinned to that many cores of
+    its own (also with one job: this process has already started JAX on all its cores)."""
+    pending, done, results = list(tasks), set(), []
+
+    def finish(task: Task, result: dict) -> None:
+        done.add(task.name)
+        results.append(result)
+        _log_result(log, len(results), len(tasks), result)
+
+    if jobs == 1 and cpu_threads is None:
+        while (task := _take_ready(pending, done)) is not None:
+            finish(task, task.fn(*task.args))
         return results
     import concurrent.futures as cf
     import multiprocessing
 
+    from eahrl.rl.cpu_threads import available_cores, pin_worker
+
     # spawn, not fork: a forked JAX runtime deadlocks; each worker is a fresh interpreter
-    with cf.ProcessPoolExecutor(max_workers=jobs,
-                                mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = [pool.submit(fn, *args) for fn, args in calls]
-        for i, future in enumerate(cf.as_completed(futures), 1):
-            results.append(future.result())
-            _log_result(log, i, len(calls), results[-1])
+    context = multiprocessing.get_context("spawn")
+    pinning = {}
+    if cpu_threads is not None:
+        slots = context.Queue()
+        for k in range(jobs):
+            slots.put(k)
+        pinning = {"initializer": pin_worker,
+                   "initargs": (slots, available_cores(), cpu_threads)}
+    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=context, **pinning) as pool:
+        running = {}
+        while pending or running:
+            while len(running) < jobs and (task := _take_ready(pending, done)) is not None:
+                running[pool.submit(task.fn, *task.args)] = task
+            if not running:
+                raise RuntimeError(f"units wait on units that never run: "
+                                   f"{', '.join(t.name for t in pending)}")
+            finished, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
+            for future in finished:
+                finish(running.pop(future), future.result())
     return results
 
 
-def _run_ray(calls: list[tuple[Callable, tuple]], log) -> list[dict]:
+def _run_ray(tasks: list[Task], log) -> list[dict]:
     import ray
 
-    remotes = {fn: ray.remote(num_cpus=1)(fn) for fn, _ in calls}
-    pending = [remotes[fn].remote(*args) for fn, args in calls]
+    remotes = {t.fn: ray.remote(num_cpus=1)(t.fn) for t in tasks}
     results = []
-    while pending:
-        done, pending = ray.wait(pending, num_returns=1)
-        results.append(ray.get(done[0]))
-        _log_result(log, len(results), len(calls), results[-1])
+    # trainings first, then the evaluations (which read the trained agents)
+    for phase in ([t for t in tasks if t.after is None], [t for t in tasks if t.after]):
+        pending = [remotes[t.fn].remote(*t.args) for t in phase]
+        while pending:
+            finished, pending = ray.wait(pending, num_returns=1)
+            results.append(ray.get(finished[0]))
+            _log_result(log, len(results), len(tasks), results[-1])
     return results
 
 
@@ -219,17 +263,28 @@ class Plan:
     def train_command(self, algo: str, seed: int, out: Path) -> list[str]:
         return train_command(algo, seed, self.budget, out)
 
-    def train_calls(self, out: Path):
-        # every algorithm's first seed before any second one: with --jobs N the later seeds
-        # then find the first one's programs in the compilation cache
-        return [(train_unit, (str(out), a, s, self.budget_name))
-                for s in self.seeds for a in self.algos]
+    def train_tasks(self, out: Path) -> list[Task]:
+        """The training units, longest first (:data:`TRAIN_COST`), so that no worker is left
+        with a long unit after the others are done; among equals, every algorithm's first
+        seed before any second one, so the later seeds find the first one's programs in the
+        compilation cache."""
+        units = sorted(((a, s) for a in self.algos for s in self.seeds),
+                       key=lambda unit: (-TRAIN_COST.get(base_algo(unit[0]), 1.0), unit[1]))
+        return [Task(_train_name(a, s), train_unit, (str(out), a, s, self.budget_name))
+                for a, s in units]
 
-    def eval_calls(self, out: Path):
+    def eval_tasks(self, out: Path) -> list[Task]:
+        """The evaluation units: each agent's after its training, the planner's any time."""
         missions = self.budget.test_missions
-        return ([(eval_unit, (str(out), a, s, self.budget_name, missions))
+        return ([Task(f"eval {a} seed {s}", eval_unit,
+                      (str(out), a, s, self.budget_name, missions), after=_train_name(a, s))
                  for a in self.algos for s in self.seeds]
-                + [(eval_unit, (str(out), "planner", None, self.budget_name, missions))])
+                + [Task("eval planner", eval_unit,
+                        (str(out), "planner", None, self.budget_name, missions))])
+
+
+def _train_name(algo: str, seed: int) -> str:
+    return f"train {algo} seed {seed}"
 
 
 def make_plan(budget_name: str, seeds: int | None, ablations: bool,
@@ -300,14 +355,14 @@ def run_reproduce(budget_name: str, out: Path, seeds: int | None = None,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
 
-    def run(calls):
-        return _run_ray(calls, log) if backend == "ray" else _run_local(calls, jobs, log)
+    tasks = plan.train_tasks(out) + plan.eval_tasks(out)
 
     log(f"reproduce --budget {budget_name}: {len(plan.algos)} algorithms x "
         f"{len(plan.seeds)} seeds, {plan.budget.episodes} episodes each, then "
         f"{plan.budget.test_missions} missions of each of {', '.join(EVAL_ENVS)}; "
         f"output in {out}")
-    units = run(plan.train_calls(out)) + run(plan.eval_calls(out))
+    units = (_run_ray(tasks, log) if backend == "ray"
+             else _run_local(tasks, jobs, log, plan.budget.cpu_threads))
     if backend == "ray":
         import ray
 

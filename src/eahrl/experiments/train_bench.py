@@ -44,6 +44,7 @@ import numpy as np
 
 from eahrl.agents.registry import get_algorithm
 from eahrl.rl.bench import bare_update_program
+from eahrl.rl.cpu_threads import available_cores
 from eahrl.rl.driver import LoopConfig
 from eahrl.rl.programs import compile_seed_programs
 from eahrl.rl.sac import SAC
@@ -209,7 +210,8 @@ def run_train_benchmark(algo: str, scenario: str = "train", n_envs: int = 4, chu
         "eval_missions": eval_missions, "evaluation_s": evaluation_s,
         "evaluation_compile_s_jax": evaluation_compile_s,
         "load_average_start_end": [load_start, os.getloadavg()[0]],
-        "cpu_count": os.cpu_count(), "jax_version": jax.__version__,
+        "cpu_count": os.cpu_count(), "cpu_threads": len(available_cores()),
+        "jax_version": jax.__version__,
         "backend": jax.default_backend(), "device": str(jax.devices()[0].device_kind),
         "compile_cache": (jax.config.jax_compilation_cache_dir
                           if jax.config.jax_enable_compilation_cache else None),
@@ -221,7 +223,8 @@ def summary_table(r: dict) -> str:
     load = r["load_average_start_end"]
     lines = [f"{r['algo']} on {r['scenario']}: {r['chunks']} chunks x {r['chunk_steps']} steps "
              f"x {r['n_envs']} env(s), one seed; compile {r['compile_s']:.1f} s; load "
-             f"{load[0]:.2f} -> {load[1]:.2f} on {r['cpu_count']} CPUs; jax {r['jax_version']} "
+             f"{load[0]:.2f} -> {load[1]:.2f} on {r['cpu_count']} CPUs "
+             f"({r.get('cpu_threads', '?')} for this process); jax {r['jax_version']} "
              f"{r['backend']}",
              f"{'level':<8}{'updates/s':>12}{'bare updates/s':>16}{'loop/bare':>11}"]
     for name, lv in r["levels"].items():

@@ -48,6 +48,7 @@ from eahrl.rl.checkpoint import (
     restore_checkpoint,
     save_checkpoint,
 )
+from eahrl.rl.cpu_threads import available_cores
 from eahrl.rl.programs import compile_seed_programs, seed_slice
 
 PAPER_EVAL_POINTS = (2000, 5000, 10000)  # paper Table 5
@@ -353,7 +354,8 @@ def _run(trainer: Trainer, spec: RunSpec, out: Path, resume: bool, on_chunk, on_
                                             for s in spec.seeds]})
     io.write_json(out / "timing.json", {"wall_s": time.perf_counter() - started,
                                         "resumed": resume,
-                                        "steps_this_process": int(steps[0]) - steps_at_start})
+                                        "steps_this_process": int(steps[0]) - steps_at_start,
+                                        "cpu_threads": len(available_cores())})
     return summary
 
 
