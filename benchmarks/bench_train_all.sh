@@ -4,13 +4,26 @@
 #   benchmarks/bench_train_all.sh results/bench_train
 # Run it on an otherwise idle machine: each JSON records the load average at its start and
 # end. About 2-4 minutes per algorithm on 2 cores. EAHRL=path/to/eahrl overrides the CLI.
+# PINNED=1 runs them as `eahrl reproduce --budget paper --jobs 2` runs its units: two at a time
+# (eahrl beside hac, then sac beside sac_her), each on a core of its own (--cpu-threads 1),
+# with the paper budget's 1,000,000-transition buffer:
+#   PINNED=1 benchmarks/bench_train_all.sh results/bench_train/pinned
 set -euo pipefail
 OUT=$1; E=${EAHRL:-$(dirname "$0")/../.venv/bin/eahrl}
 mkdir -p "$OUT"
-for algo in sac sac_her hac eahrl; do
-  $E bench train --algo "$algo" --scenario train --n-envs 4 --json --quiet > "$OUT/$algo.json.tmp"
+bench() {  # bench ALGO [command prefix...]: one algorithm into OUT/ALGO.json, atomically
+  local algo=$1; shift
+  "$@" "$E" bench train --algo "$algo" --scenario train --n-envs 4 --json --quiet \
+    ${PINNED:+--cpu-threads 1 --buffer-size 1000000} > "$OUT/$algo.json.tmp"
   mv "$OUT/$algo.json.tmp" "$OUT/$algo.json"
-done
+}
+if [ -n "${PINNED:-}" ]; then
+  # taskset gives each process one core; --cpu-threads 1 then keeps XLA to it
+  bench eahrl taskset -c 0 & bench hac taskset -c 1; wait
+  bench sac taskset -c 0 & bench sac_her taskset -c 1; wait
+else
+  for algo in sac sac_her hac eahrl; do bench "$algo"; done
+fi
 python3 - "$OUT" <<'PY'
 import json, sys
 from pathlib import Path

@@ -142,8 +142,9 @@ BUDGETS: dict[str, Budget] = {
                     checkpoint_every=100, switch_min_episodes=300, n_envs=4),
     # The paper's protocol (section 5.3, Table 2): 10,000 episodes, Table 5 points, 3 seeds,
     # on the same data protocol as `small` (issue 15): 4 lanes per seed, one update per vector
-    # step, a warm-up of 1,000 environment steps. One core per unit (issue 15): two units
-    # pinned one core each run 23 % faster than two that share both.
+    # step, a warm-up of 1,000 environment steps. One core per unit (issue 15): the same
+    # bits with any --jobs, and two units pinned one core each train 6-9 % faster per chunk
+    # than two that share both (docs/rl.md, "One core per unit").
     "paper": Budget(episodes=10_000, eval_at=(2000, 5000), train_eval_missions=200,
                     test_missions=500, seeds=3, learning_starts=1000, n_envs=4,
                     cpu_threads=1),
