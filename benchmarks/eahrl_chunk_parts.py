@@ -10,6 +10,9 @@ methods by no-ops (so the chunks that follow are no longer training; only their 
 anything): ``full``; ``no_llc_update`` (the LLC's sample and update); ``no_updates`` (those and
 the HLC's); ``no_decisions`` (no updates, and the HLC's next decisions replaced by zeros).
 Each compiles, runs two chunks past the warm-up and prints the median of three timed chunks.
+``samples`` times a scan of 1,000 of the LLC's replay samples alone (`sample_llc` with HER,
+from the buffer after those two chunks, every field of each batch summed so that XLA prunes
+nothing).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from eahrl.agents.goal_conditioned import sample_llc
 from eahrl.experiments.protocol import get_budget
 from eahrl.experiments.reproduce import make_unit_trainer
 from eahrl.rl.programs import compile_seed_programs
@@ -52,18 +56,40 @@ VARIANTS = {"full": type(BASE), "no_llc_update": NoLLCUpdate, "no_updates": NoUp
             "no_decisions": NoDecisions}
 
 
+def samples_program(state):
+    """A jitted scan of 1,000 LLC samples from the (one seed's) buffer of ``state``."""
+    buffer = jax.tree_util.tree_map(lambda x: x[0], state.llc_buffer)
+    cfg = BASE.config
+
+    def body(total, key):
+        batch = sample_llc(buffer, key, cfg.llc.batch_size, BASE.her, BASE.reward_fn,
+                           BASE.params)
+        leaves = jax.tree_util.tree_leaves(batch)
+        return total + sum(jnp.sum(x.astype(jnp.float32)) for x in leaves), None
+
+    run = jax.jit(lambda key: jax.lax.scan(body, 0.0, jax.random.split(key, 1000))[0])
+    jax.block_until_ready(run(jax.random.PRNGKey(3)))
+    return lambda i: run(jax.random.PRNGKey(4 + i))
+
+
 def main() -> None:
-    for name in sys.argv[1:] or list(VARIANTS):
-        trainer = VARIANTS[name](**{f: getattr(BASE, f) for f in BASE.__dataclass_fields__})
+    for name in sys.argv[1:] or [*VARIANTS, "samples"]:
+        cls = VARIANTS.get(name, type(BASE))
+        trainer = cls(**{f: getattr(BASE, f) for f in BASE.__dataclass_fields__})
         keys = jax.random.PRNGKey(0)[None]
         init, chunk = compile_seed_programs(trainer, keys)
         state = jax.block_until_ready(chunk(chunk(init(keys))))  # past the 1,000-step warm-up
+        timed = samples_program(state) if name == "samples" else None
         seconds = []
-        for _ in range(3):
+        for i in range(3):
             t0 = time.perf_counter()
-            state = jax.block_until_ready(chunk(state))
+            if timed is None:
+                state = jax.block_until_ready(chunk(state))
+            else:
+                jax.block_until_ready(timed(i))
             seconds.append(time.perf_counter() - t0)
-        print(f"{name}: median {np.median(seconds):.2f} s per chunk "
+        unit = "per 1,000 samples" if timed is not None else "per chunk"
+        print(f"{name}: median {np.median(seconds):.3f} s {unit} "
               f"({', '.join(f'{s:.2f}' for s in seconds)})", flush=True)
 
 
