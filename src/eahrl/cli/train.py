@@ -206,10 +206,9 @@ def register(app: typer.Typer) -> None:
         """Train any registered algorithm; write OUT/config.json, metrics.csv, checkpoints and
         summary.json."""
 
-        if cpu_threads is not None:
-            from eahrl.rl.cpu_threads import limit_cpu_threads
+        from eahrl.rl.cpu_threads import apply_cpu_threads
 
-            limit_cpu_threads(cpu_threads)
+        apply_cpu_threads(cpu_threads)  # first: before anything starts JAX
 
         from eahrl.agents.registry import get_algorithm
         from eahrl.rl.driver import LoopConfig, RunSpec, run_training
@@ -320,10 +319,9 @@ def register_bench(bench: typer.Typer) -> None:
         take, over the loop's seconds), environment steps/s, seconds per checkpoint and per
         evaluation, the load average at the start and the end (docs/rl.md)."""
 
-        if cpu_threads is not None:
-            from eahrl.rl.cpu_threads import limit_cpu_threads
+        from eahrl.rl.cpu_threads import apply_cpu_threads
 
-            limit_cpu_threads(cpu_threads)
+        apply_cpu_threads(cpu_threads)  # first: before anything starts JAX
         from eahrl.cli.common import check_between
         from eahrl.rl.driver import SEED_LIMIT
 

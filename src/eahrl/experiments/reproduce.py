@@ -8,8 +8,11 @@ The unit of work is one training run per (algorithm, seed) on the ``train`` scen
 agent, which flies the same seeded missions of E1-E4 (``OUT/eval/<algo>/seed<k>/<env>.json``),
 and the planner once per environment (``OUT/eval/planner/<env>.json``). Units are independent,
 so they run one after the other in this process, in ``--jobs N`` processes, or as Ray tasks;
-each unit's result depends only on its (algorithm, seed, budget), so every backend writes the
-same files. Finished work is kept: a run with ``summary.json`` (same settings) is skipped, an
+trainings start longest first, each evaluation once its agent is trained. A unit's result
+depends only on its (algorithm, seed, budget) and on the number of cores its process had,
+which a budget with ``cpu_threads`` fixes by pinning each local worker to cores of its own
+(Ray's workers are not pinned), so the local backends write the same files whatever
+``--jobs`` is. Finished work is kept: a run with ``summary.json`` (same settings) is skipped, an
 interrupted one resumes from its checkpoint, an evaluation file that exists is kept. Tables,
 figures and ``report.md`` are then rebuilt from the files (:mod:`eahrl.experiments.report`).
 """
@@ -104,7 +107,7 @@ def eval_unit(out: str, algo: str, seed: int | None, budget_name: str, missions:
     from eahrl.sim.scenarios import load_scenario
 
     out = Path(out)
-    name = f"eval {algo}" + ("" if seed is None else f" seed {seed}")
+    name = _eval_name(algo, seed)
     folder = eval_dir(out, algo, seed)
     todo = []
     for env in EVAL_ENVS:
@@ -276,15 +279,19 @@ class Plan:
     def eval_tasks(self, out: Path) -> list[Task]:
         """The evaluation units: each agent's after its training, the planner's any time."""
         missions = self.budget.test_missions
-        return ([Task(f"eval {a} seed {s}", eval_unit,
+        return ([Task(_eval_name(a, s), eval_unit,
                       (str(out), a, s, self.budget_name, missions), after=_train_name(a, s))
                  for a in self.algos for s in self.seeds]
-                + [Task("eval planner", eval_unit,
+                + [Task(_eval_name("planner", None), eval_unit,
                         (str(out), "planner", None, self.budget_name, missions))])
 
 
 def _train_name(algo: str, seed: int) -> str:
     return f"train {algo} seed {seed}"
+
+
+def _eval_name(algo: str, seed: int | None) -> str:
+    return f"eval {algo}" + ("" if seed is None else f" seed {seed}")
 
 
 def make_plan(budget_name: str, seeds: int | None, ablations: bool,

@@ -11,9 +11,9 @@ the seed *and* the number of cores its process had. ``eahrl reproduce`` gives ea
 core for that reason, whatever ``--jobs`` is and whatever machine it runs on; ``eahrl train
 --cpu-threads 1`` rebuilds such a run.
 
-It is also faster when processes share a machine: two eahrl units that each size their pools
-for both cores of a 2-core machine ran at 5.7 s per chunk each, the same two pinned one core
-apiece at 4.4 s (an eahrl chunk alone on both cores: 3.7 s; alone on one: 4.35 s).
+It is also faster when processes share a machine: two paper-budget eahrl units pinned one core
+apiece trained 6-9 % faster per chunk than two that each sized their pools for both cores of
+this 2-core machine (docs/rl.md, "One core per unit").
 """
 
 from __future__ import annotations
@@ -66,6 +66,12 @@ def limit_cpu_threads(n: int, cores: Sequence[int] | None = None) -> list[int]:
         raise ValueError("--cpu-threads: this system cannot pin a process to cores")
     os.sched_setaffinity(0, chosen)
     return chosen
+
+
+def apply_cpu_threads(n: int | None) -> None:
+    """A command's ``--cpu-threads`` (None: leave the process as it is)."""
+    if n is not None:
+        limit_cpu_threads(n)
 
 
 def pin_worker(slots, cores: Sequence[int], n: int) -> None:
