@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -22,6 +24,7 @@ from eahrl.agents.eahrl.networks import (
 from eahrl.agents.eahrl.options import OptionEnd, option_end
 from eahrl.agents.eahrl.trainer import HierarchicalTrainer
 from eahrl.agents.goal_conditioned import reached_batch, sample_llc
+from eahrl.rl.bench import random_batch
 from eahrl.rl.buffer import HERConfig, Transition, buffer_add, buffer_init
 from eahrl.rl.driver import LoopConfig
 from eahrl.rl.sac import SACConfig
@@ -53,6 +56,28 @@ def test_candidate_scores_are_shared_and_order_free():
     q = sac.critic.apply(state.critic_params, obs)
     assert q.shape == (2, N_CANDIDATES)
     assert budget_obs(obs, jnp.int32(3)).shape == (BUDGET_OBS,)
+
+
+def test_critic_on_the_taken_row_is_the_same_q_and_update_as_on_all_rows():
+    all_rows = CandidateSAC(SMALL, obs_dim=HLC_OBS, n_actions=N_CANDIDATES)
+    taken = replace(all_rows, taken_row=True)
+    state = all_rows.init(jax.random.PRNGKey(0))
+    batch = random_batch(all_rows, 8, jax.random.PRNGKey(1))
+    q_all = all_rows.critic.apply(state.critic_params, batch.obs)  # [2, B, K]
+    picked = q_all[:, jnp.arange(8), batch.action]
+    np.testing.assert_allclose(all_rows._q_taken(state.critic_params, batch.obs, batch.action),
+                               picked, rtol=0, atol=0)
+    np.testing.assert_allclose(taken._q_taken(state.critic_params, batch.obs, batch.action),
+                               picked, rtol=1e-5, atol=1e-6)
+    s_all, i_all = all_rows.update(state, batch, jax.random.PRNGKey(2))
+    s_taken, i_taken = taken.update(state, batch, jax.random.PRNGKey(2))
+    np.testing.assert_allclose(i_taken["losses/qf_loss"], i_all["losses/qf_loss"], rtol=1e-5)
+    moved = jax.tree_util.tree_map(lambda a, b: float(jnp.max(jnp.abs(a - b))),
+                                   s_all.critic_params, state.critic_params)
+    assert max(jax.tree_util.tree_leaves(moved)) > 1e-5  # the update did move the critics
+    for a, b in zip(jax.tree_util.tree_leaves(s_all), jax.tree_util.tree_leaves(s_taken),
+                    strict=True):
+        np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-6)
 
 
 def _low_battery_state(frac: float):

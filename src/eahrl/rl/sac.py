@@ -325,6 +325,15 @@ class SAC:
             return self.critic.apply(critic_params, obs)  # [2, B, n]
         return self.critic.apply(critic_params, jnp.concatenate([obs, action], axis=-1))
 
+    def _q_taken(self, critic_params, obs, action):
+        """Both critics' Q at the actions taken: [2, B]."""
+        if not self.discrete:
+            return self._q(critic_params, obs, action)
+        q_all = self._q(critic_params, obs)
+        index = action.astype(jnp.int32)[None, :, None]
+        return jnp.take_along_axis(q_all, jnp.broadcast_to(index, (2,) + index.shape[1:]),
+                                   axis=-1)[..., 0]
+
     def target_entropy(self, mask=None):
         cfg = self.config
         if self.discrete:
@@ -350,13 +359,7 @@ class SAC:
         if self.target_bounds is not None:
             target = jnp.clip(target, *self.target_bounds)
         target = jax.lax.stop_gradient(target)
-        if self.discrete:
-            q_all = self._q(critic_params, batch.obs)
-            index = batch.action.astype(jnp.int32)[None, :, None]
-            q = jnp.take_along_axis(q_all, jnp.broadcast_to(index, (2,) + index.shape[1:]),
-                                    axis=-1)[..., 0]
-        else:
-            q = self._q(critic_params, batch.obs, batch.action)
+        q = self._q_taken(critic_params, batch.obs, batch.action)
         loss = critic_mse(q, target) + l2_penalty(critic_params, self.config.l2)
         return loss, {"losses/qf_loss": loss, "losses/qf_values": jnp.mean(q)}
 

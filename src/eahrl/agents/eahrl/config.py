@@ -83,6 +83,12 @@ class EAHRLConfig:
     hlc_updates_every: int = 8
     """Environment steps between HLC updates: about one update per option, as options span
     several steps (and an update scores nine candidate rows per sample)."""
+    hlc_critic_taken_row: bool = False
+    """The HLC's critic loss passes only the taken candidate's row through the critics: the
+    same loss as picking Q(s, k) out of all nine rows, at a ninth of its critic passes (the
+    HLC's update about 1.7 x faster, benchmarks/hlc_taken_row_ab.py), but XLA rounds the
+    smaller products differently. Off keeps the bits of the committed runs (results/paper);
+    meant to be turned on with the next full rerun."""
     hlc_buffer_size: int = 100_000
     """HLC replay capacity in options, per seed."""
     hlc_learning_starts: int = 200
