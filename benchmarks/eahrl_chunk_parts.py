@@ -8,7 +8,8 @@ The trainer is the paper budget's unit (`make_unit_trainer("eahrl", paper)`: 4 l
 1,000-step chunks, 1,000,000-transition buffer). Variants, each a subclass that replaces
 methods by no-ops (so the chunks that follow are no longer training; only their seconds mean
 anything): ``full``; ``no_llc_update`` (the LLC's sample and update); ``no_updates`` (those and
-the HLC's); ``no_decisions`` (no updates, and the HLC's next decisions replaced by zeros).
+the HLC's); ``no_decisions`` (no updates, and the HLC's next decisions replaced by zeros);
+``taken_row``: the whole chunk with ``hlc_critic_taken_row=true`` (a training chunk too).
 Each compiles, runs two chunks past the warm-up and prints the median of three timed chunks.
 ``samples`` times a scan of 1,000 of the LLC's replay samples alone (`sample_llc` with HER,
 from the buffer after those two chunks, every field of each batch summed so that XLA prunes
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import sys
 import time
+from dataclasses import replace
 
 import jax
 import jax.numpy as jnp
@@ -53,7 +55,8 @@ class NoDecisions(NoUpdates):
 
 
 VARIANTS = {"full": type(BASE), "no_llc_update": NoLLCUpdate, "no_updates": NoUpdates,
-            "no_decisions": NoDecisions}
+            "no_decisions": NoDecisions, "taken_row": type(BASE)}
+SETTINGS = {"taken_row": {"hlc_critic_taken_row": True}}
 
 
 def samples_program(state):
@@ -75,7 +78,9 @@ def samples_program(state):
 def main() -> None:
     for name in sys.argv[1:] or [*VARIANTS, "samples"]:
         cls = VARIANTS.get(name, type(BASE))
-        trainer = cls(**{f: getattr(BASE, f) for f in BASE.__dataclass_fields__})
+        fields = {f: getattr(BASE, f) for f in BASE.__dataclass_fields__}
+        fields["config"] = replace(BASE.config, **SETTINGS.get(name, {}))
+        trainer = cls(**fields)
         keys = jax.random.PRNGKey(0)[None]
         init, chunk = compile_seed_programs(trainer, keys)
         state = jax.block_until_ready(chunk(chunk(init(keys))))  # past the 1,000-step warm-up

@@ -5,8 +5,8 @@
 
 The HLC's critics are one MLP applied to each candidate's row, so Q(s, k) of the taken
 candidate k needs only row k. With ``taken_row`` (the setting ``hlc_critic_taken_row``),
-`CandidateSAC._q_taken` passes only that row; without it (the default, which keeps the
-committed runs' bits) the critic loss runs all K = 9 rows forward and backward and picks k.
+`CandidateSAC._q_taken` passes only that row (the default since the ninth session); without
+it the critic loss runs all K = 9 rows forward and backward and picks k.
 On the paper budget's HLC (its batch, a random batch, one core) this prints both variants'
 bare updates per second, taking turns, and how far one update of each lands from the same
 state (the same loss in exact arithmetic; XLA's products round differently for 1 row than

@@ -10,8 +10,7 @@ runs the same number of steps and the per-step records stay aligned.
 
 A learned policy (:func:`eahrl.policies.learned_policy`) is pure JAX: its inits run vmapped
 in one jitted call (bit-identical to one call per mission), its weights an argument of that
-call. Its steps keep the weights as constants of the scan unless
-:data:`WEIGHTS_AS_ARGUMENTS` is set (see there).
+call, and of its steps' scan too (:data:`WEIGHTS_AS_ARGUMENTS`, see there).
 """
 
 from __future__ import annotations
@@ -26,13 +25,14 @@ from eahrl.policies import Policy
 from eahrl.sim.core import reset, step
 from eahrl.sim.types import EnvParams, EnvState
 
-WEIGHTS_AS_ARGUMENTS = False
+WEIGHTS_AS_ARGUMENTS = True
 """True: a learned policy's scan takes its weights as an argument, so one compiled program
-serves every evaluation of an agent (during training each evaluation compiles it again,
-20-40 s for eahrl under load). Off, because XLA's CPU dots round differently when the weights
-are constants of the program: the same eahrl checkpoint then flies positions up to 3e-5 m
-apart and mission rewards up to 6e-7 apart (docs/rl.md, "Training throughput"), so
-evaluations would no longer be bit-identical to those made before."""
+serves every evaluation of an agent (with the weights as constants each evaluation during
+training compiled it again, 12-39 s for eahrl on one core). XLA's CPU dots round a little
+differently with constant weights: the same eahrl checkpoint flew positions up to 3e-5 m
+apart and mission rewards up to 6e-7 apart (docs/rl.md, "Training throughput"), the same
+outcomes on 500 missions of E1 and E4. False: the constants, as every evaluation before the
+ninth session was made."""
 _INIT_SALT = 1  # policy.init key of mission i: fold_in(keys[i], _INIT_SALT)
 _ACT_SALT = 2  # policy.act key at step t: fold_in(fold_in(keys[i], _ACT_SALT), t)
 

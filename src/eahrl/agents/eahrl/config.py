@@ -83,12 +83,12 @@ class EAHRLConfig:
     hlc_updates_every: int = 8
     """Environment steps between HLC updates: about one update per option, as options span
     several steps (and an update scores nine candidate rows per sample)."""
-    hlc_critic_taken_row: bool = False
+    hlc_critic_taken_row: bool = True
     """The HLC's critic loss passes only the taken candidate's row through the critics: the
     same loss as picking Q(s, k) out of all nine rows, at a ninth of its critic passes (the
-    HLC's update about 1.7 x faster, benchmarks/hlc_taken_row_ab.py), but XLA rounds the
-    smaller products differently. Off keeps the bits of the committed runs (results/paper);
-    meant to be turned on with the next full rerun."""
+    HLC's update about 1.7 x faster, an eahrl chunk about 17 % faster;
+    benchmarks/hlc_taken_row_ab.py, docs/rl.md), but XLA rounds the smaller products
+    differently. false: all nine rows, as every run before the ninth session was trained."""
     hlc_buffer_size: int = 100_000
     """HLC replay capacity in options, per seed."""
     hlc_learning_starts: int = 200

@@ -107,7 +107,8 @@ class CandidateSAC(SAC):
     """The masked categorical SAC of the core with candidate-shared networks."""
 
     taken_row: bool = False
-    """The critic loss on the taken candidate's row only (``hlc_critic_taken_row``)."""
+    """The critic loss on the taken candidate's row only (``hlc_critic_taken_row``, on by
+    default in the method's config)."""
 
     def __post_init__(self):
         rows = self.obs_dim - HLC_GLOBAL_FEATURES
