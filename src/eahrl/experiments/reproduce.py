@@ -362,7 +362,10 @@ def run_reproduce(budget_name: str, out: Path, seeds: int | None = None,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
 
-    tasks = plan.train_tasks(out) + plan.eval_tasks(out)
+    # Evaluations first among the units that are ready: each agent is evaluated as soon as it
+    # is trained, so a run stopped midway has every finished agent's evaluation, which needs
+    # the agent's checkpoint (results/ keeps no checkpoints). Ray runs them in two phases.
+    tasks = plan.eval_tasks(out) + plan.train_tasks(out)
 
     log(f"reproduce --budget {budget_name}: {len(plan.algos)} algorithms x "
         f"{len(plan.seeds)} seeds, {plan.budget.episodes} episodes each, then "
