@@ -221,6 +221,24 @@ def test_only_picks_rows_in_the_protocols_order():
         make_plan("small", 1, False, test_missions=0)
 
 
+def test_each_agent_is_evaluated_as_soon_as_it_is_trained():
+    from eahrl.experiments.reproduce import _take_ready, make_plan
+
+    pending = make_plan("paper", 2, False, only=("eahrl", "sac")).tasks(Path("out"))
+    done = set()
+    order = []
+    while (task := _take_ready(pending, done)) is not None:
+        order.append(task.name)
+        if task.name.startswith("train"):  # one worker: each unit ends before the next
+            done.add(task.name)
+    assert order[:3] == ["eval planner", "train eahrl seed 0", "eval eahrl seed 0"]
+    for name in order:
+        if name.startswith("train"):
+            evaluation = "eval" + name[len("train"):]
+            assert order[order.index(name) + 1] == evaluation, order
+    assert not pending
+
+
 def test_ablation_table_reads_each_rows_evaluations(tmp_path):
     """The ablation study's table on made-up evaluation files: its rows, means over seeds and
     environments, energy over the planner's, and differences from the full method."""

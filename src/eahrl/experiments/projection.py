@@ -18,10 +18,11 @@ its base algorithm's. Without a reference every episode is charged the scenario'
 and its missions of every test environment at the bench's seconds per mission; the planner
 has no bench figure and is left out of the totals (said in the notes).
 
-Training units start longest-first and every evaluation unit as soon as a worker is free after
-them (:func:`eahrl.experiments.reproduce.run_reproduce`), so the wall time is that list
-schedule onto ``jobs`` workers; "evaluation" in the total is what the evaluations add after
-the last training ends. With more workers than cores each runs at cores/jobs of one core (the
+Training units start longest-first, and each evaluation unit as soon as its agent is trained
+(:meth:`eahrl.experiments.reproduce.Plan.tasks`). The projection places the evaluations after
+the trainings instead, a list schedule onto ``jobs`` workers with the same total work; its
+"evaluation" is what the evaluations add after the last training ends. With more workers
+than cores each runs at cores/jobs of one core (the
 bench figures are for one process on its own core: ``eahrl bench train --cpu-threads 1``, as a
 unit of the ``paper`` budget runs).
 """

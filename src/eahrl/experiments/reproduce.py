@@ -286,6 +286,14 @@ class Plan:
                         (str(out), "planner", None, self.budget_name, missions))])
 
 
+    def tasks(self, out: Path) -> list[Task]:
+        """Every unit in priority order: the evaluations before the trainings, so that each
+        agent is evaluated as soon as it is trained (an evaluation waits for its training).
+        A run stopped midway then has every finished agent's evaluation, which needs the
+        agent's checkpoint, and results/ keeps no checkpoints. Ray runs them in two phases."""
+        return self.eval_tasks(out) + self.train_tasks(out)
+
+
 def _train_name(algo: str, seed: int) -> str:
     return f"train {algo} seed {seed}"
 
@@ -362,10 +370,7 @@ def run_reproduce(budget_name: str, out: Path, seeds: int | None = None,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
 
-    # Evaluations first among the units that are ready: each agent is evaluated as soon as it
-    # is trained, so a run stopped midway has every finished agent's evaluation, which needs
-    # the agent's checkpoint (results/ keeps no checkpoints). Ray runs them in two phases.
-    tasks = plan.eval_tasks(out) + plan.train_tasks(out)
+    tasks = plan.tasks(out)
 
     log(f"reproduce --budget {budget_name}: {len(plan.algos)} algorithms x "
         f"{len(plan.seeds)} seeds, {plan.budget.episodes} episodes each, then "
