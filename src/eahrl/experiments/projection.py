@@ -22,9 +22,8 @@ Training units start longest-first, and each evaluation unit as soon as its agen
 (:meth:`eahrl.experiments.reproduce.Plan.tasks`). The projection places the evaluations after
 the trainings instead, a list schedule onto ``jobs`` workers with the same total work; its
 "evaluation" is what the evaluations add after the last training ends. With more workers
-than cores each runs at cores/jobs of one core (the
-bench figures are for one process on its own core: ``eahrl bench train --cpu-threads 1``, as a
-unit of the ``paper`` budget runs).
+than cores each runs at cores/jobs of one core (the bench figures are for one process on its
+own core: ``eahrl bench train --cpu-threads 1``, as a unit of the ``paper`` budget runs).
 """
 
 from __future__ import annotations
