@@ -285,7 +285,6 @@ class Plan:
                 + [Task(_eval_name("planner", None), eval_unit,
                         (str(out), "planner", None, self.budget_name, missions))])
 
-
     def tasks(self, out: Path) -> list[Task]:
         """Every unit in priority order: the evaluations before the trainings, so that each
         agent is evaluated as soon as it is trained (an evaluation waits for its training).
