@@ -221,6 +221,17 @@ def test_only_picks_rows_in_the_protocols_order():
         make_plan("small", 1, False, test_missions=0)
 
 
+def test_every_row_has_a_colour_of_its_own():
+    """The figures tell rows apart by colour only; the planner alone is gray."""
+    from eahrl.experiments.report import color
+    from eahrl.experiments.reproduce import ABLATIONS
+
+    rows = ROWS + tuple(ABLATIONS)
+    colours = [color(row) for row in rows]
+    assert len(set(colours)) == len(rows), dict(zip(rows, colours, strict=True))
+    assert "tab:gray" not in colours and color("planner") == "tab:gray"
+
+
 def test_each_agent_is_evaluated_as_soon_as_it_is_trained():
     from eahrl.experiments.reproduce import _take_ready, make_plan
 

@@ -40,8 +40,10 @@ from eahrl.experiments.protocol import (
     run_dir,
 )
 
+# as many colours as rows (the four, the ablations, the governor row): a wrap-around gave the
+# governor row the proposed method's red; gray is the planner's
 PALETTE = ("tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:brown",
-           "tab:pink", "tab:olive", "tab:cyan")
+           "tab:pink", "tab:olive", "tab:cyan", "darkgoldenrod")
 
 
 def color(algo: str) -> str:
@@ -521,7 +523,6 @@ def energy_figure(out: Path, plan, evals: dict) -> str:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-
     fig, ax = plt.subplots(figsize=(7, 4.2))
     width = 0.8 / len(plan.algos)
     for k, algo in enumerate(plan.algos):
@@ -621,7 +622,6 @@ def data_protocol_table(budget, algos) -> str:
 def write_all(out: Path, plan, units: list[dict], command: str | None, backend: str,
               jobs: int, wall_s: float, log) -> list[str]:
     from dataclasses import asdict
-
 
     runs, evals = load_runs(out, plan), load_evals(out, plan)
     t5, t6 = table5(out, plan, runs), table6(out, plan, evals)
