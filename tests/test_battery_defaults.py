@@ -49,6 +49,7 @@ def step_flight(fid: str, n: int, seed: int) -> Flight:
     )
 
 
+@pytest.mark.slow  # a learning check: fits predictors on the real flights (75-105 s)
 def test_default_fit_beats_both_baselines_on_held_out_flights(tmp_path: Path) -> None:
     from typer.testing import CliRunner
 
@@ -188,6 +189,7 @@ def test_agent_functions_work_with_derived_inputs() -> None:
     assert need.shape == (1,) and float(need[0]) > 0
 
 
+@pytest.mark.slow  # a learning check: fits predictors on the real flights (75-105 s)
 def test_grid_runs_on_the_inputs_cv_chose(tmp_path: Path) -> None:
     """`--grid` (the default): inputs chosen first at the paper's setting, then the other five
     Table 4 settings on those inputs; every row is in the report, the choice in the model."""

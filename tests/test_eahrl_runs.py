@@ -47,6 +47,9 @@ class _Crash(RuntimeError):
     pass
 
 
+# slow: two eahrl trainings on a cold compile cache (~220 s of the default suite's ~35 min
+# here); the flat agents' SIGKILL resume (tests/test_train.py) stays in the default run
+@pytest.mark.slow
 def test_interrupted_run_resumes_to_the_same_summary(tmp_path):
     """A run that dies after a checkpoint and is resumed ends exactly where an uninterrupted
     run ends (the SIGKILL version for the flat agents is tests/test_train.py)."""
