@@ -1,7 +1,7 @@
-"""A learning check that runs in CI (40-50 s on a cold compile cache): SAC + HER learns sparse goal reaching on the
-toy point-goal task where SAC alone does not, on the same core, buffer and loop every agent
-uses. The longer checks (pendulum swing-up, the proposed agent on an easy mission) are in the
-``slow`` set."""
+"""A learning check that runs in CI (40-50 s on a cold compile cache): SAC + HER learns sparse
+goal reaching on the toy point-goal task where SAC alone does not, on the same core, buffer and
+loop every agent uses. The longer checks (pendulum swing-up, the proposed agent on an easy
+mission) are in the ``slow`` set."""
 
 from __future__ import annotations
 
