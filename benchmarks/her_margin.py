@@ -30,8 +30,7 @@ def curve(her: HERConfig | None, seed: int, steps: int, every: int) -> list[dict
     """Evaluations of one run at every ``every`` steps; the test's ``_train`` at the end."""
     task = point_goal_task(her=her)
     trainer = make_train(TrainConfig(sac=SACConfig(buffer_size=steps), chunk_steps=CHUNK), task)
-    run_chunks = jax.jit(lambda rs, n: jax.lax.fori_loop(0, n, lambda _, s: trainer.run_chunk(s),
-                                                         rs), static_argnums=1)
+    run_chunks = jax.jit(trainer.run_chunks, static_argnums=1)  # the test's trainer.train, cut
     state = trainer.init(jax.random.PRNGKey(seed))
     rows = []
     for done in range(every, steps + 1, every):
@@ -55,6 +54,7 @@ def main(argv=None) -> None:
             for row in curve(her, seed, args.steps, args.every)]
     print("\nsteps | HER success (mean, min) | HER return | no HER success (mean, max) | "
           "no HER return")
+
     def pick(her: bool, steps: int, key: str) -> np.ndarray:
         return np.array([r[key] for r in rows if r["her"] == her and r["steps"] == steps])
 

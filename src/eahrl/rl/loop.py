@@ -200,10 +200,13 @@ class ChunkedLoop:
             carry = jax.lax.while_loop(lambda c: c[0] < total, one_step, carry)
         return carry[1]
 
+    def run_chunks(self, rs, n_chunks: int):
+        """``n_chunks`` chunks from ``rs`` in one program (no metrics streamed)."""
+        return jax.lax.fori_loop(0, n_chunks, lambda _, s: self.run_chunk(s), rs)
+
     def train(self, key: jax.Array, n_chunks: int):
         """The whole run in one program (no metrics streamed): for benchmarks and tests."""
-        rs = self.init(key)
-        return jax.lax.fori_loop(0, n_chunks, lambda _, s: self.run_chunk(s), rs)
+        return self.run_chunks(self.init(key), n_chunks)
 
 
 COLUMNS = ("charts/episodes_in_chunk", "charts/episodic_return", "charts/episodic_length",
