@@ -3,17 +3,20 @@
 # OUT/<algo>.json (issue 15: the loop against its own bare updates; docs/rl.md):
 #   benchmarks/bench_train_all.sh results/bench_train
 # Run it on an otherwise idle machine: each JSON records the load average at its start and
-# end. About 2-4 minutes per algorithm on 2 cores. EAHRL=path/to/eahrl overrides the CLI.
+# end. About 3-5 minutes per algorithm on 2 cores. EAHRL=path/to/eahrl overrides the CLI.
 # PINNED=1 runs them as `eahrl reproduce --budget paper --jobs 2` runs its units: two at a time
 # (eahrl beside hac, then sac beside sac_her), each on a core of its own (--cpu-threads 1),
 # with the paper budget's 1,000,000-transition buffer:
 #   PINNED=1 benchmarks/bench_train_all.sh results/bench_train/pinned
+# CHUNKS=N times N chunks per algorithm instead of the CLI's default (8 since the eleventh
+# session, 4 before; docs/rl.md, "Eight chunks").
 set -euo pipefail
 OUT=$1; E=${EAHRL:-$(dirname "$0")/../.venv/bin/eahrl}
 mkdir -p "$OUT"
 bench() {  # bench ALGO [command prefix...]: one algorithm into OUT/ALGO.json, atomically
   local algo=$1; shift
   "$@" "$E" bench train --algo "$algo" --scenario train --n-envs 4 --json --quiet \
+    ${CHUNKS:+--chunks $CHUNKS} \
     ${PINNED:+--cpu-threads 1 --buffer-size 1000000} > "$OUT/$algo.json.tmp"
   mv "$OUT/$algo.json.tmp" "$OUT/$algo.json"
 }

@@ -10,7 +10,14 @@ methods by no-ops (so the chunks that follow are no longer training; only their 
 anything): ``full``; ``no_llc_update`` (the LLC's sample and update); ``no_updates`` (those and
 the HLC's); ``no_decisions`` (no updates, and the HLC's next decisions replaced by zeros);
 ``taken_row``: the whole chunk with ``hlc_critic_taken_row=true`` (a training chunk too).
-Each compiles, runs two chunks past the warm-up and prints the median of three timed chunks.
+Each compiles and prints the median of three timed chunks.
+``fixed_llc_batch``: the LLC updates on one fixed random batch instead of its replay samples;
+``only_updates``: no simulator or decisions, both levels' samples and updates in the loop's
+program; ``bare`` times the chunk's updates alone (interleaved, on fixed batches), and
+``bare_llc`` the LLC's alone. Every variant starts from the state after two chunks of the
+real trainer (both buffers hold data) and runs one untimed chunk of its own first.
+``block_ordered`` (a probe, not the algorithm): each block's 8 environment steps first, on the
+block's first weights, then its 8 LLC updates back to back, then the HLC's.
 ``samples`` times a scan of 1,000 of the LLC's replay samples alone (`sample_llc` with HER,
 from the buffer after those two chunks, every field of each batch summed so that XLA prunes
 nothing).
@@ -29,6 +36,8 @@ import numpy as np
 from eahrl.agents.goal_conditioned import sample_llc
 from eahrl.experiments.protocol import get_budget
 from eahrl.experiments.reproduce import make_unit_trainer
+from eahrl.experiments.train_bench import mix_groups, update_levels
+from eahrl.rl.bench import bare_mix_program, bare_update_program, random_batch
 from eahrl.rl.programs import compile_seed_programs
 
 BASE = make_unit_trainer("eahrl", get_budget("paper"))
@@ -54,8 +63,52 @@ class NoDecisions(NoUpdates):
                                       jax.eval_shape(decide_all, None))
 
 
+LLC_BATCH = random_batch(BASE.agents.llc, BASE.config.llc.batch_size, jax.random.PRNGKey(7))
+
+
+class FixedLLCBatch(type(BASE)):
+    def _llc_update(self, agent, buffer, key):
+        return self.agents.llc.update(agent, LLC_BATCH, jax.random.fold_in(key, 1))
+
+
+def _zeros_like_output(fn, *args):
+    return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype),
+                                  jax.eval_shape(fn, *args))
+
+
+class OnlyUpdates(type(BASE)):
+    """The lanes stand still (no simulator, no decisions): what is left is the buffers' writes
+    and both levels' samples and updates, in the loop's own program."""
+    def _lane_advance(self, lane, key, llc_actor, explore_llc):
+        return _zeros_like_output(super()._lane_advance, lane, key, llc_actor, explore_llc)
+
+    def _next_decisions(self, keys, envs, ended, parts, explore):
+        return _zeros_like_output(super()._next_decisions, keys, envs, ended, parts, explore)
+
+
+class BlockOrdered(type(BASE)):
+    """Not the algorithm, a probe of the order of work: each fast block takes its 8
+    environment steps on the block's first LLC weights, then runs the 8 LLC updates back to
+    back (SB3's ``train_freq=8, gradient_steps=8``), then the HLC's. The gated steps outside
+    the blocks skip the LLC update."""
+    def _llc_update(self, agent, buffer, key):
+        return agent, {"losses/qf_loss": ZERO, "losses/actor_loss": ZERO, "losses/alpha": ZERO}
+
+    def _fast_block(self, rs):
+        rs, keys = jax.lax.scan(lambda rs, _: self._advance(rs, learning=True), rs, None,
+                                length=self.fast_block_steps)
+
+        def update(agent, key):
+            return type(BASE)._llc_update(self, agent, rs.llc_buffer, key)[0], None
+
+        llc, _ = jax.lax.scan(update, rs.llc, keys)
+        return self._periodic_update(rs.replace(llc=llc), keys[-1], due=True)
+
+
 VARIANTS = {"full": type(BASE), "no_llc_update": NoLLCUpdate, "no_updates": NoUpdates,
-            "no_decisions": NoDecisions, "taken_row": type(BASE)}
+            "no_decisions": NoDecisions, "taken_row": type(BASE),
+            "fixed_llc_batch": FixedLLCBatch, "only_updates": OnlyUpdates,
+            "block_ordered": BlockOrdered}
 SETTINGS = {"taken_row": {"hlc_critic_taken_row": True}}
 
 
@@ -75,15 +128,40 @@ def samples_program(state):
     return lambda i: run(jax.random.PRNGKey(4 + i))
 
 
+def bare_chunk():
+    """The bare updates of one chunk past the warm-up (1,000 LLC and 125 HLC updates,
+    interleaved as the loop runs them, on fixed batches), for reference."""
+    levels = update_levels(BASE)
+    groups, n_blocks = mix_groups(levels, {"LLC": 1.0, "HLC": 1 / BASE.config.hlc_updates_every},
+                                  BASE.loop.chunk_steps)
+    return bare_mix_program(groups, n_blocks)
+
+
+def bare_llc():
+    """The bare LLC updates of one chunk alone (1,000 on a fixed batch)."""
+    return bare_update_program(update_levels(BASE)[0].parts, BASE.loop.chunk_steps)
+
+
 def main() -> None:
-    for name in sys.argv[1:] or [*VARIANTS, "samples"]:
+    warm = None  # the state after two chunks of the full trainer, shared by every variant
+    for name in sys.argv[1:] or [*VARIANTS, "samples", "bare", "bare_llc"]:
+        if name in ("bare", "bare_llc"):
+            timer = bare_chunk() if name == "bare" else bare_llc()
+            seconds = [timer() for _ in range(3)]
+            print(f"{name}: median {np.median(seconds):.3f} s per chunk's updates "
+                  f"({', '.join(f'{s:.2f}' for s in seconds)})", flush=True)
+            continue
+        keys = jax.random.PRNGKey(0)[None]
+        if warm is None:  # past the 1,000-step warm-up, with real data in both buffers
+            init, chunk = compile_seed_programs(BASE, keys)
+            warm = jax.block_until_ready(chunk(chunk(init(keys))))
         cls = VARIANTS.get(name, type(BASE))
         fields = {f: getattr(BASE, f) for f in BASE.__dataclass_fields__}
         fields["config"] = replace(BASE.config, **SETTINGS.get(name, {}))
         trainer = cls(**fields)
-        keys = jax.random.PRNGKey(0)[None]
-        init, chunk = compile_seed_programs(trainer, keys)
-        state = jax.block_until_ready(chunk(chunk(init(keys))))  # past the 1,000-step warm-up
+        _, chunk = compile_seed_programs(trainer, keys)
+        # the chunk donates its input, so each variant starts from a copy of the warm state
+        state = jax.block_until_ready(chunk(jax.tree_util.tree_map(jnp.copy, warm)))
         timed = samples_program(state) if name == "samples" else None
         seconds = []
         for i in range(3):

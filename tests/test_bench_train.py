@@ -73,6 +73,22 @@ def test_a_level_of_several_networks_times_them_all_each_on_its_own_batch():
     assert seconds() > 0
 
 
+def test_levels_interleave_in_the_loops_ratio_of_updates():
+    from eahrl.experiments.train_bench import Level, mix_groups
+    from eahrl.rl.bench import bare_mix_program
+    from eahrl.rl.sac import SAC, SACConfig
+
+    low = SAC(SACConfig(hidden=(8,)), obs_dim=5, action_dim=2)
+    high = SAC(SACConfig(hidden=(4,)), obs_dim=3, n_actions=4)
+    levels = (Level("LLC", ((low, 6),), "llc_updates"), Level("HLC", ((high, 4),), "hlc_updates"))
+    groups, blocks = mix_groups(levels, {"LLC": 1.0, "HLC": 1 / 8}, 1000)
+    assert blocks == 125 and [(parts, n) for parts, n in groups] == [(((low, 6),), 8),
+                                                                      (((high, 4),), 1)]
+    assert mix_groups(levels, {"LLC": 1.0, "HLC": 1.0}, 10)[1] == 10  # hac: one to one
+    assert mix_groups(levels, {"LLC": 1.0, "HLC": 0.3}, 10) is None  # not a whole ratio
+    assert bare_mix_program(mix_groups(levels, {"LLC": 1.0, "HLC": 1 / 3}, 6)[0], 2)() > 0
+
+
 @pytest.mark.slow  # the proposed method's programs: ~80 s to compile on a cold cache
 def test_eahrl_times_both_levels_each_at_its_own_size():
     r = _bench("--algo", "eahrl", "--eval-missions", "0", "--set", "llc.hidden=32,32",

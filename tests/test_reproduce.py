@@ -1,9 +1,11 @@
 """`eahrl reproduce --budget smoke` end to end (once per session), resume, shipped agents, Ray.
 
-The smoke reproduction trains every algorithm for two short episodes per seed, so nothing is
-learned; what is checked is that every table and figure is there with content for every
-algorithm and environment, that a second call keeps everything, and that an agent survives
-the export to the shipped format unchanged.
+The smoke reproduction trains every algorithm for two short episodes, on one seed (the
+tables' means over several seeds are checked on made-up evaluations below: a second seed
+here cost the suite a unit process per row and nothing it checks), so nothing is learned;
+what is checked is that every table and figure is there with content for every algorithm and
+environment, that a second call keeps everything, and that an agent survives the export to
+the shipped format unchanged.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from eahrl.experiments.reproduce import ALGOS, VARIANTS, run_dir
 ROWS = ALGOS + tuple(VARIANTS)  # the four and the governor row (issue 14)
 
 runner = CliRunner()
+SMOKE_SEEDS = ("--seeds", "1")
 FIGURES = ("fig5_reward.png", "fig6_success.png", "fig7_energy.png", "energy_vs_planner.png",
            "fig8_mission_E1.png", "fig9_mission_E2.png", "fig10_mission_E3.png",
            "fig11_mission_E4.png", "failure_causes.png")
@@ -46,7 +49,7 @@ def _eahrl(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
 @pytest.fixture(scope="module")
 def smoke(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("repro") / "smoke"
-    _eahrl("reproduce", "--budget", "smoke", "--out", str(out), "--jobs", "2")
+    _eahrl("reproduce", "--budget", "smoke", "--out", str(out), *SMOKE_SEEDS, "--jobs", "2")
     return out
 
 
@@ -69,7 +72,7 @@ def test_tables_cover_every_algorithm_and_environment(smoke):
     for rows in (t5, t6):
         assert all(v.strip() for r in rows for v in r.values()), "an empty csv cell"
         # rates are defined for every seed; energy per delivery only where one delivered
-        assert all(int(r["n_seeds"]) == 2 for r in rows if r["algo"] != "planner"
+        assert all(int(r["n_seeds"]) == 1 for r in rows if r["algo"] != "planner"
                    and r["metric"].endswith("_rate"))
     # rates are rates, and the planner flies the test missions it was built for
     planner = {(r["metric"], r["env"]): float(r["mean"]) for r in t6 if r["algo"] == "planner"}
@@ -107,11 +110,11 @@ def test_figures_are_real_pictures(smoke):
 
 def test_report_names_the_command_and_the_machine(smoke):
     report = (smoke / "report.md").read_text()
-    assert f"eahrl reproduce --budget smoke --out {smoke} --jobs 2" in report
+    assert f"eahrl reproduce --budget smoke --out {smoke} --seeds 1 --jobs 2" in report
     for needle in ("cpu_count", "jax", "Wall time", "Table 5",
                    "fig8_mission_E1.png", "eahrl train --algo eahrl --scenario train"):
         assert needle in report, needle
-    unit = json.loads((run_dir(smoke, "sac", 1) / "unit.json").read_text())
+    unit = json.loads((run_dir(smoke, "sac", 0) / "unit.json").read_text())
     assert unit["command"][:2] == ["eahrl", "train"] and "--seed" in unit["command"]
 
 
@@ -120,10 +123,10 @@ def test_second_call_keeps_everything(smoke):
                               *smoke.glob("table*"), *smoke.glob("fig*_mission_*")])
     before = {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in kept}
     started = time.perf_counter()
-    result = _eahrl("reproduce", "--budget", "smoke", "--out", str(smoke))
+    result = _eahrl("reproduce", "--budget", "smoke", "--out", str(smoke), *SMOKE_SEEDS)
     wall = time.perf_counter() - started
     assert "trained" not in result.stderr and "evaluated" not in result.stderr
-    assert result.stderr.count(": kept") == len(ROWS) * 2 * 2 + 1
+    assert result.stderr.count(": kept") == len(ROWS) * 2 + 1  # trained and evaluated, planner
     for p in kept:
         if p.name.startswith("table"):  # rewritten, identical
             assert p.read_bytes() == before[p][1], p
@@ -156,13 +159,13 @@ def test_export_round_trip_same_actions(smoke, tmp_path, algo):
     from eahrl.rollout import rollout
     from eahrl.sim.scenarios import load_scenario
 
-    source = run_dir(smoke, algo, 1)
+    source = run_dir(smoke, algo, 0)
     folder = export_agent(source, f"t_{algo}", agents_dir=tmp_path)
     assert sorted(p.name for p in folder.iterdir()) == ["config.json", "params.msgpack"]
     assert (folder / "params.msgpack").stat().st_size < 5_000_000  # no replay buffer
     before, _ = load_agent(source)
     after, config = load_pretrained(folder)
-    assert config["algo"] == algo and config["source"]["seed"] == 1
+    assert config["algo"] == algo and config["source"]["seed"] == 0
     params = load_scenario("E2").to_params()
     keys = mission_keys(0, 3)
     a = jax.device_get(rollout(before, params, keys, max_steps=40)[1]["action"])
@@ -197,7 +200,8 @@ def test_ray_backend_gives_the_same_tables(smoke, tmp_path):
     out = tmp_path / "ray"
     # the local run's compiled programs: the same computation, without paying compilation again
     _eahrl("reproduce", "--budget", "smoke", "--out", str(out), "--backend", "ray",
-           "--jobs", "2", env={"JAX_COMPILATION_CACHE_DIR": str(smoke / "cache" / "jax")})
+           *SMOKE_SEEDS, "--jobs", "2",
+           env={"JAX_COMPILATION_CACHE_DIR": str(smoke / "cache" / "jax")})
     for name in ("table5.csv", "table6.csv"):
         assert (out / name).read_text() == (smoke / name).read_text(), name
 
@@ -250,24 +254,53 @@ def test_each_agent_is_evaluated_as_soon_as_it_is_trained():
     assert not pending
 
 
+def _made_up_evals(out: Path, rows, seeds, success) -> None:
+    """Evaluation files as the reproduction writes them: ``success[algo] + 0.02 * seed`` on
+    every test environment, the planner at 1.0, every agent at 1.5 x the planner's energy."""
+    from eahrl.experiments.reproduce import eval_dir
+
+    for algo, seed in [(a, s) for a in rows for s in seeds] + [("planner", None)]:
+        for j, env in enumerate(TEST_ENVS):
+            rate = 1.0 if algo == "planner" else success[algo] + 0.02 * (seed or 0)
+            energy = 1.0 + 0.1 * j
+            result = {"episodes": 10, "success_rate": rate, "collision_rate": 1.0 - rate,
+                      "depletion_rate": 0.0,
+                      "energy_per_delivery_wh": energy * (1.0 if algo == "planner" else 1.5)}
+            eval_dir(out, algo, seed).mkdir(parents=True, exist_ok=True)
+            (eval_dir(out, algo, seed) / f"{env}.json").write_text(json.dumps(result))
+
+
+def test_table6_means_over_seeds(tmp_path):
+    """Table 6 on made-up evaluations of two seeds: the mean over seeds, their count, an
+    interval around the mean, and the planner as it is."""
+    from eahrl.experiments import report
+    from eahrl.experiments.reproduce import make_plan
+
+    plan = make_plan("smoke", 2, False, only=("sac", "hac"))
+    _made_up_evals(tmp_path, plan.algos, plan.seeds, {"sac": 0.6, "hac": 0.3})
+    report.table6(tmp_path, plan, report.load_evals(tmp_path, plan))
+    rows = {(r["algo"], r["metric"], r["env"]): r for r in _csv(tmp_path / "table6.csv")}
+    for env in TEST_ENVS:
+        for algo, mean in (("sac", 0.61), ("hac", 0.31)):
+            row = rows[(algo, "success_rate", env)]
+            assert int(row["n_seeds"]) == 2 and float(row["mean"]) == pytest.approx(mean)
+            assert float(row["ci95_low"]) <= mean <= float(row["ci95_high"])
+            energy = rows[(algo, "energy_vs_planner", env)]
+            assert float(energy["mean"]) == pytest.approx(1.5)
+        assert float(rows[("planner", "success_rate", env)]["mean"]) == 1.0
+    assert "mean over 2 seeds" in (tmp_path / "table6.md").read_text()
+
+
 def test_ablation_table_reads_each_rows_evaluations(tmp_path):
     """The ablation study's table on made-up evaluation files: its rows, means over seeds and
     environments, energy over the planner's, and differences from the full method."""
     from eahrl.experiments import report
-    from eahrl.experiments.reproduce import eval_dir, make_plan
+    from eahrl.experiments.reproduce import make_plan
 
     rows = ("eahrl", "eahrl_no_margin", "eahrl_plus_governor")
     plan = make_plan("smoke", 2, False, only=rows)
-    success = {"eahrl": 0.9, "eahrl_no_margin": 0.5, "eahrl_plus_governor": 0.9}
-    for algo, seed in [(a, s) for a in rows for s in plan.seeds] + [("planner", None)]:
-        for j, env in enumerate(TEST_ENVS):
-            rate = 1.0 if algo == "planner" else success[algo] + 0.02 * (seed or 0)
-            energy = 1.0 + 0.1 * j  # the planner's; every agent spends 1.5 x it
-            result = {"episodes": 10, "success_rate": rate, "collision_rate": 1.0 - rate,
-                      "depletion_rate": 0.0,
-                      "energy_per_delivery_wh": energy * (1.0 if algo == "planner" else 1.5)}
-            eval_dir(tmp_path, algo, seed).mkdir(parents=True, exist_ok=True)
-            (eval_dir(tmp_path, algo, seed) / f"{env}.json").write_text(json.dumps(result))
+    _made_up_evals(tmp_path, rows, plan.seeds,
+                   {"eahrl": 0.9, "eahrl_no_margin": 0.5, "eahrl_plus_governor": 0.9})
     evals = report.load_evals(tmp_path, plan)
     text = report.ablation_table(tmp_path, plan, evals)
     section = text.split("### success (%)", 1)[1].split("###", 1)[0]

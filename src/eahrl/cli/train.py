@@ -296,7 +296,7 @@ def register_bench(bench: typer.Typer) -> None:
         n_envs: Annotated[int, typer.Option(help="Environments per seed (lanes).")] = 4,
         chunks: Annotated[int, typer.Option(
             help="Chunks of the loop to time; a bare-update block of each level follows "
-                 "each chunk.")] = 4,
+                 "each chunk (more chunks: a steadier figure; docs/rl.md).")] = 8,
         chunk_steps: Annotated[int, typer.Option(
             help="Vector steps per jitted chunk (as `eahrl train --chunk-steps`).")] = 1000,
         eval_missions: Annotated[int, typer.Option(

@@ -1,7 +1,7 @@
 """``eahrl bench train``: the training loop of any registered algorithm on the real task, against
 the bare updates of its own networks, and what a run pays besides (checkpoints, evaluations).
 
-    result = run_train_benchmark("eahrl", "train", n_envs=4, chunks=4)
+    result = run_train_benchmark("eahrl", "train", n_envs=4, chunks=8)
 
 One run measures, in one process:
 
@@ -103,6 +103,20 @@ def update_levels(trainer) -> tuple[Level, ...]:
                      "eahrl.experiments.train_bench.update_levels")
 
 
+def mix_groups(levels: Sequence[Level], per_step: Mapping[str, float], chunk_steps: int
+               ) -> tuple[tuple[tuple[tuple[SAC, int], ...], int], ...] | None:
+    """The levels' updates of one chunk as :func:`eahrl.rl.bench.bare_mix_program` runs them
+    interleaved: (groups of (parts, repeats), blocks), in the loop's ratio of updates (eahrl:
+    8 LLC updates to one HLC update; hac: one to one). None when the ratio is not whole."""
+    rates = [per_step.get(lv.name, 1.0) for lv in levels]
+    least = min(rates)
+    repeats = [r / least for r in rates]
+    if any(abs(r - round(r)) > 1e-9 for r in repeats):
+        return None
+    n_blocks = max(1, round(chunk_steps * least))
+    return tuple((lv.parts, round(r)) for lv, r in zip(levels, repeats, strict=True)), n_blocks
+
+
 def _network(sac: SAC, batch_size: int) -> dict:
     return {"head": "categorical" if sac.discrete else "gaussian", "obs_dim": sac.obs_dim,
             "actions": sac.n_actions or sac.action_dim, "hidden": list(sac.config.hidden),
@@ -113,7 +127,7 @@ def _folder_mb(path: Path) -> float:
     return sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) / 2**20
 
 
-def run_train_benchmark(algo: str, scenario: str = "train", n_envs: int = 4, chunks: int = 4,
+def run_train_benchmark(algo: str, scenario: str = "train", n_envs: int = 4, chunks: int = 8,
                         chunk_steps: int = 1000, eval_missions: int = 500, seed: int = 0,
                         options: Mapping | None = None, sets: Sequence[str] = (),
                         progress: Callable[[str], None] | None = None) -> dict:

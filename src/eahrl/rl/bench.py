@@ -23,6 +23,8 @@ per level, each at its own batch size): ``eahrl bench train``
 
 from __future__ import annotations
 
+import functools
+import operator
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -66,23 +68,53 @@ def bare_update_program(parts: Sequence[tuple[SAC, int]],
     The program is a scan of updates on fixed batches, so it holds only what any SAC of these
     sizes must compute: no environment, buffer or policy step.
     """
-    states = tuple(jax.jit(sac.init)(jax.random.PRNGKey(i)) for i, (sac, _) in enumerate(parts))
+    return bare_mix_program(((tuple(parts), 1),), n_updates)
+
+
+def bare_mix_program(groups: Sequence[tuple[Sequence[tuple[SAC, int]], int]],
+                     n_blocks: int) -> Callable[[], float]:
+    """:func:`bare_update_program` for several levels at once, interleaved as a loop runs them:
+    each of the ``n_blocks`` steps runs, group by group, ``repeats`` updates of that group's
+    ``parts`` (an inner scan when more than one). eahrl's loop, for one, runs 8 LLC updates
+    for each HLC update, and the two levels' weights then share the core's caches, which
+    separate blocks of one level never see."""
+    flat = [part for parts, _ in groups for part in parts]
+    states = tuple(jax.jit(sac.init)(jax.random.PRNGKey(i)) for i, (sac, _) in enumerate(flat))
     batches = tuple(random_batch(sac, size, jax.random.fold_in(jax.random.PRNGKey(1), i))
-                    for i, (sac, size) in enumerate(parts))
+                    for i, (sac, size) in enumerate(flat))
+    spans, start = [], 0  # which states each group updates
+    for parts, repeats in groups:
+        spans.append((start, start + len(parts), repeats))
+        start += len(parts)
+
+    def update_group(states, key, lo, hi):
+        new, qf = [], 0.0
+        for i in range(lo, hi):
+            state, info = flat[i][0].update(states[i - lo], batches[i], jax.random.fold_in(key, i))
+            new.append(state)
+            qf = qf + info["losses/qf_loss"]
+        return tuple(new), qf
 
     def run(states, keys):
         def one(states, key):
-            new, qf = [], 0.0
-            for i, ((sac, _), state, batch) in enumerate(zip(parts, states, batches,
-                                                             strict=True)):
-                state, info = sac.update(state, batch, jax.random.fold_in(key, i))
-                new.append(state)
-                qf = qf + info["losses/qf_loss"]
-            return tuple(new), qf
+            new, qfs = [], []
+            for g, (lo, hi, repeats) in enumerate(spans):
+                # one group updated once per step: exactly the program of one level alone
+                if repeats == 1:
+                    part, q = update_group(states[lo:hi], key, lo, hi)
+                else:
+                    def inner(st, k, lo=lo, hi=hi):
+                        return update_group(st, k, lo, hi)
+                    keys = jax.random.split(jax.random.fold_in(key, len(flat) + g), repeats)
+                    part, q = jax.lax.scan(inner, states[lo:hi], keys)
+                    q = q.sum()
+                new.extend(part)
+                qfs.append(q)
+            return tuple(new), functools.reduce(operator.add, qfs)
 
         return jax.lax.scan(one, states, keys)
 
-    keys = jax.random.split(jax.random.PRNGKey(2), n_updates)
+    keys = jax.random.split(jax.random.PRNGKey(2), n_blocks)
     compiled = jax.jit(run).lower(states, keys).compile()
     jax.block_until_ready(compiled(states, keys))
 
