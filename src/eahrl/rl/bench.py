@@ -76,8 +76,8 @@ def bare_mix_program(groups: Sequence[tuple[Sequence[tuple[SAC, int]], int]],
     """:func:`bare_update_program` for several levels at once, interleaved as a loop runs them:
     each of the ``n_blocks`` steps runs, group by group, ``repeats`` updates of that group's
     ``parts`` (an inner scan when more than one). eahrl's loop, for one, runs 8 LLC updates
-    for each HLC update, and the two levels' weights then share the core's caches, which
-    separate blocks of one level never see."""
+    for each HLC update, so the two levels' weights share the core's caches, which separate
+    blocks of one level never see (measured: no slower than separate blocks; docs/rl.md)."""
     flat = [part for parts, _ in groups for part in parts]
     states = tuple(jax.jit(sac.init)(jax.random.PRNGKey(i)) for i, (sac, _) in enumerate(flat))
     batches = tuple(random_batch(sac, size, jax.random.fold_in(jax.random.PRNGKey(1), i))
@@ -105,8 +105,9 @@ def bare_mix_program(groups: Sequence[tuple[Sequence[tuple[SAC, int]], int]],
                 else:
                     def inner(st, k, lo=lo, hi=hi):
                         return update_group(st, k, lo, hi)
-                    keys = jax.random.split(jax.random.fold_in(key, len(flat) + g), repeats)
-                    part, q = jax.lax.scan(inner, states[lo:hi], keys)
+                    inner_keys = jax.random.split(jax.random.fold_in(key, len(flat) + g),
+                                                  repeats)
+                    part, q = jax.lax.scan(inner, states[lo:hi], inner_keys)
                     q = q.sum()
                 new.extend(part)
                 qfs.append(q)
