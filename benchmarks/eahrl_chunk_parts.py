@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from eahrl.agents.goal_conditioned import sample_llc
+from eahrl.agents.registry import get_algorithm
 from eahrl.experiments.protocol import get_budget
 from eahrl.experiments.reproduce import make_unit_trainer
 from eahrl.experiments.train_bench import mix_groups, update_levels
@@ -132,8 +133,8 @@ def bare_chunk():
     """The bare updates of one chunk past the warm-up (1,000 LLC and 125 HLC updates,
     interleaved as the loop runs them, on fixed batches), for reference."""
     levels = update_levels(BASE)
-    groups, n_blocks = mix_groups(levels, {"LLC": 1.0, "HLC": 1 / BASE.config.hlc_updates_every},
-                                  BASE.loop.chunk_steps)
+    per_step = get_algorithm("eahrl").updates_per_vector_step(BASE.config)
+    groups, n_blocks = mix_groups(levels, per_step, BASE.loop.chunk_steps)
     return bare_mix_program(groups, n_blocks)
 
 

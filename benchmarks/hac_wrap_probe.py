@@ -38,8 +38,9 @@ def main() -> None:
     trainer = replace(trainer, config=replace(trainer.config,
                                               high_buffer_size=args.high_buffer_size))
     if args.path == "gated":
-        cls = type("Gated" + type(trainer).__name__, (type(trainer),), {"fast_block_steps": 0})
-        trainer = cls(**{n: getattr(trainer, n) for n in trainer.__dataclass_fields__})
+        from fast_blocks_ab import gated  # beside this script (benchmarks/)
+
+        trainer = gated(trainer)
     keys = jax.random.PRNGKey(0)[None]
     init, chunk = compile_seed_programs(trainer, keys)
     state = init(keys)

@@ -3,8 +3,8 @@ separate blocks of one level each (what `eahrl bench train` times as its ceiling
 
     taskset -c 0 .venv/bin/python benchmarks/interleaved_bare_ab.py eahrl --rounds 5
 
-Builds the algorithm's trainer as `eahrl bench train` does (the `train` scenario, 4 lanes,
-one core with --cpu-threads 1 by default), then times, in alternating rounds, the updates of
+Builds the paper budget's unit of the algorithm (the `train` scenario, 4 lanes, 1,000-step
+chunks; one core with --cpu-threads 1 by default), then times, in alternating rounds, the updates of
 one chunk of 1,000 vector steps two ways: each level in its own block
 (:func:`eahrl.rl.bench.bare_update_program`, summed) and all levels in one program, in the
 loop's ratio (:func:`eahrl.rl.bench.bare_mix_program`: eahrl 8 LLC updates, then one HLC
@@ -27,18 +27,18 @@ def main(argv=None) -> int:
     from eahrl.rl.cpu_threads import limit_cpu_threads
     limit_cpu_threads(args.cpu_threads)
     from eahrl.agents.registry import get_algorithm
-    from eahrl.experiments.train_bench import mix_groups, update_levels
+    from eahrl.experiments.protocol import get_budget
+    from eahrl.experiments.reproduce import make_unit_trainer
+    from eahrl.experiments.train_bench import chunk_updates, mix_groups, update_levels
     from eahrl.rl.bench import bare_mix_program, bare_update_program
-    from eahrl.rl.driver import LoopConfig
 
-    algorithm = get_algorithm(args.algo)
-    config = algorithm.build_config({"buffer_size": 1_000_000}, [])
-    trainer = algorithm.make_trainer(config, "train", LoopConfig(n_envs=4, chunk_steps=1000))
+    trainer = make_unit_trainer(args.algo, get_budget("paper"))
     levels = update_levels(trainer)
-    per_step = algorithm.updates_per_vector_step(config)
-    block = {lv.name: max(1, round(1000 * per_step.get(lv.name, 1.0))) for lv in levels}
+    per_step = get_algorithm(args.algo).updates_per_vector_step(trainer.config)
+    steps = trainer.chunk_steps
+    block = chunk_updates(levels, per_step, steps)
     separate = [bare_update_program(lv.parts, block[lv.name]) for lv in levels]
-    groups, n_blocks = mix_groups(levels, per_step, 1000)
+    groups, n_blocks = mix_groups(levels, per_step, steps)
     mixed = bare_mix_program(groups, n_blocks)
     print(f"{args.algo}: separate blocks {block}; mixed {n_blocks} x "
           f"{[(len(p), r) for p, r in groups]}", flush=True)

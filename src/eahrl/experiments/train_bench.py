@@ -103,6 +103,12 @@ def update_levels(trainer) -> tuple[Level, ...]:
                      "eahrl.experiments.train_bench.update_levels")
 
 
+def chunk_updates(levels: Sequence[Level], per_step: Mapping[str, float],
+                  chunk_steps: int) -> dict[str, int]:
+    """Updates each level runs in a chunk once learning: the size of its bare block."""
+    return {lv.name: max(1, round(chunk_steps * per_step.get(lv.name, 1.0))) for lv in levels}
+
+
 def mix_groups(levels: Sequence[Level], per_step: Mapping[str, float], chunk_steps: int
                ) -> tuple[tuple[tuple[tuple[SAC, int], ...], int], ...] | None:
     """The levels' updates of one chunk as :func:`eahrl.rl.bench.bare_mix_program` runs them
@@ -145,7 +151,7 @@ def run_train_benchmark(algo: str, scenario: str = "train", n_envs: int = 4, chu
     trainer = algorithm.make_trainer(config, scenario, loop)
     levels = update_levels(trainer)
     per_step = algorithm.updates_per_vector_step(config)
-    block = {lv.name: max(1, round(chunk_steps * per_step.get(lv.name, 1.0))) for lv in levels}
+    block = chunk_updates(levels, per_step, chunk_steps)
 
     load_start = os.getloadavg()[0]
     say(f"compiling the bare updates ({', '.join(lv.name for lv in levels)})")
