@@ -31,7 +31,7 @@ from eahrl.telemetry import (
 )
 from eahrl.telemetry.schema import PLAUSIBLE
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+DATA = Path(__file__).resolve().parents[1] / "data"  # the real flights that ship
 M100_PARAMS = (
     Path(__file__).resolve().parents[1] / "src" / "eahrl" / "data" / "power_params_m100.json"
 )
@@ -247,11 +247,11 @@ def test_the_rule_itself() -> None:
     assert PLAUSIBLE["speed"] == (0.0, 150.0) and PLAUSIBLE["acceleration"] == (0.0, 100.0)
 
 
-@pytest.mark.skipif(not SHARED.exists(), reason="shared data not present")
 def test_every_row_of_the_shipped_data_is_within_bounds() -> None:
-    # Both loaders apply the bounds to every row: loading them is the check.
-    assert len(load_m100(SHARED / "m100")) == 6
-    assert len(load_crazyflie(SHARED / "crazyflie")) == 110
+    # Both loaders apply the bounds to every row: loading them is the check. The Crazyflie
+    # flights are read straight from their archive.
+    assert len(load_m100(DATA / "m100")) == 6
+    assert len(load_crazyflie(DATA / "crazyflie")) == 110
 
 
 def test_calibrate_refuses_a_corrupt_m100_log(tmp_path: Path, no_work) -> None:

@@ -20,6 +20,7 @@ from eahrl.telemetry import (
     resample,
     write_csv,
 )
+from eahrl.telemetry.adapters import detect_format
 
 M100_HEADER = (
     "time,wind_speed,position_x,position_y,position_z,twist_linear_x,twist_linear_y,"
@@ -79,9 +80,7 @@ def test_m100_joins_phases_in_time_order(m100_dir: Path) -> None:
 
 
 def test_m100_real_data_loads() -> None:
-    real = Path(__file__).resolve().parents[2] / "shared" / "data" / "m100"
-    if not real.exists():
-        pytest.skip("shared M100 data not present")
+    real = Path(__file__).resolve().parents[1] / "data" / "m100"
     flights = load_m100(real)
     assert sorted(f.flight_id for f in flights) == ["268", "269", "271", "272", "273", "276"]
     for f in flights:
@@ -181,6 +180,35 @@ def test_crazyflie_good_and_bad(tmp_path: Path) -> None:
     _write(path, lines[0], [lines[1]] + [r.replace(",4.0", ",4000.0") for r in lines[2:]])
     with pytest.raises(TelemetryError, match=r"flight_003_real.csv: row 3: voltage value 4000"):
         load_crazyflie(root)
+
+
+def test_crazyflie_archive_reads_as_the_folder_and_names_its_member(tmp_path: Path) -> None:
+    import tarfile
+
+    (tmp_path / "plain").mkdir()
+    root = _crazyflie(tmp_path / "plain")
+    packed = tmp_path / "packed"
+    packed.mkdir()
+    with tarfile.open(packed / "flights.tar.xz", "w:xz") as tar:
+        tar.add(root / "flights", arcname="flights")
+    assert detect_format(packed) == "crazyflie"
+    from_folder, from_archive = load_crazyflie(root), load_crazyflie(packed)
+    assert [f.flight_id for f in from_archive] == ["001", "003"]
+    for a, b in zip(from_folder, from_archive, strict=True):
+        np.testing.assert_array_equal(a.signal, b.signal)
+        np.testing.assert_array_equal(a.velocity, b.velocity)
+    assert from_archive[0].source.endswith("flights.tar.xz:flights/flight_001_real.csv")
+    # A bad cell inside the archive is reported with the archive and the member's name.
+    path = root / "flights" / "flight_003_real.csv"
+    lines = path.read_text().splitlines()
+    _write(path, lines[0], [lines[1], "0,0,0.5,abc"] + lines[3:])
+    with tarfile.open(packed / "flights.tar.xz", "w:xz") as tar:
+        tar.add(root / "flights", arcname="flights")
+    with pytest.raises(TelemetryError, match=r"flights.tar.xz:flights/flight_003_real.csv: row 3"):
+        load_crazyflie(packed)
+    (packed / "flights.tar.xz").write_bytes(b"not an archive")
+    with pytest.raises(TelemetryError, match=r"flights.tar.xz: not a readable tar archive"):
+        load_crazyflie(packed)
 
 
 def test_csv_mapping_units_and_errors(tmp_path: Path) -> None:

@@ -11,7 +11,9 @@ Sources:
   in time order and longitude/latitude become local metres. A single file of that layout is
   read on its own (its phase from its name, ``unknown`` when the name does not say).
 * ``crazyflie``: the Crazyflie 2.0 battery data (Craciun, CC BY-SA 4.0), one
-  ``flight_NNN_real.csv`` per flight, 10 ms rows, voltage only (a folder, or one such file).
+  ``flight_NNN_real.csv`` per flight, 10 ms rows, voltage only (a folder, one such file, or a
+  ``flights.tar.xz`` archive of them, which is how ``data/crazyflie`` ships: it is read in
+  memory, never unpacked to disk).
 * ``csv``: any CSV (one file per flight, or a ``flight`` column) with a column mapping and units.
 * ``sim``: the simulator's telemetry logs, which are CSVs in the schema's own column names
   (written by :func:`write_csv`).
@@ -25,6 +27,8 @@ any model sees it.
 from __future__ import annotations
 
 import csv
+import io
+import tarfile
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -93,19 +97,24 @@ SCHEMA_COLUMNS = {
 
 
 def read_table(
-    path: Path, numeric: Iterable[str], text: Iterable[str] = (), optional: Iterable[str] = ()
+    path: Path | str, numeric: Iterable[str], text: Iterable[str] = (),
+    optional: Iterable[str] = (), content: bytes | None = None,
 ) -> dict[str, np.ndarray]:
     """Read the named columns of a CSV; numeric ones as float64, text ones as str arrays.
 
     ``optional`` numeric columns are read (and checked) when the header has them, and left out
-    of the result otherwise. Raises a one-line :class:`TelemetryError` for an unreadable or empty
-    file, a missing column, a short row, or a cell that is not a finite number (naming its line
-    and column).
+    of the result otherwise. ``content`` is the file's bytes when they come from an archive
+    (``path`` then only names them in errors). Raises a one-line :class:`TelemetryError` for an
+    unreadable or empty file, a missing column, a short row, or a cell that is not a finite
+    number (naming its line and column).
     """
     numeric, text = list(numeric), list(text)
     try:
-        with open(path, newline="") as fh:
-            rows = list(csv.reader(fh))
+        if content is not None:
+            rows = list(csv.reader(io.StringIO(content.decode("utf-8"), newline="")))
+        else:
+            with open(path, newline="") as fh:
+                rows = list(csv.reader(fh))
     except OSError as exc:
         raise TelemetryError(f"{path}: cannot read ({exc.strerror or exc})") from exc
     except (UnicodeDecodeError, csv.Error) as exc:
@@ -286,31 +295,56 @@ CRAZYFLIE_DT_S = 0.01  # one row every 10 ms (dataset README)
 CRAZYFLIE_COLUMNS = ("x_estimate", "y_estimate", "z_estimate", "battery_voltage")
 
 
-def load_crazyflie(directory: str | Path) -> list[Flight]:
-    """Flights from ``flight_NNN_real.csv`` files in ``directory`` or ``directory/flights``, or
-    from one such file."""
-    directory = Path(directory)
+CRAZYFLIE_ARCHIVE = "flights.tar.xz"
+
+
+def _crazyflie_archive(archive: Path) -> list[tuple[str, bytes]]:
+    """``(name, bytes)`` of every ``flight_*_real.csv`` in a tar archive, in name order."""
+    try:
+        with tarfile.open(archive) as tar:
+            members = sorted((m for m in tar.getmembers() if m.isfile()
+                              and Path(m.name).name.startswith("flight_")
+                              and m.name.endswith("_real.csv")), key=lambda m: m.name)
+            return [(f"{archive}:{m.name}", tar.extractfile(m).read()) for m in members]
+    except (OSError, tarfile.TarError, EOFError) as exc:
+        raise TelemetryError(f"{archive}: not a readable tar archive ({exc})") from exc
+
+
+def _crazyflie_sources(directory: Path) -> list[tuple[str, bytes | None]]:
+    """Where the flights are: ``(name, bytes or None to read the file)``, in name order."""
     if directory.is_file():
-        paths = [directory]
-    elif not directory.is_dir():
+        if directory.name.endswith((".tar.xz", ".tar.gz", ".tar")):
+            return _crazyflie_archive(directory)
+        return [(str(directory), None)]
+    if not directory.is_dir():
         raise TelemetryError(f"{directory}: not a directory")
-    else:
-        base = directory / "flights" if (directory / "flights").is_dir() else directory
-        paths = sorted(base.glob("flight_*_real.csv"))
-    if not paths:
+    base = directory / "flights" if (directory / "flights").is_dir() else directory
+    paths = sorted(base.glob("flight_*_real.csv"))
+    if not paths and (directory / CRAZYFLIE_ARCHIVE).is_file():
+        return _crazyflie_archive(directory / CRAZYFLIE_ARCHIVE)
+    return [(str(path), None) for path in paths]
+
+
+def load_crazyflie(directory: str | Path) -> list[Flight]:
+    """Flights from ``flight_NNN_real.csv`` files in ``directory`` or ``directory/flights``, from
+    ``directory/flights.tar.xz``, from such an archive, or from one such file."""
+    directory = Path(directory)
+    sources = _crazyflie_sources(directory)
+    if not sources:
         raise TelemetryError(f"{directory}: no flight_*_real.csv files found")
     out = []
-    for path in paths:
-        table = read_table(path, CRAZYFLIE_COLUMNS)
+    for name, content in sources:
+        path = Path(name.rsplit(":", 1)[-1]) if content is not None else Path(name)
+        table = read_table(name, CRAZYFLIE_COLUMNS, content=content)
         n = len(table["battery_voltage"])
         if n < 2:
-            raise TelemetryError(f"{path}: fewer than 2 data rows")
+            raise TelemetryError(f"{name}: fewer than 2 data rows")
         time = CRAZYFLIE_DT_S * np.arange(n)
         pos = np.stack([table["x_estimate"], table["y_estimate"], table["z_estimate"]], axis=1)
         pos = pos - pos[0]
-        velocity = _velocity_from_position(time, pos, str(path), path.stem)
+        velocity = _velocity_from_position(time, pos, name, path.stem)
         check_physical(
-            str(path),
+            name,
             time,
             velocity,
             table["battery_voltage"],
@@ -326,7 +360,7 @@ def load_crazyflie(directory: str | Path) -> list[Flight]:
                 payload_kg=np.zeros(n),
                 signal=table["battery_voltage"],
                 signal_kind="voltage",
-                source=str(path),
+                source=name,
             )
         )
     return out
@@ -552,9 +586,12 @@ def detect_format(path: str | Path) -> str:
     if path.is_dir():
         if any((path / f"telemetry_{n}.csv").exists() for n, _ in M100_PHASE_FILES):
             return "m100"
-        if list(path.glob("flight_*_real.csv")) or list(path.glob("flights/flight_*_real.csv")):
+        if (list(path.glob("flight_*_real.csv")) or list(path.glob("flights/flight_*_real.csv"))
+                or (path / CRAZYFLIE_ARCHIVE).is_file()):
             return "crazyflie"
     elif path.is_file():
+        if path.name.endswith((".tar.xz", ".tar.gz", ".tar")):
+            return "crazyflie"
         if m100_phase_of(path):
             return "m100"
         if path.name.startswith("flight_") and path.name.endswith("_real.csv"):
