@@ -1,8 +1,8 @@
-"""The table of an agent's acceptance evaluations (issue 14) beside the planner's, with ratios.
+"""The table of an agent's evaluations beside the planner's, with ratios: E1-E4, recharge,
+dense and many_targets, as ``benchmarks/shipped_agent_eval.sh`` flies them.
 
-    python benchmarks/agent_table.py results/shipped_agent_governor
-    python benchmarks/agent_table.py results/issue14/governor_tour_prune \
-        results/shipped_agent/planner
+    python benchmarks/agent_table.py results/shipped_eahrl_governor
+    python benchmarks/agent_table.py runs/my_eval results/shipped_eahrl/planner
 
 Reads OUT/<env>.json (``eahrl evaluate --json``) and the planner's, from OUT/planner or the
 folder given second; prints the Markdown table of the README.

@@ -1,7 +1,6 @@
 """Wall time of the battery predictor's Table 4 grid (6 settings x grouped 5-fold CV x 50 epochs).
 
-    python benchmarks/battery_grid.py --data ../shared/data/m100 --json \
-        --out results/battery_grid.json
+    python benchmarks/battery_grid.py --data data/m100 --json --out results/battery/grid.json
 
 Runs exactly what ``eahrl battery fit`` runs for the grid (same code path, same defaults), with
 every CPU core exposed as a JAX device, and prints the wall time, the devices, the data size
@@ -18,11 +17,13 @@ import os
 import platform
 import sys
 import time
+from pathlib import Path
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default="../shared/data/m100")
+    ap.add_argument("--data", default=str(Path(__file__).resolve().parents[1] / "data" / "m100"),
+                    help="default: the repository's data/m100")
     ap.add_argument("--format", default="m100")
     ap.add_argument("--stride", type=int, default=1)
     ap.add_argument("--epochs", type=int, default=50)

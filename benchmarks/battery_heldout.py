@@ -2,8 +2,8 @@
 `eahrl battery evaluate` on flights the fit never saw, beside persistence and the linear trend.
 
     python benchmarks/battery_heldout.py --dataset crazyflie \
-        --out results/battery_heldout_crazyflie.json
-    python benchmarks/battery_heldout.py --dataset m100 --out results/battery_heldout_m100.json
+        --out results/battery/heldout_crazyflie.json
+    python benchmarks/battery_heldout.py --dataset m100 --out results/battery/heldout_m100.json
 
 Crazyflie: every 5th flight (in file order) is held out, the fit sees the other four fifths.
 M100 (6 flights): leave one flight out, six times (a fit on five flights, grouped 5-fold CV
@@ -25,10 +25,12 @@ import os
 import shlex
 import subprocess
 import sys
+import tarfile
 import tempfile
 import time
 from pathlib import Path
 
+REPO = Path(__file__).resolve().parents[1]
 
 def _run(cmd: list[str], log) -> tuple[str, float]:
     log.write(f"$ {shlex.join(cmd)}\n")
@@ -128,6 +130,24 @@ def _pool(runs: list[dict]) -> dict:
     return out
 
 
+def _crazyflie_reals(data: Path, work: Path) -> list[Path]:
+    """The ``flight_*_real.csv`` files of ``data`` (or ``data/flights``) in name order; from
+    ``data/flights.tar.xz`` (how ``data/crazyflie`` ships), unpacked into ``work``, if none."""
+    base = data / "flights" if (data / "flights").is_dir() else data
+    reals = sorted(base.glob("flight_*_real.csv"))
+    archive = data / "flights.tar.xz"
+    if reals or not archive.is_file():
+        return reals
+    unpacked = work / "flights"
+    unpacked.mkdir()
+    with tarfile.open(archive) as tar:
+        for m in tar.getmembers():
+            name = Path(m.name).name
+            if m.isfile() and name.startswith("flight_") and name.endswith("_real.csv"):
+                (unpacked / name).write_bytes(tar.extractfile(m).read())
+    return sorted(unpacked.glob("flight_*_real.csv"))
+
+
 def _m100_subset(src: Path, dst: Path, keep: set[str]) -> None:
     dst.mkdir(parents=True)
     for phase in ("takeoff", "cruise", "landing"):
@@ -151,20 +171,20 @@ def _m100_flights(src: Path) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dataset", choices=("crazyflie", "m100"), required=True)
-    ap.add_argument("--data", default=None, help="default ../shared/data/<dataset>")
+    ap.add_argument("--data", default=None,
+                    help="default: the repository's data/<dataset>")
     ap.add_argument("--every", type=int, default=5, help="Crazyflie: hold out every n-th flight")
     ap.add_argument("--fit-args", default="", help="extra `battery fit` options (quoted)")
     ap.add_argument("--out", default=None, help="write the JSON document here (atomically)")
     args = ap.parse_args()
-    data = Path(args.data or f"../shared/data/{args.dataset}").resolve()
+    data = Path(args.data or REPO / "data" / args.dataset).resolve()
     fit_args = shlex.split(args.fit_args)
     work = Path(tempfile.mkdtemp(prefix=f"heldout_{args.dataset}_"))
     log = open(work / "log.txt", "w")  # noqa: SIM115 - kept open for the whole run
     t0 = time.perf_counter()
     runs = []
     if args.dataset == "crazyflie":
-        base = data / "flights" if (data / "flights").is_dir() else data
-        reals = sorted(base.glob("flight_*_real.csv"))
+        reals = _crazyflie_reals(data, work)
         test = reals[:: args.every]
         fit_dir, test_dir = work / "fit", work / "test"
         for d, files in ((fit_dir, [p for p in reals if p not in test]), (test_dir, test)):

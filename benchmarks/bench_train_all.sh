@@ -1,15 +1,15 @@
 #!/usr/bin/env bash
 # `eahrl bench train` for every registered algorithm on `train`, one after the other, into
-# OUT/<algo>.json (issue 15: the loop against its own bare updates; docs/rl.md):
-#   benchmarks/bench_train_all.sh results/bench_train
+# OUT/<algo>.json (the loop against its own bare updates; docs/rl.md):
+#   benchmarks/bench_train_all.sh results/speed/bench_train
 # Run it on an otherwise idle machine: each JSON records the load average at its start and
 # end. About 3-5 minutes per algorithm on 2 cores. EAHRL=path/to/eahrl overrides the CLI.
 # PINNED=1 runs them as `eahrl reproduce --budget paper --jobs 2` runs its units: two at a time
 # (eahrl beside hac, then sac beside sac_her), each on a core of its own (--cpu-threads 1),
 # with the paper budget's 1,000,000-transition buffer:
-#   PINNED=1 benchmarks/bench_train_all.sh results/bench_train/pinned
-# CHUNKS=N times N chunks per algorithm instead of the CLI's default (8 since the eleventh
-# session, 4 before; docs/rl.md, "Eight chunks").
+#   PINNED=1 benchmarks/bench_train_all.sh results/speed/bench_train/pinned
+# CHUNKS=N times N chunks per algorithm instead of the CLI's default of 8 (docs/rl.md,
+# "Eight chunks").
 set -euo pipefail
 OUT=$1; E=${EAHRL:-$(dirname "$0")/../.venv/bin/eahrl}
 mkdir -p "$OUT"

@@ -1,8 +1,8 @@
 """SAC on Pendulum side by side: eahrl's JAX loop, SBX and Stable-Baselines3, one run.
 
     /tmp/peers/bin/python benchmarks/sac_peers.py --steps 20000 --repeats 2 \\
-        --eahrl .venv/bin/eahrl --parallel 2 --out results/sac_peers.json
-    .venv/bin/python benchmarks/sac_peers.py --plot results/sac_peers.json \\
+        --eahrl .venv/bin/eahrl --parallel 2 --out results/peers/sac_peers.json
+    .venv/bin/python benchmarks/sac_peers.py --plot results/peers/sac_peers.json \\
         --figure docs/figures/sac_pendulum_curve.png
 
 Run it with a Python that has ``sbx-rl`` and ``stable-baselines3`` installed (they are not
@@ -310,7 +310,7 @@ def plot(json_path: str, figure: str) -> None:
         label = None if r["agent"] in seen else labels[r["agent"]]
         seen.add(r["agent"])
         ax.plot(steps, returns, color=colors[r["agent"]], alpha=0.8, label=label)
-    ax.axhline(-250, color="grey", ls=":", lw=1, label="-250 (issue 4 bar)")
+    ax.axhline(-250, color="grey", ls=":", lw=1, label="-250 (swing-up threshold)")
     ax.set_xlabel("environment steps")
     ax.set_ylabel("training episode return\n(mean per 1000 steps)")
     ax.set_title(f"SAC on Pendulum-v1, seeds 0-{data['repeats'] - 1} (one run each)",

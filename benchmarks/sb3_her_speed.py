@@ -1,7 +1,8 @@
 """Stable-Baselines3 SAC + HER on ``eahrl/SarDeliveryGoal-v0`` against plain SB3 SAC on a Box
-environment with the same observation size, side by side in one run (project issue 13).
+environment with the same observation size, side by side in one run.
 
-    /tmp/sb3venv/bin/python benchmarks/sb3_her_speed.py --steps 2000 --out results/sb3_her.json
+    /tmp/sb3venv/bin/python benchmarks/sb3_her_speed.py --steps 2000 \\
+        --out results/peers/sb3_her_speed.json
 
 Run it with a Python that has ``stable-baselines3`` (the ``sb3`` extra: ``pip install -e
 .[sb3]``; torch is not an eahrl dependency, so e.g. a separate venv).
@@ -15,7 +16,7 @@ per step, ``learning_starts`` 100 random steps first), same number of steps:
   ``observation`` (17) + ``achieved_goal`` (2) + ``desired_goal`` (2) = 21 inputs.
 - ``plain``: ``MlpPolicy`` with the plain ``ReplayBuffer`` on :class:`PlainBoxEnv`, a NumPy
   random walk with a Box observation of the same 21 floats and near-zero step cost: SAC's own
-  speed, the bar.
+  speed, the reference.
 - ``flat`` (``--flat``): ``MlpPolicy`` on the goal env wrapped in Gymnasium's
   ``FlattenObservation``: the same simulator without HER, to split the cost between the
   simulator step and HER's relabelling.

@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
-# Fly a shipped (or exported) agent and the planner on the acceptance missions of issue 14:
+# Fly a shipped (or exported) agent and the planner on the shipped agents' evaluation missions:
 # E1-E4 and recharge (500 seeded missions each, seeds 0-499), and the two checks beyond the
-# presets, dense and many_targets (200 each), then print the table of results/... with ratios.
-#   benchmarks/shipped_agent_eval.sh eahrl results/shipped_agent
-#   benchmarks/shipped_agent_eval.sh eahrl-governor results/shipped_agent_governor
+# presets, dense and many_targets (200 each), then print the table of OUT with ratios
+# (benchmarks/agent_table.py). The planner's files in OUT/planner are kept when present.
+#   benchmarks/shipped_agent_eval.sh eahrl results/shipped_eahrl
+#   benchmarks/shipped_agent_eval.sh eahrl-governor results/shipped_eahrl_governor
 # About 2-4 minutes per agent on 2 cores. EAHRL=path/to/eahrl overrides the CLI used.
 set -euo pipefail
 NAME=$1; OUT=$2; E=${EAHRL:-$(dirname "$0")/../.venv/bin/eahrl}

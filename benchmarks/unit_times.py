@@ -1,12 +1,13 @@
-"""Where a reproduction's wall time went, unit by unit, over all its starts.
+"""Where a reproduction's wall time went, unit by unit, over every invocation that made it.
 
-    python benchmarks/unit_times.py results/paper/start1.log results/paper/start2.log ...
+    python benchmarks/unit_times.py results/paper/start*.log
 
-Reads the progress lines that ``eahrl reproduce`` prints to stderr (``[3/15] train sac seed 0:
-resumed in 347 s``), one log per start, and prints a Markdown table: each unit's seconds in
-each start (``kept`` where a start found it finished) and its total. A unit a start was
-stopped in the middle of is not in that start's log, so its seconds there are missing and
-the table marks it ``cut``: its total undercounts by that part.
+A reproduction that was stopped and resumed (the same ``eahrl reproduce`` command again) has
+one stderr log per invocation. This reads the progress lines of each (``[3/15] train sac seed
+0: resumed in 347 s``), in the order given, and prints a Markdown table: each unit's seconds in
+each log (``kept`` where that invocation found it finished) and its total. A unit that an
+invocation was stopped in the middle of is not in that log, so its seconds there are missing
+and the table marks it ``cut``: its total undercounts by that part.
 """
 
 from __future__ import annotations
@@ -30,21 +31,21 @@ def read(log: Path) -> dict[str, tuple[str, int | None]]:
 
 
 def table(logs: list[Path]) -> str:
-    starts = [read(log) for log in logs]
-    names = list(dict.fromkeys(u for s in starts for u in s))
-    header = ["unit", *(f"start {i + 1}" for i in range(len(logs))), "total s"]
+    parts = [read(log) for log in logs]
+    names = list(dict.fromkeys(u for s in parts for u in s))
+    header = ["unit", *(f"log {i + 1}" for i in range(len(logs))), "total s"]
     lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
     for name in names:
         cells, total, resumed = [], 0, False
-        for start in starts:
-            status, seconds = start.get(name, (None, None))
+        for part in parts:
+            status, seconds = part.get(name, (None, None))
             resumed |= status == "resumed"
             if seconds is not None:
                 total += seconds
                 cells.append(f"{seconds:,} ({status})")
             else:
                 cells.append(status or "-")
-        # a unit first logged as resumed began in a start that was stopped while it ran
+        # a unit first logged as resumed began in an invocation that was stopped while it ran
         cut = " + cut" if resumed else ""
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {total:,}{cut} |")
     return "\n".join(lines)
@@ -52,5 +53,5 @@ def table(logs: list[Path]) -> str:
 
 if __name__ == "__main__":
     if len(sys.argv) < 2:
-        sys.exit("usage: python benchmarks/unit_times.py START1.log [START2.log ...]")
+        sys.exit("usage: python benchmarks/unit_times.py LOG [LOG ...]")
     print(table([Path(a) for a in sys.argv[1:]]))

@@ -1,4 +1,4 @@
-"""`eahrl reproduce --budget smoke` end to end (once per session), resume, shipped agents, Ray.
+"""`eahrl reproduce --budget smoke` end to end (once for the module), resume, shipped agents, Ray.
 
 The smoke reproduction trains every algorithm for two short episodes, on one seed (the
 tables' means over several seeds are checked on made-up evaluations below: a second seed
@@ -26,7 +26,7 @@ from eahrl.cli import app
 from eahrl.experiments.protocol import RECHARGE_ENVS, TEST_ENVS
 from eahrl.experiments.reproduce import ALGOS, VARIANTS, run_dir
 
-ROWS = ALGOS + tuple(VARIANTS)  # the four and the governor row (issue 14)
+ROWS = ALGOS + tuple(VARIANTS)  # the four and the governor row
 
 runner = CliRunner()
 SMOKE_SEEDS = ("--seeds", "1")
@@ -79,7 +79,7 @@ def test_tables_cover_every_algorithm_and_environment(smoke):
     assert all(planner[("success_rate", env)] > 0.5 for env in TEST_ENVS)
     assert all(0 <= float(r["mean"]) <= 1 for r in t6 + t5
                if r["metric"].endswith("_rate") and r["mean"] != "nan")
-    # the recharge column (issue 14): every algorithm and the planner flew it
+    # the recharge column: every algorithm and the planner flew it
     for algo in ROWS:
         assert (smoke / "eval" / algo / "seed0" / f"{RECHARGE_ENVS[0]}.json").exists()
     report = (smoke / "report.md").read_text()

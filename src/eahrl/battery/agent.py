@@ -1,4 +1,4 @@
-"""What the agents ask the battery predictor (brief part 3, issue deliverable 4).
+"""What the agents ask the battery predictor (brief part 3).
 
 Two questions, both pure JAX functions of a :class:`~eahrl.battery.model.Predictor` (a pytree),
 batched and jit-compatible:

@@ -36,7 +36,7 @@ from jax.sharding import PartitionSpec as P
 from eahrl.battery.features import INPUT_CONFIGS, SIGNAL, Windows, grouped_folds
 from eahrl.battery.model import BiLSTM, Config, Norm, Predictor, apply, init_params_many
 
-#: The paper's Table 4 grid, completed to the full 2 x 3 product the issue asks for.
+#: The paper's Table 4 grid, completed to the full 2 x 3 product.
 GRID = tuple((d, lr) for d in (0.2, 0.5) for lr in (0.01, 0.001, 0.0001))
 #: The paper's Table 4 as published (dropout, lr, batch, mean MSE, mean RMSE); 0.2/0.01 absent.
 PAPER_TABLE4 = (

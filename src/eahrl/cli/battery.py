@@ -42,7 +42,7 @@ def use_all_cpu_cores() -> int:
     """Expose every CPU core this process may use (its affinity, e.g. under ``taskset``) as a
     JAX device, so the stacked fits split across cores (XLA runs these small recurrent matmuls
     on one thread per device). Only possible before JAX has run
-    anything in this process (importing ``eahrl`` does run JAX today), otherwise it keeps what
+    anything in this process (importing ``eahrl`` already runs JAX), otherwise it keeps what
     there is; ``JAX_NUM_CPU_DEVICES=N`` in the environment always works. Returns the count."""
     import jax
 
@@ -81,7 +81,7 @@ def fit(
             "--grid/--no-grid",
             help="Run the paper's Table 4 grid (dropout 0.2/0.5 x lr 0.01/0.001/0.0001) on the "
             "chosen inputs and keep the best (slow: 6 settings x the folds); --no-grid (the "
-            "default since issue 17) trains the paper's chosen setting (dropout 0.5, lr 0.001), "
+            "default) trains the paper's chosen setting (dropout 0.5, lr 0.001), "
             "still choosing the inputs by CV.",
         ),
     ] = False,

@@ -54,7 +54,7 @@ def register(app: typer.Typer) -> None:
         = None,
         reference: Annotated[Path | None, typer.Option(
             help="With --dry-run: a reproduction's runs folder whose metrics.csv give the "
-                 "steps per episode (default: the committed results/reproduction/runs; "
+                 "steps per episode (default: the committed results/small_budget/runs; "
                  "without one, the scenario's max_steps).")] = None,
         as_json: Annotated[bool, typer.Option(
             "--json", help="With --dry-run: print the projection as JSON (a run always "

@@ -166,7 +166,7 @@ def measure_bench(plan: Plan, log: Callable[[str], None] = lambda line: None,
 
 def default_reference_dir() -> Path | None:
     """The committed small-budget reproduction's runs beside the package's source, if any."""
-    folder = Path(__file__).resolve().parents[3] / "results" / "reproduction" / "runs"
+    folder = Path(__file__).resolve().parents[3] / "results" / "small_budget" / "runs"
     return folder if folder.is_dir() else None
 
 

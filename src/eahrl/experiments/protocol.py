@@ -43,17 +43,17 @@ governor as its one addition (the governor row, :data:`VARIANTS`, adds four sett
 so it cannot say what the governor alone buys)."""
 GOVERNOR_RECIPE = ("governor=true", "energy_price=per_metre", "adaptive_margin=false",
                    "tour_prune=0.02", "turn_cap=true")
-"""The shipped governor agent's settings (README, issue 14): the lidar speed governor with its
+"""The shipped governor agent's settings (README): the lidar speed governor with its
 turn cap, λ per metre, the fixed margin and the pruned delivery order."""
 VARIANTS = {
     "eahrl_governor": Ablation("eahrl", GOVERNOR_RECIPE, "Proposed HRL + governor"),
 }
-"""Beyond the paper: the proposed method as the governor agent is trained (issue 14), its own
+"""Beyond the paper: the proposed method as the governor agent is trained, its own
 row in every reproduction beside the four algorithms (on the same ``train`` scenario)."""
 EXTENSIONS = {**ABLATIONS, **VARIANTS}
 TEST_ENVS = ("E1", "E2", "E3", "E4")
 RECHARGE_ENVS = ("recharge",)
-"""Evaluated beside E1-E4 (issue 14): missions that need a recharge (5 x 75 g, half charge),
+"""Evaluated beside E1-E4: missions that need a recharge (5 x 75 g, half charge),
 which the paper's tests never do. Its own table; no paper figures."""
 EVAL_ENVS = TEST_ENVS + RECHARGE_ENVS
 TEST_SEED = 0
@@ -83,7 +83,7 @@ class Budget:
     train_eval_missions: int
     """Seeded missions of the ``train`` scenario per evaluation during training."""
     test_missions: int
-    """Seeded missions per test environment E1-E4 (Table 6; the issue asks for >= 500)."""
+    """Seeded missions per test environment E1-E4 (Table 6)."""
     seeds: int
     """Default number of seeds (paper: 3)."""
     learning_starts: int = 100
@@ -133,18 +133,17 @@ BUDGETS: dict[str, Budget] = {
     "smoke": Budget(episodes=2, eval_at=(1,), train_eval_missions=10, test_missions=10,
                     seeds=2, learning_starts=100, buffer_size=5_000, chunk_steps=250,
                     checkpoint_every=1, switch_min_episodes=1),
-    # What fits this project's 2-core CPU in one session: 1500 episodes per run for all four
-    # on one data protocol (issue 13: same episodes, 4 lanes, one update per vector step,
-    # warm-up in environment steps), the Table 5 points scaled to 20 % and 50 % of the run,
-    # 500 test missions per environment.
+    # Sized for a 2-core CPU: 1500 episodes per run for all four on one data protocol (same
+    # episodes, 4 lanes, one update per vector step, warm-up in environment steps), the
+    # Table 5 points scaled to 20 % and 50 % of the run, 500 test missions per environment.
     "small": Budget(episodes=1500, eval_at=(300, 750), train_eval_missions=100,
                     test_missions=500, seeds=3, learning_starts=1000, buffer_size=300_000,
                     checkpoint_every=100, switch_min_episodes=300, n_envs=4),
     # The paper's protocol (section 5.3, Table 2): 10,000 episodes, Table 5 points, 3 seeds,
-    # on the same data protocol as `small` (issue 15): 4 lanes per seed, one update per vector
-    # step, a warm-up of 1,000 environment steps. One core per unit (issue 15): the same
-    # bits with any --jobs, and two units pinned one core each train 6-9 % faster per chunk
-    # than two that share both (docs/rl.md, "One core per unit").
+    # on the same data protocol as `small`: 4 lanes per seed, one update per vector step, a
+    # warm-up of 1,000 environment steps. One core per unit: the same bits with any --jobs,
+    # and two units pinned one core each train 6-9 % faster per chunk than two that share
+    # both (docs/rl.md, "One core per unit").
     "paper": Budget(episodes=10_000, eval_at=(2000, 5000), train_eval_missions=200,
                     test_missions=500, seeds=3, learning_starts=1000, n_envs=4,
                     cpu_threads=1),

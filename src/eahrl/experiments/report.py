@@ -160,7 +160,7 @@ def load_evals(out: Path, plan) -> dict:
             for env in EVAL_ENVS:
                 path = eval_dir(out, algo, seed) / f"{env}.json"
                 if not path.exists() and env in RECHARGE_ENVS:
-                    continue  # evaluations from before issue 14 have none: its table says so
+                    continue  # evaluations older than the preset have none: its table says so
                 if not path.exists():
                     raise ValueError(f"{path}: missing (the evaluation did not finish)")
                 evals.setdefault(algo, {}).setdefault(seed, {})[env] = json.loads(
@@ -290,7 +290,7 @@ ABLATION_METRICS = ("success_rate", "collision_rate", "depletion_rate", "energy_
 
 
 def ablation_table(out: Path, plan, evals: dict) -> str | None:
-    """What each part of the proposed method buys (issue 15): per ablation row, success,
+    """What each part of the proposed method buys: per ablation row, success,
     collisions, depletions and energy against the planner on each of E1-E4 (mean over seeds),
     their mean over the four, and that mean's difference from the full method's. None when
     the plan has no ablation rows or no full ``eahrl`` row to compare them with."""
@@ -342,7 +342,7 @@ RECHARGE_METRICS = ("success_rate", "collision_rate", "depletion_rate", "recharg
 
 
 def recharge_table(plan, evals: dict) -> str:
-    """The ``recharge`` column (issue 14): success, crashes, depletions, recharges per
+    """The ``recharge`` column: success, crashes, depletions, recharges per
     mission and energy against the planner, per algorithm (mean over seeds), planner last."""
     header = ["env", "algorithm", "success %", "collisions %", "depletions %",
               "recharges / mission", "energy / planner's"]
@@ -351,7 +351,7 @@ def recharge_table(plan, evals: dict) -> str:
         planner = evals["planner"][None].get(env)
         flown = all(env in result for algo in plan.algos for result in evals[algo].values())
         if planner is None or not flown:
-            return (f"Not evaluated: these evaluations predate the `{env}` preset (issue 14); "
+            return (f"Not evaluated: these evaluations predate the `{env}` preset; "
                     f"a fresh `eahrl reproduce` run flies it.\n")
         planner_energy = planner.get("energy_per_delivery_wh")
         for algo in list(plan.algos) + ["planner"]:
@@ -523,7 +523,7 @@ def energy_figure(out: Path, plan, evals: dict) -> str:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.2))
+    fig, ax = plt.subplots(figsize=(8.4, 4.2), layout="constrained")
     width = 0.8 / len(plan.algos)
     for k, algo in enumerate(plan.algos):
         means, lows, highs = [], [], []
@@ -540,11 +540,12 @@ def energy_figure(out: Path, plan, evals: dict) -> str:
             if not math.isfinite(m):
                 ax.text(xi, 0.02, "n/a", ha="center", fontsize=7, rotation=90)
     ax.axhline(1.0, color="k", lw=1, ls="--", label="planner")
-    ax.axhline(1.25, color="k", lw=0.8, ls=":", label="1.25 x planner (issue 6 bound)")
+    ax.axhline(1.25, color="k", lw=0.8, ls=":", label="1.25 × planner")
     ax.set_xticks(np.arange(len(TEST_ENVS)), TEST_ENVS)
     ax.set_ylabel("energy per delivery / planner's")
     ax.set_title("energy of each algorithm relative to the planner", fontsize=10)
-    ax.legend(fontsize=7)
+    # outside the axes, on the right: a legend inside would hide some of the bars
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1), frameon=False)
     ax.grid(alpha=0.3, axis="y")
     return _save(fig, out / "energy_vs_planner.png")
 

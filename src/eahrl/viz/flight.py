@@ -85,20 +85,22 @@ def fly_and_draw(scenario_name: str, seed: int, policy_name: str, out: Path,
     path = np.vstack([np.asarray(first.position)[None], np.asarray(infos["position"])[alive, 0]])
     battery = np.concatenate([[float(first.battery_wh)], np.asarray(infos["battery_wh"])[alive, 0]])
     times = np.concatenate([[0.0], np.asarray(infos["time_s"])[alive, 0]])
-    waypoints = None
+    waypoints, waypoints_label = None, "planned path"
     if policy_name == "planner":
         from eahrl.planner import plan_mission
 
         waypoints = plan_mission(first, params).waypoints
     elif policy.upper_goal is not None:
         waypoints = upper_choices(policy, params, keys[0])
+        waypoints_label = "upper level's goals, in order"
     outcomes = mission_outcomes(final, infos)
     summary = summarise(outcomes)
     outcome = OUTCOME_WORDS[END_CAUSES[int(outcomes["end"][0])]]
     title = (f"{scenario.name}, seed {seed}, {policy_name}: {outcome}; "
              f"{summary['mean_energy_wh']:.2f} Wh, {summary['mean_path_length_m']:.0f} m, "
              f"{summary['mean_mission_time_s']:.0f} s")
-    save_figure(mission_figure(first, last, params, path, battery, times, waypoints, title), out)
+    save_figure(mission_figure(first, last, params, path, battery, times, waypoints, title,
+                               waypoints_label=waypoints_label), out)
     summary.update(scenario=scenario.name, seed=seed, policy=policy_name, outcome=outcome,
                    figure=str(out))
     return summary
