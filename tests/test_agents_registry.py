@@ -111,7 +111,7 @@ def test_ablations_and_budgets_are_config_overrides_of_registered_algorithms():
         assert config != get_algorithm(ablation.algo).build_config()
     command = train_command("eahrl_no_her", 1, BUDGETS["small"], "out")
     assert command[command.index("--set") + 1] == "use_her=false"
-    # one data protocol: every algorithm gets the budget's lanes and episodes (issue 13)
+    # one data protocol: every algorithm gets the budget's lanes and episodes
     small = {algo: BUDGETS["small"].settings(algo) for algo in ALGORITHMS}
     assert {s["n_envs"] for s in small.values()} == {4}
     assert {s["episodes"] for s in small.values()} == {1500}

@@ -1,4 +1,4 @@
-"""Issue 17: `battery fit` with its defaults beats the naive baselines on flights it never saw;
+"""`battery fit` with its defaults beats the naive baselines on flights it never saw;
 progress is reported off a terminal; the model file records how it was chosen; derived
 flight-state inputs are right and differentiable; old and foreign model files."""
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -27,7 +25,7 @@ from eahrl.agents.goal_conditioned import reached_batch, sample_llc
 from eahrl.rl.bench import random_batch
 from eahrl.rl.buffer import HERConfig, Transition, buffer_add, buffer_init
 from eahrl.rl.driver import LoopConfig
-from eahrl.rl.sac import SACConfig
+from eahrl.rl.sac import SAC, SACConfig
 from eahrl.sim.core import reset, step
 from eahrl.sim.observations import N_CANDIDATES
 from eahrl.sim.scenarios import Scenario
@@ -58,9 +56,17 @@ def test_candidate_scores_are_shared_and_order_free():
     assert budget_obs(obs, jnp.int32(3)).shape == (BUDGET_OBS,)
 
 
+class _AllRowsSAC(CandidateSAC):
+    """The same HLC with the core's critic loss: every candidate's row through the critics,
+    the taken one's Q picked out."""
+
+    def _q_taken(self, critic_params, obs, action):
+        return SAC._q_taken(self, critic_params, obs, action)
+
+
 def test_critic_on_the_taken_row_is_the_same_q_and_update_as_on_all_rows():
-    all_rows = CandidateSAC(SMALL, obs_dim=HLC_OBS, n_actions=N_CANDIDATES)
-    taken = replace(all_rows, taken_row=True)
+    taken = CandidateSAC(SMALL, obs_dim=HLC_OBS, n_actions=N_CANDIDATES)
+    all_rows = _AllRowsSAC(SMALL, obs_dim=HLC_OBS, n_actions=N_CANDIDATES)
     state = all_rows.init(jax.random.PRNGKey(0))
     batch = random_batch(all_rows, 8, jax.random.PRNGKey(1))
     q_all = all_rows.critic.apply(state.critic_params, batch.obs)  # [2, B, K]

@@ -1,6 +1,6 @@
-"""Issue 14's fixes to the proposed method: λ per metre, B_est around obstacles, the switch in
-Wh, the HLC's entropy target, the landing on the station, and refusing runs from before
-them."""
+"""The proposed method's energy and choice details: λ per metre, B_est around obstacles, the
+switch in Wh, the HLC's entropy target, the landing on the station, and how saved runs from
+before these settings load."""
 
 from __future__ import annotations
 
@@ -98,9 +98,9 @@ def test_hlc_entropy_target_is_below_uniform():
     assert cfg.llc.target_entropy_scale == pytest.approx(0.98)  # the LLC is continuous anyway
 
 
-def test_runs_from_before_issue_14_load_as_they_were():
-    """An older config.json lacks the issue-14 fields: it is rebuilt with the straight-line
-    B_est, λ per step and no governor, whatever today's defaults are."""
+def test_runs_from_before_the_governor_load_as_they_were():
+    """A config.json without the governor, detour and per-metre settings is rebuilt with the
+    straight-line B_est, λ per step and no governor, whatever the defaults are."""
     old = check_description({"config": {"horizon": 20}})
     assert old["config"] == {"horizon": 20, "path_estimate": "straight",
                              "energy_price": "per_step", "governor": False}
@@ -109,6 +109,19 @@ def test_runs_from_before_issue_14_load_as_they_were():
     trainer = ALGORITHM.from_description({
         "config": {}, "scenario": SCENARIO.to_dict(), "n_envs": 1, "chunk_steps": 10})
     assert trainer.config.path_estimate == "straight" and not trainer.config.governor
+
+
+def test_a_saved_taken_row_setting_loads_and_the_all_rows_loss_is_refused():
+    """``hlc_critic_taken_row: true`` (runs saved while it was a setting) means the loss the
+    method has; ``false`` asked for the loss on every row, which is gone."""
+    build = {"scenario": SCENARIO.to_dict(), "n_envs": 1, "chunk_steps": 10}
+    trainer = ALGORITHM.from_description(
+        {**build, "config": {"governor": False, "hlc_critic_taken_row": True}})
+    assert trainer.config == EAHRLConfig(governor=False)
+    with pytest.raises(ValueError, match="on every candidate's row was removed") as err:
+        ALGORITHM.from_description(
+            {**build, "config": {"governor": False, "hlc_critic_taken_row": False}})
+    assert "hlc_critic_taken_row=false" in str(err.value) and "\n" not in str(err.value)
 
 
 @pytest.mark.parametrize("field, value", [("energy_price", "per_second"),

@@ -1,5 +1,4 @@
-"""The physics pinned against independent computations (issue "Nothing lost, nothing silently
-wrong", case 3):
+"""The physics pinned against independent computations:
 
 (a) energy bookkeeping step by step: each step's battery drop and ``energy_wh`` increase equal
     the power model's power times the time flown in that step, the partial steps at a crash,

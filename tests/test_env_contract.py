@@ -1,7 +1,7 @@
 """Contracts at the edges: what the Gymnasium faces and the core refuse or report, and the
 scenario values that must stay physical. Nothing may be lost or silently wrong.
 
-Each test names the issue's case it pins:
+The tests pin two groups of cases:
 1. the env contract (bad actions refused; steps after the end as Gymnasium's envs do them;
    the core's action-shape check);
 2. scenario validation where the values are physical.
@@ -35,7 +35,8 @@ def env():
 
 @pytest.mark.parametrize("action", NOT_FINITE)
 def test_single_env_refuses_a_nan_or_infinite_action(env, action):
-    """Case 1: today a NaN action makes position, battery and reward NaN for the episode."""
+    """Case 1: unchecked, a NaN action would make position, battery and reward NaN for the
+    episode."""
     env.reset(seed=0)
     before = env.state
     with pytest.raises(ValueError, match="finite") as err:
@@ -52,7 +53,8 @@ def test_single_env_refuses_a_nan_or_infinite_action(env, action):
 @pytest.mark.parametrize("action", [np.zeros(3), np.zeros((1, 2)), np.zeros(1), np.float32(0.5),
                                     [[0.1, 0.2], [0.3, 0.4]]])
 def test_single_env_refuses_a_wrong_shaped_action(env, action):
-    """Case 1: today (1, 2) is silently reshaped; (3,) and scalars fail deep inside NumPy."""
+    """Case 1: unchecked, (1, 2) would be silently reshaped; (3,) and scalars would fail deep
+    inside NumPy."""
     env.reset(seed=0)
     with pytest.raises(ValueError, match=r"shape \(2,\)") as err:
         env.step(action)
@@ -98,7 +100,8 @@ def test_vector_env_refuses_a_nan_or_infinite_action_naming_the_lane(venv):
 
 @pytest.mark.parametrize("shape", [(4, 3), (8,), (2, 2), (4,), (1, 4, 2)])
 def test_vector_env_refuses_a_wrong_shaped_action(venv, shape):
-    """Today (8,) is silently reshaped to (4, 2); (2, 2) fails deep inside NumPy."""
+    """Unchecked, (8,) would be silently reshaped to (4, 2); (2, 2) would fail deep inside
+    NumPy."""
     venv.reset(seed=0)
     with pytest.raises(ValueError, match=r"shape \(4, 2\)") as err:
         venv.step(np.zeros(shape, np.float32))
@@ -215,7 +218,7 @@ def test_core_step_refuses_a_wrong_shaped_action_under_vmap(core_mission):
 
 
 @pytest.mark.parametrize("overrides, field", [
-    ({"reach_radius_m": 1000.0}, "reach_radius_m"),  # today: 100 % success at 0 Wh
+    ({"reach_radius_m": 1000.0}, "reach_radius_m"),  # unchecked: 100 % success at 0 Wh
     ({"reach_radius_m": 51.0, "area_m": 1000.0}, "reach_radius_m"),  # above the 50 m cap
     ({"reach_radius_m": 45.0}, "reach_radius_m"),  # above 10 % of the 400 m side
     ({"reach_radius_m": 21.0, "area_m": 200.0, "n_obstacles": 0}, "reach_radius_m"),
@@ -226,7 +229,7 @@ def test_core_step_refuses_a_wrong_shaped_action_under_vmap(core_mission):
     ({"safety_margin": 1.0, "obstacle_radius_m": 13.0, "n_obstacles": 5}, "safety_margin"),
     ({"safety_margin": -0.1}, "safety_margin"),
     ({"safety_margin": float("inf")}, "safety_margin"),
-    ({"battery_wh": 0.0001}, "battery_wh"),  # today: NaN in `eahrl evaluate --json`
+    ({"battery_wh": 0.0001}, "battery_wh"),  # unchecked: NaN in `eahrl evaluate --json`
     ({"battery_wh": 0.05}, "battery_wh"),
     ({"battery_wh": 1e6}, "battery_wh"),
     ({"battery_wh": 150.0}, "battery_wh"),

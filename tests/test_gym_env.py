@@ -44,13 +44,14 @@ def test_core_and_gym_env_agree_step_by_step():
             break
 
 
-def test_mission_env_is_not_a_goal_env_and_the_goal_mode_points_to_the_goal_env():
-    """Its reward is the mission reward, not a function of the goals: no compute_reward (the
-    goal task is eahrl/SarDeliveryGoal-v0, tests/test_gym_goal_env.py)."""
+def test_mission_env_is_not_a_goal_env():
+    """Its reward is the mission reward, not a function of the goals: no compute_reward and
+    no reward mode to choose (the goal task is eahrl/SarDeliveryGoal-v0,
+    tests/test_gym_goal_env.py)."""
     env = SarDeliveryEnv("E2")
     assert not hasattr(env, "compute_reward")
     assert not hasattr(SarDeliveryVectorEnv(2, "E2"), "compute_reward")
-    with pytest.raises(ValueError, match="eahrl/SarDeliveryGoal-v0"):
+    with pytest.raises(TypeError, match="reward_mode"):
         SarDeliveryEnv("E2", reward_mode="goal")
 
 
@@ -76,7 +77,5 @@ def test_rgb_array_render_headless():
 
 
 def test_bad_arguments_are_refused():
-    with pytest.raises(ValueError, match="reward_mode"):
-        SarDeliveryEnv("E1", reward_mode="dense")
     with pytest.raises(ValueError, match="num_envs"):
         SarDeliveryVectorEnv(0, "E1")

@@ -1,4 +1,4 @@
-"""The goal environment ``eahrl/SarDeliveryGoal-v0`` keeps the goal-env contract (issue 13):
+"""The goal environment ``eahrl/SarDeliveryGoal-v0`` keeps the goal-env contract:
 the step's reward is ``compute_reward(achieved_goal, desired_goal, info)``, also for relabelled
 goals and in batches; an episode is one leg (it ends on reaching the goal); the observation
 carries no goal information; SB3's ``check_env`` passes on both environments (when SB3 is

@@ -1,4 +1,4 @@
-"""The proposed method's building blocks on constructed inputs (issue 5 groundwork)."""
+"""The proposed method's building blocks on constructed inputs."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Nothing lost, nothing silently wrong (issue 16), the remaining cases: output folders and
+"""Nothing lost, nothing silently wrong, the remaining cases: output folders and
 figure names checked before the work, a one-row position log, bounded benchmark counts and
 seeds, `battery simulate` leaving no empty folder, options the grid would ignore, an unknown
 agent, one-line parser errors, orbax's log lines about a damaged checkpoint, and a

@@ -1,4 +1,4 @@
-"""Why each mission ended (issue 13, item 5): one cause per mission, its leg and end speed, in
+"""Why each mission ended: one cause per mission, its leg and end speed, in
 every evaluation, on the command line and in the reproduction's report."""
 
 from __future__ import annotations

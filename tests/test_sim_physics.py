@@ -155,8 +155,8 @@ def test_recharge_refills_and_costs_time(params, jit_step):
 ])
 def test_stopping_on_the_pad_below_the_recharge_charge_recharges(params, jit_step, speed,
                                                                  action, charge_frac, lands):
-    """A drone already in the station zone lands by coming to rest there (issue 14): before,
-    a drone that started on the pad half charged had to fly out and back in to recharge."""
+    """A drone already in the station zone lands by coming to rest there: a drone that starts
+    on the pad half charged recharges without flying out and back in."""
     state = constructed_state(params, position=(100.0, 100.0), speed=speed,
                               battery_wh=charge_frac * params.battery_wh)
     assert bool(state.at_station)

@@ -1,4 +1,4 @@
-"""The HLC's tour lookahead (issue 14, beyond the paper): exact against brute force, and the
+"""The HLC's tour lookahead (beyond the paper): exact against brute force, and the
 hierarchy trains and acts with the wider rows."""
 
 from __future__ import annotations

@@ -65,9 +65,9 @@ def learned_policy(name: str, init: Callable, act: Callable, weights: Any,
     """A policy of learned ``weights`` (a pytree of arrays): ``init(weights, key, state,
     params)`` and ``act(weights, key, policy_state, state, params)``, both pure JAX.
 
-    Rollouts run the inits of all missions in one vmapped call that takes the weights as an
-    argument (a closure would make them constants, and every new set of weights would compile
-    it again), and can do the same for the steps (:data:`eahrl.rollout.WEIGHTS_AS_ARGUMENTS`).
+    Rollouts run the inits of all missions in one vmapped call, and the steps in one scan,
+    that take the weights as an argument (a closure would make them constants, and every new
+    set of weights would compile them again).
     Pass the same ``init`` and ``act`` objects for every policy of one agent, so that one
     compiled program serves them all.
     """

@@ -9,8 +9,10 @@ may use NumPy); then one jitted ``lax.scan`` over the steps applies the vmapped
 runs the same number of steps and the per-step records stay aligned.
 
 A learned policy (:func:`eahrl.policies.learned_policy`) is pure JAX: its inits run vmapped
-in one jitted call (bit-identical to one call per mission), its weights an argument of that
-call, and of its steps' scan too (:data:`WEIGHTS_AS_ARGUMENTS`, see there).
+in one jitted call (bit-identical to one call per mission), and its weights are an argument
+of that call and of its steps' scan, never constants: one compiled program serves every
+evaluation of an agent, whatever its weights, so an evaluation during training does not
+compile again.
 """
 
 from __future__ import annotations
@@ -25,14 +27,6 @@ from eahrl.policies import Policy
 from eahrl.sim.core import reset, step
 from eahrl.sim.types import EnvParams, EnvState
 
-WEIGHTS_AS_ARGUMENTS = True
-"""True: a learned policy's scan takes its weights as an argument, so one compiled program
-serves every evaluation of an agent (with the weights as constants each evaluation during
-training compiled it again, 12-39 s for eahrl on one core). XLA's CPU dots round a little
-differently with constant weights: the same eahrl checkpoint flew positions up to 3e-5 m
-apart and mission rewards up to 6e-7 apart (docs/rl.md, "Training throughput"), the same
-outcomes on 500 missions of E1 and E4. False: the constants, as every evaluation before the
-ninth session was made."""
 _INIT_SALT = 1  # policy.init key of mission i: fold_in(keys[i], _INIT_SALT)
 _ACT_SALT = 2  # policy.act key at step t: fold_in(fold_in(keys[i], _ACT_SALT), t)
 
@@ -127,7 +121,7 @@ def rollout(policy: Policy, params: EnvParams, keys: jax.Array, max_steps: int |
     states = _reset_batch(keys, params)
     policy_states = init_policy_states(policy, states, params, keys)
     act_keys = jax.vmap(lambda k: jax.random.fold_in(k, _ACT_SALT))(keys)
-    if policy.pure is not None and WEIGHTS_AS_ARGUMENTS:
+    if policy.pure is not None:
         return _scan_fn(policy.pure[1], n_steps)(policy.weights, states, policy_states,
                                                  act_keys, params)
     return _scan_fn(policy, n_steps)(None, states, policy_states, act_keys, params)

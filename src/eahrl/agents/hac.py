@@ -325,9 +325,9 @@ class HACTrainer(HierarchyHost, ChunkedLoop):
     def _renew_lanes(self, lanes: HACLane, ev, high_actor, explore_high) -> HACLane:
         """The next window in the lanes whose window ended (a fresh mission first where the
         mission ended). Inside the lane ``vmap`` a ``cond`` on one lane's flag runs both
-        branches, so the mission generator and the upper actor ran every step in every
+        branches, so the mission generator and the upper actor would run every step in every
         lane; here each runs, for all lanes, only on the steps where some lane needs it (on
-        one seed: under the seeds' ``vmap`` both branches run, as before)."""
+        one seed: under the seeds' ``vmap`` both branches run on every step)."""
         p = self.params
         ended, done = ev["ended"], ev["mission_done"]
 
@@ -532,11 +532,12 @@ def _hac_policy_fns(trainer: HACTrainer):
 
 
 def check_description(build: dict) -> None:
-    """Refuse a run from before issue 13 (its upper level saw another view)."""
+    """Refuse a run saved before the upper level's world-frame view (it saw another view,
+    and was trained on another reward)."""
     rewards = build.get("config", {}).get("rewards", {})
     if "r_l1" in rewards:
-        raise ValueError("a hac run from before issue 13 (heading-relative upper view, "
-                         "another reward); retrain it")
+        raise ValueError("a hac run from before the world-frame upper view (heading-relative "
+                         "upper view, another reward); retrain it")
 
 
 ALGORITHM = hierarchy_algorithm(

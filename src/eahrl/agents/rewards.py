@@ -60,8 +60,7 @@ class HRLRewardConfig:
     r_l4: float = 0.5
     """Inside an obstacle's safety zone."""
     r_l5: float = 20.0
-    """Collision (R_L5 > R_L4, as the paper requires). A run with 50 in issue 14 never left the
-    station, for a reason found later (docs/hrl.md); 50 was not tried again."""
+    """Collision (R_L5 > R_L4, as the paper requires)."""
     low_battery_frac: float = 0.1
     """Threshold of R5."""
 

@@ -20,9 +20,9 @@ goal task, one "episode" of the hindsight buffer per goal phase:
   Nothing in it points at any survivor but the goal, so a relabelled goal is consistent.
 
 This is HAC's lower level flying straight to the survivor, and the proposed method's LLC
-without its budget. Before issue 13 the reward was sparse (1 on reaching, else 0: nothing for
-crashing or time; reaching a goal was not terminal; the observation listed every target);
-runs from then are refused.
+without its budget. Runs saved before the goal-task reward (a sparse reward, 1 on reaching
+and else 0, with nothing for crashing or time; reaching a goal was not terminal; the
+observation listed every target) are refused.
 
 The loop is :mod:`eahrl.rl.loop` with the task's ``store``/``sample`` hooks;
 ``--scenario pointgoal`` trains on the toy goal task (:mod:`eahrl.rl.toy_tasks`).
@@ -140,8 +140,8 @@ def from_description(build: dict) -> Trainer:
     scenario, sac, loop = describe_loop(build)
     task_config = build["task_config"]
     if "goal_reward" not in task_config:
-        raise ValueError("a sac_her run from before the goal-task reward (issue 13: sparse "
-                         "reward, every target in the view); retrain it")
+        raise ValueError("a sac_her run from before the goal-task reward (a sparse reward, "
+                         "every target in the view); retrain it")
     her = task_config["her"]
     rewards = GoalReward(**task_config["goal_reward"])
     task = her_task(scenario, HERConfig(tuple(her["strategies"]), her["n_sampled_goal"]),

@@ -119,7 +119,11 @@ def apply_sets(config, assignments: list[str]):
 
 
 def from_dict(cls: type, data: dict):
-    """The ``cls`` instance that :func:`dataclasses.asdict` turned into ``data`` (JSON)."""
+    """The ``cls`` instance that :func:`dataclasses.asdict` turned into ``data`` (JSON).
+
+    A setting ``cls`` lists in its ``REMOVED_SETTINGS`` ({name: (value, change)}) is dropped
+    when it holds the value that means what ``cls`` does now, and refused otherwise."""
+    data = _without_removed(cls, data)
     kwargs = {}
     for f in _fields(cls):
         if f.name not in data:
@@ -134,6 +138,21 @@ def from_dict(cls: type, data: dict):
     if unknown:
         raise ValueError(f"{cls.__name__}: unknown settings {', '.join(unknown)}")
     return cls(**kwargs)
+
+
+def _without_removed(cls: type, data: dict) -> dict:
+    removed = getattr(cls, "REMOVED_SETTINGS", {})
+    for name in set(data) & set(removed):
+        kept, change = removed[name]
+        if data[name] != kept:
+            raise ValueError(f"{cls.__name__}: {name}={_cli_value(data[name])} is no longer "
+                             f"supported: {change}")
+    return {k: v for k, v in data.items() if k not in removed}
+
+
+def _cli_value(value) -> str:
+    """A JSON value as the command line writes it (true/false for booleans)."""
+    return str(value).lower() if isinstance(value, bool) else str(value)
 
 
 @functools.cache

@@ -8,8 +8,7 @@
   nearest unserved survivor, re-chosen each time the current one is served). It is *not* a
   goal environment: it has no ``compute_reward``, because the mission reward is not a
   function of the goals (Stable-Baselines3 detects goal environments by that method; its
-  ``check_env`` passes here as on a plain ``Dict`` environment). The former
-  ``reward_mode="goal"`` is refused with a pointer to the goal environment.
+  ``check_env`` passes here as on a plain ``Dict`` environment).
 - ``eahrl/SarDeliveryGoal-v0`` (:class:`SarDeliveryGoalEnv`, and
   :class:`SarDeliveryGoalVectorEnv`): the goal task of :mod:`eahrl.sim.goal_task`, one *leg*
   per episode. ``reset(seed=s)`` starts mission ``s`` (the same mission as ``SarDelivery-v0``
@@ -132,26 +131,13 @@ _STEP_AFTER_END = (
 )
 
 
-def _mission_reward_mode(reward_mode: str) -> None:
-    if reward_mode == "goal":
-        raise ValueError(
-            f"reward_mode='goal' is gone from {ENV_ID!r}, whose reward is the mission reward; "
-            f"the goal-reaching task is its own environment, {GOAL_ENV_ID!r} "
-            "(eahrl.envs.SarDeliveryGoalEnv), whose reward is compute_reward(achieved_goal, "
-            "desired_goal, info)")
-    if reward_mode != "mission":
-        raise ValueError(f"reward_mode: expected 'mission' (the goal task is {GOAL_ENV_ID!r}), "
-                         f"got {reward_mode!r}")
-
-
 class SarDeliveryEnv(gym.Env):
     """One search-and-rescue delivery mission per episode; the reward is the mission reward.
 
     Not a goal environment: the ``Dict`` observation names the current goal
     (``desired_goal``) and the position (``achieved_goal``), but the reward is not a function
     of them, so there is no ``compute_reward`` (the goal task is ``eahrl/SarDeliveryGoal-v0``,
-    :class:`SarDeliveryGoalEnv`). ``reward_mode`` is kept for old callers: ``"mission"`` is the
-    only value; ``"goal"`` is refused with a pointer to the goal environment.
+    :class:`SarDeliveryGoalEnv`).
 
     ``step(action)`` takes an array of shape (2,) (speed and heading commands in [-1, 1]); a
     wrong shape or a NaN or infinite entry is refused with a one-line ``ValueError``.
@@ -166,15 +152,12 @@ class SarDeliveryEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, scenario: str | Scenario = "train", render_mode: str | None = None,
-                 reward_mode: str = "mission"):
+    def __init__(self, scenario: str | Scenario = "train", render_mode: str | None = None):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
-        _mission_reward_mode(reward_mode)
         self.scenario = _as_scenario(scenario)
         self.params = self.scenario.to_params()
         self.render_mode = render_mode
-        self.reward_mode = reward_mode
         self.observation_space = _spaces(self.params)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self._reset = jax.jit(_reset_goal)

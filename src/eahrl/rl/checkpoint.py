@@ -15,8 +15,8 @@ A leaf of at least :data:`TRIM_BYTES` is stored without its tail of rows (along 
 axis) that repeat its last row, with that row beside it: a replay buffer is allocated whole
 and filled from the front, so a write costs what it holds, not its capacity. The digest
 covers what is stored (the kept rows, the tail row and their shapes), and restoring rebuilds
-the leaf exactly. A checkpoint without ``tails`` in its metadata (written before) stores its
-leaves whole and restores as it did.
+the leaf exactly. A checkpoint without ``tails`` in its metadata (written before the tails
+were trimmed) stores its leaves whole and restores them whole.
 """
 
 from __future__ import annotations

@@ -202,13 +202,12 @@ def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
     battery = jnp.maximum(state.battery_wh - energy_used, 0.0)
     terminated = success | failed
 
-    # A recharge is a landing (issue 14): entering the station zone with a charge below
+    # A recharge is a landing: entering the station zone with a charge below
     # recharge_below_frac ends the step there; the drone lands on the station, recharges for
-    # recharge_steps and waits at rest (speed 0, heading kept) for its next command. (Before,
-    # recharging was touch-and-go at full speed, and from a station 10 m from two edges the
-    # next step often left the area.) A drone already in the zone lands by stopping there: a
-    # step that ends at rest in the zone below that charge recharges too (before, a drone that
-    # started on the pad half charged had to fly out and back in to recharge).
+    # recharge_steps and waits at rest (speed 0, heading kept) for its next command, so the
+    # next step cannot carry it out of the area from a station near the edges. A drone
+    # already in the zone lands by stopping there: a step that ends at rest in the zone below
+    # that charge recharges too, without flying out and back in.
     s_station = geometry.segment_circle_entry(p0, p1, state.station, params.reach_radius_m)
     entered_station = ~state.at_station & (s_station <= s_end)
     charge_on_arrival = state.battery_wh - jnp.minimum(s_station, 1.0) * step_energy_wh

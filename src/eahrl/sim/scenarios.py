@@ -275,11 +275,11 @@ PRESETS: dict[str, Scenario] = {
                    start=(10.0, 10.0), initial_charge=1.0, description="paper 5.4: environment 3"),
     "E4": Scenario(name="E4", n_obstacles=30, n_targets=7, payloads_g=(25.0,) * 7,
                    start=(10.0, 10.0), initial_charge=1.0, description="paper 5.4: environment 4"),
-    # Missions that need a recharge (issue 14): heavy payloads and a half-charged battery.
+    # Missions that need a recharge: heavy payloads and a half-charged battery.
     "recharge": Scenario(name="recharge", n_obstacles=30, n_targets=5,
                          payloads_g=(75.0,) * 5, start=(10.0, 10.0), initial_charge=0.5,
                          description="missions that need a recharge: 5 x 75 g, half charge"),
-    # The family the shipped agents train on (issue 14): every test preset's counts and more
+    # The family the shipped agents train on: every test preset's counts and more
     # (up to 8 targets, the most a mission holds, and 60 obstacles, denser than E1), payloads
     # up to the recharge preset's, and charges low enough to need the station.
     "train-wide": Scenario(name="train-wide", n_obstacles=60, min_obstacles=20, n_targets=8,

@@ -8,6 +8,7 @@ through the run directory's ``config.json``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 from eahrl.agents.rewards import HRLRewardConfig, check_rewards
 from eahrl.agents.settings import check_ranges
@@ -25,7 +26,8 @@ class EAHRLConfig:
                                                              target_entropy_scale=0.3))
     """HLC SAC, both heads (Table 2: lr 1e-4). Its ``gamma`` is the per-step discount. The
     choice's entropy target is 0.3 ln(valid choices): the core's 0.98 ln(n) asks for a nearly
-    uniform pick, and its α ran from 0.2 to 0.79 in training (issue 14)."""
+    uniform pick, under which its α grew through training (``losses/hlc_alpha`` in a run's
+    metrics.csv)."""
     rewards: HRLRewardConfig = field(default_factory=HRLRewardConfig)
     """R_H*, R_L*, w1, w2 (agents/rewards.py)."""
     horizon: int = 20
@@ -36,8 +38,9 @@ class EAHRLConfig:
     energy_price: str = "per_step"
     """per_step: λ prices the step's energy as eq. 13 reads, least at the minimum-power speed
     (~6 m/s), which the progress and time terms pull up; per_metre: per metre flown (scaled
-    to a step at ``cruise_speed_mps``), least at the best-range speed. Measured in issue 14
-    (docs/hrl.md): per_metre let the LLC cruise at ~14 m/s, 1.7-1.9 x the planner's energy."""
+    to a step at ``cruise_speed_mps``), least at the best-range speed. Without the governor,
+    per_metre lets the LLC cruise faster than the best-range speed (docs/hrl.md), so the
+    default is per_step."""
     path_estimate: str = "detour"
     """detour: B_est's leg length goes around the obstacles in the way, each disc on its own
     (:func:`eahrl.sim.geometry.disc_detour_length`); straight: the straight line."""
@@ -83,16 +86,18 @@ class EAHRLConfig:
     hlc_updates_every: int = 8
     """Environment steps between HLC updates: about one update per option, as options span
     several steps (and an update scores nine candidate rows per sample)."""
-    hlc_critic_taken_row: bool = True
-    """The HLC's critic loss passes only the taken candidate's row through the critics: the
-    same loss as picking Q(s, k) out of all nine rows, at a ninth of its critic passes (the
-    HLC's update about 1.7 x faster, an eahrl chunk about 17 % faster;
-    benchmarks/hlc_taken_row_ab.py, docs/rl.md), but XLA rounds the smaller products
-    differently. false: all nine rows, as every run before the ninth session was trained."""
     hlc_buffer_size: int = 100_000
     """HLC replay capacity in options, per seed."""
     hlc_learning_starts: int = 200
     """Options with uniformly random HLC choices before the HLC acts on its policy."""
+
+    REMOVED_SETTINGS: ClassVar[dict[str, tuple[object, str]]] = {
+        "hlc_critic_taken_row": (True, "the HLC critic loss on every candidate's row was "
+                                       "removed (the loss uses the taken candidate's row)"),
+    }
+    """Settings a saved ``config.json`` may still carry: {name: (the value that means what
+    the method does now, what changed)}. That value is read as the method; any other is
+    refused (:func:`eahrl.agents.settings.from_dict`)."""
 
     def __post_init__(self):
         if self.switch_mode not in ("never", "always", "adaptive"):

@@ -74,11 +74,11 @@ def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,
         mask = mask & ~_off_tour(to_go, mask & ~is_station, cfg.tour_prune)
     # The station is no choice while the drone stands on it with a charge it would not top
     # up (below recharge_below_frac, stopping on it is a landing and recharges): an option
-    # toward it ends at once, and an HLC whose LLC still crashes learned to pick it on every
-    # step until the battery ran out (issue 14). If every target then looks infeasible (the
-    # margin is conservative), the targets are tried anyway: the station cannot add charge,
-    # and offering it made the drone hover on the pad until a landing recharged it, again
-    # and again. Kept only when no target is left.
+    # toward it ends at once, so picking it costs almost nothing, and an HLC whose LLC still
+    # crashes learns to pick it on every step until the battery runs out. If every target
+    # then looks infeasible (the margin is conservative), the targets are tried anyway: the
+    # station cannot add charge, and offering it makes the drone hover on the pad until a
+    # landing recharges it, again and again. Kept only when no target is left.
     on_station = jnp.linalg.norm(state.position - state.station) <= params.reach_radius_m
     topped_up = state.battery_wh >= params.recharge_below_frac * params.battery_wh
     on_pad_full = is_station & on_station & topped_up

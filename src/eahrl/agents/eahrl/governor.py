@@ -1,4 +1,4 @@
-"""The lidar speed governor (issue 14, beyond the paper): never faster than the lidar can stop.
+"""The lidar speed governor (beyond the paper): never faster than the lidar can stop.
 
 A filter between the LLC's action and the simulator, on in training and in test when
 ``EAHRLConfig.governor`` is set. It lowers the speed command (never raises it, never touches the
@@ -69,9 +69,9 @@ def turn_speed(state: EnvState, goal_xy, params: EnvParams) -> jax.Array:
     ``goal_xy`` (inf when any speed does).
 
     At speed v the tightest turn is a circle of radius rho = v / max_yaw_rate tangent to the
-    heading; a goal inside it by more than the reach radius is orbited for ever (issue 14:
-    the E4 depletions of the governor agent trained with ``tour_prune``, circling a survivor
-    18 m off at 10.3 m/s). With the goal at distance d and bearing b off the heading, and
+    heading; a goal inside it by more than the reach radius is orbited for ever (at 10.3 m/s
+    and π/6 rad/s the circle's radius is 19.7 m, and a drone circles a survivor 18 m off
+    until its battery runs out). With the goal at distance d and bearing b off the heading, and
     r half the reach radius (the 1 s steps cut the circle's corners), the turn passes within
     r when rho <= (d² - r²) / (2 (d |sin b| - r)), which holds at any speed when
     d |sin b| <= r."""

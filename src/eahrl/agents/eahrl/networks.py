@@ -104,11 +104,8 @@ class CandidateTwinQ(nn.Module):
 
 @dataclass(frozen=True)
 class CandidateSAC(SAC):
-    """The masked categorical SAC of the core with candidate-shared networks."""
-
-    taken_row: bool = False
-    """The critic loss on the taken candidate's row only (``hlc_critic_taken_row``, on by
-    default in the method's config)."""
+    """The masked categorical SAC of the core with candidate-shared networks. Its critic loss
+    passes only the taken candidate's row through the critics."""
 
     def __post_init__(self):
         rows = self.obs_dim - HLC_GLOBAL_FEATURES
@@ -124,8 +121,6 @@ class CandidateSAC(SAC):
         """Only the taken candidate's row through the critics. Each row is its own pass of
         the shared MLP, so this is the Q that picking from all K rows gives, at 1/K of the
         critic loss's forward and backward (the actor loss still scores every row)."""
-        if not self.taken_row:
-            return super()._q_taken(critic_params, obs, action)
         rows = {"params": critic_params["params"]["TwinQ_0"]}
         return self._row_critic.apply(rows, budget_obs(obs, action))
 
@@ -222,8 +217,7 @@ def make_agents(config: EAHRLConfig, params: EnvParams) -> Agents:
     step_table = energy if config.energy_source == "lstm" else None
     per_metre = config.cruise_speed_mps if config.energy_price == "per_metre" else None
     return Agents(
-        hlc=CandidateSAC(hlc_core, obs_dim=hlc_obs_dim(config), n_actions=N_CANDIDATES,
-                         taken_row=config.hlc_critic_taken_row),
+        hlc=CandidateSAC(hlc_core, obs_dim=hlc_obs_dim(config), n_actions=N_CANDIDATES),
         budget=SAC(hlc_core, obs_dim=hlc_row(config) + HLC_GLOBAL_FEATURES, action_dim=1),
         llc=EnergyAwareSAC(config.llc, obs_dim=LLC_INPUT, action_dim=2,
                            energy_cost=lambda obs, a: step_energy_from_obs(params, obs, a,

@@ -79,7 +79,7 @@ def flown_action(action, state: EnvState, params: EnvParams, option: OptionState
     the lidar speed governor when the config has it, and a landing (full brake, no turn)
     when the option goes to the station and the drone is already in its zone below the charge
     a recharge tops up: the simulator recharges a drone that stops on the pad, and an LLC left
-    to hover there drains the battery (issue 14). With ``turn_cap`` the governor also keeps
+    to hover there drains the battery. With ``turn_cap`` the governor also keeps
     the speed at which the drone can still turn onto the option's goal. Replay keeps the
     LLC's own ``action``."""
     goal = option.goal_xy if turn_cap else None

@@ -1,9 +1,9 @@
-"""Tour lookahead for the HLC (issue 14, beyond the paper): the energy to serve every survivor
-left if a candidate comes next.
+"""Tour lookahead for the HLC (beyond the paper): the energy to serve every survivor left if a
+candidate comes next.
 
 The paper's HLC sees each candidate on its own (distance, bearing, payload, B_est), so the best
-it can learn is a one-step choice, and a one-step order flies 20-26 % farther than the
-planner's on E4's seven survivors. With ``EAHRLConfig.tour_lookahead`` each candidate's row
+it can learn is a one-step choice, and a one-step order flies farther than the planner's
+ordered tour when many survivors are left. With ``EAHRLConfig.tour_lookahead`` each candidate's row
 also carries the least energy of serving all unserved survivors with that candidate next:
 straight legs at the cruise speed, each priced per metre at the mass still aboard (heavy
 payloads first saves energy), minimised exactly over the orders by dynamic programming over

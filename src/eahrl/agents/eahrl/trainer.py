@@ -342,9 +342,9 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
     def _next_decisions(self, keys, envs: EnvState, ended, parts, explore) -> Decision:
         """Every lane's next decision, computed only on the steps where some lane's option
         ended (a lane whose option runs on ignores it). Inside the lane ``vmap`` the HLC's
-        forward over nine candidates, B_est's detours and the budget actor ran every step
-        for every lane; here the whole batch is skipped on the other steps (on one seed:
-        under the seeds' ``vmap`` the ``cond`` runs both branches, as before)."""
+        forward over nine candidates, B_est's detours and the budget actor would run every
+        step for every lane; here the whole batch is skipped on the other steps (on one seed:
+        under the seeds' ``vmap`` the ``cond`` runs both branches on every step)."""
 
         def decide_all(_):
             return jax.vmap(lambda k, e: self._decide(k, e, *parts, explore=explore))(
@@ -451,8 +451,8 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
         def fresh(lanes):
             envs = jax.vmap(lambda k: reset(k, p)[1])(jax.random.split(k_reset, n))
             # A fresh mission's first decision is uniformly random, as in the paper's code
-            # path: deciding it by the policy after the warm-up was tried in issue 14 and
-            # cost the easy-scenario learning check 0.98 -> 0.58 success (docs/hrl.md).
+            # path: deciding it by the policy after the warm-up lowers the easy-scenario
+            # learning check (tests/test_eahrl_agent_learning.py) from 0.98 to 0.58 success.
             new = jax.vmap(lambda k, e: self._start_lane(k, e, parts, jnp.array(True)))(
                 jax.random.split(k_dec, n), envs)
             return jax.tree_util.tree_map(
@@ -546,18 +546,23 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
                                    parts.switch.switched, self._margin_frac(parts.margin), name)
 
 
-PRE_ISSUE_14 = {"path_estimate": "straight", "energy_price": "per_step", "governor": False}
-"""What a run from before issue 14 did where its config.json is silent."""
+LEGACY_EAHRL_SETTINGS = {"path_estimate": "straight", "energy_price": "per_step",
+                         "governor": False}
+"""What a saved eahrl run did for the settings that did not exist before the governor, the
+detour path estimate and the per-metre energy price were added: straight-line B_est, λ per
+step, no governor. Such a run's ``config.json`` has no ``governor`` field (the shipped
+``--pretrained eahrl`` is one)."""
 
 
 def check_description(build: dict) -> dict:
-    """A run from before issue 14 is rebuilt as it was: straight-line B_est, λ per step, no
-    governor (its other settings are all in its config.json). Its policy loads; its training
-    state does not resume (the switch and lane records changed; the fingerprint refuses)."""
+    """A saved run whose settings have no ``governor`` field is rebuilt as it was trained,
+    with :data:`LEGACY_EAHRL_SETTINGS` (its other settings are all in its config.json). Its
+    policy loads; its training state does not resume (its switch and lane records have
+    another layout; the fingerprint refuses)."""
     config = build.get("config", {})
     if "governor" in config:
         return build
-    return {**build, "config": {**PRE_ISSUE_14, **config}}
+    return {**build, "config": {**LEGACY_EAHRL_SETTINGS, **config}}
 
 
 ALGORITHM = hierarchy_algorithm(
