@@ -1,6 +1,6 @@
 """Where a reproduction's wall time went, unit by unit, over every invocation that made it.
 
-    python benchmarks/unit_times.py results/paper/start*.log
+    python benchmarks/unit_times.py results/paper/reproduce_*.log
 
 A reproduction that was stopped and resumed (the same ``eahrl reproduce`` command again) has
 one stderr log per invocation. This reads the progress lines of each (``[3/15] train sac seed
