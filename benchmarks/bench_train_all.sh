@@ -9,7 +9,7 @@
 # with the paper budget's 1,000,000-transition buffer:
 #   PINNED=1 benchmarks/bench_train_all.sh results/speed/bench_train/pinned
 # CHUNKS=N times N chunks per algorithm instead of the CLI's default of 8 (docs/rl.md,
-# "Eight chunks").
+# "Why eight chunks").
 set -euo pipefail
 OUT=$1; E=${EAHRL:-$(dirname "$0")/../.venv/bin/eahrl}
 mkdir -p "$OUT"

@@ -4,7 +4,7 @@ Importing the package registers the Gymnasium environments ``eahrl/SarDelivery-v
 mission, the mission reward) and ``eahrl/SarDeliveryGoal-v0`` (one leg, the goal task).
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 from eahrl.envs import register_envs as _register_envs  # noqa: E402
 

@@ -77,7 +77,8 @@ def bare_mix_program(groups: Sequence[tuple[Sequence[tuple[SAC, int]], int]],
     each of the ``n_blocks`` steps runs, group by group, ``repeats`` updates of that group's
     ``parts`` (an inner scan when more than one). eahrl's loop, for one, runs 8 LLC updates
     for each HLC update, so the two levels' weights share the core's caches, which separate
-    blocks of one level never see (measured: no slower than separate blocks; docs/rl.md)."""
+    blocks of one level never see (measured within ±5 % of separate blocks: CHANGELOG.md,
+    0.1.0)."""
     flat = [part for parts, _ in groups for part in parts]
     states = tuple(jax.jit(sac.init)(jax.random.PRNGKey(i)) for i, (sac, _) in enumerate(flat))
     batches = tuple(random_batch(sac, size, jax.random.fold_in(jax.random.PRNGKey(1), i))
