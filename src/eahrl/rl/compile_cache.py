@@ -18,9 +18,8 @@ training program and evaluation rollout is above it, and the many small helpers 
 in milliseconds would only fill the folder. The folder has no size bound: JAX's bound
 (``jax_compilation_cache_max_size``) fails the writes into a folder that a process without
 the bound has written to (it wants an access-time file beside each entry), as the tests and
-plain JAX scripts do. An evaluation's programs hold the actor's weights, new at every
-evaluation, so each evaluation adds 0.5-3 MB that only a rerun of the same seed reuses;
-deleting the folder is always safe.
+plain JAX scripts do. Evaluations take the actor's weights as an argument, so one entry
+serves every evaluation of an agent of that shape; deleting the folder is always safe.
 """
 
 from __future__ import annotations
