@@ -53,6 +53,36 @@ def constructed_state(params, *, position=(50.0, 50.0), heading=0.0, speed=0.0,
     )
 
 
+# EAHRL_TEST_COMPILE_LOG=PREFIX counts XLA compilations per test (fixture setup included) in
+# this process, and writes PREFIX.<worker>.json at the end; tests/compile_report.py sums them
+# per file. Compilations in the `eahrl` subprocesses a test starts are not seen here.
+_COMPILE_LOG = os.environ.get("EAHRL_TEST_COMPILE_LOG")
+_compiles = {"n": 0, "s": 0.0}
+_per_test: dict[str, list[float]] = {}
+
+if _COMPILE_LOG:
+    from jax import monitoring
+
+    def _count_compile(event: str, duration: float, **_) -> None:
+        if event == "/jax/core/compile/backend_compile_duration":
+            _compiles["n"] += 1
+            _compiles["s"] += duration
+
+    monitoring.register_event_duration_secs_listener(_count_compile)
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        n0, s0 = _compiles["n"], _compiles["s"]
+        yield
+        _per_test[item.nodeid] = [_compiles["n"] - n0, round(_compiles["s"] - s0, 3)]
+
+    def pytest_sessionfinish(session):
+        import json
+
+        worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+        Path(f"{_COMPILE_LOG}.{worker}.json").write_text(json.dumps(_per_test, indent=1))
+
+
 @pytest.fixture(scope="session")
 def params():
     from eahrl.sim.scenarios import load_scenario
