@@ -198,10 +198,10 @@ def test_cli_pretrained_evaluate_and_demo(smoke, tmp_path):
 def test_ray_backend_gives_the_same_tables(smoke, tmp_path):
     pytest.importorskip("ray")
     out = tmp_path / "ray"
-    # the local run's compiled programs: the same computation, without paying compilation again
+    # The suite's compile cache (inherited) holds the local run's programs: the same
+    # computation, without paying compilation again.
     _eahrl("reproduce", "--budget", "smoke", "--out", str(out), "--backend", "ray",
-           *SMOKE_SEEDS, "--jobs", "2",
-           env={"JAX_COMPILATION_CACHE_DIR": str(smoke / "cache" / "jax")})
+           *SMOKE_SEEDS, "--jobs", "2")
     for name in ("table5.csv", "table6.csv"):
         assert (out / name).read_text() == (smoke / name).read_text(), name
 
