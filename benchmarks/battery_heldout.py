@@ -25,10 +25,11 @@ import os
 import shlex
 import subprocess
 import sys
-import tarfile
 import tempfile
 import time
 from pathlib import Path
+
+from eahrl.telemetry.adapters import crazyflie_sources
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -130,24 +131,6 @@ def _pool(runs: list[dict]) -> dict:
     return out
 
 
-def _crazyflie_reals(data: Path, work: Path) -> list[Path]:
-    """The ``flight_*_real.csv`` files of ``data`` (or ``data/flights``) in name order; from
-    ``data/flights.tar.xz`` (how ``data/crazyflie`` ships), unpacked into ``work``, if none."""
-    base = data / "flights" if (data / "flights").is_dir() else data
-    reals = sorted(base.glob("flight_*_real.csv"))
-    archive = data / "flights.tar.xz"
-    if reals or not archive.is_file():
-        return reals
-    unpacked = work / "flights"
-    unpacked.mkdir()
-    with tarfile.open(archive) as tar:
-        for m in tar.getmembers():
-            name = Path(m.name).name
-            if m.isfile() and name.startswith("flight_") and name.endswith("_real.csv"):
-                (unpacked / name).write_bytes(tar.extractfile(m).read())
-    return sorted(unpacked.glob("flight_*_real.csv"))
-
-
 def _m100_subset(src: Path, dst: Path, keep: set[str]) -> None:
     dst.mkdir(parents=True)
     for phase in ("takeoff", "cruise", "landing"):
@@ -184,15 +167,20 @@ def main() -> None:
     t0 = time.perf_counter()
     runs = []
     if args.dataset == "crazyflie":
-        reals = _crazyflie_reals(data, work)
+        # the adapter's own listing: a folder of CSVs, or the archive data/crazyflie ships
+        reals = crazyflie_sources(data)
         test = reals[:: args.every]
         fit_dir, test_dir = work / "fit", work / "test"
-        for d, files in ((fit_dir, [p for p in reals if p not in test]), (test_dir, test)):
+        for d, files in ((fit_dir, [r for r in reals if r not in test]), (test_dir, test)):
             d.mkdir()
-            for p in files:
-                (d / p.name).symlink_to(p)
+            for name, content in files:
+                target = d / Path(name.rsplit(":", 1)[-1]).name
+                if content is None:
+                    target.symlink_to(Path(name).resolve())
+                else:
+                    target.write_bytes(content)
         runs.append(_fit_eval(fit_dir, test_dir, "crazyflie", work, "cf", fit_args, log))
-        runs[-1]["heldout_flights"] = [p.name for p in test]
+        runs[-1]["heldout_flights"] = [Path(name.rsplit(":", 1)[-1]).name for name, _ in test]
     else:
         flights = _m100_flights(data)
         for f in flights:

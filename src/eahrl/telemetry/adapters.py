@@ -310,8 +310,9 @@ def _crazyflie_archive(archive: Path) -> list[tuple[str, bytes]]:
         raise TelemetryError(f"{archive}: not a readable tar archive ({exc})") from exc
 
 
-def _crazyflie_sources(directory: Path) -> list[tuple[str, bytes | None]]:
-    """Where the flights are: ``(name, bytes or None to read the file)``, in name order."""
+def crazyflie_sources(directory: Path) -> list[tuple[str, bytes | None]]:
+    """Where the flights are: ``(name, bytes or None to read the file)``, in name order; a
+    name from an archive reads ``ARCHIVE:MEMBER``."""
     if directory.is_file():
         if directory.name.endswith((".tar.xz", ".tar.gz", ".tar")):
             return _crazyflie_archive(directory)
@@ -329,7 +330,7 @@ def load_crazyflie(directory: str | Path) -> list[Flight]:
     """Flights from ``flight_NNN_real.csv`` files in ``directory`` or ``directory/flights``, from
     ``directory/flights.tar.xz``, from such an archive, or from one such file."""
     directory = Path(directory)
-    sources = _crazyflie_sources(directory)
+    sources = crazyflie_sources(directory)
     if not sources:
         raise TelemetryError(f"{directory}: no flight_*_real.csv files found")
     out = []
