@@ -14,6 +14,16 @@ from pathlib import Path
 
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
                       str(Path(tempfile.gettempdir()) / "eahrl-tests-jax-cache"))
+# Every program goes to the cache, however fast it compiled (the CLI's own floor is 0.5 s):
+# the two workers and the subprocesses compile many of the same small programs.
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+# LLVM's optimisation passes are most of a compilation on the CPU, and the tests' programs run
+# for moments: without them the suite compiles in half the time. XLA's own rewrites still run;
+# the last bits of a result can differ from an optimised build's, which no test depends on:
+# the tests that compare runs bit for bit compare two programs built the same way here.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                               + " --xla_backend_optimization_level=0").strip()
 # "on" defers to JAX_COMPILATION_CACHE_DIR (eahrl.rl.compile_cache), always set here: every
 # `eahrl` process a test starts uses this folder or the one the test gives, never the user's
 os.environ["EAHRL_COMPILE_CACHE"] = "on"
