@@ -1,10 +1,11 @@
 # Two entry points: `make demo` and `make test`. Each builds .venv on first use.
+# `make test-learning` runs the learning, reproduction and kill-and-resume checks.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test test-learning coverage bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -20,6 +21,17 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/pytest -q -n 2 --dist loadfile
+
+# The checks that train: every algorithm's learning smoke, the smoke reproduction (locally and
+# through Ray), SIGKILL and resume of a flat and of a hierarchical run, the fast blocks.
+test-learning: $(STAMP)
+	$(BIN)/pytest -q -n 2 --dist loadfile -m learning
+
+# Line coverage of src/eahrl by both tiers together (the pytest processes only).
+coverage: $(STAMP)
+	$(BIN)/pytest -q -n 2 --dist loadfile --cov=eahrl --cov-report=term:skip-covered
+	$(BIN)/pytest -q -n 2 --dist loadfile -m learning --cov=eahrl --cov-append \
+		--cov-report=term:skip-covered
 
 bench: $(STAMP)
 	$(BIN)/eahrl bench env --json

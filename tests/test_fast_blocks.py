@@ -17,6 +17,8 @@ import pytest
 from eahrl.agents.registry import get_algorithm
 from eahrl.rl.driver import LoopConfig
 
+pytestmark = pytest.mark.learning
+
 SMALL = {"hidden": "8", "buffer_size": 64, "batch_size": 4, "learning_starts": 12}  # 32 rows a lane
 CASES = {  # algo: (--set, chunk steps): chunks that are not whole blocks (but sac_her's)
     "eahrl": (["hlc_updates_every=4", "hlc.batch_size=4", "hlc_buffer_size=8"], 10),

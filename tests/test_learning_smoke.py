@@ -6,11 +6,14 @@ mission) are in the ``slow`` set."""
 from __future__ import annotations
 
 import jax
+import pytest
 
 from eahrl.rl.buffer import HERConfig
 from eahrl.rl.loop import TrainConfig, make_train
 from eahrl.rl.sac import SACConfig
 from eahrl.rl.toy_tasks import point_goal_task
+
+pytestmark = pytest.mark.learning
 
 
 def _success(her, steps: int = 8000) -> float:
