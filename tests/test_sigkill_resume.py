@@ -7,6 +7,7 @@ checkpoint and resumed: every byte of the summary and every chunk's metrics row 
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import signal
@@ -20,19 +21,22 @@ from test_train import TRAIN_ARGS, _cli
 pytestmark = pytest.mark.learning
 
 
-@pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    """An uninterrupted run and a SIGKILLed one, side by side; then the killed one resumed."""
-    root = tmp_path_factory.mktemp("runs")
+def _kill_and_resume(root: Path, args: tuple[str, ...]) -> dict:
+    """Runs ``args`` into ROOT/full, then again into ROOT/killed, SIGKILLs that one after its
+    second checkpoint and resumes it. Returns the environment the processes used.
+
+    One after the other: the second and third processes load the first one's programs from
+    its compile cache instead of compiling them again, and the kill still lands mid-run."""
     env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(root / "jax-cache"),
                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
-    full = subprocess.Popen(_cli(*TRAIN_ARGS, "--out", str(root / "full"), "--tensorboard",
-                                 env=env), env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    killed = subprocess.Popen(_cli(*TRAIN_ARGS, "--out", str(root / "killed"), env=env),
+    full = subprocess.run(_cli(*args, "--out", str(root / "full"), "--tensorboard", env=env),
+                          env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                          timeout=600)
+    assert full.returncode == 0, full.stderr
+    killed = subprocess.Popen(_cli(*args, "--out", str(root / "killed"), env=env),
                               env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ckpts = root / "killed" / "checkpoints"
-    deadline = time.monotonic() + 240
+    deadline = time.monotonic() + 300
     while time.monotonic() < deadline and killed.poll() is None:
         if ckpts.is_dir() and any(p.name.isdigit() and int(p.name) >= 2 for p in ckpts.iterdir()):
             break
@@ -41,13 +45,18 @@ def runs(tmp_path_factory):
     killed.send_signal(signal.SIGKILL)
     killed.wait()
     assert not (root / "killed" / "summary.json").exists()
-    resumed = subprocess.run(_cli(*TRAIN_ARGS, "--out", str(root / "killed"), "--resume",
+    resumed = subprocess.run(_cli(*args, "--out", str(root / "killed"), "--resume",
                                   str(root / "killed"), env=env), env=env,
                              capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr
-    _, err = full.communicate(timeout=300)
-    assert full.returncode == 0, err
-    return root, env
+    return env
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """A flat run uninterrupted and SIGKILLed, side by side; then the killed one resumed."""
+    root = tmp_path_factory.mktemp("runs")
+    return root, _kill_and_resume(root, TRAIN_ARGS)
 
 
 def test_sigkill_then_resume_gives_the_same_summary(runs):
@@ -98,3 +107,41 @@ def test_corrupt_checkpoint_is_refused_with_one_line(runs):
     assert len(lines) == 1 and lines[0].startswith("error: checkpoint") and "damaged" in lines[0]
 
 
+
+
+# The proposed hierarchy on a short mission with no obstacles: two levels, two replay buffers,
+# the HLC's option in flight at the kill, the predictor and the adaptive switch in the state.
+SHORT_MISSION = """
+n_obstacles = 0
+n_targets = 2
+payloads_g = [25.0, 25.0]
+initial_charge = 1.0
+max_steps = 40
+"""
+HIERARCHY_ARGS = ("train", "--algo", "eahrl", "--steps", "600", "--hidden", "16,16",
+                  "--buffer-size", "2000", "--batch-size", "8", "--learning-starts", "20",
+                  "--chunk-steps", "50", "--checkpoint-every", "2", "--eval-episodes", "3",
+                  "--eval-at", "5", "--set", "hlc_buffer_size=200",
+                  "--set", "hlc_learning_starts=5", "--quiet")
+
+
+def _rows(path: Path) -> list[dict]:
+    """metrics.csv without the wall-clock throughput, the one column that may differ."""
+    with path.open() as f:
+        return [{k: v for k, v in r.items() if k != "charts/steps_per_s"}
+                for r in csv.DictReader(f)]
+
+
+def test_a_hierarchical_run_killed_and_resumed_ends_as_an_uninterrupted_one(tmp_path):
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(SHORT_MISSION)
+    _kill_and_resume(tmp_path, HIERARCHY_ARGS + ("--scenario", str(scenario)))
+    full = (tmp_path / "full" / "summary.json").read_text()
+    assert (tmp_path / "killed" / "summary.json").read_text() == full
+    summary = json.loads(full)
+    assert summary["algo"] == "eahrl" and summary["per_seed"]["0"]["steps"] == 600
+    assert [e["at_episodes"] for e in summary["per_seed"]["0"]["evaluations"]] == [5]
+    assert summary["per_seed"]["0"]["final"]["hlc_decisions"] >= 3
+    full_rows = _rows(tmp_path / "full" / "metrics.csv")
+    assert len(full_rows) == 600 // 50
+    assert _rows(tmp_path / "killed" / "metrics.csv") == full_rows
