@@ -77,14 +77,26 @@ def _eahrl(*args: str) -> subprocess.CompletedProcess:
 
 @needs_affinity
 def test_train_on_one_core_records_it(tmp_path):
+    # its own process: the count must be set before JAX starts, which it has in this one; a
+    # tiny network and two evaluation missions, as what is checked is the count, not the run
     out = tmp_path / "run"
     result = _eahrl("train", "--algo", "sac", "--scenario", "pendulum", "--steps", "200",
-                    "--chunk-steps", "100", "--cpu-threads", "1", "--out", str(out), "--quiet")
+                    "--chunk-steps", "100", "--hidden", "8", "--buffer-size", "500",
+                    "--learning-starts", "50", "--eval-episodes", "2", "--checkpoint-every",
+                    "0", "--cpu-threads", "1", "--out", str(out), "--quiet")
     assert result.returncode == 0, result.stderr[-2000:]
     assert json.loads((out / "timing.json").read_text())["cpu_threads"] == 1
-    bad = _eahrl("train", "--algo", "sac", "--steps", "10", "--cpu-threads", "0",
-                 "--out", str(tmp_path / "bad"))
-    assert bad.returncode != 0 and bad.stderr.strip().splitlines()[-1].startswith("error: ")
+
+
+def test_an_impossible_core_count_is_refused_before_any_work(tmp_path):
+    # refused before JAX is looked at, so this process (JAX started) shows it as well
+    from typer.testing import CliRunner
+
+    from eahrl.cli import app
+
+    bad = CliRunner().invoke(app, ["train", "--algo", "sac", "--steps", "10", "--cpu-threads",
+                                   "0", "--out", str(tmp_path / "bad")])
+    assert bad.exit_code == 2 and bad.stderr.strip().splitlines()[-1].startswith("error: ")
     assert "--cpu-threads" in bad.stderr and not (tmp_path / "bad").exists()
 
 

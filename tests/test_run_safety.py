@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
@@ -30,9 +32,23 @@ def _error(result) -> str:
     return lines[0]
 
 
-def test_a_fresh_run_refuses_an_out_that_holds_a_run_and_overwrite_clears_it(tmp_path):
-    out = tmp_path / "x"
-    assert _train("--out", str(out)).exit_code == 0
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    """One finished TINY run with a checkpoint after every episode. Training it is most of a
+    test's time, so the tests that damage or refuse a run work on a copy of this one."""
+    out = tmp_path_factory.mktemp("finished") / "x"
+    result = _train("--out", str(out), "--checkpoint-every", "1")
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def _copy_of(run, tmp_path):
+    return Path(shutil.copytree(run, tmp_path / "x"))
+
+
+def test_a_fresh_run_refuses_an_out_that_holds_a_run_and_overwrite_clears_it(
+        tmp_path, finished_run):
+    out = _copy_of(finished_run, tmp_path)
     first = (out / "summary.json").read_text()
     (out / "checkpoints" / "99").mkdir()  # a later checkpoint of the old run
     line = _error(_train("--out", str(out), "--steps", "100"))
@@ -112,9 +128,8 @@ def test_export_goes_to_a_user_folder_and_never_over_a_shipped_agent(tmp_path, m
     assert config["name"] == "mine1" and policy.name == "sac"
 
 
-def test_a_damaged_config_json_is_named_in_one_line(tmp_path):
-    out = tmp_path / "x"
-    assert _train("--out", str(out)).exit_code == 0
+def test_a_damaged_config_json_is_named_in_one_line(tmp_path, finished_run):
+    out = _copy_of(finished_run, tmp_path)
     (out / "config.json").write_text('{"algo": "sac", "build": "\x01')
     line = _error(runner.invoke(app, ["evaluate", "--checkpoint", str(out), "--episodes", "2"]))
     assert line.startswith(f"error: {out / 'config.json'}: not readable JSON")
@@ -125,10 +140,12 @@ def _cli(*args):
 
 
 def test_progress_off_a_terminal_names_its_phases_and_counts_end_at_the_total(tmp_path):
+    # in this process: the runner's stderr is no terminal either, and it keeps stderr apart
     args = [a for a in TINY if a != "--quiet"] + ["--out", str(tmp_path / "x")]
     args[args.index("--steps") + 1] = "250"  # 3 chunks of 100: stops past the asked 250
-    done = subprocess.run(_cli(*args), capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr
+    done = runner.invoke(app, args)
+    assert done.exit_code == 0, done.output
+    assert "[train]" not in done.stdout  # progress goes to stderr only
     lines = [line for line in done.stderr.splitlines() if line.startswith("[train]")]
     assert "work goes in chunks of 100 steps" in done.stderr
     assert lines[0] == "[train] compiling the training program"
@@ -166,11 +183,13 @@ def test_sigint_exits_130_and_says_how_to_resume(tmp_path):
     assert not (out / "run.lock").exists()
 
 
-def test_a_truncated_checkpoint_gives_one_line_and_no_asyncio_tracebacks(tmp_path):
-    out = tmp_path / "x"
+def test_a_truncated_checkpoint_gives_one_line_and_no_asyncio_tracebacks(
+        tmp_path, finished_run):
+    # the resume runs as its own process: orbax's threads would print their tracebacks to the
+    # real stderr, and at the interpreter's exit
+    out = _copy_of(finished_run, tmp_path)
     args = list(TINY) + ["--out", str(out)]
     args[args.index("--checkpoint-every") + 1] = "1"
-    assert subprocess.run(_cli(*args), capture_output=True, timeout=300).returncode == 0
     latest = max((p for p in (out / "checkpoints").iterdir() if p.name.isdigit()),
                  key=lambda p: int(p.name))
     for chunk in (latest / "state").rglob("d/*"):
@@ -182,9 +201,8 @@ def test_a_truncated_checkpoint_gives_one_line_and_no_asyncio_tracebacks(tmp_pat
         f"error: checkpoint {latest}: unreadable arrays (ValueError); the files are damaged"]
 
 
-def test_a_damaged_checkpoint_metadata_file_is_named(tmp_path):
-    out = tmp_path / "x"
-    assert _train("--out", str(out), "--checkpoint-every", "1").exit_code == 0
+def test_a_damaged_checkpoint_metadata_file_is_named(tmp_path, finished_run):
+    out = _copy_of(finished_run, tmp_path)
     latest = max((p for p in (out / "checkpoints").iterdir() if p.name.isdigit()),
                  key=lambda p: int(p.name))
     (latest / "meta" / "metadata").write_text('{"format": "\x01')
