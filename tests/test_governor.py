@@ -23,7 +23,7 @@ PARAMS = load_scenario("E2").to_params()
 
 def _open_state(speed=0.0, obstacle=None):
     """A drone mid-area heading east, with at most one obstacle (centre given)."""
-    s = reset(jax.random.PRNGKey(0), PARAMS)[1]
+    s = jax.jit(reset)(jax.random.PRNGKey(0), PARAMS)[1]
     obstacles = jnp.full((MAX_OBSTACLES, 2), -1e4)
     mask = jnp.zeros(MAX_OBSTACLES, bool)
     if obstacle is not None:
@@ -68,11 +68,15 @@ def test_free_range_covers_the_path_not_the_side():
 
 
 def test_governor_only_lowers_speed_and_never_touches_the_turn():
-    keys = jax.random.split(jax.random.PRNGKey(1), 256)
-    states = jax.vmap(lambda k: reset(k, PARAMS)[1])(keys)
-    states = states.replace(speed=jax.random.uniform(keys[0], (256,), maxval=20.0))
-    actions = jax.random.uniform(keys[1], (256, 2), minval=-1.0, maxval=1.0)
-    out = jax.vmap(govern, in_axes=(0, 0, None))(states, actions, PARAMS)
+    @jax.jit
+    def governed_random_actions(key):
+        keys = jax.random.split(key, 256)
+        states = jax.vmap(lambda k: reset(k, PARAMS)[1])(keys)
+        states = states.replace(speed=jax.random.uniform(keys[0], (256,), maxval=20.0))
+        actions = jax.random.uniform(keys[1], (256, 2), minval=-1.0, maxval=1.0)
+        return actions, jax.vmap(govern, in_axes=(0, 0, None))(states, actions, PARAMS)
+
+    actions, out = governed_random_actions(jax.random.PRNGKey(1))
     assert np.all(np.asarray(out[:, 0]) <= np.asarray(actions[:, 0]) + 1e-6)
     assert np.array_equal(np.asarray(out[:, 1]), np.asarray(actions[:, 1]))
 
@@ -83,31 +87,39 @@ def test_governor_brakes_before_an_obstacle_ahead_and_stops_short_of_it():
     state = _open_state(speed=12.0, obstacle=(200.0 + 60.0 + PARAMS.obstacle_radius_m, 200.0))
     key = jax.random.PRNGKey(0)
 
+    @jax.jit
     def fly(governed):
-        s = state
-        zone = False
-        for _ in range(20):
+        """20 steps at full throttle; whether any entered the safety zone or hit."""
+        def body(s, _):
             a = jnp.array([1.0, 0.0])
-            a = govern(s, a, PARAMS) if governed else a
+            a = jnp.where(governed, govern(s, a, PARAMS), a)
             _, s, _, _, _, info = step(key, s, a, PARAMS)
-            zone |= bool(info["in_safety_zone"]) | bool(info["collision"])
-        return s, zone
+            return s, info["in_safety_zone"] | info["collision"]
 
-    governed, hit_governed = fly(True)
-    _, hit_free = fly(False)
-    assert hit_free and not hit_governed
+        s, zone = jax.lax.scan(body, state, None, length=20)
+        return s, zone.any()
+
+    governed, hit_governed = fly(jnp.array(True))
+    _, hit_free = fly(jnp.array(False))
+    assert bool(hit_free) and not bool(hit_governed)
     assert float(governed.speed) < 1.0  # it came to rest in front of the obstacle
 
 
 def test_governor_caps_cruise_in_the_open():
     """In the open the governor settles where it can still stop within the lidar's range,
     never above best range."""
-    s = _open_state(speed=0.0)
     key = jax.random.PRNGKey(0)
-    for _ in range(30):
-        a = govern(s, jnp.array([1.0, 0.0]), PARAMS)
-        _, s, *_ = step(key, s, a, PARAMS)
-        s = s.replace(position=jnp.array([200.0, 200.0]))  # stay mid-area
+
+    @jax.jit
+    def cruise(s):
+        def body(s, _):
+            a = govern(s, jnp.array([1.0, 0.0]), PARAMS)
+            _, s, *_ = step(key, s, a, PARAMS)
+            return s.replace(position=jnp.array([200.0, 200.0])), None  # stay mid-area
+
+        return jax.lax.scan(body, s, None, length=30)[0]
+
+    s = cruise(_open_state(speed=0.0))
     mass = s.total_mass_kg(PARAMS)
     cap = min(float(best_range_speed(PARAMS, mass)),
               float(stopping_speed(s.speed, jnp.float32(PARAMS.lidar_range_m), PARAMS)) + 0.5)
@@ -137,22 +149,28 @@ def test_the_turn_cap_ends_the_orbit_around_a_goal_inside_the_turning_circle(sid
     targets = state.targets.at[0].set(goal)
     state = state.replace(targets=targets, target_mask=jnp.arange(targets.shape[0]) == 0,
                           served=jnp.zeros(targets.shape[0], bool))
-    key = jax.random.PRNGKey(0)
-    fly = jax.jit(lambda s, a: step(key, s, a, PARAMS)[1])
-    capped_action = jax.jit(lambda s, a: govern(s, a, PARAMS, goal))
-    plain_action = jax.jit(lambda s, a: govern(s, a, PARAMS))
 
     def reaches(capped):
-        s = state
-        for _ in range(40):
-            a = (capped_action if capped else plain_action)(s, jnp.array([0.0, side]))
-            s = fly(s, a)
-            if bool(s.served[0]):
-                return True
-            s = s.replace(battery_wh=jnp.float32(PARAMS.battery_wh))  # it only circles
-        return False
+        return bool(_orbit(state, goal, jnp.float32(side), jnp.array(capped)))
 
     assert not reaches(False) and reaches(True)
+
+
+@jax.jit
+def _orbit(state, goal, side, capped):
+    """40 steps of a full turn toward ``side``: whether the drone served the first target.
+    One program for both sides and both governors (a served target stays served)."""
+    key = jax.random.PRNGKey(0)
+
+    def body(s, _):
+        a = jnp.array([0.0, 1.0]) * side
+        a = jnp.where(capped, govern(s, a, PARAMS, goal), govern(s, a, PARAMS))
+        s = step(key, s, a, PARAMS)[1]
+        # it only circles: a full battery keeps it flying
+        return s.replace(battery_wh=jnp.where(s.served[0], s.battery_wh,
+                                              jnp.float32(PARAMS.battery_wh))), None
+
+    return jax.lax.scan(body, state, None, length=40)[0].served[0]
 
 
 def test_the_turn_cap_is_one_of_the_governors_caps():
