@@ -302,10 +302,13 @@ def _crazyflie_archive(archive: Path) -> list[tuple[str, bytes]]:
     """``(name, bytes)`` of every ``flight_*_real.csv`` in a tar archive, in name order."""
     try:
         with tarfile.open(archive) as tar:
-            members = sorted((m for m in tar.getmembers() if m.isfile()
-                              and Path(m.name).name.startswith("flight_")
-                              and m.name.endswith("_real.csv")), key=lambda m: m.name)
-            return [(f"{archive}:{m.name}", tar.extractfile(m).read()) for m in members]
+            # in the archive's order, each member read as its header is reached: a compressed
+            # archive is then decompressed once (read in name order, every backward seek
+            # decompresses it again from the start)
+            found = [(m.name, tar.extractfile(m).read()) for m in tar if m.isfile()
+                     and Path(m.name).name.startswith("flight_")
+                     and m.name.endswith("_real.csv")]
+        return [(f"{archive}:{name}", data) for name, data in sorted(found)]
     except (OSError, tarfile.TarError, EOFError) as exc:
         raise TelemetryError(f"{archive}: not a readable tar archive ({exc})") from exc
 
