@@ -107,9 +107,10 @@ def test_demo_draws_a_fresh_mission_each_time(tmp_path, monkeypatch):
 
 
 def test_json_output_is_strict_json_even_when_a_figure_is_undefined():
-    # the random policy delivers nothing: energy per delivery is undefined (null, not NaN)
+    # the random policy delivers nothing: energy per delivery is undefined (null, not NaN);
+    # as many missions as test_evaluate_json_has_the_metrics flies, so its programs serve
     result = runner.invoke(app, ["evaluate", "--policy", "random", "--scenario", "E1",
-                                 "--episodes", "4", "--seed", "0", "--json"])
+                                 "--episodes", "6", "--seed", "0", "--json"])
     assert result.exit_code == 0, result.output
 
     def refuse(name):

@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
-import subprocess
 import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
 from eahrl.agents.registry import get_algorithm
+from eahrl.cli import app
 from eahrl.rl.driver import LoopConfig, RunSpec, run_training
 from eahrl.rl.loop import TrainConfig, make_train
 from eahrl.rl.programs import compile_seed_programs
@@ -20,11 +21,18 @@ from eahrl.rl.toy_tasks import pendulum_task
 SMALL = SACConfig(hidden=(16, 16), buffer_size=2000, batch_size=16, learning_starts=50)
 
 
-def test_two_vmapped_seeds_match_two_single_seed_runs():
+@pytest.fixture(scope="module")
+def small_loop():
+    """The SMALL trainer on the pendulum and its whole two-chunk run as one jitted program,
+    shared: that program is one of the largest compilations here."""
     trainer = make_train(TrainConfig(sac=SMALL, chunk_steps=100), pendulum_task())
+    return trainer, jax.jit(lambda k: trainer.train(k, 2))
+
+
+def test_two_vmapped_seeds_match_two_single_seed_runs(small_loop):
+    trainer, single = small_loop
     keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)])
     both = jax.jit(jax.vmap(lambda k: trainer.train(k, 2)))(keys)
-    single = jax.jit(lambda k: trainer.train(k, 2))
     for i in range(2):
         alone = single(keys[i])
         assert int(alone.steps) == 200 and int(alone.agent.n_updates) == 151
@@ -35,15 +43,15 @@ def test_two_vmapped_seeds_match_two_single_seed_runs():
                                    rtol=2e-4, atol=2e-5)
 
 
-def test_compiled_seed_programs_run_the_training_loop():
+def test_compiled_seed_programs_run_the_training_loop(small_loop):
     # the drivers' programs (init compiled on a second thread, the chunk from abstract shapes)
     # against the loop run as one jitted program (bit-identical with jaxlib 0.10.2 on CPU;
     # compared within float tolerance, as another XLA may fuse the two programs differently)
-    trainer = make_train(TrainConfig(sac=SMALL, chunk_steps=100), pendulum_task())
+    trainer, single = small_loop
     keys = jnp.stack([jax.random.PRNGKey(3)])
     init, chunk = compile_seed_programs(trainer, keys)
     state = chunk(chunk(init(keys)))
-    whole = jax.jit(lambda k: trainer.train(k, 2))(keys[0])
+    whole = single(keys[0])
     assert int(state.steps[0]) == 200
     jax.tree_util.tree_map(lambda a, b: np.testing.assert_allclose(a[0], b, rtol=1e-5, atol=1e-6),
                            (state.agent, state.buffer, state.key), (whole.agent, whole.buffer,
@@ -80,10 +88,12 @@ TRAIN_ARGS = ("train", "--algo", "sac", "--scenario", "pendulum", "--steps", "30
 
 
 def test_resume_without_checkpoint_is_refused(tmp_path):
-    result = subprocess.run(_cli(*TRAIN_ARGS, "--resume", str(tmp_path), env=None),
-                            capture_output=True, text=True, timeout=120)
-    assert result.returncode == 2
+    # in this process: the refusal comes before any compilation; tests/test_run_safety.py
+    # checks the one-line errors of a real `eahrl train` process
+    result = CliRunner().invoke(app, [*TRAIN_ARGS, "--resume", str(tmp_path)])
+    assert result.exit_code == 2, result.output
     assert result.stderr.strip() == f"error: no checkpoint to resume from in {tmp_path}/checkpoints"
+    assert result.stdout == ""
 
 
 def test_sac_benchmark_reports_throughput_bare_update_and_curve():
@@ -117,7 +127,7 @@ def test_gymnasium_pendulum_scores_the_actor_from_the_peers_starts():
     from eahrl.rl.sac import SAC
 
     sac = SAC(SMALL, obs_dim=3, action_dim=1)
-    params = sac.init(jax.random.PRNGKey(0))
+    params = jax.jit(sac.init)(jax.random.PRNGKey(0))  # one program, not one per operation
     returns = gymnasium_pendulum_returns(sac, params.actor_params, episodes=2)
     # an untrained actor from the two starts: one return per episode, each the sum of 200
     # Pendulum costs in [-16.27, 0]
@@ -125,11 +135,12 @@ def test_gymnasium_pendulum_scores_the_actor_from_the_peers_starts():
     # the same starts as gymnasium's reset(seed=10000 + i): replaying the first episode by hand
     env = gym.make("Pendulum-v1")
     obs, _ = env.reset(seed=10_000)
-    act = jax.jit(lambda o: sac.act(params.actor_params, o, jax.random.PRNGKey(0),
-                                    deterministic=True))
+    # the weights an argument, as in gymnasium_pendulum_returns: the same compiled program
+    act = jax.jit(lambda p, o: sac.act(p, o, jax.random.PRNGKey(0), deterministic=True))
     total, done = 0.0, False
     while not done:
-        obs, reward, terminated, truncated, _ = env.step(2.0 * np.asarray(act(obs)))
+        action = np.asarray(act(params.actor_params, obs))
+        obs, reward, terminated, truncated, _ = env.step(2.0 * action)
         total += float(reward)
         done = terminated or truncated
     assert returns[0] == pytest.approx(total)
