@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -33,31 +34,40 @@ from eahrl.sim.scenarios import PRESETS, with_overrides
 N_MISSIONS = 12
 
 
+_reset_batch = jax.jit(jax.vmap(sim.reset, in_axes=(0, None)))
+
+
 def traced_rollout(policy, params, seed, n_steps):
     """Every step's state before and after, the action, and the step's outputs."""
     keys = jax.random.split(jax.random.PRNGKey(seed), N_MISSIONS)
-    _, states = jax.jit(jax.vmap(sim.reset, in_axes=(0, None)))(keys, params)
+    _, states = _reset_batch(keys, params)
     policy_states = init_policy_states(policy, states, params, keys)
+    final, trace = _traced_run(policy, n_steps)(policy_states, states, keys, params)
+    return jax.device_get(final), jax.device_get(trace)
 
-    def one(policy_state, state, key, t):
+
+@functools.lru_cache
+def _traced_run(policy, n_steps):
+    """The traced scan of ``policy``: the scenario and the keys are arguments, so the cases of
+    one policy and length share one program."""
+    def one(policy_state, state, key, t, params):
         action, policy_state = policy.act(jax.random.fold_in(key, t), policy_state, state, params)
         _, new, reward, terminated, truncated, info = sim.step(key, state, action, params)
         return policy_state, new, dict(before=state, after=new, action=action, info=info,
                                        terminated=terminated, truncated=truncated)
 
     @jax.jit
-    def run(policy_states, states):
+    def run(policy_states, states, keys, params):
         def body(carry, t):
             policy_states, states = carry
-            policy_states, states, record = jax.vmap(one, in_axes=(0, 0, 0, None))(
-                policy_states, states, keys, t)
+            policy_states, states, record = jax.vmap(one, in_axes=(0, 0, 0, None, None))(
+                policy_states, states, keys, t, params)
             return (policy_states, states), record
 
         (_, final), trace = jax.lax.scan(body, (policy_states, states), jnp.arange(n_steps))
         return final, trace
 
-    final, trace = run(policy_states, states)
-    return jax.device_get(final), jax.device_get(trace)
+    return run
 
 
 def flat(tree):
@@ -191,7 +201,9 @@ def count(e, kind):
 def test_energy_is_power_times_time_flown_every_step(case, policy, overrides, covers):
     scenario = with_overrides(PRESETS[case], **overrides) if overrides else PRESETS[case]
     params = scenario.to_params()
-    n_steps = 200 if case == "E1" else params.max_steps
+    # every case the same length (all end well before it): one program per policy, and the
+    # checks' own operations compile for one shape
+    n_steps = params.max_steps
     final, trace = traced_rollout(get_policy(policy), params, seed=3, n_steps=n_steps)
     e = check_bookkeeping(final, trace, params)
     for kind, at_least in covers.items():  # the steps this case is there to cover happened
@@ -279,8 +291,11 @@ def test_cruise_power_at_10_mps_by_hand():
 # ---------------------------------------------------------------------------------------------
 
 
+N_LANES = 6  # both vector-env tests: their vmapped programs compile once
+
+
 def test_vector_final_obs_is_the_single_envs_terminal_observation():
-    n = 6
+    n = N_LANES
     venv = SarDeliveryVectorEnv(n, "train")
     single = SarDeliveryEnv("train")
     single.reset(seed=0)
@@ -310,7 +325,7 @@ def test_vector_final_obs_is_the_single_envs_terminal_observation():
 
 
 def test_vector_env_seeded_resets():
-    venv = SarDeliveryVectorEnv(4, "E1")
+    venv = SarDeliveryVectorEnv(N_LANES, "E1")
     obs_a, _ = venv.reset(seed=5)
     targets_a = np.asarray(venv.states.targets)
     obs_b, _ = venv.reset(seed=5)
@@ -318,7 +333,7 @@ def test_vector_env_seeded_resets():
     for key in obs_a:
         np.testing.assert_array_equal(obs_a[key], obs_b[key])
     # The same seed also gives the same flight afterwards.
-    actions = np.tile(np.array([[0.5, 0.2]], np.float32), (4, 1))
+    actions = np.tile(np.array([[0.5, 0.2]], np.float32), (N_LANES, 1))
     venv.reset(seed=5)
     first = [venv.step(actions)[0]["observation"] for _ in range(5)]
     venv.reset(seed=5)
@@ -328,4 +343,4 @@ def test_vector_env_seeded_resets():
     venv.reset(seed=6)
     targets_c = np.asarray(venv.states.targets)
     assert not np.array_equal(targets_c, targets_a)
-    assert len({targets_a[i].tobytes() for i in range(4)}) == 4
+    assert len({targets_a[i].tobytes() for i in range(N_LANES)}) == N_LANES

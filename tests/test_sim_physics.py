@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -112,7 +114,9 @@ def test_fast_flight_through_a_thin_gap_is_caught(params, jit_step):
     assert float(new.position[0]) == pytest.approx(103.0, abs=1e-3)
 
 
+@functools.partial(jax.jit, static_argnames=("n_steps", "batch"))
 def random_rollout(params, key, n_steps=300, batch=32):
+    """``batch`` missions of uniform random actions; one program for every test's rollouts."""
     keys = jax.random.split(key, batch)
     _, states = jax.vmap(sim.reset, in_axes=(0, None))(keys, params)
 
@@ -122,7 +126,7 @@ def random_rollout(params, key, n_steps=300, batch=32):
             sim.step, in_axes=(None, 0, 0, None))(k, states, actions, params)
         return new, (states, new, info, reward, terminated, truncated)
 
-    _, trace = jax.jit(lambda s: jax.lax.scan(body, s, jax.random.split(key, n_steps)))(states)
+    _, trace = jax.lax.scan(body, states, jax.random.split(key, n_steps))
     return trace
 
 
@@ -260,11 +264,12 @@ def test_safety_zone_and_clearance_in_info(params, jit_step):
 
 
 def test_same_seed_same_mission_and_rollout(params):
-    a = random_rollout(params, jax.random.PRNGKey(7), n_steps=50, batch=4)
-    b = random_rollout(params, jax.random.PRNGKey(7), n_steps=50, batch=4)
+    # the battery test's rollout size: its program serves here too
+    a = random_rollout(params, jax.random.PRNGKey(7))
+    b = random_rollout(params, jax.random.PRNGKey(7))
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    c = random_rollout(params, jax.random.PRNGKey(8), n_steps=50, batch=4)
+    c = random_rollout(params, jax.random.PRNGKey(8))
     assert not np.array_equal(np.asarray(a[0].targets), np.asarray(c[0].targets))
 
 
