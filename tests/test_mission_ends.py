@@ -29,6 +29,11 @@ STRAIGHT = Policy("straight", _init, lambda k, s, st, p: (jnp.array([1.0, 0.0]),
 HOVER = Policy("hover", _init, lambda k, s, st, p: (jnp.array([-1.0, 0.0]), s))
 
 
+# One batch size and, per policy, one length for the flights below: each rollout program and
+# the outcome checks' operations compile once
+N = 6
+
+
 def scenario(**changes) -> Scenario:
     base = dict(name="ends", area_m=200.0, n_obstacles=0, n_targets=3, payloads_g=(25.0,) * 3,
                 start=(10.0, 10.0), initial_charge=1.0, max_steps=60)
@@ -60,16 +65,16 @@ def ends(result: dict) -> list[str]:
 
 
 def test_flying_straight_out_of_the_area_is_a_boundary_exit():
-    result = evaluate(STRAIGHT, scenario(), episodes=4, seed=0)
+    result = evaluate(STRAIGHT, scenario(), episodes=N, seed=0)
     check_consistent(result)
-    assert ends(result) == ["boundary"] * 4
+    assert ends(result) == ["boundary"] * N
     # full speed by the edge (20 m/s after 10 s and 100 m; the diagonal is 269 m)
     assert min(result["missions"]["end_speed_mps"]) > 15.0
     assert result["collision_rate"] == 1.0
 
 
 def test_flying_straight_through_a_forest_hits_an_obstacle():
-    result = evaluate(STRAIGHT, scenario(area_m=400.0, n_obstacles=60), episodes=6, seed=0)
+    result = evaluate(STRAIGHT, scenario(area_m=400.0, n_obstacles=60), episodes=N, seed=0)
     check_consistent(result)
     assert set(ends(result)) <= {"obstacle", "boundary"}
     assert result["end_counts"]["obstacle"] >= 5, ends(result)  # seeds 0-5: all six
@@ -79,20 +84,21 @@ def test_flying_straight_through_a_forest_hits_an_obstacle():
 
 
 def test_a_tiny_battery_runs_empty():
-    result = evaluate(STRAIGHT, scenario(battery_wh=0.1), episodes=3, seed=0)
+    result = evaluate(STRAIGHT, scenario(battery_wh=0.1), episodes=N, seed=0)
     check_consistent(result)
-    assert ends(result) == ["depletion"] * 3
-    assert result["missions"]["leg"] == [0, 0, 0]
-    assert result["failures_by_leg"]["depletion"] == [3, 0, 0]
+    assert ends(result) == ["depletion"] * N
+    assert result["missions"]["leg"] == [0] * N
+    assert result["failures_by_leg"]["depletion"] == [N, 0, 0]
     assert 0.0 < result["end_speed_mps"]["depletion"] < 10.0  # within the first few seconds
 
 
 def test_hovering_until_the_step_limit_is_a_timeout_at_speed_zero():
-    result = evaluate(HOVER, scenario(max_steps=15), episodes=3, seed=0)
+    # the step limit of the next test's rollout: one hovering program for both
+    result = evaluate(HOVER, scenario(max_steps=5), episodes=N, seed=0)
     check_consistent(result)
-    assert ends(result) == ["timeout"] * 3
-    assert result["missions"]["end_speed_mps"] == [0.0, 0.0, 0.0]
-    assert result["failures_by_leg"]["timeout"] == [3, 0, 0]
+    assert ends(result) == ["timeout"] * N
+    assert result["missions"]["end_speed_mps"] == [0.0] * N
+    assert result["failures_by_leg"]["timeout"] == [N, 0, 0]
     assert result["end_speed_mps"]["success"] is None or np.isnan(
         result["end_speed_mps"]["success"])
 
@@ -110,9 +116,9 @@ def test_a_rollout_shorter_than_the_step_limit_ends_in_timeout_at_its_last_step(
     from eahrl.evaluation import mission_keys, mission_outcomes
 
     params = scenario().to_params()
-    final, infos = rollout(HOVER, params, mission_keys(0, 2), max_steps=5)
+    final, infos = rollout(HOVER, params, mission_keys(0, N), max_steps=5)
     outcomes = mission_outcomes(final, infos)
-    assert [END_CAUSES[i] for i in outcomes["end"]] == ["timeout", "timeout"]
+    assert [END_CAUSES[i] for i in outcomes["end"]] == ["timeout"] * N
     assert not outcomes["timeout"].any()  # not truncated by the simulator
 
 
