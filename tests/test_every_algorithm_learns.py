@@ -1,0 +1,66 @@
+"""Every registered algorithm learns something in 6,000 steps (``make test-learning``).
+
+The mission is the easiest of the family: one target, no obstacle, a full battery. An untrained
+agent of any of the four flies out of the area or into the ground in nearly every mission
+(collisions 98-100 % over the 50 missions below). After 6,000 steps of training the same agent,
+flying the same missions, leaves the area or hits something far less often. The rates these
+thresholds were set from (seed 0, hidden 64-64; two builds of the same programs, with and
+without LLVM's optimisation, which round apart and so learn apart):
+
+    algo     collisions untrained -> trained
+    sac      1.00 -> 0.00, 0.04
+    sac_her  1.00 -> 0.78, 0.52
+    hac      1.00 -> 0.60
+    eahrl    0.98 -> 0.20
+
+The return is not checked: an agent that stays in the area longer also collects more of the
+per-step costs, so a return can fall while the agent learns (sac_her: -21.5 before, -22.1
+after, 0.52 collisions). Success is not checked either: 6,000 steps are enough to stay in the
+area, not to deliver (flat SAC delivered in 10-80 % of the missions in the two builds).
+
+Learning that is broken anywhere in the shared SAC core (a critic that does not move, an actor
+that ignores it) leaves an agent where it started, and this fails.
+"""
+
+from __future__ import annotations
+
+import jax
+import pytest
+
+from eahrl.agents.registry import get_algorithm
+from eahrl.evaluation import evaluate
+from eahrl.rl.driver import LoopConfig
+from eahrl.sim.scenarios import load_scenario
+
+pytestmark = pytest.mark.learning
+
+ONE_TARGET = """
+n_obstacles = 0
+n_targets = 1
+payloads_g = [25.0]
+initial_charge = 1.0
+"""
+STEPS = 6000
+MISSIONS = 50
+LEAST_DROP = {"sac": 0.5, "sac_her": 0.1, "hac": 0.2, "eahrl": 0.4}
+"""The least fall of the collision rate that training must bring, per algorithm."""
+
+
+@pytest.mark.parametrize("algo", sorted(LEAST_DROP))
+def test_training_lowers_the_collision_rate(tmp_path_factory, algo):
+    path = tmp_path_factory.mktemp("scenario") / "one_target.toml"
+    path.write_text(ONE_TARGET)
+    scenario = load_scenario(path)
+    algorithm = get_algorithm(algo)
+    config = algorithm.build_config({"hidden": "64,64", "learning_starts": 500,
+                                     "buffer_size": STEPS})
+    trainer = algorithm.make_trainer(config, str(path), LoopConfig(chunk_steps=1000))
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
+    before = evaluate(trainer.policy(state), scenario, episodes=MISSIONS, seed=1000)
+    chunk = jax.jit(trainer.run_chunk, donate_argnums=0)
+    for _ in range(STEPS // 1000):
+        state = chunk(state)
+    after = evaluate(trainer.policy(state), scenario, episodes=MISSIONS, seed=1000)
+    summary = {k: (before[k], after[k]) for k in ("collision_rate", "avg_reward",
+                                                  "success_rate")}
+    assert after["collision_rate"] <= before["collision_rate"] - LEAST_DROP[algo], summary
