@@ -141,6 +141,7 @@ def test_shipped_models_load_and_predict() -> None:
         assert pred.shape == (8,) and np.all(np.isfinite(pred))
 
 
+@pytest.mark.learning  # a fit that must learn
 def test_training_learns_a_clear_signal() -> None:
     flights = [power_flight(str(i), 90, i) for i in range(4)]
     w = prepare(flights)
@@ -199,6 +200,7 @@ def test_agent_functions_refuse_voltage_predictors() -> None:
         ag.battery_needed_wh(p, hist, jnp.zeros(2), jnp.ones((1, 2)), jnp.zeros(2), 0.0, 0.0)
 
 
+@pytest.mark.learning  # the whole fit: the inputs chosen by cross-validation, then trained
 def test_cli_fit_and_evaluate(tmp_path: Path) -> None:
     from typer.testing import CliRunner
 

@@ -1,17 +1,17 @@
 """Every registered algorithm learns something in 6,000 steps (``make test-learning``).
 
 The mission is the easiest of the family: one target, no obstacle, a full battery. An untrained
-agent of any of the four flies out of the area or into the ground in nearly every mission
-(collisions 98-100 % over the 50 missions below). After 6,000 steps of training the same agent,
-flying the same missions, leaves the area or hits something far less often. The rates these
-thresholds were set from (seed 0, hidden 64-64; two builds of the same programs, with and
-without LLVM's optimisation, which round apart and so learn apart):
+agent of any of the four leaves the area (a collision, as an obstacle hit is) in nearly every
+one of the 50 missions below. After 6,000 steps of training, the same agent on the same
+missions collides far less often. The rates the thresholds were set from, seed 0, at the
+widths below (eahrl also at 64-64), in two builds of the same programs (with and without
+LLVM's optimisation: they round apart, and so learn apart):
 
     algo     collisions untrained -> trained
     sac      1.00 -> 0.00, 0.04
     sac_her  1.00 -> 0.78, 0.52
-    hac      1.00 -> 0.60
-    eahrl    0.98 -> 0.20
+    hac      1.00 -> 0.60, <= 0.80
+    eahrl    0.98 -> 0.20 (64-64), <= 0.58 (32-32)
 
 The return is not checked: an agent that stays in the area longer also collects more of the
 per-step costs, so a return can fall while the agent learns (sac_her: -21.5 before, -22.1
@@ -23,6 +23,8 @@ that ignores it) leaves an agent where it started, and this fails.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import pytest
@@ -41,9 +43,17 @@ payloads_g = [25.0]
 initial_charge = 1.0
 """
 STEPS = 6000
+# the proposed agent learns this at half the width, in half the time; HAC does not
+HIDDEN = {"sac": "64,64", "sac_her": "64,64", "hac": "64,64", "eahrl": "32,32"}
 MISSIONS = 50
 LEAST_DROP = {"sac": 0.5, "sac_her": 0.1, "hac": 0.2, "eahrl": 0.4}
 """The least fall of the collision rate that training must bring, per algorithm."""
+
+
+def _bare(policy):
+    """The policy without its extra evaluation figures (the HLC's pick counts fly every
+    mission again in a program of their own, and nothing here reads them)."""
+    return dataclasses.replace(policy, diagnostics=None)
 
 
 @pytest.mark.parametrize("algo", sorted(LEAST_DROP))
@@ -52,15 +62,15 @@ def test_training_lowers_the_collision_rate(tmp_path_factory, algo):
     path.write_text(ONE_TARGET)
     scenario = load_scenario(path)
     algorithm = get_algorithm(algo)
-    config = algorithm.build_config({"hidden": "64,64", "learning_starts": 500,
+    config = algorithm.build_config({"hidden": HIDDEN[algo], "learning_starts": 500,
                                      "buffer_size": STEPS})
     trainer = algorithm.make_trainer(config, str(path), LoopConfig(chunk_steps=1000))
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
-    before = evaluate(trainer.policy(state), scenario, episodes=MISSIONS, seed=1000)
+    before = evaluate(_bare(trainer.policy(state)), scenario, episodes=MISSIONS, seed=1000)
     chunk = jax.jit(trainer.run_chunk, donate_argnums=0)
     for _ in range(STEPS // 1000):
         state = chunk(state)
-    after = evaluate(trainer.policy(state), scenario, episodes=MISSIONS, seed=1000)
+    after = evaluate(_bare(trainer.policy(state)), scenario, episodes=MISSIONS, seed=1000)
     summary = {k: (before[k], after[k]) for k in ("collision_rate", "avg_reward",
                                                   "success_rate")}
     assert after["collision_rate"] <= before["collision_rate"] - LEAST_DROP[algo], summary

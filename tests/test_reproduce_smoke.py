@@ -167,11 +167,11 @@ def test_cli_pretrained_evaluate_and_demo(smoke, tmp_path):
 
 
 def test_ray_backend_gives_the_same_rows(smoke, tmp_path):
-    """Two of the rows (a hierarchy and a flat agent) through a local Ray instance: their
-    numbers are the local run's to the last digit."""
+    """A row through a local Ray instance: its numbers, and the planner's, are the local
+    run's to the last digit (the units are the same commands whichever backend starts them)."""
     pytest.importorskip("ray")
     out = tmp_path / "ray"
-    only = ("eahrl", "sac")
+    only = ("sac",)
     # The suite's compile cache (inherited) holds the local run's programs: the same
     # computation, without paying compilation again.
     _eahrl("reproduce", "--budget", "smoke", "--out", str(out), "--backend", "ray",

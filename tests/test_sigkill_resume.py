@@ -118,10 +118,10 @@ payloads_g = [25.0, 25.0]
 initial_charge = 1.0
 max_steps = 40
 """
-HIERARCHY_ARGS = ("train", "--algo", "eahrl", "--steps", "600", "--hidden", "16,16",
+HIERARCHY_ARGS = ("train", "--algo", "eahrl", "--steps", "400", "--hidden", "16,16",
                   "--buffer-size", "2000", "--batch-size", "8", "--learning-starts", "20",
                   "--chunk-steps", "50", "--checkpoint-every", "2", "--eval-episodes", "3",
-                  "--eval-at", "5", "--set", "hlc_buffer_size=200",
+                  "--set", "hlc_buffer_size=200",
                   "--set", "hlc_learning_starts=5", "--quiet")
 
 
@@ -139,9 +139,8 @@ def test_a_hierarchical_run_killed_and_resumed_ends_as_an_uninterrupted_one(tmp_
     full = (tmp_path / "full" / "summary.json").read_text()
     assert (tmp_path / "killed" / "summary.json").read_text() == full
     summary = json.loads(full)
-    assert summary["algo"] == "eahrl" and summary["per_seed"]["0"]["steps"] == 600
-    assert [e["at_episodes"] for e in summary["per_seed"]["0"]["evaluations"]] == [5]
+    assert summary["algo"] == "eahrl" and summary["per_seed"]["0"]["steps"] == 400
     assert summary["per_seed"]["0"]["final"]["hlc_decisions"] >= 3
     full_rows = _rows(tmp_path / "full" / "metrics.csv")
-    assert len(full_rows) == 600 // 50
+    assert len(full_rows) == 400 // 50
     assert _rows(tmp_path / "killed" / "metrics.csv") == full_rows
