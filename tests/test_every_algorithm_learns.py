@@ -10,8 +10,10 @@ LLVM's optimisation: they round apart, and so learn apart):
     algo     collisions untrained -> trained
     sac      1.00 -> 0.00, 0.04
     sac_her  1.00 -> 0.78, 0.52
-    hac      1.00 -> 0.60, <= 0.80
-    eahrl    0.98 -> 0.20 (64-64), <= 0.58 (32-32)
+    hac      1.00 -> 0.60
+    eahrl    0.98 -> 0.20 (64-64)
+
+(the second build's hac at 64-64 and eahrl at 32-32 were not printed; they pass.)
 
 The return is not checked: an agent that stays in the area longer also collects more of the
 per-step costs, so a return can fall while the agent learns (sac_her: -21.5 before, -22.1
