@@ -16,6 +16,7 @@ from eahrl.agents.eahrl.networks import step_energy_from_obs
 from eahrl.agents.eahrl.options import STATION_GOAL, OptionState, flown_action
 from eahrl.agents.eahrl.switching import init_switch, update_switch
 from eahrl.agents.eahrl.trainer import ALGORITHM, check_description
+from eahrl.battery.cruise_power import cruise_power
 from eahrl.sim.core import reset, step
 from eahrl.sim.geometry import disc_detour_length
 from eahrl.sim.scenarios import Scenario
@@ -25,16 +26,37 @@ SCENARIO = Scenario(name="one", n_obstacles=1, n_targets=2, payloads_g=(25.0, 25
                     initial_charge=1.0)
 PARAMS = SCENARIO.to_params()
 
+# Jitted once for the file: eager, these checks compile hundreds of one-op programs.
+_reset = jax.jit(lambda key: reset(key, PARAMS))
+# The cruise-power table is built outside: it reads the parameters as concrete numbers.
+_hlc_view_jit = jax.jit(lambda state, cfg, margin, energy: hlc_view(state, PARAMS, cfg, margin,
+                                                                    energy), static_argnums=1)
+
+
+def _hlc_view(state, cfg, margin):
+    return _hlc_view_jit(state, cfg, margin, cruise_power(cfg.energy_source, PARAMS))
+
+
+_detour = jax.jit(disc_detour_length, static_argnums=4)
+_flown = jax.jit(lambda llc, state, option: flown_action(llc, state, PARAMS, option,
+                                                         governor=False))
+_step = jax.jit(lambda key, state, action: step(key, state, action, PARAMS))
+
 
 def _input(speed):
     return jnp.zeros(16).at[3].set(speed / PARAMS.max_speed_mps).at[-1].set(0.0)
 
 
 def test_lambda_per_metre_is_least_at_best_range_and_equal_at_the_reference_speed():
+    @jax.jit
+    def prices(grid):
+        per_step = jax.vmap(lambda v: step_energy_from_obs(PARAMS, _input(v), jnp.zeros(2)))
+        per_metre = jax.vmap(lambda v: step_energy_from_obs(PARAMS, _input(v), jnp.zeros(2),
+                                                            per_metre_at=10.0))
+        return per_step(grid), per_metre(grid)
+
     grid = jnp.linspace(0.5, 19.5, 381)
-    per_step = jax.vmap(lambda v: step_energy_from_obs(PARAMS, _input(v), jnp.zeros(2)))(grid)
-    per_metre = jax.vmap(lambda v: step_energy_from_obs(PARAMS, _input(v), jnp.zeros(2),
-                                                        per_metre_at=10.0))(grid)
+    per_step, per_metre = prices(grid)
     best = float(best_range_speed(PARAMS, PARAMS.power.airframe_mass_kg))
     assert abs(float(grid[jnp.argmin(per_metre)]) - best) < 0.3
     assert float(grid[jnp.argmin(per_step)]) < best - 2.0  # per step: the slow minimum
@@ -53,24 +75,24 @@ def test_disc_detour_is_the_chord_when_clear_and_tangents_plus_arc_around_one_di
     t = np.sqrt(50.0**2 - r**2)
     arc = np.pi - 2 * np.arccos(r / 50.0)
     want = 2 * t + r * arc
-    got = float(disc_detour_length(a, b, centres, mask, r))
+    got = float(_detour(a, b, centres, mask, r))
     assert got == pytest.approx(want, rel=1e-5)
     assert got > 100.0
     # a leg that passes 15 m from the centre is not blocked
-    clear = float(disc_detour_length(a + jnp.array([0.0, 15.0]), b + jnp.array([0.0, 15.0]),
+    clear = float(_detour(a + jnp.array([0.0, 15.0]), b + jnp.array([0.0, 15.0]),
                                      centres, mask, r))
     assert clear == pytest.approx(100.0, rel=1e-6)
     # masked obstacles are ignored
-    assert float(disc_detour_length(a, b, centres, ~mask, r)) == pytest.approx(100.0)
+    assert float(_detour(a, b, centres, ~mask, r)) == pytest.approx(100.0)
 
 
 def test_b_est_goes_around_an_obstacle_in_the_way():
-    _, state = reset(jax.random.PRNGKey(0), PARAMS)
+    _, state = _reset(jax.random.PRNGKey(0))
     target = state.targets[0]
     middle = 0.5 * (state.position + target)
     state = state.replace(obstacles=state.obstacles.at[0].set(middle))
-    detour = hlc_view(state, PARAMS, EAHRLConfig(), jnp.float32(0.15))
-    straight = hlc_view(state, PARAMS, EAHRLConfig(path_estimate="straight"), jnp.float32(0.15))
+    detour = _hlc_view(state, EAHRLConfig(), jnp.float32(0.15))
+    straight = _hlc_view(state, EAHRLConfig(path_estimate="straight"), jnp.float32(0.15))
     assert float(detour.leg_wh[0]) > float(straight.leg_wh[0]) * 1.001
     # a candidate the obstacle does not block keeps the straight estimate when nothing blocks
     # its way back either: the station (no leg back)
@@ -81,12 +103,16 @@ def test_switch_compares_errors_in_wh_and_fires_when_the_hlc_budget_is_better():
     """The HLC's ΔB misses the flown energy by 0.2 Wh, the predictor by 0.5 Wh: the switch
     fires right after the minimum episodes; with the errors the other way round it never
     does."""
-    better, worse = init_switch("adaptive"), init_switch("adaptive")
-    for episode in range(400):
-        better = update_switch(better, mode="adaptive", episode=episode, hlc_abs=0.2,
-                               predictor_abs=0.5, capacity_wh=8.0, min_episodes=300)
-        worse = update_switch(worse, mode="adaptive", episode=episode, hlc_abs=0.5,
-                              predictor_abs=0.2, capacity_wh=8.0, min_episodes=300)
+    @jax.jit
+    def episodes(hlc_abs, predictor_abs):
+        def one(state, episode):
+            return update_switch(state, mode="adaptive", episode=episode, hlc_abs=hlc_abs,
+                                 predictor_abs=predictor_abs, capacity_wh=8.0,
+                                 min_episodes=300), None
+
+        return jax.lax.scan(one, init_switch("adaptive"), jnp.arange(400))[0]
+
+    better, worse = episodes(0.2, 0.5), episodes(0.5, 0.2)
     assert bool(better.switched) and int(better.switch_episode) == 300
     assert float(better.hlc_error) == pytest.approx(0.2 / 8.0, rel=1e-5)
     assert not bool(worse.switched) and int(worse.switch_episode) == -1
@@ -132,21 +158,21 @@ def test_bad_choices_are_refused(field, value):
 
 
 def test_the_station_is_no_choice_while_standing_on_it_topped_up_unless_no_target_is_left():
-    _, state = reset(jax.random.PRNGKey(0), PARAMS)  # a mission starts on the station
+    _, state = _reset(jax.random.PRNGKey(0))  # a mission starts on the station
     state = state.replace(battery_wh=jnp.float32(PARAMS.battery_wh))
-    view = hlc_view(state, PARAMS, EAHRLConfig(), jnp.float32(0.15))
+    view = _hlc_view(state, EAHRLConfig(), jnp.float32(0.15))
     assert not bool(view.mask[-1]) and bool(jnp.any(view.mask[:-1]))
     away = state.replace(position=state.position + 50.0)
-    assert bool(hlc_view(away, PARAMS, EAHRLConfig(), jnp.float32(0.15)).mask[-1])
+    assert bool(_hlc_view(away, EAHRLConfig(), jnp.float32(0.15)).mask[-1])
     done = state.replace(served=jnp.ones_like(state.served))  # nothing left but the station
-    assert bool(hlc_view(done, PARAMS, EAHRLConfig(), jnp.float32(0.15)).mask[-1])
+    assert bool(_hlc_view(done, EAHRLConfig(), jnp.float32(0.15)).mask[-1])
     # Topped up on the pad with every target beyond the margin: the targets, not the station.
-    wide = hlc_view(state, PARAMS, EAHRLConfig(), jnp.float32(100.0))
+    wide = _hlc_view(state, EAHRLConfig(), jnp.float32(100.0))
     assert not bool(jnp.any(wide.feasible[:-1]))
     assert not bool(wide.mask[-1]) and bool(jnp.any(wide.mask[:-1]))
     # Below the charge a recharge tops up, picking the station on the pad means landing there.
     low = state.replace(battery_wh=jnp.float32(0.5 * PARAMS.battery_wh))
-    assert bool(hlc_view(low, PARAMS, EAHRLConfig(), jnp.float32(0.15)).mask[-1])
+    assert bool(_hlc_view(low, EAHRLConfig(), jnp.float32(0.15)).mask[-1])
 
 
 @pytest.mark.parametrize("goal, charge_frac, offset, lands", [
@@ -157,16 +183,16 @@ def test_the_station_is_no_choice_while_standing_on_it_topped_up_unless_no_targe
 ])
 def test_an_option_to_the_station_lands_when_the_drone_is_on_the_pad(goal, charge_frac, offset,
                                                                      lands):
-    _, state = reset(jax.random.PRNGKey(0), PARAMS)
+    _, state = _reset(jax.random.PRNGKey(0))
     state = state.replace(battery_wh=jnp.float32(charge_frac * PARAMS.battery_wh),
                           position=state.station + offset)
     option = OptionState(goal_xy=state.station, goal_index=jnp.int32(goal),
                          budget_wh=jnp.float32(1.0), start_energy_wh=state.energy_wh,
                          steps=jnp.int32(0))
     llc = jnp.array([0.7, -0.4])
-    flown = flown_action(llc, state, PARAMS, option, governor=False)
+    flown = _flown(llc, state, option)
     expected = [-1.0, 0.0] if lands else [0.7, -0.4]
     np.testing.assert_allclose(np.asarray(flown), expected)
     if lands:  # and the simulator recharges it
-        info = step(jax.random.PRNGKey(0), state, flown, PARAMS)[-1]
+        info = _step(jax.random.PRNGKey(0), state, flown)[-1]
         assert bool(info["recharged"])
