@@ -31,6 +31,12 @@ SMALL_LOOKAHEAD = EAHRLConfig(tour_lookahead=True, hlc=SACConfig(hidden=(16,), b
                                             buffer_size=2000),
                               hlc_learning_starts=2, hlc_buffer_size=500, horizon=5,
                               energy_source="physics")
+# Jitted once for the file: eager, each check compiles dozens of one-op programs.
+_to_go = jax.jit(energy_to_go_wh, static_argnums=2)
+_per_metre = jax.jit(lambda payload_kg: energy_per_metre_wh(ENERGY, 10.0, payload_kg))
+_reset = jax.jit(lambda key: reset(key, PARAMS))
+_hlc_view = jax.jit(lambda state, cfg, margin, energy: hlc_view(state, PARAMS, cfg, margin,
+                                                                energy), static_argnums=1)
 
 
 def _brute_force(state, first) -> float:
@@ -40,7 +46,7 @@ def _brute_force(state, first) -> float:
     left = [i for i in range(len(pay)) if state.target_mask[i] and not state.served[i]]
 
     def per_metre(aboard):
-        return float(energy_per_metre_wh(ENERGY, 10.0, jnp.float32(sum(pay[i] for i in aboard))))
+        return float(_per_metre(jnp.float32(sum(pay[i] for i in aboard))))
 
     def cost(start, order):
         aboard, here, total = set(order), start, 0.0
@@ -60,10 +66,10 @@ def _brute_force(state, first) -> float:
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_energy_to_go_is_the_best_order_for_each_first_choice(seed):
-    _, state = reset(jax.random.PRNGKey(seed), PARAMS)
+    _, state = _reset(jax.random.PRNGKey(seed))
     state = state.replace(position=state.position + jnp.array([120.0, 40.0]),
                           served=state.served.at[2].set(True))
-    got = np.asarray(jax.jit(lambda s: energy_to_go_wh(s, ENERGY, 10.0))(state))
+    got = np.asarray(_to_go(state, ENERGY, 10.0))
     for k in range(SCENARIO.n_targets):
         expected = 0.0 if k == 2 else _brute_force(state, k)
         assert got[k] == pytest.approx(expected, rel=1e-4, abs=1e-6)
@@ -74,29 +80,30 @@ def test_energy_to_go_is_the_best_order_for_each_first_choice(seed):
 def test_heavy_payloads_first_is_cheaper_at_equal_distance():
     """Two survivors at the same distance on opposite sides: dropping the heavy one first
     carries less mass over the long leg between them."""
-    _, state = reset(jax.random.PRNGKey(0), PARAMS)
+    _, state = _reset(jax.random.PRNGKey(0))
     centre = jnp.array([200.0, 200.0])
     targets = state.targets.at[0].set(centre + jnp.array([50.0, 0.0])).at[1].set(
         centre - jnp.array([50.0, 0.0]))
     state = state.replace(position=centre, targets=targets,
                           target_mask=jnp.arange(8) < 2,
                           payloads_kg=state.payloads_kg.at[0].set(0.075).at[1].set(0.025))
-    to_go = energy_to_go_wh(state, ENERGY, 10.0)
+    to_go = _to_go(state, ENERGY, 10.0)
     assert float(to_go[0]) < float(to_go[1])
 
 
 def test_the_lookahead_widens_the_rows_and_the_hlc_acts_on_them():
     cfg = SMALL_LOOKAHEAD
-    _, state = reset(jax.random.PRNGKey(0), PARAMS)
-    view = hlc_view(state, PARAMS, cfg, jnp.float32(0.15))
+    _, state = _reset(jax.random.PRNGKey(0))
+    view = _hlc_view(state, cfg, jnp.float32(0.15), cruise_power(cfg.energy_source, PARAMS))
     assert view.obs.shape == (hlc_obs_dim(cfg),) and hlc_obs_dim(cfg) == HLC_OBS + 2 * 9
     rows = np.asarray(view.obs[: 9 * 11]).reshape(9, 11)
     valid = rows[:, 6] > 0  # the simulator's valid flag
     assert rows[valid, 10].min() == pytest.approx(0.0, abs=1e-6)  # the best candidate
     assert np.all(rows[valid, 10] >= 0.0) and np.all(rows[~valid, 9:] == 0.0)
     agents = make_agents(cfg, PARAMS)  # the HLC's networks take the wider rows
-    hlc = agents.hlc.init(jax.random.PRNGKey(1))
-    k = agents.hlc.act(hlc.actor_params, view.obs, jax.random.PRNGKey(2), True, view.mask)
+    hlc = jax.jit(agents.hlc.init)(jax.random.PRNGKey(1))
+    act = jax.jit(agents.hlc.act, static_argnums=3)
+    k = act(hlc.actor_params, view.obs, jax.random.PRNGKey(2), True, view.mask)
     assert bool(view.mask[int(k)])
 
 
@@ -115,21 +122,21 @@ def test_the_hierarchy_trains_and_flies_with_the_lookahead():
 def test_tour_prune_keeps_only_the_targets_near_the_best_tour_and_the_station():
     """With ``tour_prune`` the HLC's mask keeps the targets whose energy to go is within the
     tolerance of the best one's, and the station; without it, every served-free target."""
-    _, state = reset(jax.random.PRNGKey(3), PARAMS)
+    _, state = _reset(jax.random.PRNGKey(3))
     margin = jnp.float32(0.15)
     base = EAHRLConfig(energy_source="physics")
-    free = np.asarray(hlc_view(state, PARAMS, base, margin).mask)
-    to_go = np.asarray(energy_to_go_wh(state, ENERGY, base.cruise_speed_mps))
+    free = np.asarray(_hlc_view(state, base, margin, ENERGY).mask)
+    to_go = np.asarray(_to_go(state, ENERGY, base.cruise_speed_mps))
     open_targets = free[:8]
     best = to_go[:8][open_targets].min()
     for tolerance in (0.001, 0.05, 0.5):
         cfg = EAHRLConfig(energy_source="physics", tour_prune=tolerance)
-        mask = np.asarray(hlc_view(state, PARAMS, cfg, margin).mask)
+        mask = np.asarray(_hlc_view(state, cfg, margin, ENERGY).mask)
         near = open_targets & (to_go[:8] <= best * (1 + tolerance))
         assert mask[:8].tolist() == near.tolist()
         assert mask[8] == free[8]  # the station is the feasibility mask's alone
-    strict = np.asarray(hlc_view(state, PARAMS, EAHRLConfig(energy_source="physics",
-                                                           tour_prune=0.001), margin).mask)
+    strict = np.asarray(_hlc_view(state, EAHRLConfig(energy_source="physics", tour_prune=0.001),
+                                margin, ENERGY).mask)
     assert strict[:8].sum() == 1 and open_targets.sum() > 1  # the test can tell them apart
 
 
