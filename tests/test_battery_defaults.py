@@ -117,13 +117,14 @@ def test_derived_channels_are_exact_and_differentiable() -> None:
     # displacements of rows 1..4: east, east, north, north (a 90 degree left turn at row 3)
     x[0, :, i["x"]] = [0.0, 1.0, 2.0, 2.0, 2.0]
     x[0, :, i["y"]] = [0.0, 0.0, 0.0, 1.0, 2.0]
-    d = np.asarray(derived_channels(x))
+    # Jitted whole: eager, the channels and their gradient compile dozens of one-op programs.
+    d = np.asarray(jax.jit(derived_channels)(x))
     assert d.shape == (1, 5, len(DERIVED))
     np.testing.assert_allclose(d[0, :, 0], [0.0, 1.0, 2.0, 0.0, 0.0])
     np.testing.assert_allclose(d[0, :, 1], [0.0, 0.0, 0.0, np.pi / 2, 0.0], atol=1e-6)
     # Standing still (the agents' start history): turn 0 and a finite gradient, not NaN.
     still = jnp.zeros((1, 4, len(FEATURES))).at[..., i["dt"]].set(1.0)
-    g = jax.grad(lambda z: derived_channels(z).sum())(still)
+    g = jax.jit(jax.grad(lambda z: derived_channels(z).sum()))(still)
     assert np.all(np.isfinite(np.asarray(g)))
 
 
@@ -167,25 +168,28 @@ def test_agent_functions_work_with_derived_inputs() -> None:
     norm = Norm.fit(w.x, w.y, True, relative=True, drop=("x", "y"), derived=True)
     pred = Predictor(params=init_params(cfg, jax.random.key(0)), norm=norm, config=cfg)
     params = load_scenario("train").to_params()
-    _, state = reset(jax.random.key(0), params)
-    hist = ag.start_history(pred, state.position, 150.0, 0.1)
+    # Each call jitted whole: eager, they compile a program per operation.
+    _, state = jax.jit(lambda key: reset(key, params))(jax.random.key(0))
+    hist = jax.jit(lambda origin: ag.start_history(pred, origin, 150.0, 0.1))(state.position)
 
     def cost(a):
         return ag.step_energy_wh(pred, hist, state.replace(speed=jnp.float32(8.0)), a, params)
 
     e, g = jax.jit(jax.vmap(jax.value_and_grad(cost)))(jnp.array([[0.3, -0.2], [0.0, 0.0]]))
     assert np.all(np.isfinite(np.asarray(e))) and np.all(np.isfinite(np.asarray(g)))
-    need = ag.battery_needed_wh(
-        pred,
-        hist,
-        jnp.zeros(2),
-        jnp.array([[100.0, 0.0]]),
-        jnp.zeros(2),
-        0.1,
-        jnp.array([0.05]),
-        10.0,
-        0.0,
-    )
+    need = jax.jit(
+        lambda hist: ag.battery_needed_wh(
+            pred,
+            hist,
+            jnp.zeros(2),
+            jnp.array([[100.0, 0.0]]),
+            jnp.zeros(2),
+            0.1,
+            jnp.array([0.05]),
+            10.0,
+            0.0,
+        )
+    )(hist)
     assert need.shape == (1,) and float(need[0]) > 0
 
 
