@@ -9,6 +9,11 @@ import pytest
 from eahrl import sim
 from eahrl.sim.scenarios import PRESETS, Scenario, ScenarioError, load_scenario
 
+# One jitted reset for the file: scenarios with the same static settings share a program, and
+# an eager reset compiles one per operation.
+_reset = jax.jit(sim.reset)
+_reset_many = jax.jit(jax.vmap(sim.reset, in_axes=(0, None)))
+
 
 def test_presets_match_the_paper():
     assert PRESETS["train"].n_obstacles == 20
@@ -53,7 +58,7 @@ def test_toml_file_round_trip(tmp_path):
     s = load_scenario(path)
     assert s.name == "mine" and s.start == (20.0, 30.0) and s.charge_range == (0.6, 0.9)
     params = s.to_params()
-    _, state = sim.reset(jax.random.PRNGKey(0), params)
+    _, state = _reset(jax.random.PRNGKey(0), params)
     assert int(state.obstacle_mask.sum()) == 12 and int(state.target_mask.sum()) == 3
     np.testing.assert_allclose(np.asarray(state.position), [20.0, 30.0])
     assert 0.6 * 5.0 - 1e-5 <= float(state.battery_wh) <= 0.9 * 5.0 + 1e-5
@@ -87,7 +92,7 @@ def test_generated_layouts_keep_every_target_reachable(name):
     """200 missions: obstacles apart and off the edge, targets and start clear of obstacles."""
     params = PRESETS[name].to_params()
     keys = jax.random.split(jax.random.PRNGKey(11), 200)
-    _, s = jax.jit(jax.vmap(sim.reset, in_axes=(0, None)))(keys, params)
+    _, s = _reset_many(keys, params)
     assert bool(s.layout_ok.all())
     counts = np.asarray(s.obstacle_mask.sum(-1))
     low = params.min_obstacles if params.min_obstacles >= 0 else params.n_obstacles
@@ -111,7 +116,7 @@ def test_mission_counts_span_the_bounds_and_fixed_counts_keep_their_layouts():
     presets) draw exactly the layouts they drew before the range existed."""
     wide = PRESETS["train-wide"].to_params()
     keys = jax.random.split(jax.random.PRNGKey(5), 400)
-    _, s = jax.jit(jax.vmap(sim.reset, in_axes=(0, None)))(keys, wide)
+    _, s = _reset_many(keys, wide)
     targets = np.asarray(s.target_mask.sum(-1))
     assert set(targets) == set(range(3, 9))
     obstacles = np.asarray(s.obstacle_mask.sum(-1))
@@ -120,8 +125,8 @@ def test_mission_counts_span_the_bounds_and_fixed_counts_keep_their_layouts():
     assert np.all(np.asarray(s.payloads_kg)[~np.asarray(s.target_mask)] == 0)
     fixed = PRESETS["E4"].to_params()
     same = fixed.replace(min_targets=-1, min_obstacles=-1)
-    a = sim.reset(jax.random.PRNGKey(3), fixed)[1]
-    b = sim.reset(jax.random.PRNGKey(3), same)[1]
+    a = _reset(jax.random.PRNGKey(3), fixed)[1]
+    b = _reset(jax.random.PRNGKey(3), same)[1]
     assert np.array_equal(np.asarray(a.obstacles), np.asarray(b.obstacles))
     assert np.array_equal(np.asarray(a.targets), np.asarray(b.targets))
 
