@@ -115,3 +115,20 @@ def sim_logs(tmp_path):
 
     write_csv([power_flight(str(i), 40 + 4 * i, i) for i in range(5)], tmp_path / "logs" / "a.csv")
     return tmp_path / "logs"
+
+
+# The files that take longest start first: two workers take whole files (--dist loadfile) in
+# collection order, and a long file left to the end keeps one worker busy while the other
+# idles. The list is a hint, not a contract: a file not named keeps its place after these.
+LONGEST_FIRST = ("test_reproduce_smoke.py", "test_every_algorithm_learns.py",
+                 "test_sigkill_resume.py", "test_train.py", "test_run_safety.py",
+                 "test_battery.py", "test_bench_train.py", "test_eahrl_agent.py",
+                 "test_planner.py", "test_cli.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    def rank(item) -> int:
+        name = item.path.name
+        return LONGEST_FIRST.index(name) if name in LONGEST_FIRST else len(LONGEST_FIRST)
+
+    items.sort(key=rank)  # stable: the order within a file, and of the rest, is kept
