@@ -12,6 +12,10 @@ import eahrl  # noqa: F401  (registers the env)
 from eahrl import sim
 from eahrl.envs import SarDeliveryEnv, SarDeliveryVectorEnv
 
+# The core side of the parity check, jitted: eager, each step compiles a program per operation.
+_core_reset = jax.jit(sim.reset)
+_core_step = jax.jit(sim.step)
+
 
 def test_make_and_env_checker():
     env = gym.make("eahrl/SarDelivery-v0", scenario="E1")
@@ -28,13 +32,13 @@ def test_core_and_gym_env_agree_step_by_step():
     params = env.params
     obs, _ = env.reset(seed=5)
     key, reset_key = jax.random.split(jax.random.PRNGKey(5))
-    core_obs, state = sim.reset(reset_key, params)
+    core_obs, state = _core_reset(reset_key, params)
     np.testing.assert_allclose(obs["observation"], np.asarray(core_obs), rtol=1e-6, atol=1e-6)
     rng = np.random.default_rng(0)
     for _ in range(60):
         action = rng.uniform(-1, 1, 2).astype(np.float32)
         key, step_key = jax.random.split(key)
-        core_obs, state, core_r, core_term, core_trunc, _ = sim.step(
+        core_obs, state, core_r, core_term, core_trunc, _ = _core_step(
             step_key, state, action, params)
         obs, r, term, trunc, info = env.step(action)
         np.testing.assert_allclose(obs["observation"], np.asarray(core_obs), atol=1e-5)
