@@ -7,6 +7,7 @@ installed: the ``sb3`` extra)."""
 from __future__ import annotations
 
 import copy
+import functools
 import warnings
 
 import gymnasium as gym
@@ -61,12 +62,21 @@ def fly_leg(env, seed, rng, policy="goal", limit=600):
     raise AssertionError("the leg did not end")
 
 
-def jax_goal_reward(env, achieved, desired, p0, other):
-    """The reward as :mod:`eahrl.sim.goal_task` (JAX) defines it, and its reach test."""
-    args = (jnp.asarray(achieved), jnp.asarray(desired), jnp.asarray(p0))
-    reward = goal_task.goal_reward(env.params, env.reward, *args, jnp.asarray(other))
-    reached = goal_task.reached_scaled(env.params, args[0], args[1], args[2])
-    return np.asarray(reward), np.asarray(reached)
+@functools.partial(jax.jit, static_argnums=1)
+def _jax_goal_reward(params, reward, achieved, desired, p0, other):
+    return (goal_task.goal_reward(params, reward, achieved, desired, p0, other),
+            goal_task.reached_scaled(params, achieved, desired, p0))
+
+
+def jax_goal_reward(env, achieved, desired, p0, other, length=600):
+    """The reward as :mod:`eahrl.sim.goal_task` (JAX) defines it, and its reach test.
+    Both are per step, so the steps are padded to ``length`` (repeating the last) and one
+    program serves legs of every length."""
+    n = len(achieved)
+    pad = [np.pad(np.asarray(x), [(0, length - n)] + [(0, 0)] * (np.ndim(x) - 1), mode="edge")
+           for x in (achieved, desired, p0, other)]
+    reward, reached = _jax_goal_reward(env.params, env.reward, *map(jnp.asarray, pad))
+    return np.asarray(reward)[:n], np.asarray(reached)[:n]
 
 
 @pytest.fixture(scope="module")
