@@ -62,6 +62,11 @@ def fly_leg(env, seed, rng, policy="goal", limit=600):
     raise AssertionError("the leg did not end")
 
 
+# Jitted: eager, the observation and the distance compile a program per operation.
+_goal_observation = jax.jit(goal_observation)
+_point_segment_distance = jax.jit(sim.geometry.point_segment_distance)
+
+
 @functools.partial(jax.jit, static_argnums=1)
 def _jax_goal_reward(params, reward, achieved, desired, p0, other):
     return (goal_task.goal_reward(params, reward, achieved, desired, p0, other),
@@ -228,7 +233,7 @@ def test_the_episode_ends_on_reaching_the_goal():
     assert not any(s[4]["is_success"] for s in steps[:-1])
     # The segment of the last step passed within the reach radius of the goal.
     a = env.params.area_m
-    gap = sim.geometry.point_segment_distance(
+    gap = _point_segment_distance(
         jnp.asarray(obs["desired_goal"]) * a, jnp.asarray(info["p0"]) * a,
         jnp.asarray(obs["achieved_goal"]) * a)
     assert float(gap) <= env.params.reach_radius_m + goal_task.REACH_TOLERANCE_M
@@ -289,12 +294,12 @@ def test_the_observation_does_not_depend_on_where_the_goals_are(env):
     others = np.array([i for i in range(state.targets.shape[0]) if i != goal])
     moved = state.replace(targets=state.targets.at[others].set(
         jnp.asarray([env.params.area_m - 20.0, env.params.area_m - 30.0])))
-    base, alt = goal_observation(state, env.params), goal_observation(moved, env.params)
+    base, alt = _goal_observation(state, env.params), _goal_observation(moved, env.params)
     for key in base:
         np.testing.assert_array_equal(np.asarray(base[key]), np.asarray(alt[key]))
     # Another goal changes the desired goal only.
     regoaled = state.replace(goal_index=jnp.int32(others[0]))
-    other_goal = goal_observation(regoaled, env.params)
+    other_goal = _goal_observation(regoaled, env.params)
     np.testing.assert_array_equal(np.asarray(other_goal["observation"]),
                                   np.asarray(base["observation"]))
     assert not np.array_equal(np.asarray(other_goal["desired_goal"]),
