@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -37,12 +39,17 @@ def _transition(t: int) -> Transition:
                       achieved_goal=jnp.array([100.0 + t]), goal=jnp.array([-1.0]))
 
 
+_init = jax.jit(buffer_init, static_argnums=(0, 1))
+_add = jax.jit(buffer_add, static_argnums=(2, 3))
+_size = jax.jit(buffer_size)
+
+
+@functools.cache
 def _filled(capacity=64, upto=18):
-    buf = buffer_init(capacity, 1, _transition(0))
-    add = jax.jit(buffer_add, static_argnums=(2, 3))
+    buf = _init(capacity, 1, _transition(0))
     for t in range(upto):
-        tr = jax.tree_util.tree_map(lambda x: x[None], _transition(t))
-        buf = add(buf, tr, 8, True)
+        tr = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], _transition(t))
+        buf = _add(buf, tr, 8, True)
     return buf
 
 
@@ -68,17 +75,17 @@ def _episode_of(t):
 
 def test_episode_bookkeeping():
     buf = _filled()
-    assert int(buffer_size(buf)) == 18
-    np.testing.assert_array_equal(buf.ep_start[0, :18], [s for s, e in EPISODE
+    assert int(_size(buf)) == 18
+    np.testing.assert_array_equal(np.asarray(buf.ep_start)[0, :18], [s for s, e in EPISODE
                                                           for _ in range(s, e + 1)])
-    ends = np.asarray(buf.ep_end[0, :18])
+    ends = np.asarray(buf.ep_end)[0, :18]
     np.testing.assert_array_equal(ends[:15], [e for s, e in EPISODE[:3] for _ in range(s, e + 1)])
     assert (ends[15:] == int(UNFINISHED)).all()
 
 
 def test_time_outs_bootstrap_and_crashes_do_not():
     buf = _filled()
-    batch = buffer_sample(buf, jax.random.PRNGKey(0), 2048)
+    batch = buffer_sample(buf, jax.random.PRNGKey(0), 4096)
     t = np.asarray(batch.obs[:, 0]).astype(int)
     term = np.asarray(batch.terminated)
     assert (term[t == 4] == 1).all() and (term[t == 14] == 1).all()
@@ -133,7 +140,7 @@ def test_failure_relabels_crashes_and_time_outs_only():
 def test_mixed_strategies_and_no_relabeling():
     t, goal, _ = _sample(_filled(), ("future", "failure"))
     assert (goal != -1).any()
-    batch = buffer_sample(_filled(), jax.random.PRNGKey(0), 256, HERConfig(("future",), 0),
+    batch = buffer_sample(_filled(), jax.random.PRNGKey(0), 4096, HERConfig(("future",), 0),
                           _reward, _compose)
     assert (np.asarray(batch.obs[:, 1]) == -1).all()
 
@@ -154,11 +161,12 @@ def test_unknown_strategy_is_refused():
 
 
 def test_lanes_keep_their_episodes_apart():
-    buf = buffer_init(32, 2, _transition(0))
+    buf = _init(32, 2, _transition(0))
     for t in range(6):
         a, b = _transition(t), _transition(t + 3)  # lane 1 ends an episode at its step 1
-        tr = jax.tree_util.tree_map(lambda x, y: jnp.stack([x, y]), a, b)
-        buf = buffer_add(buf, tr, 8)
-    assert int(buf.ep_end[0, 4]) == 4  # lane 0: t = 4 crash
-    assert int(buf.ep_end[1, 1]) == 1  # lane 1 ended at its own index 1 (t = 4)
-    assert int(buf.ep_start[1, 3]) == 2
+        tr = jax.tree_util.tree_map(lambda x, y: np.stack([x, y]), a, b)
+        buf = _add(buf, tr, 8, True)
+    ep_start, ep_end = np.asarray(buf.ep_start), np.asarray(buf.ep_end)
+    assert int(ep_end[0, 4]) == 4  # lane 0: t = 4 crash
+    assert int(ep_end[1, 1]) == 1  # lane 1 ended at its own index 1 (t = 4)
+    assert int(ep_start[1, 3]) == 2
