@@ -53,14 +53,15 @@ def test_lambda_per_metre_is_least_at_best_range_and_equal_at_the_reference_spee
         per_step = jax.vmap(lambda v: step_energy_from_obs(PARAMS, _input(v), jnp.zeros(2)))
         per_metre = jax.vmap(lambda v: step_energy_from_obs(PARAMS, _input(v), jnp.zeros(2),
                                                             per_metre_at=10.0))
-        return per_step(grid), per_metre(grid)
+        return (per_step(grid), per_metre(grid),
+                best_range_speed(PARAMS, PARAMS.power.airframe_mass_kg))
 
-    grid = jnp.linspace(0.5, 19.5, 381)
-    per_step, per_metre = prices(grid)
-    best = float(best_range_speed(PARAMS, PARAMS.power.airframe_mass_kg))
-    assert abs(float(grid[jnp.argmin(per_metre)]) - best) < 0.3
-    assert float(grid[jnp.argmin(per_step)]) < best - 2.0  # per step: the slow minimum
-    at_ten = int(jnp.argmin(jnp.abs(grid - 10.0)))
+    grid = np.linspace(0.5, 19.5, 381, dtype=np.float32)
+    per_step, per_metre, best = map(np.asarray, prices(grid))
+    best = float(best)
+    assert abs(float(grid[np.argmin(per_metre)]) - best) < 0.3
+    assert float(grid[np.argmin(per_step)]) < best - 2.0  # per step: the slow minimum
+    at_ten = int(np.argmin(np.abs(grid - 10.0)))
     np.testing.assert_allclose(float(per_metre[at_ten]), float(per_step[at_ten]), rtol=0.025)
     # near hover the price still falls with speed: the actor is pushed to fly, not to hover
     slow = grid < 3.0
@@ -68,9 +69,10 @@ def test_lambda_per_metre_is_least_at_best_range_and_equal_at_the_reference_spee
 
 
 def test_disc_detour_is_the_chord_when_clear_and_tangents_plus_arc_around_one_disc():
-    centres = jnp.full((MAX_OBSTACLES, 2), -1e4).at[0].set(jnp.array([50.0, 0.0]))
-    mask = jnp.zeros(MAX_OBSTACLES, bool).at[0].set(True)
-    a, b, r = jnp.array([0.0, 0.0]), jnp.array([100.0, 0.0]), 10.0
+    centres = np.full((MAX_OBSTACLES, 2), -1e4, np.float32)
+    centres[0] = [50.0, 0.0]
+    mask = np.arange(MAX_OBSTACLES) == 0
+    a, b, r = np.zeros(2, np.float32), np.array([100.0, 0.0], np.float32), 10.0
     # straight through the centre: two tangents of sqrt(50² - 10²) and the arc between them
     t = np.sqrt(50.0**2 - r**2)
     arc = np.pi - 2 * np.arccos(r / 50.0)
@@ -79,8 +81,8 @@ def test_disc_detour_is_the_chord_when_clear_and_tangents_plus_arc_around_one_di
     assert got == pytest.approx(want, rel=1e-5)
     assert got > 100.0
     # a leg that passes 15 m from the centre is not blocked
-    clear = float(_detour(a + jnp.array([0.0, 15.0]), b + jnp.array([0.0, 15.0]),
-                                     centres, mask, r))
+    up = np.array([0.0, 15.0], np.float32)
+    clear = float(_detour(a + up, b + up, centres, mask, r))
     assert clear == pytest.approx(100.0, rel=1e-6)
     # masked obstacles are ignored
     assert float(_detour(a, b, centres, ~mask, r)) == pytest.approx(100.0)
