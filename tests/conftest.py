@@ -30,35 +30,45 @@ os.environ["EAHRL_COMPILE_CACHE"] = "on"
 
 import jax  # noqa: E402  (after the cache folder is set)
 import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from eahrl import sim  # noqa: E402
 from eahrl.sim.mission import FAR_AWAY  # noqa: E402
 from eahrl.sim.types import MAX_OBSTACLES, MAX_TARGETS  # noqa: E402
 
+_jit_reset = jax.jit(sim.reset)
+
 
 def constructed_state(params, *, position=(50.0, 50.0), heading=0.0, speed=0.0,
                       obstacles=(), targets=((350.0, 350.0),), payloads_kg=None,
                       battery_wh=None, station=None, served=None):
-    """A mission with exactly the given layout (everything else from a reset)."""
-    _, state = sim.reset(jax.random.PRNGKey(0), params)
-    obs = jnp.full((MAX_OBSTACLES, 2), FAR_AWAY).at[: len(obstacles)].set(
-        jnp.asarray(obstacles, jnp.float32).reshape(-1, 2))
-    tgt = jnp.zeros((MAX_TARGETS, 2)).at[: len(targets)].set(jnp.asarray(targets, jnp.float32))
+    """A mission with exactly the given layout (everything else from a reset).
+
+    The arrays are built in NumPy and the reset is one jitted program: built from eager JAX
+    operations, each new count of obstacles or targets compiled programs of its own."""
+    _, state = _jit_reset(jax.random.PRNGKey(0), params)
+    obs = np.full((MAX_OBSTACLES, 2), FAR_AWAY, np.float32)
+    obs[: len(obstacles)] = np.asarray(obstacles, np.float32).reshape(-1, 2)
+    tgt = np.zeros((MAX_TARGETS, 2), np.float32)
+    tgt[: len(targets)] = np.asarray(targets, np.float32).reshape(-1, 2)
     n_t = len(targets)
-    payloads = jnp.zeros(MAX_TARGETS).at[:n_t].set(
-        jnp.asarray(payloads_kg if payloads_kg is not None else [0.025] * n_t, jnp.float32))
-    served_arr = jnp.zeros(MAX_TARGETS, bool)
+    payloads = np.zeros(MAX_TARGETS, np.float32)
+    payloads[:n_t] = payloads_kg if payloads_kg is not None else [0.025] * n_t
+    served_arr = np.zeros(MAX_TARGETS, bool)
     if served is not None:
-        served_arr = served_arr.at[: len(served)].set(jnp.asarray(served))
-    pos = jnp.asarray(position, jnp.float32)
+        served_arr[: len(served)] = served
+    pos = np.asarray(position, np.float32)
     return state.replace(
-        position=pos, heading=jnp.float32(heading), speed=jnp.float32(speed),
-        obstacles=obs, obstacle_mask=jnp.arange(MAX_OBSTACLES) < len(obstacles),
-        targets=tgt, target_mask=jnp.arange(MAX_TARGETS) < n_t, payloads_kg=payloads,
-        served=served_arr, goal_index=jnp.int32(0),
+        position=jnp.asarray(pos), heading=jnp.float32(heading), speed=jnp.float32(speed),
+        obstacles=jnp.asarray(obs),
+        obstacle_mask=jnp.asarray(np.arange(MAX_OBSTACLES) < len(obstacles)),
+        targets=jnp.asarray(tgt), target_mask=jnp.asarray(np.arange(MAX_TARGETS) < n_t),
+        payloads_kg=jnp.asarray(payloads), served=jnp.asarray(served_arr),
+        goal_index=jnp.int32(0),
         battery_wh=jnp.float32(params.battery_wh if battery_wh is None else battery_wh),
-        station=jnp.asarray(station if station is not None else position, jnp.float32),
+        station=jnp.asarray(np.asarray(station if station is not None else position,
+                                       np.float32)),
         at_station=jnp.array(station is None),
     )
 

@@ -58,7 +58,9 @@ def test_compiled_seed_programs_run_the_training_loop(small_loop):
                                                                      whole.key))
 
 
-@pytest.mark.parametrize("algo", ["sac_her", pytest.param("sac", marks=pytest.mark.slow)])
+# a whole training run of a mission agent, metrics and evaluation included: the learning tier's
+@pytest.mark.parametrize("algo", [pytest.param("sac_her", marks=pytest.mark.learning),
+                                  pytest.param("sac", marks=pytest.mark.slow)])
 def test_sim_tasks_train_and_evaluate(tmp_path, algo):
     algorithm = get_algorithm(algo)
     options = {"hidden": "16", "buffer_size": 1000, "batch_size": 8, "learning_starts": 20}
