@@ -277,9 +277,10 @@ def test_missions_of_different_sizes_share_one_program():
     from eahrl.sim.scenarios import PRESETS
 
     step = jax.jit(lambda *args: sim.step(*args))  # a fresh cache, not shared with other tests
+    reset = jax.jit(sim.reset)  # eager, a reset compiles a program per operation
     for name in ("train", "E1", "E4"):
         p = PRESETS[name].to_params()
-        _, s = sim.reset(jax.random.PRNGKey(0), p)
+        _, s = reset(jax.random.PRNGKey(0), p)
         step(jax.random.PRNGKey(0), s, jnp.zeros(2), p)
     assert step._cache_size() == 1
 
