@@ -131,10 +131,9 @@ def sim_logs(tmp_path):
 # collection order, and a long file left to the end keeps one worker busy while the other
 # idles. The list is a hint, not a contract: a file not named keeps its place after these.
 LONGEST_FIRST = ("test_reproduce_smoke.py", "test_every_algorithm_learns.py",
-                 "test_sigkill_resume.py", "test_fast_blocks.py",
-                 "test_bench_train.py", "test_run_safety.py", "test_eahrl_agent.py",
-                 "test_train.py", "test_cli.py", "test_planner.py", "test_energy_bookkeeping.py",
-                 "test_mission_ends.py", "test_hac.py")
+                 "test_sigkill_resume.py", "test_fast_blocks.py", "test_train.py",
+                 "test_run_safety.py", "test_battery.py", "test_bench_train.py",
+                 "test_eahrl_agent.py", "test_planner.py", "test_cli.py")
 
 
 def pytest_collection_modifyitems(session, config, items):
