@@ -20,8 +20,8 @@ per-step costs, so a return can fall while the agent learns (sac_her: -21.5 befo
 after, 0.52 collisions). Success is not checked either: 6,000 steps are enough to stay in the
 area, not to deliver (flat SAC delivered in 10-80 % of the missions in the two builds).
 
-Learning that is broken anywhere in the shared SAC core (a critic that does not move, an actor
-that ignores it) leaves an agent where it started, and this fails.
+Learning broken in the shared SAC core fails every case: with the critic's update multiplied by
+zero, eahrl, hac and sac_her stayed at 1.00 collisions, and sac fell only to 0.64.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ payloads_g = [25.0]
 initial_charge = 1.0
 """
 STEPS = 6000
-# the proposed agent learns this at half the width, in half the time; HAC does not
+# the proposed agent passes at half the width, which halves its time; HAC did not
 HIDDEN = {"sac": "64,64", "sac_her": "64,64", "hac": "64,64", "eahrl": "32,32"}
 MISSIONS = 50
 LEAST_DROP = {"sac": 0.5, "sac_her": 0.1, "hac": 0.2, "eahrl": 0.4}
