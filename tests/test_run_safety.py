@@ -128,6 +128,24 @@ def test_export_goes_to_a_user_folder_and_never_over_a_shipped_agent(tmp_path, m
     assert config["name"] == "mine1" and policy.name == "sac"
 
 
+def test_a_resume_with_other_options_is_refused_before_compiling_and_writes_nothing(
+        tmp_path, finished_run, monkeypatch):
+    from eahrl.rl import driver
+
+    out = _copy_of(finished_run, tmp_path)
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+
+    def no_compile(*args, **kwargs):
+        raise AssertionError("compiled before the checkpoint was checked")
+
+    monkeypatch.setattr(driver, "compile_seed_programs", no_compile)
+    args = [*TINY, "--out", str(out), "--resume", str(out)]
+    args[args.index("--hidden") + 1] = "16"
+    line = _error(runner.invoke(app, args))
+    assert line.startswith("error: checkpoint") and "different run" in line
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
 def test_a_damaged_config_json_is_named_in_one_line(tmp_path, finished_run):
     out = _copy_of(finished_run, tmp_path)
     (out / "config.json").write_text('{"algo": "sac", "build": "\x01')

@@ -197,8 +197,14 @@ def _stderr_held(settle_s: float = 1.0):
                     sys.stderr.write(text)
 
 
+def _dtype(leaf) -> np.dtype:
+    """The dtype of an array or of an abstract one (``jax.ShapeDtypeStruct``)."""
+    return np.dtype(leaf.dtype) if hasattr(leaf, "dtype") else np.asarray(leaf).dtype
+
+
 def restore_checkpoint(directory: Path, template: Any, fingerprint: str) -> tuple[Any, dict]:
-    """The latest checkpoint in ``directory`` as a tree shaped like ``template``, and its meta.
+    """The latest checkpoint in ``directory`` as a tree shaped like ``template`` (arrays, or
+    their shapes from ``jax.eval_shape``), and its meta.
 
     Raises :class:`CheckpointError` (one line) when there is none, when it belongs to another
     run, or when it is damaged.
@@ -229,7 +235,7 @@ def restore_checkpoint(directory: Path, template: Any, fingerprint: str) -> tupl
     if meta.get("treedef") != str(template_def) or len(meta["shapes"]) != len(template_leaves):
         raise CheckpointError(f"{where}: its state has another structure than this run's")
     for (d, s), t in zip(meta["shapes"], template_leaves, strict=True):
-        if tuple(s) != tuple(np.shape(t)) or np.dtype(d) != np.asarray(t).dtype:
+        if tuple(s) != tuple(np.shape(t)) or np.dtype(d) != _dtype(t):
             raise CheckpointError(f"{where}: its arrays have other shapes than this run's")
     tails = {int(i): axis for i, axis in meta.get("tails", {}).items()}
     dtypes = []  # of each stored array: a trimmed leaf is stored as (kept rows, tail row)

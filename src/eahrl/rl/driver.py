@@ -49,7 +49,7 @@ from eahrl.rl.checkpoint import (
     save_checkpoint,
 )
 from eahrl.rl.cpu_threads import available_cores
-from eahrl.rl.programs import compile_seed_programs, seed_slice
+from eahrl.rl.programs import compile_seed_programs, seed_programs, seed_slice
 
 PAPER_EVAL_POINTS = (2000, 5000, 10000)  # paper Table 5
 SEED_LIMIT = 2**32  # jax.random.PRNGKey takes the seed modulo 2^32: larger ones would alias
@@ -182,15 +182,10 @@ def truncate_csv(path: Path, rows: int) -> None:
     io.write_text(path, "".join(lines[: rows + 1]))
 
 
-def start_or_resume(fresh, host: dict, resume: bool, ckpt_dir: Path, fingerprint_: str,
-                    metrics_path: Path):
-    """(state, host bookkeeping) to start from: the fresh state, or the latest checkpoint
-    (refused unless its fingerprint matches) with the metrics rows written after it dropped."""
-    if not resume:
-        if metrics_path.exists():
-            metrics_path.unlink()
-        return fresh, host
-    state, meta = restore_checkpoint(ckpt_dir, jax.device_get(fresh), fingerprint_)
+def resume_from(template, ckpt_dir: Path, fingerprint_: str, metrics_path: Path):
+    """(state, host bookkeeping) of the latest checkpoint, shaped like ``template`` (refused
+    unless its fingerprint matches), with the metrics rows written after it dropped."""
+    state, meta = restore_checkpoint(ckpt_dir, template, fingerprint_)
     truncate_csv(metrics_path, meta["host"]["rows"])
     return jax.device_put(state), meta["host"]
 
@@ -293,13 +288,22 @@ def _run(trainer: Trainer, spec: RunSpec, out: Path, resume: bool, on_chunk, on_
 
     if resume and latest_step(ckpt_dir) is None:  # before any compilation
         raise CheckpointError(f"no checkpoint to resume from in {ckpt_dir}")
+    programs = seed_programs(trainer, n_seeds)
+    if resume:  # from the state's shapes: a checkpoint of another run, or a damaged one, is
+        # refused before anything is written and before the minutes of compilation
+        state, host = resume_from(jax.eval_shape(programs[0], keys), ckpt_dir, print_,
+                                  metrics_path)
+    else:
+        host = {"chunk": 0, "rows": 0, "checkpoint": 0, "evaluations": {}, "finals": {},
+                "last_checkpoint_episodes": 0}
+        if metrics_path.exists():
+            metrics_path.unlink()
     io.write_json(out / "config.json", {"algo": trainer.algo, "build": trainer.describe(),
                                         "fingerprint": print_, "seeds": list(spec.seeds)})
     on_chunk({"phase": "compiling"})
-    host = {"chunk": 0, "rows": 0, "checkpoint": 0, "evaluations": {}, "finals": {},
-            "last_checkpoint_episodes": 0}
-    init, chunk_fn = compile_seed_programs(trainer, keys)
-    state, host = start_or_resume(init(keys), host, resume, ckpt_dir, print_, metrics_path)
+    init, chunk_fn = compile_seed_programs(trainer, keys, programs)
+    if not resume:
+        state = init(keys)
 
     started = time.perf_counter()
     steps = np.asarray(jax.device_get(state.steps))

@@ -46,9 +46,12 @@ def seed_programs(trainer, n_seeds: int) -> tuple[Callable, Callable]:
     return init, chunk
 
 
-def compile_seed_programs(trainer, keys: jax.Array) -> tuple[Callable, Callable]:
-    """Compiled (init, chunk) for the seeds whose PRNG keys are the rows of ``keys``."""
-    init, chunk = seed_programs(trainer, int(keys.shape[0]))
+def compile_seed_programs(trainer, keys: jax.Array,
+                          programs: tuple[Callable, Callable] | None = None
+                          ) -> tuple[Callable, Callable]:
+    """Compiled (init, chunk) for the seeds whose PRNG keys are the rows of ``keys``; of
+    ``programs`` when given (from :func:`seed_programs`, e.g. already traced for shapes)."""
+    init, chunk = programs or seed_programs(trainer, int(keys.shape[0]))
     init_lowered = init.lower(keys)
     state_shapes = jax.eval_shape(init, keys)
     with ThreadPoolExecutor(max_workers=1) as pool:
