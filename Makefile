@@ -23,7 +23,7 @@ test: $(STAMP)
 	$(BIN)/pytest -q -n 2 --dist loadfile
 
 # The checks that train: every algorithm's learning smoke, the smoke reproduction (locally and
-# through Ray), SIGKILL and resume of a flat and of a hierarchical run, the fast blocks.
+# through Ray), SIGKILL and resume of a hierarchical run, the fast blocks, vmapped seeds.
 test-learning: $(STAMP)
 	$(BIN)/pytest -q -n 2 --dist loadfile -m learning
 

@@ -29,6 +29,9 @@ def small_loop():
     return trainer, jax.jit(lambda k: trainer.train(k, 2))
 
 
+# the learning tier's: the two-seed program is vmapped whole training, with both branches of
+# every skip compiled, one of the largest compilations of the suite
+@pytest.mark.learning
 def test_two_vmapped_seeds_match_two_single_seed_runs(small_loop):
     trainer, single = small_loop
     keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)])
