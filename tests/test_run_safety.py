@@ -250,7 +250,158 @@ def test_output_paths_under_a_file_are_refused_in_one_line(tmp_path):
 
 
 def test_a_start_that_failed_before_its_first_chunk_does_not_block_the_next(tmp_path):
+    from eahrl.rl.run_dir import write_marker
+
     out = tmp_path / "x"
     out.mkdir()
-    (out / "config.json").write_text("{}")  # what a start that died while compiling leaves
+    write_marker(out)  # what a start that died while compiling leaves
+    (out / "config.json").write_text("{}")
     assert _train("--out", str(out)).exit_code == 0
+
+
+def _tree(folder: Path) -> dict:
+    return {p.relative_to(folder): p.read_bytes() if p.is_file() else None
+            for p in folder.rglob("*")}
+
+
+@pytest.fixture
+def no_compile(monkeypatch):
+    """Fails a test whose refusal came after the work had begun."""
+    from eahrl.rl import driver
+
+    def refused_too_late(*args, **kwargs):
+        raise AssertionError("the run got as far as its programs before it was refused")
+
+    monkeypatch.setattr(driver, "seed_programs", refused_too_late)
+
+
+@pytest.mark.parametrize("how", ["symlink", "direct"])
+def test_an_out_in_the_shipped_agents_is_refused_and_they_stay_byte_identical(
+        tmp_path, no_compile, how):
+    from eahrl.agents import loading
+
+    shipped = loading.AGENTS_DIR / "eahrl"
+    before = _tree(loading.AGENTS_DIR)
+    out = shipped
+    if how == "symlink":
+        out = tmp_path / "agent"
+        out.symlink_to(shipped, target_is_directory=True)
+    for extra in ([], ["--overwrite"]):
+        line = _error(_train("--out", str(out), *extra))
+        assert line.startswith(f"error: --out {out}: resolves to {shipped.resolve()}, inside "
+                               "the installed eahrl package"), line
+        assert "give a folder of your own" in line
+        assert _tree(loading.AGENTS_DIR) == before
+    _error(_train("--out", str(out), "--resume", str(out)))  # the CLI may say why first
+    assert _tree(loading.AGENTS_DIR) == before
+
+
+@pytest.mark.parametrize("mode", ["fresh", "overwrite", "resume"])
+def test_a_folder_of_another_tool_is_refused_whatever_the_options_and_left_as_it_was(
+        tmp_path, no_compile, mode):
+    out = tmp_path / "theirs"
+    (out / "checkpoints").mkdir(parents=True)
+    (out / "checkpoints" / "model_epoch99.pt").write_bytes(b"\x80\x02torch weights")
+    (out / "metrics.csv").write_text("epoch,loss\n99,0.01\n")
+    before = _tree(out)
+    extra = {"fresh": [], "overwrite": ["--overwrite"], "resume": ["--resume", str(out)]}[mode]
+    line = _error(_train("--out", str(out), *extra))
+    if mode != "resume":  # a --resume is refused by the CLI's own check first, in its words
+        assert line == (f"error: --out {out}: the folder holds files that are not an eahrl "
+                        "run (checkpoints, metrics.csv); give an empty or new folder "
+                        "(--overwrite clears only eahrl runs)")
+    assert _tree(out) == before
+
+
+@pytest.mark.parametrize("config", ['{"experiment": "mine", "lr": 0.1}', "{}", "not json"])
+def test_a_users_folder_with_its_own_config_json_is_refused_and_unchanged(
+        tmp_path, no_compile, config):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "config.json").write_text(config)
+    before = _tree(out)
+    for extra in ([], ["--overwrite"]):
+        line = _error(_train("--out", str(out), *extra))
+        assert line.startswith(f"error: --out {out}: the folder holds files that are not an "
+                               "eahrl run (config.json)"), line
+        assert _tree(out) == before
+
+
+def test_a_run_is_marked_first_and_the_marker_names_its_files(
+        tmp_path, finished_run, monkeypatch):
+    from eahrl.rl import driver, run_dir
+
+    marker = json.loads((finished_run / run_dir.MARKER_FILE).read_text())
+    assert marker == {"format": "eahrl-run", "version": 1, "files": list(run_dir.RUN_FILES)}
+
+    def stopped_before_any_file(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(driver, "seed_programs", stopped_before_any_file)
+    out = tmp_path / "x"
+    assert _train("--out", str(out)).exit_code == 130
+    assert sorted(p.name for p in out.iterdir()) == [run_dir.MARKER_FILE]
+
+
+def test_overwrite_of_a_run_beside_a_users_file_is_refused_and_changes_nothing(
+        tmp_path, finished_run, no_compile):
+    out = _copy_of(finished_run, tmp_path)
+    (out / "notes.txt").write_text("seed 0 looked odd")
+    before = _tree(out)
+    line = _error(_train("--out", str(out), "--overwrite"))
+    assert line == (f"error: --out {out}: holds files that are not the run's (notes.txt); move "
+                    "them out before --overwrite, or give another --out")
+    assert _tree(out) == before
+
+
+def test_a_damaged_marker_is_refused_in_one_line(tmp_path, finished_run, no_compile):
+    out = _copy_of(finished_run, tmp_path)
+    marker = out / "eahrl-run.json"
+    for text in ('{"format": "eahrl-run", "version": 1, "files": ["../../elsewhere"]}',
+                 '{"format": "other"}', '{"format": '):
+        marker.write_text(text)
+        before = _tree(out)
+        line = _error(_train("--out", str(out), "--overwrite"))
+        assert line.startswith(f"error: --out {out}: {marker} is not "), line
+        assert _tree(out) == before
+
+
+def test_a_run_from_before_the_marker_resumes_and_overwrite_clears_only_its_files(
+        tmp_path, finished_run, monkeypatch):
+    # ours by its config.json: --resume takes it (and adds nothing to it), --overwrite clears
+    # the names a run has always written, nothing else
+    out = _copy_of(finished_run, tmp_path)
+    (out / "eahrl-run.json").unlink()
+    before = _tree(out)
+    args = [*TINY, "--out", str(out), "--resume", str(out)]
+    args[args.index("--hidden") + 1] = "16"  # refused by the checkpoint: the folder was taken
+    line = _error(runner.invoke(app, args))
+    assert line.startswith("error: checkpoint") and "different run" in line
+    assert _tree(out) == before
+    line = _error(_train("--out", str(out)))
+    assert line.startswith(f"error: --out {out} holds a run")
+    result = _train("--out", str(out), "--steps", "100", "--overwrite")
+    assert result.exit_code == 0, result.output
+    assert (out / "eahrl-run.json").exists()
+    assert json.loads((out / "summary.json").read_text())["total_steps"] == 100
+
+
+def test_a_lone_config_json_of_ours_from_before_the_marker_is_a_failed_start(tmp_path):
+    out = tmp_path / "x"
+    out.mkdir()
+    (out / "config.json").write_text(json.dumps({"algo": "sac", "build": {}, "fingerprint": ""}))
+    assert _train("--out", str(out)).exit_code == 0
+    assert (out / "eahrl-run.json").exists()
+
+
+def test_the_driver_refuses_a_folder_not_ours_for_a_resume_too(tmp_path):
+    from eahrl.rl.driver import RunDirError, check_run_dir, claim_run_dir
+
+    out = tmp_path / "theirs"
+    (out / "checkpoints" / "1").mkdir(parents=True)  # a step that our checkpoints would read
+    before = _tree(out)
+    for resume, overwrite in ((True, False), (False, False), (False, True)):
+        for check in (check_run_dir, claim_run_dir):
+            with pytest.raises(RunDirError, match="not an eahrl run"):
+                check(out, resume, overwrite)
+    assert _tree(out) == before

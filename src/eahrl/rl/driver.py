@@ -24,12 +24,8 @@ the same machine gives the same file.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import json
-import os
-import shutil
-import socket
 import time
 import types
 from collections.abc import Callable
@@ -50,13 +46,20 @@ from eahrl.rl.checkpoint import (
 )
 from eahrl.rl.cpu_threads import available_cores
 from eahrl.rl.programs import compile_seed_programs, seed_programs, seed_slice
+from eahrl.rl.run_dir import (  # noqa: F401  (the run-directory names callers import from here)
+    LOCK_FILE,
+    MARKER_FILE,
+    RUN_FILES,
+    RunDirError,
+    _alive,
+    check_run_dir,
+    claim_run_dir,
+    holds_run,
+    run_lock,
+)
 
 PAPER_EVAL_POINTS = (2000, 5000, 10000)  # paper Table 5
 SEED_LIMIT = 2**32  # jax.random.PRNGKey takes the seed modulo 2^32: larger ones would alias
-RUN_FILES = ("config.json", "metrics.csv", "summary.json", "timing.json", "checkpoints",
-             "tensorboard")
-"""What a run directory holds (besides its lock): what ``overwrite`` clears."""
-LOCK_FILE = "run.lock"
 COUNT_LIMIT = 2**31 - 1  # episodes and steps are int32 counters in the training state
 ROW_HEAD = ("chunk", "seed", "global_step", "episodes")
 ROW_TAIL = ("charts/steps_per_s",)
@@ -190,89 +193,23 @@ def resume_from(template, ckpt_dir: Path, fingerprint_: str, metrics_path: Path)
     return jax.device_put(state), meta["host"]
 
 
-class RunDirError(ValueError):
-    """A run directory that this run may not write (printed as one line by the CLI)."""
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # someone else's live process
-        return True
-    return True
-
-
-@contextlib.contextmanager
-def run_lock(out: Path):
-    """Hold ``OUT/run.lock`` while this process writes the run: a second writer is refused,
-    the lock of a process that no longer runs (killed) is taken over."""
-    path = Path(out) / LOCK_FILE
-    me = {"pid": os.getpid(), "host": socket.gethostname(), "started": time.time()}
-    for _ in range(2):
-        try:
-            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-        except FileExistsError:
-            try:
-                holder = json.loads(path.read_text())
-                pid, host = int(holder["pid"]), holder.get("host")
-            except (OSError, ValueError, KeyError, TypeError):
-                pid, host = None, None  # unreadable: a lock cut short by a crash
-            if (pid is not None and host == me["host"] and pid != me["pid"]
-                    and _alive(pid)):
-                raise RunDirError(f"--out {out}: process {pid} is writing this run; "
-                                  "wait for it to finish or use another --out") from None
-            if pid is not None and host not in (None, me["host"]):
-                raise RunDirError(f"--out {out}: locked by process {pid} on {host}; if it no "
-                                  f"longer runs, delete {path}") from None
-            path.unlink(missing_ok=True)  # stale: its process is gone
-            continue
-        with os.fdopen(fd, "w") as f:
-            json.dump(me, f)
-        break
-    try:
-        yield
-    finally:
-        path.unlink(missing_ok=True)
-
-
-def holds_run(out: Path) -> list[str]:
-    """The run files in ``out`` (empty: no run there). A ``config.json`` alone is a start that
-    failed before its first chunk, not a run: a fresh start replaces it."""
-    return [name for name in RUN_FILES if (Path(out) / name).exists()
-            and name not in ("config.json", "timing.json")]
-
-
-def claim_run_dir(out: Path, resume: bool, overwrite: bool) -> None:
-    """Refuse to start a fresh run over another one unless ``overwrite`` (which clears the
-    old run's files whole); ``resume`` continues the run that is there."""
-    if resume and overwrite:
-        raise RunDirError("--resume and --overwrite: choose one")
-    found = holds_run(out)
-    if resume or not found:
-        return
-    if not overwrite:
-        raise RunDirError(f"--out {out} holds a run ({', '.join(found)}); continue it with "
-                          f"--resume {out}, or start again with --overwrite (clears it)")
-    for name in found:
-        target = Path(out) / name
-        shutil.rmtree(target) if target.is_dir() else target.unlink()
-
-
 def run_training(trainer: Trainer, spec: RunSpec, out: Path, resume: bool = False,
                  on_chunk: Callable[[dict], None] | None = None,
                  on_rows: Callable[[list[dict]], None] | None = None,
                  overwrite: bool = False) -> dict:
     """Train ``spec.seeds`` together; write metrics, checkpoints and ``summary.json`` to out.
 
-    A fresh run refuses an ``out`` that holds another run unless ``overwrite``; one process at
-    a time writes a run (``OUT/run.lock``). ``on_chunk`` gets a dict of progress figures:
+    A fresh run refuses an ``out`` that holds another run unless ``overwrite``, and any folder
+    that is not a run of ours (:mod:`eahrl.rl.run_dir`); one process at a time writes a run
+    (``OUT/run.lock``). ``on_chunk`` gets a dict of progress figures:
     ``{"phase": "compiling"}`` first, then after each chunk (``"training"``), before each
     evaluation (``"evaluating"``, with the seed) and at the end (``"done"``); ``on_rows``
     gets the chunk's new metrics rows (one per seed still running), e.g. for TensorBoard.
     """
     out = Path(out)
+    # before the folder or its lock is made: a folder refused is left as it was, and a
+    # symlink into the package gets no lock file there
+    check_run_dir(out, resume, overwrite)
     out.mkdir(parents=True, exist_ok=True)
     with run_lock(out):
         claim_run_dir(out, resume, overwrite)
