@@ -10,7 +10,9 @@ so the same network answers "what will this action cost" (the LLC actor loss) wi
 model, and the next-step error measured on logs is exactly the error the agent sees.
 
 All flights are resampled to a fixed step first (:func:`eahrl.telemetry.resample`); 1 s is the
-simulator's control step and keeps the M100 grid within the CPU budget (see docs).
+simulator's control step and keeps the M100 grid within the CPU budget (see docs). What the
+windows will take is counted from the flights' spans before any of that work, and refused over
+:data:`MAX_WINDOW_BYTES` (a step far finer than the data, or timestamps that jump).
 """
 
 from __future__ import annotations
@@ -20,9 +22,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from eahrl.telemetry import PHASES, Flight, resample
+from eahrl.telemetry.schema import check_resampling, jump, resampled_phase_steps, round_up
 
 FEATURES = ("battery_prev", "speed", "distance", "dt", "x", "y", "payload")
 N_FEATURES = len(FEATURES)
+#: Most bytes the windows of one :func:`prepare` may take (``float32``, windows x window x
+#: features): 1 GiB is 1.9 million windows of 20 steps, some 1500 times the shipped data sets at
+#: 1 s (695 M100 and 1216 Crazyflie windows), and training holds a few more arrays of that size.
+MAX_WINDOW_BYTES = 2**30
 SIGNAL = 0  # index of the battery channel
 #: Flight-state channels the network may see beside the rows, derived from the rows themselves
 #: (so a window, the agents' :class:`~eahrl.battery.agent.History` and every model file keep the
@@ -124,6 +131,11 @@ def prepare(
 
     ``phase="auto"`` keeps only cruise when the logs mark phases (the paper's predictor covers
     cruise only), and everything otherwise; ``None`` keeps everything.
+
+    Bounded memory: before any resampling, every flight is checked against
+    :data:`eahrl.telemetry.schema.MAX_RESAMPLED_STEPS` and the windows of all of them against
+    :data:`MAX_WINDOW_BYTES` (:func:`check_window_bytes`); either raises a one-line ValueError
+    naming the flight, the span, the step and the likely cause.
     """
     if not flights:
         raise ValueError("no flights")
@@ -135,6 +147,7 @@ def prepare(
     if len(kinds) != 1:
         raise ValueError(f"flights mix battery signals: {sorted(kinds)}")
     kind = kinds.pop()
+    check_window_bytes(flights, dt, window, phase)
     xs, ys, gs, ss, ids, all_rows, all_targets = [], [], [], [], [], [], []
     for f in flights:
         r = resample(f, dt)
@@ -168,6 +181,54 @@ def prepare(
         rows=tuple(all_rows),
         targets=tuple(all_targets),
     )
+
+
+def _kept_steps(flight: Flight, dt: float, phase: str | None) -> float:
+    """Steps of ``flight`` that :func:`prepare` keeps, counted without resampling."""
+    counts = resampled_phase_steps(flight, dt)
+    cruise = PHASES.index("cruise")
+    if phase == "auto" and counts[cruise] > 0:
+        return float(counts[cruise])
+    if phase not in (None, "auto"):
+        return float(counts[PHASES.index(phase)])
+    return float(counts.sum())
+
+
+def check_window_bytes(
+    flights: list[Flight], dt: float, window: int, phase: str | None = "auto"
+) -> int:
+    """Bytes the windows :func:`prepare` would cut take, counted from the flights' spans
+    without resampling. Refuses with one line, before any work, a flight that would resample to
+    more steps than :data:`eahrl.telemetry.schema.MAX_RESAMPLED_STEPS` (TelemetryError) and
+    windows over :data:`MAX_WINDOW_BYTES` (ValueError); where the step is the cause, the step
+    the message suggests meets both limits.
+    """
+    kept = [_kept_steps(f, dt, phase) for f in flights]
+    per_flight = [k - window if k >= window + 1 else 0.0 for k in kept]
+    n_windows = sum(per_flight)
+    size = n_windows * window * N_FEATURES * np.dtype(np.float32).itemsize
+    # The windows scale as 1/dt, so this step brings them within their limit.
+    fits = dt * size / MAX_WINDOW_BYTES if size > MAX_WINDOW_BYTES else 0.0
+    check_resampling(flights, dt, at_least=fits if np.isfinite(fits) else 0.0)
+    if size <= MAX_WINDOW_BYTES:
+        return int(size)
+    f = flights[int(np.argmax(per_flight))]
+    gap = jump(f)
+    if gap is not None:
+        cause = f"flight {f.flight_id}{f' of {f.source}' if f.source else ''} has {gap}"
+    else:
+        cause = (
+            f"the step is too small for these flights (a step of at least {round_up(fits):g} s "
+            "fits)"
+        )
+    raise ValueError(
+        f"{n_windows:,.0f} windows of {window} steps at step dt {dt:g} s would take "
+        f"{_size(size)}, over the limit of {_size(MAX_WINDOW_BYTES)}: {cause}"
+    )
+
+
+def _size(n: float) -> str:
+    return f"{n / 2**30:.3g} GiB" if n >= 2**30 else f"{n / 2**20:.3g} MiB"
 
 
 def grouped_folds(groups: np.ndarray, n_folds: int = 5, seed: int = 0) -> list[np.ndarray]:

@@ -64,7 +64,9 @@ def _windows(data: Path, fmt: str | None, columns: str | None, dt: float):
     try:
         return prepare(flights, dt=dt), fmt
     except ValueError as exc:
-        fail(f"{data}: {exc}")
+        text = str(exc)
+        # A telemetry error already starts with the file it is about.
+        fail(text if text.startswith(str(data)) else f"{data}: {text}")
 
 
 @app.command()

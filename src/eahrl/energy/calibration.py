@@ -53,6 +53,7 @@ from scipy.optimize import least_squares
 from eahrl import io as eahrl_io
 from eahrl.energy.power_model import PowerParams, electrical_power
 from eahrl.telemetry import PHASES, Flight, resample
+from eahrl.telemetry.schema import check_resampling
 
 M100_VEHICLE_MASS_KG = 3.71
 M100_ROTOR_RADIUS_M = 0.175
@@ -75,7 +76,11 @@ class Bins:
 
 
 def flight_bins(flight: Flight, vehicle_mass: float, dt: float = 1.0, hover: bool = True) -> Bins:
-    """Cruise (and steady-hover) bins of one flight; see the module docstring for the rules."""
+    """Cruise (and steady-hover) bins of one flight; see the module docstring for the rules.
+
+    The flight is resampled to ``dt`` within :data:`eahrl.telemetry.MAX_RESAMPLED_STEPS`
+    steps; beyond that it is refused with one line (:func:`eahrl.telemetry.resampled_steps`).
+    """
     if flight.signal_kind != "power":
         raise ValueError(
             f"flight {flight.flight_id}: calibration needs power (W), not {flight.unit}"
@@ -178,6 +183,13 @@ def fit(bins: list[Bins], base: PowerParams) -> Fit:
     return Fit(params, stderr, float(np.sqrt(np.mean(sol.fun**2))), n)
 
 
+def check_sizes(flights: list[Flight], dt: float) -> None:
+    """Refuse, before any resampling, a flight that would resample to more than
+    :data:`eahrl.telemetry.MAX_RESAMPLED_STEPS` steps of ``dt`` (a one-line TelemetryError
+    naming the flight, its span and the largest time gap or the step that fits)."""
+    check_resampling(flights, dt)
+
+
 def check_airframe(vehicle_mass: float, rotor_radius: float) -> None:
     """Raise a one-line ValueError unless the logged vehicle's mass (kg) and rotor radius (m)
     are finite and positive."""
@@ -200,10 +212,15 @@ def calibrate(
     dt: float = 1.0,
     hover: bool = True,
 ) -> dict:
-    """Fit on all flights; return coefficients, their uncertainty and diagnostics (JSON-able)."""
+    """Fit on all flights; return coefficients, their uncertainty and diagnostics (JSON-able).
+
+    Every flight is resampled to ``dt`` within :data:`eahrl.telemetry.MAX_RESAMPLED_STEPS`
+    steps, checked for all of them before any work (:func:`check_sizes`).
+    """
     check_airframe(vehicle_mass, rotor_radius)
     if len(flights) < 2:
         raise ValueError("calibration needs at least two flights (the uncertainty is a jackknife)")
+    check_sizes(flights, dt)
     bins = [flight_bins(f, vehicle_mass, dt, hover) for f in flights]
     avionics = ground_avionics(flights)
     base = _base(vehicle_mass, rotor_radius, avionics)
@@ -241,8 +258,10 @@ def evaluate(
     With ``params`` None each flight is predicted by a model fitted on the other flights
     (leave-one-flight-out cross-validation); otherwise ``params`` predicts every flight. The
     prediction is given the flight's own speed, acceleration, turn rate and payload per bin.
+    Resampling is bounded as in :func:`calibrate`.
     """
     check_airframe(vehicle_mass, rotor_radius)
+    check_sizes(flights, dt)
     bins = [flight_bins(f, vehicle_mass, dt, hover) for f in flights]
     if params is None and len(flights) < 2:
         raise ValueError("leave-one-flight-out evaluation needs at least two flights")

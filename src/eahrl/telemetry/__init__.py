@@ -11,10 +11,19 @@ from eahrl.telemetry.adapters import (
     parse_mapping,
     write_csv,
 )
-from eahrl.telemetry.schema import PHASES, SIGNAL_UNITS, Flight, TelemetryError, resample
+from eahrl.telemetry.schema import (
+    MAX_RESAMPLED_STEPS,
+    PHASES,
+    SIGNAL_UNITS,
+    Flight,
+    TelemetryError,
+    resample,
+    resampled_steps,
+)
 
 __all__ = [
     "FORMATS",
+    "MAX_RESAMPLED_STEPS",
     "PHASES",
     "SIGNAL_UNITS",
     "Flight",
@@ -27,5 +36,6 @@ __all__ = [
     "load_sim",
     "parse_mapping",
     "resample",
+    "resampled_steps",
     "write_csv",
 ]

@@ -39,6 +39,7 @@ from eahrl.telemetry.schema import (
     PHASES,
     SIGNAL_UNITS,
     Flight,
+    Rows,
     TelemetryError,
     check_increasing,
     check_physical,
@@ -268,6 +269,13 @@ def load_m100(directory: str | Path) -> list[Flight]:
                 )
         cat = {k: np.concatenate([p[0][k] for p in parts]) for k in M100_COLUMNS}
         phase = np.concatenate([np.full(len(p[0]["time"]), p[1]) for p in parts])
+        # A flight joins several files: each sample keeps its file for messages about rows.
+        names = tuple(str(p[2]) if p[2] == directory else p[2].name for p in parts)
+        origin = Rows(
+            names,
+            np.concatenate([np.full(len(p[3]), k, dtype=np.int32) for k, p in enumerate(parts)]),
+            np.concatenate([p[3] for p in parts]).astype(np.int64),
+        )
         east, north = _lonlat_to_local(cat["position_x"], cat["position_y"], str(parts[0][2]))
         out.append(
             Flight(
@@ -282,6 +290,7 @@ def load_m100(directory: str | Path) -> list[Flight]:
                 signal_kind="power",
                 phase=phase,
                 source=str(directory),
+                rows=origin,
             )
         )
     return out
@@ -501,6 +510,7 @@ def load_csv(path: str | Path, mapping: dict[str, str]) -> list[Flight]:
                     signal_kind=signal_kind,
                     phase=phase,
                     source=where,
+                    rows=Rows.of_file(where, rows + 2),
                 )
             )
     return out

@@ -35,10 +35,17 @@ position would be dominated by sampling noise: up to 10^4 m/s^2 on the Crazyflie
 named is the first row of the later second. The IMU acceleration is the magnitude of a logged
 accelerometer reading where a source has one (the M100's ``acceleration_x/y/z``). No source
 logs current, so there is no bound on it.
+
+Resampling to a fixed step (:func:`resample`) is bounded: a flight becomes at most
+:data:`MAX_RESAMPLED_STEPS` steps. The count is known from the span and the step before anything
+is allocated, so a span that a jump in the timestamps has made enormous (or a step far finer
+than the data) is refused with one line that names the flight, the span, the step and the
+likely cause, instead of exhausting memory.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -73,8 +80,46 @@ ACCELERATION_BASE_S = 1.0
 PHASES = ("unknown", "takeoff", "cruise", "landing")
 
 
+#: Most steps :func:`resample` makes of one flight. A resampled step holds nine float64 channels
+#: and a phase (76 bytes), and resampling peaks at about 115 bytes a step with its work arrays
+#: (measured), so one flight stays under about 1.2 GB. Ten million steps are 116 days at the
+#: models' 1 s step or 28 hours at the Crazyflie's 10 ms rows, far beyond any flight a battery
+#: lasts: a larger count means the timestamps jump or the step is much finer than the data.
+MAX_RESAMPLED_STEPS = 10_000_000
+
+
 class TelemetryError(ValueError):
     """Bad telemetry input. The message is one line: ``file: row N: problem``."""
+
+
+@dataclass(frozen=True)
+class Rows:
+    """Where each sample of a flight was read: line ``line[i]`` (the header is line 1) of file
+    ``files[file[i]]``. Kept so that a problem found after loading (a jump in the timestamps)
+    can still be named by its rows."""
+
+    files: tuple[str, ...]
+    file: np.ndarray  # (T,) int index into files
+    line: np.ndarray  # (T,) int
+
+    @classmethod
+    def of_file(cls, name: str, lines: np.ndarray) -> Rows:
+        lines = np.asarray(lines, dtype=np.int64)
+        return cls((name,), np.zeros(lines.shape, dtype=np.int32), lines)
+
+    def take(self, mask: np.ndarray) -> Rows:
+        return Rows(self.files, self.file[mask], self.line[mask])
+
+    def between(self, i: int, where: str) -> str:
+        """``rows A and B`` of samples ``i`` and ``i + 1``, naming a file unless it is
+        ``where`` (which the message already names)."""
+        fa, fb = (self.files[int(self.file[k])] for k in (i, i + 1))
+        la, lb = int(self.line[i]), int(self.line[i + 1])
+        if fa == fb:
+            return f"rows {la} and {lb}" + ("" if fa == where else f" of {fa}")
+        return " and ".join(
+            f"row {line}" + ("" if f == where else f" of {f}") for f, line in ((fa, la), (fb, lb))
+        )
 
 
 @dataclass(frozen=True)
@@ -90,6 +135,7 @@ class Flight:
     signal_kind: str  # "power" | "voltage" | "soc"
     phase: np.ndarray = field(default=None)  # (T,) int index into PHASES, or None
     source: str = ""
+    rows: Rows | None = None  # file lines of the samples, where they were read from files
 
     def __post_init__(self) -> None:
         t = np.asarray(self.time, dtype=np.float64)
@@ -117,6 +163,10 @@ class Flight:
             object.__setattr__(self, "phase", np.zeros(n, dtype=np.int32))
         else:
             object.__setattr__(self, "phase", np.asarray(self.phase, dtype=np.int32))
+        if self.rows is not None and (self.rows.file.shape, self.rows.line.shape) != ((n,), (n,)):
+            raise TelemetryError(
+                f"{where}: rows of flight {self.flight_id} do not match its {n} samples"
+            )
         check_increasing(t, where)
 
     @property
@@ -143,7 +193,20 @@ class Flight:
             signal_kind=self.signal_kind,
             phase=self.phase[mask],
             source=self.source,
+            rows=self.rows.take(mask) if self.rows is not None else None,
         )
+
+    def largest_gap(self) -> tuple[float, str]:
+        """The longest time between consecutive samples (s), and where it is: the rows (or the
+        sample numbers, where the flight was not read from a file) and their times."""
+        gaps = np.diff(self.time)
+        i = int(np.argmax(gaps))
+        where = self.source or self.flight_id
+        if self.rows is not None:
+            at = self.rows.between(i, where)
+        else:
+            at = f"samples {i + 1} and {i + 2}"
+        return float(gaps[i]), f"{at} (t = {self.time[i]:g} s and {self.time[i + 1]:g} s)"
 
 
 def check_increasing(time: np.ndarray, where: str, lines: np.ndarray | None = None) -> None:
@@ -256,6 +319,120 @@ def check_physical(
     )
 
 
+def _check_step(dt: float) -> None:
+    if not (np.isfinite(dt) and dt > 0):
+        raise TelemetryError(f"resampling step {dt:g} s: must be a finite number above 0")
+
+
+def _on_grid(flight: Flight, dt: float) -> bool:
+    return bool(np.allclose(np.diff(flight.time), dt, rtol=1e-6, atol=1e-9))
+
+
+def round_up(x: float) -> float:
+    """``x`` rounded up to three significant digits, so that a suggested step printed with
+    ``:g`` is never below the smallest one that fits."""
+    if not (math.isfinite(x) and x > 0):
+        return x
+    q = 10.0 ** (math.floor(math.log10(x)) - 2)
+    # The tolerance keeps 3.9e-06 from becoming 3.91e-06 through the rounding of x / q.
+    return math.ceil(x / q * (1 - 1e-12)) * q
+
+
+def jump(flight: Flight) -> str | None:
+    """``a time gap of G s between rows A and B (...)`` where the largest gap of ``flight``
+    spans at least half of it: then its timestamps jump (a log part shifted in time), and no
+    step would make a sensible grid of it. None otherwise."""
+    gap, at = flight.largest_gap()
+    if gap >= 0.5 * float(flight.time[-1] - flight.time[0]):
+        return f"a time gap of {gap:g} s between {at}: the timestamps jump"
+    return None
+
+
+def jump_or_step(flight: Flight, limit: float, at_least: float = 0.0) -> str:
+    """The likely cause of ``flight`` needing more than ``limit`` steps: a jump in its
+    timestamps (:func:`jump`), else a step too small, with the smallest one that fits (and at
+    least ``at_least``: what another limit on the same data needs)."""
+    span = float(flight.time[-1] - flight.time[0])
+    fits = max(round_up(span / limit), round_up(at_least))
+    return jump(flight) or (
+        f"the step is too small for a flight this long (a step of at least {fits:g} s fits)"
+    )
+
+
+def _span_steps(flight: Flight, dt: float) -> float:
+    """Steps of resampling ``flight`` off its grid, as a float: inf where a denormal step
+    overflows. Nothing the size of the count is allocated."""
+    with np.errstate(over="ignore"):
+        return float(np.floor((flight.time[-1] - flight.time[0]) / dt))
+
+
+def _too_many(flight: Flight, dt: float, steps: float, at_least: float = 0.0) -> TelemetryError:
+    span = flight.time[-1] - flight.time[0]
+    cause = jump_or_step(flight, MAX_RESAMPLED_STEPS, at_least)
+    return TelemetryError(
+        f"{flight.source or flight.flight_id}: flight {flight.flight_id}: resampling its "
+        f"{span:g} s at a {dt:g} s step needs {steps:.3g} steps, over the limit of "
+        f"{MAX_RESAMPLED_STEPS:,} a flight: {cause}"
+    )
+
+
+def _bins(flight: Flight, dt: float) -> int:
+    """Steps of a flight that is not on the ``dt`` grid; raises over the limit."""
+    steps = _span_steps(flight, dt)
+    if steps > MAX_RESAMPLED_STEPS:
+        raise _too_many(flight, dt, steps)
+    return int(steps)
+
+
+def resampled_steps(flight: Flight, dt: float) -> int:
+    """Steps :func:`resample` makes of ``flight``, counted without resampling.
+
+    Raises a one-line :class:`TelemetryError` where the count is over
+    :data:`MAX_RESAMPLED_STEPS`, naming the flight, its span, the step and the likely cause
+    (:func:`jump_or_step`). A flight already on the ``dt`` grid is never refused: resampling
+    returns it as it is.
+    """
+    _check_step(dt)
+    return len(flight) if _on_grid(flight, dt) else _bins(flight, dt)
+
+
+def check_resampling(flights: list[Flight], dt: float, at_least: float = 0.0) -> None:
+    """Refuse, before any resampling, flights of which one would resample to more than
+    :data:`MAX_RESAMPLED_STEPS` steps of ``dt`` (one line, as :func:`resampled_steps`).
+
+    The flight named is the one that needs the most steps, so that the step the message
+    suggests fits every flight; ``at_least`` raises that suggestion to what another limit on
+    the same data needs (the windows of :func:`eahrl.battery.features.prepare`).
+    """
+    _check_step(dt)
+    steps = [0.0 if _on_grid(f, dt) else _span_steps(f, dt) for f in flights]
+    worst = int(np.argmax(steps)) if steps else 0
+    if steps and steps[worst] > MAX_RESAMPLED_STEPS:
+        raise _too_many(flights[worst], dt, steps[worst], at_least)
+
+
+def resampled_phase_steps(flight: Flight, dt: float) -> np.ndarray:
+    """Steps of each phase (index into :data:`PHASES`) that :func:`resample` makes of
+    ``flight``, counted without resampling and without the limit (so that a caller can size
+    what it would keep, however large): floats, inf where the step is denormal.
+
+    A step takes the phase of the first sample at or after its centre; a count can differ from
+    the resampled flight's by a step where a centre falls on a sample's time within rounding.
+    """
+    _check_step(dt)
+    if _on_grid(flight, dt):
+        return np.bincount(flight.phase, minlength=len(PHASES)).astype(np.float64)
+    n_bins = _span_steps(flight, dt)
+    if not math.isfinite(n_bins):
+        return np.where(np.bincount(flight.phase, minlength=len(PHASES)) > 0, np.inf, 0.0)
+    t = flight.time
+    # Steps whose centre is at or before each sample; the differences are the steps that take
+    # each sample's phase.
+    upto = np.clip(np.floor((t - t[0]) / dt - 0.5) + 1, 0, n_bins)
+    per_sample = np.diff(upto, prepend=0.0)
+    return np.rint(np.bincount(flight.phase, weights=per_sample, minlength=len(PHASES)))
+
+
 def resample(flight: Flight, dt: float) -> Flight:
     """Resample to a fixed step ``dt`` (s).
 
@@ -266,14 +443,16 @@ def resample(flight: Flight, dt: float) -> Flight:
     is noisy). Position and payload are interpolated at the bin centres. Empty bins (logging
     gaps) take the interpolated signal. The phase is the one at the bin centre. A flight already
     sampled every ``dt`` is returned unchanged.
+
+    At most :data:`MAX_RESAMPLED_STEPS` steps: the count is checked before any allocation
+    (:func:`resampled_steps`), and a flight that needs more is refused with one line naming
+    the largest time gap (where the timestamps jump) or the smallest step that fits.
     """
-    if not (np.isfinite(dt) and dt > 0):
-        raise TelemetryError(f"resampling step {dt:g} s: must be a finite number above 0")
-    steps = np.diff(flight.time)
-    if np.allclose(steps, dt, rtol=1e-6, atol=1e-9):
+    _check_step(dt)
+    if _on_grid(flight, dt):
         return flight  # already on the grid (e.g. simulator logs): keep the samples exactly
+    n_bins = _bins(flight, dt)
     t0, t1 = flight.time[0], flight.time[-1]
-    n_bins = int(np.floor((t1 - t0) / dt))
     if n_bins < 2:
         raise TelemetryError(
             f"{flight.source or flight.flight_id}: flight {flight.flight_id} lasts "
