@@ -97,7 +97,9 @@ def test_resume_without_checkpoint_is_refused(tmp_path):
     # checks the one-line errors of a real `eahrl train` process
     result = CliRunner().invoke(app, [*TRAIN_ARGS, "--resume", str(tmp_path)])
     assert result.exit_code == 2, result.output
-    assert result.stderr.strip() == f"error: no checkpoint to resume from in {tmp_path}/checkpoints"
+    assert result.stderr.strip() == (f"error: --resume {tmp_path}: holds no run to continue "
+                                     f"(no checkpoint); start it with --out {tmp_path}, without "
+                                     "--resume")
     assert result.stdout == ""
 
 

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import contextlib
+import signal
 import sys
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated
 
@@ -103,6 +106,78 @@ def _tensorboard(out: Path, enabled: bool):
             w.close()
 
 
+EXIT_INTERRUPTED = 130  # 128 + SIGINT: what a shell reports for a Ctrl-C
+EXIT_TERMINATED = 143  # 128 + SIGTERM: what a scheduler or supervisor that sent it expects
+
+
+@contextlib.contextmanager
+def _sigterm_as_ctrl_c() -> Iterator[list[int]]:
+    """While the block runs, SIGTERM (`kill`, a batch scheduler's or a container's stop)
+    stops the run as Ctrl-C does; yields the SIGTERMs caught, which set the exit status."""
+    caught: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield caught  # only the main thread may set handlers: SIGTERM keeps its own
+        return
+
+    def on_sigterm(signum, frame):
+        caught.append(signum)
+        # whatever Ctrl-C does at this moment, so a SIGTERM during a checkpoint write is held
+        # back until the write is whole, as a Ctrl-C is (eahrl.rl.checkpoint)
+        handler = signal.getsignal(signal.SIGINT)
+        if callable(handler):
+            handler(signal.SIGINT, frame)
+        else:  # Ctrl-C ignored (a background job) or left to the system: stop all the same
+            raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_sigterm)
+    try:
+        yield caught
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+
+
+def _command_words(ctx, leave_out: tuple[str, ...]) -> list[str]:
+    """`eahrl train` with the options given on its command line, rebuilt from what the parser
+    read (an in-process call's sys.argv is another program's), less those in ``leave_out``."""
+    words = ["eahrl", ctx.info_name]
+    for param in ctx.command.params:
+        source = ctx.get_parameter_source(param.name)
+        if param.name in leave_out or getattr(source, "name", None) != "COMMANDLINE":
+            continue
+        value, option = ctx.params[param.name], max(param.opts, key=len)
+        if getattr(param, "is_flag", False):
+            if value:
+                words.append(option)
+            elif param.secondary_opts:
+                words.append(max(param.secondary_opts, key=len))
+        elif param.multiple:
+            for v in value:
+                words += [option, str(v)]
+        else:
+            words += [option, str(value)]
+    return words
+
+
+def _check_resumable(out: Path) -> None:
+    """Refuse --resume of a run that has no checkpoint yet, saying how to start it (a fresh
+    start over what the run left is refused without --overwrite, so each refusal must name
+    the way out of both)."""
+    from eahrl.rl.checkpoint import latest_step
+    from eahrl.rl.driver import holds_run
+
+    if latest_step(out / "checkpoints") is not None:
+        return
+    # a run writes its config.json before any other file: without one, the files are not a
+    # run of ours, and --overwrite is no advice to give about them
+    found = holds_run(out) if (out / "config.json").is_file() else []
+    if found:
+        raise ValueError(f"--resume {out}: the run stopped before its first checkpoint, so "
+                         f"there is nothing to continue; start it again with --out {out} "
+                         f"--overwrite in place of --resume (clears {', '.join(found)})")
+    raise ValueError(f"--resume {out}: holds no run to continue (no checkpoint); start it "
+                     f"with --out {out}, without --resume")
+
+
 def _algorithms_help() -> str:
     """Every registered algorithm with its settings (read when --help is printed)."""
     from eahrl.agents import settings
@@ -141,6 +216,7 @@ def register(app: typer.Typer) -> None:
     @app.command("train", cls=_TrainCommand)
     @fail_cleanly
     def train(
+        ctx: typer.Context,
         algo: Annotated[str, typer.Option(
             help="Algorithm from the registry (listed below): eahrl, hac, sac, sac_her.")]
         = "sac",
@@ -204,7 +280,12 @@ def register(app: typer.Typer) -> None:
         quiet: Annotated[bool, typer.Option(help="No progress bar.")] = False,
     ) -> None:
         """Train any registered algorithm; write OUT/config.json, metrics.csv, checkpoints and
-        summary.json."""
+        summary.json.
+
+        Ctrl-C or SIGTERM stops the run (a checkpoint being written is finished
+        first), keeps its last checkpoint and prints the command that continues it;
+        the exit status is 130 after Ctrl-C, 143 after SIGTERM.
+        """
 
         from eahrl.rl.cpu_threads import apply_cpu_threads
 
@@ -238,6 +319,12 @@ def register(app: typer.Typer) -> None:
             raise ValueError(f"--resume {resume}: no such run directory")
         if out.resolve() == Path.cwd().resolve():
             raise ValueError("--out: give a folder for the run, not the current directory")
+        if resume is not None:
+            from eahrl.rl.run_dir import check_run_dir
+
+            # whose folder it is comes first: advice on how to continue a run is for our runs
+            check_run_dir(out, resume=True, overwrite=overwrite)
+            _check_resumable(out)
         try:
             eval_points = tuple(int(x) for x in eval_at.split(",") if x.strip())
         except ValueError:
@@ -249,18 +336,22 @@ def register(app: typer.Typer) -> None:
         spec = RunSpec(episodes=episodes, total_steps=steps,
                        seeds=tuple(range(seed, seed + seeds)), eval_at=eval_points,
                        checkpoint_every=checkpoint_every)
-        from eahrl.cli.paths import check_writable_dir
+        from eahrl.cli.paths import check_dir_creatable
 
-        check_writable_dir(out, "--out")
+        # creates nothing: a scenario refused next leaves no empty --out behind (the driver
+        # creates the folder when the run starts)
+        check_dir_creatable(out, "--out")
         trainer = algorithm.make_trainer(config, scenario, loop)
         unit = "episodes" if episodes is not None else "steps"
         if not quiet:
             typer.echo(f"work goes in chunks of {chunk_steps} steps x {n_envs} environment(s) "
                        f"per seed: the run stops at the first chunk end past the asked "
                        f"{unit}, and summary.json records the true counts", err=True)
+        terminated: list[int] = []
         try:
             with _progress(episodes if episodes is not None else steps, unit, quiet) as update, \
-                    _tensorboard(out, tensorboard) as on_rows:
+                    _tensorboard(out, tensorboard) as on_rows, \
+                    _sigterm_as_ctrl_c() as terminated:
                 summary = run_training(trainer, spec, out, resume=resume is not None,
                                        on_chunk=update, on_rows=on_rows, overwrite=overwrite)
         except KeyboardInterrupt:
@@ -268,16 +359,15 @@ def register(app: typer.Typer) -> None:
 
             from eahrl.rl.checkpoint import latest_step
 
-            again = [a for a in sys.argv[1:] if a != "--overwrite"]
+            again = _command_words(ctx, leave_out=("out", "resume", "overwrite"))
             if latest_step(out / "checkpoints") is None:
                 typer.echo(f"interrupted before the first checkpoint; start again with: "
-                           f"{shlex.join(['eahrl', *again, '--overwrite'])}", err=True)
+                           f"{shlex.join([*again, '--out', str(out), '--overwrite'])}",
+                           err=True)
             else:
-                if resume is None:
-                    again += ["--resume", str(out)]
                 typer.echo(f"interrupted: {out} keeps its last checkpoint; continue with: "
-                           f"{shlex.join(['eahrl', *again])}", err=True)
-            raise typer.Exit(code=130) from None
+                           f"{shlex.join([*again, '--resume', str(out)])}", err=True)
+            raise typer.Exit(code=EXIT_TERMINATED if terminated else EXIT_INTERRUPTED) from None
         echo_json({"out": str(out), "across_seeds": summary["across_seeds"]})
 
 

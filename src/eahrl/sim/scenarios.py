@@ -2,7 +2,9 @@
 
 A scenario is what a user writes; :meth:`Scenario.to_params` turns it into the simulator's
 :class:`EnvParams`. Every check raises :class:`ScenarioError` with one line that names the
-field, so a bad file is refused before anything is compiled or written.
+field (and, for a file, the file), so a bad file is refused before anything is compiled or
+written: a value of the wrong type names the type expected, and every count and step limit
+must fit the 32-bit integers the simulator keeps them in.
 
 Presets (paper 5.3 and 5.4): ``train`` (20 obstacles; 4 targets of 25, 25, 50, 75 g; random
 corner start; initial charge drawn from [0.5, 1]) and the test environments ``E1`` (50
@@ -13,6 +15,8 @@ fixed start in the south-west corner and a full battery, as the paper's tests ne
 from __future__ import annotations
 
 import math
+import os
+import stat
 import tomllib
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -31,6 +35,9 @@ REACH_RADIUS_MIN_M = 0.5
 REACH_RADIUS_MAX_M = 50.0
 REACH_RADIUS_MAX_AREA_FRACTION = 0.1
 SAFETY_MARGIN_MAX = 1.0
+INT32_MAX = 2**31 - 1
+"""The simulator holds its counts and its step counter as 32-bit integers on the device: a
+larger value overflows when the scenario is turned into arrays, long after it was loaded."""
 
 
 class ScenarioError(ValueError):
@@ -85,8 +92,9 @@ class Scenario:
 
     @property
     def charge_range(self) -> tuple[float, float]:
-        if isinstance(self.initial_charge, tuple):
-            return self.initial_charge
+        if isinstance(self.initial_charge, tuple | list):
+            low, high = self.initial_charge
+            return (low, high)
         return (float(self.initial_charge), float(self.initial_charge))
 
     def to_params(self, power: PowerParams | None = None) -> EnvParams:
@@ -120,21 +128,61 @@ class Scenario:
         return data
 
 
+def _shown(value) -> str:
+    """A value as the TOML file wrote it (its lists became tuples on the way in)."""
+    return repr(list(value) if isinstance(value, tuple) else value)
 
 
 def _number(name: str, value, *, integer: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         kind = "an integer" if integer else "a number"
-        raise ScenarioError(f"{name}: expected {kind}, got {value!r}")
-    if integer and not float(value).is_integer():
-        raise ScenarioError(f"{name}: expected an integer, got {value!r}")
+        raise ScenarioError(f"{name}: expected {kind}, got {_shown(value)}")
+    if isinstance(value, int):  # exact at any size: float() of a huge one would overflow
+        if not integer:
+            try:
+                float(value)
+            except OverflowError:
+                raise ScenarioError(f"{name}: too large, got {value}") from None
+        return value
     if not math.isfinite(value):
         raise ScenarioError(f"{name}: must be finite, got {value!r}")
+    if integer and not value.is_integer():
+        raise ScenarioError(f"{name}: expected an integer, got {value!r}")
     return value
+
+
+def _numbers(name: str, values) -> None:
+    for v in values:
+        _number(name, v)
+
+
+def _check_types(s: Scenario) -> None:
+    """The fields that are not plain numbers: a wrong type is refused here, naming the type
+    expected, before a later check trips over it with a message that names nothing."""
+    for name in ("name", "description"):
+        value = getattr(s, name)
+        if not isinstance(value, str):
+            raise ScenarioError(f"{name}: expected a string, got {_shown(value)}")
+    if not isinstance(s.payloads_g, tuple | list):
+        raise ScenarioError(f"payloads_g: expected a list of grams (one number per target), "
+                            f"got {_shown(s.payloads_g)}")
+    if not isinstance(s.start, str) and not isinstance(s.start, tuple | list):
+        raise ScenarioError(f'start: expected "corner" or [x, y] (two numbers in metres), got '
+                            f"{_shown(s.start)}")
+    charge = s.initial_charge
+    if isinstance(charge, tuple | list):
+        if len(charge) != 2:
+            raise ScenarioError(f"initial_charge: expected a fraction or a [low, high] list of "
+                                f"two fractions, got {_shown(charge)}")
+        _numbers("initial_charge", charge)
+    elif isinstance(charge, bool) or not isinstance(charge, int | float):
+        raise ScenarioError(f"initial_charge: expected a fraction or a [low, high] list of two "
+                            f"fractions, got {_shown(charge)}")
 
 
 def validate(s: Scenario) -> None:
     """Refuse a scenario that the generator or the drone cannot honour."""
+    _check_types(s)
     _number("area_m", s.area_m)
     if s.area_m < 50:
         raise ScenarioError(f"area_m: must be at least 50 m, got {s.area_m}")
@@ -160,8 +208,9 @@ def validate(s: Scenario) -> None:
     else:
         if len(s.start) != 2:
             raise ScenarioError(f"start: expected [x, y], got {list(s.start)!r}")
+        _numbers("start", s.start)
         for c in s.start:
-            if not 0 < _number("start", c) < s.area_m:
+            if not 0 < c < s.area_m:
                 raise ScenarioError(f"start: {list(s.start)} lies outside the {s.area_m} m area")
     _number("battery_wh", s.battery_wh)
     low_wh, high_wh = BATTERY_WH_RANGE
@@ -176,10 +225,16 @@ def validate(s: Scenario) -> None:
         raise ScenarioError(f"initial_charge: range [{low}, {high}] has low above high")
     _check_safety_margin(s)
     _check_reach_radius(s)
-    if _number("max_steps", s.max_steps, integer=True) < 1:
-        raise ScenarioError(f"max_steps: must be at least 1, got {s.max_steps}")
-    if _number("recharge_steps", s.recharge_steps, integer=True) < 0:
-        raise ScenarioError(f"recharge_steps: must be non-negative, got {s.recharge_steps}")
+    if not 1 <= _number("max_steps", s.max_steps, integer=True) <= INT32_MAX:
+        raise ScenarioError(f"max_steps: must be between 1 and {INT32_MAX:,} (the simulator's "
+                            f"32-bit step counter), got {s.max_steps}")
+    # the step that recharges adds them to a counter that can stand at max_steps - 1, so
+    # the two together must fit
+    room = INT32_MAX - int(s.max_steps)
+    if not 0 <= _number("recharge_steps", s.recharge_steps, integer=True) <= room:
+        raise ScenarioError(f"recharge_steps: must be between 0 and {room:,} (a recharge adds "
+                            f"its steps to the 32-bit step counter, which runs to max_steps = "
+                            f"{s.max_steps}), got {s.recharge_steps}")
     _check_counts(s)
     _check_room(s)
     _check_lift(s)
@@ -255,8 +310,6 @@ def from_dict(data: dict, *, source: str = "scenario") -> Scenario:
     for key in ("payloads_g", "start", "initial_charge"):
         if isinstance(data.get(key), list):
             data[key] = tuple(data[key])
-    if "payloads_g" in data and not isinstance(data["payloads_g"], tuple):
-        raise ScenarioError(f"payloads_g: expected a list of grams, got {data['payloads_g']!r}")
     try:
         return Scenario(**data)
     except ScenarioError as exc:
@@ -298,15 +351,33 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if key in PRESETS:
         return PRESETS[key]
     path = Path(key)
-    if not path.exists():
+    try:
+        mode = os.stat(path).st_mode
+    except (FileNotFoundError, NotADirectoryError, ValueError):  # ValueError: a NUL in it
         raise ScenarioError(
-            f"scenario {key!r}: neither a preset ({', '.join(PRESETS)}) nor an existing file")
+            f"scenario {key!r}: neither a preset ({', '.join(PRESETS)}) nor an existing file"
+        ) from None
+    except OSError as exc:
+        raise ScenarioError(f"{path}: not a readable TOML file "
+                            f"({exc.strerror or type(exc).__name__})") from None
+    if not stat.S_ISREG(mode):  # reading a named pipe or a device would wait for its writer
+        raise ScenarioError(f"{path}: is {_file_kind(mode)}, not a regular file; give a TOML "
+                            "scenario file")
     try:
         data = tomllib.loads(path.read_text())
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ScenarioError(f"{path}: not a readable TOML file ({exc})") from None
     data.setdefault("name", path.stem)
     return from_dict(data, source=str(path))
+
+
+def _file_kind(mode: int) -> str:
+    for test, kind in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a named pipe"),
+                       (stat.S_ISSOCK, "a socket"), (stat.S_ISCHR, "a device"),
+                       (stat.S_ISBLK, "a device")):
+        if test(mode):
+            return kind
+    return "a special file"
 
 
 def with_overrides(scenario: Scenario, **overrides) -> Scenario:
