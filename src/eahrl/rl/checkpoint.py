@@ -22,8 +22,10 @@ were trimmed) stores its leaves whole and restores them whole.
 from __future__ import annotations
 
 import contextlib
+import gc
 import hashlib
 import json
+import logging
 import os
 import signal
 import sys
@@ -167,6 +169,17 @@ def latest_step(directory: Path) -> int | None:
         return manager.latest_step()
 
 
+class _AbandonedReadsFilter(logging.Filter):
+    """Drops asyncio's "Task exception was never retrieved" reports: after a restore failed,
+    they are the read tasks orbax abandoned, and the one-line error has said it already."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.getMessage().startswith("Task exception was never retrieved")
+
+
+_ABANDONED_READS = _AbandonedReadsFilter()
+
+
 @contextlib.contextmanager
 def _stderr_held(settle_s: float = 1.0):
     """Hold what is written to file descriptor 2 during the block: replayed when it succeeds;
@@ -187,6 +200,11 @@ def _stderr_held(settle_s: float = 1.0):
         finally:
             if status["failed"]:
                 time.sleep(settle_s)  # the late completions print within milliseconds
+                # the abandoned read tasks report their errors again when they are collected,
+                # which on a loaded machine can be after the settle or at the interpreter's
+                # exit: collected here, while the stream is held, and filtered after
+                gc.collect()
+                logging.getLogger("asyncio").addFilter(_ABANDONED_READS)
             sys.stderr.flush()
             os.dup2(saved, 2)
             os.close(saved)
