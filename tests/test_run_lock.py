@@ -102,7 +102,8 @@ def _contend(tmp_path: Path, rounds: int, crashers: int = 0, timeout: float = 60
         p.stderr.close()
 
     holder, entered = None, {}
-    for n, line in enumerate(log.read_text().splitlines()):
+    lines = log.read_text().splitlines()
+    for n, line in enumerate(lines):
         word, pid = line.split()
         if word == "enter":
             assert holder is None, f"line {n}: {pid} entered while {holder} held the lock"
@@ -113,6 +114,9 @@ def _contend(tmp_path: Path, rounds: int, crashers: int = 0, timeout: float = 60
             holder = None
     expected = sorted([rounds // 2 + 1] * crashers + [rounds] * (PROCESSES - crashers))
     assert sorted(entered.values()) == expected
+    if lines[-1].startswith("crash"):
+        # the last holder died holding it: the lock stays until the next writer takes it over
+        run_dir.release_run_lock(out, run_dir.acquire_run_lock(out))
     assert not (out / LOCK_FILE).exists()  # the last holder released it
     assert sorted(p.name for p in out.iterdir()) == []  # and no temporary lock was left
 
