@@ -395,7 +395,7 @@ def test_a_lone_config_json_of_ours_from_before_the_marker_is_a_failed_start(tmp
 
 
 def test_the_driver_refuses_a_folder_not_ours_for_a_resume_too(tmp_path):
-    from eahrl.rl.driver import RunDirError, check_run_dir, claim_run_dir
+    from eahrl.rl.run_dir import RunDirError, check_run_dir, claim_run_dir
 
     out = tmp_path / "theirs"
     (out / "checkpoints" / "1").mkdir(parents=True)  # a step that our checkpoints would read

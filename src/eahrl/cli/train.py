@@ -158,26 +158,6 @@ def _command_words(ctx, leave_out: tuple[str, ...]) -> list[str]:
     return words
 
 
-def _check_resumable(out: Path) -> None:
-    """Refuse --resume of a run that has no checkpoint yet, saying how to start it (a fresh
-    start over what the run left is refused without --overwrite, so each refusal must name
-    the way out of both)."""
-    from eahrl.rl.checkpoint import latest_step
-    from eahrl.rl.driver import holds_run
-
-    if latest_step(out / "checkpoints") is not None:
-        return
-    # a run writes its config.json before any other file: without one, the files are not a
-    # run of ours, and --overwrite is no advice to give about them
-    found = holds_run(out) if (out / "config.json").is_file() else []
-    if found:
-        raise ValueError(f"--resume {out}: the run stopped before its first checkpoint, so "
-                         f"there is nothing to continue; start it again with --out {out} "
-                         f"--overwrite in place of --resume (clears {', '.join(found)})")
-    raise ValueError(f"--resume {out}: holds no run to continue (no checkpoint); start it "
-                     f"with --out {out}, without --resume")
-
-
 def _algorithms_help() -> str:
     """Every registered algorithm with its settings (read when --help is printed)."""
     from eahrl.agents import settings
@@ -319,12 +299,10 @@ def register(app: typer.Typer) -> None:
             raise ValueError(f"--resume {resume}: no such run directory")
         if out.resolve() == Path.cwd().resolve():
             raise ValueError("--out: give a folder for the run, not the current directory")
-        if resume is not None:
+        if resume is not None:  # refused before the trainer is built (run_training checks again)
             from eahrl.rl.run_dir import check_run_dir
 
-            # whose folder it is comes first: advice on how to continue a run is for our runs
             check_run_dir(out, resume=True, overwrite=overwrite)
-            _check_resumable(out)
         try:
             eval_points = tuple(int(x) for x in eval_at.split(",") if x.strip())
         except ValueError:

@@ -342,7 +342,7 @@ def check_out_dir(out: Path) -> None:
     ``config.json``, ``summary.json``, ``checkpoints``, ...): a reproduction keeps its runs
     under ``OUT/runs`` and never writes those names at the top, so such a folder is a
     mistake (a reproduction's files would be mixed into that run's)."""
-    from eahrl.rl.driver import LOCK_FILE, RUN_FILES
+    from eahrl.rl.run_dir import LOCK_FILE, RUN_FILES
 
     found = [name for name in (*RUN_FILES, LOCK_FILE) if (Path(out) / name).exists()]
     if found:

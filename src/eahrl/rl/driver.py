@@ -46,17 +46,7 @@ from eahrl.rl.checkpoint import (
 )
 from eahrl.rl.cpu_threads import available_cores
 from eahrl.rl.programs import compile_seed_programs, seed_programs, seed_slice
-from eahrl.rl.run_dir import (  # noqa: F401  (the run-directory names callers import from here)
-    LOCK_FILE,
-    MARKER_FILE,
-    RUN_FILES,
-    RunDirError,
-    _alive,
-    check_run_dir,
-    claim_run_dir,
-    holds_run,
-    run_lock,
-)
+from eahrl.rl.run_dir import check_run_dir, claim_run_dir, run_lock
 
 PAPER_EVAL_POINTS = (2000, 5000, 10000)  # paper Table 5
 SEED_LIMIT = 2**32  # jax.random.PRNGKey takes the seed modulo 2^32: larger ones would alias

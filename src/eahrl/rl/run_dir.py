@@ -168,7 +168,10 @@ def check_run_dir(out: Path, resume: bool, overwrite: bool) -> tuple[str, ...] |
         raise RunDirError("--resume and --overwrite: choose one")
     refuse_protected(out)
     files, foreign = _ownership(out)
-    if resume or files is None:
+    if resume:
+        _refuse_nothing_to_resume(Path(out))
+        return files
+    if files is None:
         return files
     found = holds_run(out)
     if found and not overwrite:
@@ -182,6 +185,24 @@ def check_run_dir(out: Path, resume: bool, overwrite: bool) -> tuple[str, ...] |
                           f"({', '.join(foreign[:3])}{', ...' if len(foreign) > 3 else ''}); "
                           "move them out before --overwrite, or give another --out")
     return files
+
+
+def _refuse_nothing_to_resume(out: Path) -> None:
+    """Refuse --resume of a folder with no checkpoint, saying how to start it (a fresh start
+    over what a run left is refused without --overwrite, so each refusal names the way out of
+    both). A checkpoint is a step-numbered folder in ``checkpoints`` (eahrl.rl.checkpoint)."""
+    ckpts = out / "checkpoints"
+    if ckpts.is_dir() and any(p.name.isdigit() and p.is_dir() for p in ckpts.iterdir()):
+        return
+    # a run writes its config.json before any other file: without one, the files are not a
+    # run of ours, and --overwrite is no advice to give about them
+    found = holds_run(out) if (out / "config.json").is_file() else []
+    if found:
+        raise RunDirError(f"--resume {out}: the run stopped before its first checkpoint, so "
+                          f"there is nothing to continue; start it again with --out {out} "
+                          f"--overwrite in place of --resume (clears {', '.join(found)})")
+    raise RunDirError(f"--resume {out}: holds no run to continue (no checkpoint); start it "
+                      f"with --out {out}, without --resume")
 
 
 def write_marker(out: Path) -> None:
