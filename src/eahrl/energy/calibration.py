@@ -183,13 +183,6 @@ def fit(bins: list[Bins], base: PowerParams) -> Fit:
     return Fit(params, stderr, float(np.sqrt(np.mean(sol.fun**2))), n)
 
 
-def check_sizes(flights: list[Flight], dt: float) -> None:
-    """Refuse, before any resampling, a flight that would resample to more than
-    :data:`eahrl.telemetry.MAX_RESAMPLED_STEPS` steps of ``dt`` (a one-line TelemetryError
-    naming the flight, its span and the largest time gap or the step that fits)."""
-    check_resampling(flights, dt)
-
-
 def check_airframe(vehicle_mass: float, rotor_radius: float) -> None:
     """Raise a one-line ValueError unless the logged vehicle's mass (kg) and rotor radius (m)
     are finite and positive."""
@@ -215,12 +208,13 @@ def calibrate(
     """Fit on all flights; return coefficients, their uncertainty and diagnostics (JSON-able).
 
     Every flight is resampled to ``dt`` within :data:`eahrl.telemetry.MAX_RESAMPLED_STEPS`
-    steps, checked for all of them before any work (:func:`check_sizes`).
+    steps, checked for all of them before any work
+    (:func:`eahrl.telemetry.schema.check_resampling`).
     """
     check_airframe(vehicle_mass, rotor_radius)
     if len(flights) < 2:
         raise ValueError("calibration needs at least two flights (the uncertainty is a jackknife)")
-    check_sizes(flights, dt)
+    check_resampling(flights, dt)
     bins = [flight_bins(f, vehicle_mass, dt, hover) for f in flights]
     avionics = ground_avionics(flights)
     base = _base(vehicle_mass, rotor_radius, avionics)
@@ -261,7 +255,7 @@ def evaluate(
     Resampling is bounded as in :func:`calibrate`.
     """
     check_airframe(vehicle_mass, rotor_radius)
-    check_sizes(flights, dt)
+    check_resampling(flights, dt)
     bins = [flight_bins(f, vehicle_mass, dt, hover) for f in flights]
     if params is None and len(flights) < 2:
         raise ValueError("leave-one-flight-out evaluation needs at least two flights")
