@@ -8,6 +8,7 @@ processes the tests start use it too, never the user's cache folder.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
 from pathlib import Path
@@ -125,6 +126,24 @@ def sim_logs(tmp_path):
 
     write_csv([power_flight(str(i), 40 + 4 * i, i) for i in range(5)], tmp_path / "logs" / "a.csv")
     return tmp_path / "logs"
+
+
+@contextlib.contextmanager
+def lock_held_by_a_live_process(folder: Path):
+    """``folder/run.lock`` naming a live process of this machine (its pid is yielded), which
+    dies on leaving: a run being written by another process, then a stale lock."""
+    import json
+    import subprocess
+    import sys
+
+    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        (folder / "run.lock").write_text(json.dumps({"pid": holder.pid,
+                                                     "host": os.uname().nodename}))
+        yield holder.pid
+    finally:
+        holder.kill()
+        holder.wait()
 
 
 # The files that take longest start first: two workers take whole files (--dist loadfile) in

@@ -157,15 +157,15 @@ def _sim():
     from eahrl.sim.scenarios import load_scenario
 
     params = load_scenario("train").to_params()
-    _, state = reset(jax.random.key(0), params)
+    _, state = jax.jit(reset)(jax.random.key(0), params)  # one program, not an op at a time
     return params, state
 
 
 def test_step_energy_is_differentiable_in_the_action() -> None:
     params, state = _sim()
     p = _tiny_predictor(1)
-    hist = ag.start_history(p, state.position, 150.0, 0.1)
-    hist = ag.push(hist, 160.0, 5.0, 5.0, 1.0, state.position + 5.0, 0.1)
+    hist = jax.jit(lambda p, xy: ag.push(ag.start_history(p, xy, 150.0, 0.1), 160.0, 5.0, 5.0,
+                                         1.0, xy + 5.0, 0.1))(p, state.position)
 
     def cost(a):
         return ag.step_energy_wh(p, hist, state.replace(speed=jnp.float32(8.0)), a, params)

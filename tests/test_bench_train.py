@@ -17,10 +17,9 @@ from eahrl.cli import app
 from eahrl.rl.compile_cache import compile_cache_dir
 
 runner = CliRunner()
-TINY = ("--chunks", "2", "--chunk-steps", "100", "--n-envs", "1", "--buffer-size", "1000",
+TINY = ("--chunks", "2", "--chunk-steps", "100", "--n-envs", "1", "--buffer-size", "500",
         "--quiet", "--json")
-"""Two 100-step chunks of one lane: the first holds the 100-step warm-up, the second only
-updates."""
+"""Two 100-step chunks of one lane."""
 
 
 def _bench(*args: str) -> dict:
@@ -49,15 +48,18 @@ def _check_figures(r: dict, levels: tuple[str, ...]) -> None:
 
 
 def test_sac_loop_bare_checkpoint_and_evaluation_figures():
-    r = _bench("--algo", "sac", "--eval-missions", "5", "--set", "sac.hidden=32,32")
+    # the programs of the run that test_run_safety.py trains with `eahrl train`: a worker that
+    # runs both files compiles them once
+    r = _bench("--algo", "sac", "--scenario", "E1", "--eval-missions", "2",
+               "--set", "sac.hidden=8", "--set", "sac.learning_starts=50")
     _check_figures(r, ("SAC",))
     sac = r["levels"]["SAC"]
-    # updates start once 100 environment steps are taken: steps 100..200
-    assert sac["loop_updates"] == 101
+    # updates start once 50 environment steps are taken: steps 50..200
+    assert sac["loop_updates"] == 151
     assert sac["networks"] == [{"head": "gaussian", "obs_dim": 83, "actions": 2,
-                                "hidden": [32, 32], "batch_size": 64}]
+                                "hidden": [8], "batch_size": 64}]
     assert sac["bare_block_updates"] == 100  # one per vector step of a chunk
-    assert r["eval_missions"] == 5 and r["evaluation_s"] > r["evaluation_compile_s_jax"] > 0
+    assert r["eval_missions"] == 2 and r["evaluation_s"] > r["evaluation_compile_s_jax"] > 0
 
 
 def test_a_level_of_several_networks_times_them_all_each_on_its_own_batch():

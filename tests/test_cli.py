@@ -55,12 +55,13 @@ def test_bad_input_gets_one_line_and_status_2(tmp_path):
 
 
 def test_bench_env_json_fields():
-    result = runner.invoke(app, ["bench", "env", "--batch-sizes", "8,16", "--scan-steps", "10",
+    # one batch size: each size is a program of its own to compile
+    result = runner.invoke(app, ["bench", "env", "--batch-sizes", "8", "--scan-steps", "10",
                                  "--gym-steps", "20", "--json"])
     assert result.exit_code == 0, result.output
     data = json.loads(result.output)
     assert {"batched_steps_per_s", "gym_steps_per_s", "batch_size", "sweep"} <= set(data)
-    assert data["batch_size"] in (8, 16) and data["batched_steps_per_s"] > 0
+    assert data["batch_size"] == 8 and data["batched_steps_per_s"] > 0
 
 
 def test_bootstrap_interval_brackets_the_mean_and_is_reproducible():

@@ -93,10 +93,11 @@ def expected_step_energy(trace, params):
     mass = power.airframe_mass_kg + np.sum(np.where(b.served, 0.0, b.payloads_kg), axis=-1)
     failed = info["collision"] | info["depleted"]
     landed = info["recharged"]  # a recharge lands: the speed after it is 0, not the flown one
-    dpsi = np.asarray(wrap_angle(a.heading - b.heading))
+    dpsi = np.asarray(jax.jit(wrap_angle)(a.heading - b.heading))
 
     # The commanded motion, used for v1 only where the flown speed is not recorded (failures).
-    cmd_v1, cmd_dpsi, _, _ = jax.vmap(commanded_motion, in_axes=(0, 0, None))(
+    # each model call jitted whole: eager, it would compile a program per operation
+    cmd_v1, cmd_dpsi, _, _ = jax.jit(jax.vmap(commanded_motion, in_axes=(0, 0, None)))(
         jax.tree_util.tree_map(jnp.asarray, b), jnp.asarray(action), params)
     cmd_v1, cmd_dpsi = np.asarray(cmd_v1), np.asarray(cmd_dpsi)
     np.testing.assert_allclose(cmd_dpsi[live], dpsi[live], atol=2e-6)
@@ -110,16 +111,19 @@ def expected_step_energy(trace, params):
     clipped = np.clip(action, -1.0, 1.0)
     v_cmd = np.clip(v0 + clipped[:, 0] * params.max_accel_mps2 * dt, 0.0, params.max_speed_mps)
     turn_cmd = clipped[:, 1] * params.max_yaw_rate_rps
-    v_cap = jax.vmap(lambda m: max_feasible_speed(power, m, jnp.float32(params.max_speed_mps)))(
+    v_cap = jax.jit(jax.vmap(
+        lambda m: max_feasible_speed(power, m, jnp.float32(params.max_speed_mps))))(
         jnp.asarray(mass, jnp.float32))
-    within = within_motor_limits(power, 0.5 * (v0 + v_cmd), mass, (v_cmd - v0) / dt, turn_cmd)
+    within = jax.jit(within_motor_limits)(power, 0.5 * (v0 + v_cmd), mass, (v_cmd - v0) / dt,
+                                          turn_cmd)
     feasible = np.asarray(within) & (v_cmd <= np.asarray(v_cap))
     exact = live & feasible
     np.testing.assert_allclose(v1[exact], v_cmd[exact], atol=1e-5)
     np.testing.assert_allclose(dpsi[exact], turn_cmd[exact] * dt, atol=2e-6)
 
     v_mean = 0.5 * (v0 + v1)
-    power_w = np.asarray(electrical_power(power, v_mean, mass, (v1 - v0) / dt, dpsi / dt))
+    power_w = np.asarray(jax.jit(electrical_power)(power, v_mean, mass, (v1 - v0) / dt,
+                                                   dpsi / dt))
     flown_m = np.linalg.norm(a.position - b.position, axis=-1)
     moving = v_mean > 1e-3
     tau = np.where(terminated & moving, flown_m / np.where(moving, v_mean, 1.0), dt)
@@ -128,7 +132,7 @@ def expected_step_energy(trace, params):
     # A landing step flies until the segment enters the station's zone.
     heading = np.stack([np.cos(a.heading), np.sin(a.heading)], -1)
     p1 = b.position + (v_mean * dt)[:, None] * heading
-    s_station = np.asarray(jax.vmap(segment_circle_entry, in_axes=(0, 0, 0, None))(
+    s_station = np.asarray(jax.jit(jax.vmap(segment_circle_entry, in_axes=(0, 0, 0, None)))(
         jnp.asarray(b.position), jnp.asarray(p1), jnp.asarray(b.station),
         params.reach_radius_m))
     # Entering the zone ends the step there; a drone already in it lands by stopping, a

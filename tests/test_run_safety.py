@@ -4,21 +4,23 @@ agents are not overwritten by an export, and `eahrl train` refuses nonsense befo
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import lock_held_by_a_live_process
 from typer.testing import CliRunner
 
 from eahrl.cli import app
 
 runner = CliRunner()
-TINY = ["train", "--algo", "sac", "--scenario", "pendulum", "--steps", "200", "--chunk-steps",
+TINY = ["train", "--algo", "sac", "--scenario", "E1", "--steps", "200", "--chunk-steps",
         "100", "--hidden", "8", "--buffer-size", "500", "--learning-starts", "50",
         "--eval-episodes", "2", "--checkpoint-every", "0", "--quiet"]
+"""A mission agent, so that it can be exported; its programs are those of the flat SAC run in
+`test_bench_train.py`, so a worker that ran that file loads them from the compilation cache."""
 
 
 def _train(*extra):
@@ -64,15 +66,9 @@ def test_a_fresh_run_refuses_an_out_that_holds_a_run_and_overwrite_clears_it(
 def test_a_second_writer_is_refused_and_a_stale_lock_is_taken_over(tmp_path):
     out = tmp_path / "x"
     out.mkdir()
-    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
-    try:
-        (out / "run.lock").write_text(json.dumps({"pid": holder.pid,
-                                                  "host": os.uname().nodename}))
+    with lock_held_by_a_live_process(out) as pid:
         line = _error(_train("--out", str(out)))
-        assert f"process {holder.pid}" in line and "writing" in line
-    finally:
-        holder.kill()
-        holder.wait()
+        assert f"process {pid}" in line and "writing" in line
     result = _train("--out", str(out))  # the holder died: its lock is stale
     assert result.exit_code == 0, result.output
     assert not (out / "run.lock").exists()  # released at the end
@@ -100,13 +96,11 @@ def test_nonsense_is_refused_with_one_line_before_any_work(tmp_path, args, messa
     assert not out.exists() or not any(out.iterdir())
 
 
-def test_export_goes_to_a_user_folder_and_never_over_a_shipped_agent(tmp_path, monkeypatch):
+def test_export_goes_to_a_user_folder_and_never_over_a_shipped_agent(tmp_path, monkeypatch,
+                                                                     finished_run):
     from eahrl.agents import loading
 
-    out = tmp_path / "run"
-    sim_run = [a if a != "pendulum" else "E1" for a in TINY]  # an agent that flies missions
-    result = runner.invoke(app, [*sim_run, "--steps", "100", "--out", str(out)])
-    assert result.exit_code == 0, result.output
+    out = _copy_of(finished_run, tmp_path)
     monkeypatch.setenv("EAHRL_AGENTS_DIR", str(tmp_path / "mine"))
     shipped = loading.available_agents(loading.AGENTS_DIR)
     assert "eahrl" in shipped
@@ -117,7 +111,10 @@ def test_export_goes_to_a_user_folder_and_never_over_a_shipped_agent(tmp_path, m
     assert (loading.AGENTS_DIR / "eahrl" / loading.PARAMS_FILE).read_bytes() == before
     result = runner.invoke(app, ["export-agent", "--checkpoint", str(out), "--name", "mine1"])
     assert result.exit_code == 0, result.output
-    assert (tmp_path / "mine" / "mine1" / "config.json").exists()
+    source = json.loads((tmp_path / "mine" / "mine1" / "config.json").read_text())["source"]
+    final = json.loads((out / "summary.json").read_text())["per_seed"][str(source["seed"])]
+    # the checkpoint taken is the last one, which a finished run writes at its final evaluation
+    assert source["checkpoint"] >= 1 and source["steps"] == final["steps"] == 200
     assert not (loading.AGENTS_DIR / "mine1").exists()
     # a second export of the same name needs --overwrite
     line = _error(runner.invoke(app, ["export-agent", "--checkpoint", str(out), "--name",

@@ -7,7 +7,11 @@
 A training run directory holds everything (replay buffers, optimiser states) so that it can
 resume; a shipped agent holds only what acting needs: the actor parameters of each level
 (and, for ``eahrl``, the switch flag and the feasibility margin the policy reads), in one
-flax msgpack file, plus ``config.json`` to rebuild the networks. Every run directory's
+flax msgpack file, plus ``config.json`` to rebuild the networks and the sha256 of the
+parameters file (``params_sha256``), checked when it loads: a damaged or mixed folder is
+refused. An agent folder is written whole beside its place and renamed in
+(:func:`eahrl.io.write_folder`), so an export cut short leaves the old agent or the new one,
+never a mix; agents exported before the checksum load unchecked. Every run directory's
 ``config.json`` holds its trainer's description, which the registry's algorithm rebuilds the
 trainer from; directories written before the one driver (hierarchical runs with the
 description at the top level, flat runs with none, whose checkpoint fingerprint holds it) are
@@ -16,6 +20,7 @@ still read.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -31,6 +36,8 @@ from eahrl.rl.driver import get_path, parts_namespace
 
 FORMAT = "eahrl-agent/1"
 PARAMS_FILE = "params.msgpack"
+CHECKSUM_KEY = "params_sha256"
+"""The ``config.json`` key holding the sha256 of :data:`PARAMS_FILE` (absent before it)."""
 AGENTS_DIR = Path(__file__).resolve().parent.parent / "data" / "agents"
 """Where shipped agents live (package data): ``<name>/config.json`` and ``params.msgpack``."""
 
@@ -80,8 +87,8 @@ def _read_json(path: Path) -> dict:
     return data
 
 
-def _describe(run_dir: Path) -> tuple[str, dict, str, int]:
-    """(algo, build description, checkpoint fingerprint, number of seeds) of a run directory."""
+def _describe(run_dir: Path) -> tuple[str, dict, str, list]:
+    """(algo, build description, checkpoint fingerprint, seeds) of a run directory."""
     if not run_dir.is_dir():
         raise FileNotFoundError(f"{run_dir}: no such run directory")
     config_path = run_dir / "config.json"
@@ -89,40 +96,52 @@ def _describe(run_dir: Path) -> tuple[str, dict, str, int]:
         describe = _read_json(config_path)
         if "build" in describe:  # every run since the one driver
             return (describe["algo"], describe["build"], describe["fingerprint"],
-                    len(describe["seeds"]))
+                    list(describe["seeds"]))
         if describe.get("algo") in ("eahrl", "hac"):  # earlier hierarchical runs
-            return describe["algo"], describe, describe["fingerprint"], len(describe["seeds"])
+            return describe["algo"], describe, describe["fingerprint"], list(describe["seeds"])
     # earlier flat runs: the checkpoint's fingerprint describes the task and the SAC config
     meta = _checkpoint_meta(run_dir / "checkpoints")
     fingerprint = json.loads(meta["fingerprint"])
     algo = fingerprint.get("algo")
     if algo not in ALGORITHMS:
         raise ValueError(f"{run_dir}: unknown algorithm {algo!r} in its checkpoint")
-    return algo, fingerprint, meta["fingerprint"], len(fingerprint["seeds"])
+    return algo, fingerprint, meta["fingerprint"], list(fingerprint["seeds"])
 
 
-def _restore_parts(run_dir: Path, seed_index: int) -> tuple[str, dict, object, dict]:
-    """(algo, build, trainer, {path: params of seed ``seed_index``}) of a run."""
+def _restore_parts(run_dir: Path, seed_index: int) -> tuple[str, dict, object, dict, dict]:
+    """(algo, build, trainer, {path: params of seed ``seed_index``}, where they come from) of
+    a run; where: the seed, and the checkpoint's number and its steps and episodes."""
     from eahrl.rl.checkpoint import restore_checkpoint
 
     run_dir = Path(run_dir)
-    algo, build, fingerprint, n_seeds = _describe(run_dir)
+    algo, build, fingerprint, seeds = _describe(run_dir)
+    n_seeds = len(seeds)
     if not 0 <= seed_index < n_seeds:
         raise ValueError(f"--seed-index: {run_dir} has {n_seeds} seed(s), got {seed_index}")
     trainer = _build(algo, build)
     template = jax.eval_shape(jax.vmap(trainer.init),
                               jax.numpy.zeros((n_seeds, 2), jax.numpy.uint32))
     template = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), template)
-    state, _ = restore_checkpoint(run_dir / "checkpoints", template, fingerprint)
+    state, meta = restore_checkpoint(run_dir / "checkpoints", template, fingerprint)
     parts = {p: jax.tree_util.tree_map(lambda x: np.asarray(x)[seed_index], get_path(state, p))
              for p in trainer.policy_parts}
-    return algo, build, trainer, parts
+    return algo, build, trainer, parts, _taken_at(trainer, state, meta, seed_index,
+                                                  seeds[seed_index])
+
+
+def _taken_at(trainer, state, meta: dict, seed_index: int, seed) -> dict:
+    # from the checkpoint itself: an unfinished run has no summary.json yet
+    where = {"seed": seed, "checkpoint": meta.get("host", {}).get("checkpoint")}
+    # the state counts vector steps, each one step of every environment
+    where["steps"] = int(np.asarray(state.steps)[seed_index]) * trainer.n_envs
+    where["episodes"] = int(np.asarray(state.episodes)[seed_index])
+    return where
 
 
 def load_agent(run_dir: Path, seed_index: int = 0) -> tuple[Policy, dict]:
     """The trained agent of a run directory (``eahrl train --out``; latest checkpoint, seed
     ``seed_index``) as a deterministic Policy, and ``{"algo", "source"}``."""
-    algo, _, trainer, parts = _restore_parts(Path(run_dir), seed_index)
+    algo, _, trainer, parts, _ = _restore_parts(Path(run_dir), seed_index)
     return trainer.policy(parts_namespace(parts)), {"algo": algo, "source": str(run_dir),
                                                     "seed_index": seed_index}
 
@@ -162,7 +181,8 @@ def with_flight_settings(config: dict, assignments: list[str] | tuple[str, ...])
 
 def _agent_folder(name: str, agents_dir: Path | None, overwrite: bool,
                   into_package: bool) -> Path:
-    """Where an agent called ``name`` is written, after the checks of :func:`export_agent`."""
+    """Where an agent called ``name`` is written, after the checks of :func:`export_agent`
+    and after removing what an interrupted export left in that agents folder."""
     if not name or not all(c.isalnum() or c in "-_." for c in name) or name.startswith("."):
         raise ValueError(f"--name: letters, digits, '-', '_' and '.' only, got {name!r}")
     if agents_dir is not None and into_package:
@@ -174,6 +194,9 @@ def _agent_folder(name: str, agents_dir: Path | None, overwrite: bool,
         raise ValueError(f"--name {name}: a shipped agent's name (--pretrained {name} loads "
                          "the shipped one); choose another --name, or replace the shipped "
                          "agent with --into-package --overwrite")
+    # before the check for an agent already there: an export that died between its renames
+    # left that agent aside, and it is put back
+    io.remove_strays(root)
     if (root / name / "config.json").exists() and not overwrite:
         what = "a shipped agent" if shipped else "an agent"
         raise ValueError(f"{root / name} holds {what} already; replace it with --overwrite")
@@ -181,10 +204,30 @@ def _agent_folder(name: str, agents_dir: Path | None, overwrite: bool,
 
 
 def _write_agent(out: Path, params: bytes, config: dict) -> Path:
-    with io.atomic_path(out / PARAMS_FILE) as tmp:
-        tmp.write_bytes(params)
-    io.write_json(out / "config.json", config)
-    return out
+    """Put the agent folder ``out`` in place whole (see :func:`eahrl.io.write_folder`)."""
+    config = {**config, CHECKSUM_KEY: hashlib.sha256(params).hexdigest()}
+    text = json.dumps(config, indent=2, sort_keys=True) + "\n"
+    return io.write_folder(out, {PARAMS_FILE: params, "config.json": text.encode()})
+
+
+def _refuse_if_written(run_dir: Path) -> None:
+    from eahrl.rl.run_dir import writer_of
+
+    who = writer_of(run_dir)
+    if who is not None:
+        raise ValueError(f"--checkpoint {run_dir}: the run is being written (by {who}, which "
+                         f"holds {run_dir / 'run.lock'}); export it once that process has "
+                         "finished")
+
+
+def _final_evaluation(run_dir: Path, seed_index: int) -> dict:
+    """What a finished run's summary.json says of the seed's final evaluation ({} without)."""
+    summary_path = run_dir / "summary.json"
+    if not summary_path.exists():
+        return {}
+    summary = _read_json(summary_path)
+    final = summary["per_seed"][str(summary["seeds"][seed_index])]
+    return {"final_evaluation": final["final"], "final_evaluation_steps": final["steps"]}
 
 
 def export_agent(run_dir: Path, name: str, seed_index: int = 0,
@@ -192,27 +235,23 @@ def export_agent(run_dir: Path, name: str, seed_index: int = 0,
                  into_package: bool = False, fly_with: tuple[str, ...] = ()) -> Path:
     """Write the acting part of a run's agent to ``agents_dir/name`` (default: the user's
     folder, :func:`user_agents_dir`; ``into_package``: the package's shipped agents):
-    ``params.msgpack`` (flax msgpack) and ``config.json``. An existing agent of that name is
-    replaced only with ``overwrite``; a shipped agent's name is refused outside the package
-    (``--pretrained`` would load the shipped one). ``fly_with``: flight settings
-    (:func:`with_flight_settings`)."""
+    ``params.msgpack`` (flax msgpack) and ``config.json``, the checkpoint's steps and episodes
+    among its ``source``. An existing agent of that name is replaced only with ``overwrite``;
+    a shipped agent's name is refused outside the package (``--pretrained`` would load the
+    shipped one), and so is a run that a live process is still writing. ``fly_with``: flight
+    settings (:func:`with_flight_settings`)."""
     from flax import serialization
 
     out = _agent_folder(name, agents_dir, overwrite, into_package)
     run_dir = Path(run_dir)
-    algo, build, trainer, parts = _restore_parts(run_dir, seed_index)
+    _refuse_if_written(run_dir)
+    algo, build, trainer, parts, taken = _restore_parts(run_dir, seed_index)
+    _refuse_if_written(run_dir)  # it may have started while its checkpoint was read
     state = {path: serialization.to_state_dict(value) for path, value in parts.items()}
-    summary_path = run_dir / "summary.json"
-    trained = {}
-    if summary_path.exists():
-        summary = json.loads(summary_path.read_text())
-        seed = summary["seeds"][seed_index]
-        per_seed = summary["per_seed"][str(seed)]
-        trained = {"seed": seed, "episodes": per_seed["episodes"], "steps": per_seed["steps"],
-                   "final_evaluation": per_seed["final"]}
+    source = {"run_dir": str(run_dir), "seed_index": seed_index, **taken,
+              **_final_evaluation(run_dir, seed_index)}
     config = {"format": FORMAT, "name": name, "algo": algo, "parts": list(trainer.policy_parts),
-              "build": build, "source": {"run_dir": str(run_dir), "seed_index": seed_index,
-                                         **trained}}
+              "build": build, "source": source}
     return _write_agent(out, serialization.msgpack_serialize(state),
                         with_flight_settings(config, fly_with))
 
@@ -225,14 +264,31 @@ def reexport_agent(name_or_path: str | Path, name: str, fly_with: tuple[str, ...
     folder = resolve_pretrained(name_or_path)
     load_pretrained(folder, fly_with=fly_with)  # it loads and flies with these settings
     out = _agent_folder(name, agents_dir, overwrite, into_package)
-    params = (folder / PARAMS_FILE).read_bytes()
     config = with_flight_settings(_read_json(folder / "config.json"), fly_with)
+    params = _read_params(folder, config)  # the bytes checked, not others read after
     return _write_agent(out, params, {**config, "name": name})
+
+
+def _read_params(folder: Path, config: dict) -> bytes:
+    """The agent's parameters file, checked against the sha256 its config.json records."""
+    path = folder / PARAMS_FILE
+    try:
+        params = path.read_bytes()
+    except OSError as exc:
+        raise ValueError(f"{path}: not readable ({exc.strerror or type(exc).__name__})") \
+            from None
+    want = config.get(CHECKSUM_KEY)
+    if want is not None and hashlib.sha256(params).hexdigest() != want:
+        raise ValueError(f"{path}: does not match the sha256 in {folder / 'config.json'}; the "
+                         "agent is damaged or half-written, export it again")
+    return params
 
 
 def available_agents(agents_dir: Path | None = None) -> list[str]:
     root = Path(agents_dir or AGENTS_DIR)
-    return sorted(p.parent.name for p in root.glob("*/config.json")) if root.is_dir() else []
+    # a name never starts with ".": those are an export's temporary folders
+    return sorted(p.parent.name for p in root.glob("*/config.json")
+                  if not p.parent.name.startswith(".")) if root.is_dir() else []
 
 
 def resolve_pretrained(name_or_path: str | Path, agents_dir: Path | None = None) -> Path:
@@ -262,12 +318,13 @@ def load_pretrained(name_or_path: str | Path, agents_dir: Path | None = None,
     if config.get("format") != FORMAT:
         raise ValueError(f"{folder}: not an exported eahrl agent (format "
                          f"{config.get('format')!r})")
+    params = _read_params(folder, config)
     config = with_flight_settings(config, fly_with)
     algo = config["algo"]
     trainer = _build(algo, config["build"])
     template = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))  # shapes only: no buffer
     try:
-        state = serialization.msgpack_restore((folder / PARAMS_FILE).read_bytes())
+        state = serialization.msgpack_restore(params)
     except Exception as exc:  # msgpack raises several kinds on damaged bytes
         raise ValueError(f"{folder / PARAMS_FILE}: unreadable ({type(exc).__name__})") from None
     parts = {}

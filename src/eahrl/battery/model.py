@@ -14,12 +14,16 @@ with ReLU, a linear output. Two choices the paper leaves open:
   takes its rate as a static Python float).
 
 The model file is a flax msgpack (``flax.serialization``) of ``{"config", "norm", "params"}``
-written atomically; it holds no code, loads without network, and is a few MB.
+written atomically; it holds no code, loads without network, and is a few MB. It also holds the
+sha256 of its contents (``sha256``, :func:`_digest`), checked when it loads; a file written
+before the checksum loads after its weights are checked to be finite.
 """
 
 from __future__ import annotations
 
 import functools
+import hashlib
+import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -27,7 +31,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import serialization, struct
+from flax import serialization, struct, traverse_util
 
 from eahrl.battery.features import DERIVED, FEATURES, INPUTS, N_FEATURES, SIGNAL, derived_channels
 from eahrl.io import atomic_path
@@ -267,6 +271,23 @@ def init_params_many(config: Config, keys) -> dict:
     return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
 
 
+def _arrays(doc: dict) -> list[tuple[str, np.ndarray]]:
+    """The weights and normalisation of a model file, each under its path, in path order."""
+    flat = traverse_util.flatten_dict({"norm": doc["norm"], "params": doc["params"]}, sep="/")
+    return sorted((k, np.asarray(v)) for k, v in flat.items())
+
+
+def _digest(doc: dict) -> str:
+    """sha256 of what a model file means (version, config, arrays with dtype and shape), not of
+    its msgpack bytes: the same for any encoding of the same contents."""
+    h = hashlib.sha256(json.dumps([doc["format_version"], doc["config"]], sort_keys=True)
+                       .encode())
+    for key, a in _arrays(doc):
+        h.update(f"{key}:{a.dtype.str}:{a.shape}".encode())
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
 def save(predictor: Predictor, path: str | Path) -> None:
     """Write a model file atomically (temporary file in the same folder, then os.replace)."""
     path = Path(path)
@@ -280,14 +301,12 @@ def save(predictor: Predictor, path: str | Path) -> None:
         ),
     )
     doc = {"format_version": FORMAT_VERSION, "config": cfg, **arrays}
-    data = serialization.msgpack_serialize(doc)
+    data = serialization.msgpack_serialize({**doc, "sha256": _digest(doc)})
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
 
 
-def load(path: str | Path) -> Predictor:
-    """Read a model file written by :func:`save`; one-line ValueError if it is not one."""
-    path = Path(path)
+def _read_doc(path: Path) -> dict:
     try:
         doc = serialization.msgpack_restore(path.read_bytes())
     except OSError as exc:
@@ -301,10 +320,42 @@ def load(path: str | Path) -> Predictor:
             f"{path}: battery model file format version {doc['format_version']}, this code "
             f"reads versions {', '.join(map(str, READABLE_VERSIONS))}; upgrade eahrl or refit"
         )
-    cfg = dict(doc["config"])
-    cfg["features"] = tuple(cfg["features"])
-    cfg["dropped"] = tuple(cfg.get("dropped", ()))
-    config = Config(**cfg)
+    return doc
+
+
+def _check_contents(path: Path, doc: dict) -> None:
+    """Refuse a damaged file: one whose contents differ from its checksum, or (a file older
+    than the checksum) whose weights are not all finite numbers."""
+    damaged = f"{path}: damaged battery model file"
+    try:
+        arrays = _arrays(doc)
+        digest = _digest(doc) if "sha256" in doc else None
+    except Exception as exc:  # any malformed tree: missing parts, leaves that are no arrays
+        raise ValueError(f"{damaged} ({type(exc).__name__} reading its arrays)") from None
+    if digest is not None and digest != doc["sha256"]:
+        raise ValueError(f"{damaged} (contents differ from its sha256); refit or restore it")
+    for key, a in arrays:
+        if a.dtype.kind not in "fiub":
+            raise ValueError(f"{damaged} ({key} holds {a.dtype} values, not numbers)")
+        if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+            # a fit that diverged writes these too: its predictions would all be NaN
+            raise ValueError(f"{damaged} ({key} holds NaN or inf); refit or restore it")
+
+
+def load(path: str | Path) -> Predictor:
+    """Read a model file written by :func:`save`; one-line ValueError if it is not one, or
+    if it is damaged."""
+    path = Path(path)
+    doc = _read_doc(path)
+    _check_contents(path, doc)
+    try:
+        cfg = dict(doc["config"])
+        cfg["features"] = tuple(cfg["features"])
+        cfg["dropped"] = tuple(cfg.get("dropped", ()))
+        config = Config(**cfg)
+    except (TypeError, KeyError, ValueError) as exc:
+        raise ValueError(f"{path}: damaged battery model file (its config: "
+                         f"{type(exc).__name__})") from None
     if config.features != FEATURES:
         raise ValueError(
             f"{path}: model expects features {config.features}, this code has {FEATURES}"

@@ -22,6 +22,8 @@ import time
 import uuid
 from pathlib import Path
 
+from eahrl.io import process_alive
+
 RUN_FILES = ("config.json", "metrics.csv", "summary.json", "timing.json", "checkpoints",
              "tensorboard")
 """What a run directory holds (besides its marker and lock): what ``overwrite`` clears."""
@@ -244,23 +246,6 @@ def claim_run_dir(out: Path, resume: bool, overwrite: bool) -> None:
 # --- the lock ---------------------------------------------------------------------------------
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # someone else's live process
-        return True
-    except (OverflowError, ValueError):
-        return False
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return True
-    # a killed process that its parent has not reaped yet still answers the signal
-    return stat.rpartition(")")[2].split()[:1] != ["Z"]
-
-
 _GONE = object()
 
 
@@ -329,13 +314,35 @@ def _refusal_or_break(out: Path, path: Path, me: dict) -> str | None:
             if pid == me["pid"] and holder.get("token") in _HELD:
                 return (f"--out {out}: this process is already writing this run; use another "
                         "--out")
-            if pid != me["pid"] and _alive(pid):
+            if pid != me["pid"] and process_alive(pid):
                 return (f"--out {out}: process {pid} is writing this run; wait for it to "
                         "finish or use another --out")
             # else: its process is gone (our own pid on a lock we do not hold: an earlier
             # process that had this pid)
         path.unlink(missing_ok=True)
         return None
+
+
+def writer_of(out: Path) -> str | None:
+    """Who is writing the run in ``out`` (``"process PID"``, ``"process PID on HOST"``), or
+    None where no live process holds its lock. Only looks: a stale lock is left for the next
+    writer to take over, so a reader needs no write access to the run."""
+    path = Path(out) / LOCK_FILE
+    holder = _read_lock(path)
+    if holder is _GONE:
+        return None
+    if holder is None:
+        try:
+            young = time.time() - path.stat().st_mtime < UNREADABLE_GRACE_S
+        except FileNotFoundError:
+            return None
+        return "a process starting now" if young else None
+    pid, host = int(holder["pid"]), holder.get("host")
+    if host not in (None, socket.gethostname()):
+        return f"process {pid} on {host}"  # its process cannot be checked from here
+    if pid == os.getpid():
+        return "this process" if holder.get("token") in _HELD else None
+    return f"process {pid}" if process_alive(pid) else None
 
 
 def _create_exclusive(path: Path, text: str) -> None:
