@@ -10,7 +10,7 @@ from gymnasium.utils.env_checker import check_env
 
 import eahrl  # noqa: F401  (registers the env)
 from eahrl import sim
-from eahrl.envs import SarDeliveryEnv, SarDeliveryVectorEnv
+from eahrl.envs import SarDeliveryEnv, SarDeliveryGoalVectorEnv, SarDeliveryVectorEnv
 
 # The core side of the parity check, jitted: eager, each step compiles a program per operation.
 _core_reset = jax.jit(sim.reset)
@@ -83,3 +83,18 @@ def test_rgb_array_render_headless():
 def test_bad_arguments_are_refused():
     with pytest.raises(ValueError, match="num_envs"):
         SarDeliveryVectorEnv(0, "E1")
+
+
+
+@pytest.mark.parametrize("make", [
+    lambda: gym.make("eahrl/SarDelivery-v0", scenario="E1"),
+    lambda: SarDeliveryVectorEnv(2, "E1"),
+    lambda: gym.make("eahrl/SarDeliveryGoal-v0", scenario="E1"),
+    lambda: SarDeliveryGoalVectorEnv(2, "E1"),
+], ids=["env", "vector", "goal", "goal-vector"])
+def test_a_seed_outside_32_bits_is_refused_not_aliased(make):
+    # seed 2^32 would have flown the mission of seed 0; the CLI refuses it too
+    env = make()
+    for seed in (2**32, 2**32 + 5, -1):
+        with pytest.raises(ValueError, match=rf"^seed {seed}: seeds must be in \[0, 2\^32\)"):
+            env.reset(seed=seed)

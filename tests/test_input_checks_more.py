@@ -12,6 +12,7 @@ test when called, so nothing here trains beyond a few hundred steps.
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -288,18 +289,63 @@ def test_a_damaged_orbax_metadata_file_shows_only_our_line(tmp_path: Path) -> No
 
 def test_reproduce_refuses_an_out_that_holds_a_train_run(tmp_path: Path, monkeypatch) -> None:
     from eahrl.experiments import reproduce as rep
+    from eahrl.rl.run_dir import write_marker
 
     run = tmp_path / "run"
     (run / "checkpoints").mkdir(parents=True)
+    write_marker(run)
     (run / "config.json").write_text(json.dumps({"algo": "sac"}))
     (run / "summary.json").write_text("{}")
     before = sorted(p.name for p in run.iterdir())
     monkeypatch.setattr(rep, "run_reproduce", boom)
     line = one_line_error(cli("reproduce", "--out", str(run)))
-    assert line == (f"error: --out {run}: holds an `eahrl train` run (config.json, summary.json, "
-                    "checkpoints), not a reproduction; give a folder of its own (the "
-                    "reproduction's runs go in OUT/runs)")
+    assert line == (f"error: --out {run}: holds an `eahrl train` run (eahrl-run.json, "
+                    "config.json, summary.json, checkpoints), not a reproduction; give a folder "
+                    "of its own (the reproduction's runs go in OUT/runs)")
     assert sorted(p.name for p in run.iterdir()) == before
     monkeypatch.undo()
     with pytest.raises(ValueError, match="holds an `eahrl train` run"):
         rep.run_reproduce("smoke", run)  # the library call is refused the same way
+
+
+def test_reproduce_reads_the_run_marker_as_train_does(tmp_path: Path) -> None:
+    from eahrl.experiments import reproduce as rep
+    from eahrl.rl.run_dir import LEGACY_KEYS, write_marker
+
+    started = tmp_path / "started"  # a run killed after its marker, before any other file
+    started.mkdir()
+    write_marker(started)
+    with pytest.raises(ValueError, match=r"holds an `eahrl train` run \(eahrl-run.json\)"):
+        rep.check_out_dir(started)
+    legacy = tmp_path / "legacy"  # a run from before the marker, known by its config.json
+    legacy.mkdir()
+    (legacy / "config.json").write_text(json.dumps({k: 1 for k in LEGACY_KEYS}))
+    with pytest.raises(ValueError, match=r"holds an `eahrl train` run \(config.json\)"):
+        rep.check_out_dir(legacy)
+    mine = tmp_path / "mine"  # the user's own config.json is no run: the folder is free
+    mine.mkdir()
+    (mine / "config.json").write_text("{}")
+    rep.check_out_dir(mine)
+
+
+def test_reproduce_refuses_a_unit_folder_with_foreign_files_before_any_work(
+        tmp_path: Path, monkeypatch) -> None:
+    from eahrl.experiments import reproduce as rep
+    from eahrl.experiments.protocol import run_dir
+    from eahrl.rl.run_dir import write_marker
+
+    plan = rep.make_plan("smoke", 1, False, ("sac",))
+    unit = run_dir(tmp_path, "sac", 0)
+    unit.mkdir(parents=True)
+    write_marker(unit)
+    (unit / "unit.json").write_text("{}")  # the reproduction's own, beside the run
+    (unit / "metrics.csv").write_text("")
+    rep.check_out_dir(tmp_path, plan)  # the run's files and the unit's description: ours
+    (unit / "notes.txt").write_text("mine")
+    monkeypatch.setattr(rep, "_run_local", boom)
+    refusal = re.escape(f"--out {tmp_path}: {unit} holds files that are not its run's "
+                        "(notes.txt); move them out, or give another --out")
+    with pytest.raises(ValueError, match=f"^{refusal}$"):
+        rep.run_reproduce("smoke", tmp_path, seeds=1, only=("sac",))
+    (unit / "summary.json").write_text("{}")  # finished: kept as it is, never cleared
+    rep.check_out_dir(tmp_path, plan)

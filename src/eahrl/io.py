@@ -23,20 +23,26 @@ _WRITING: set[str] = set()  # this process's temporary siblings, not strays whil
 
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; on success it replaces ``path`` in one rename."""
+    """Yield a temporary path beside ``path``; on success it replaces ``path`` in one rename.
+    On failure the temporary file is removed, and an OS error names ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(fd)
+    tmp = None
     try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
+        os.close(fd)
         yield Path(tmp)
         # mkstemp makes the file private (0600); give it the permissions a plain open() would.
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
+    except OSError as exc:
+        if not _names_no_target(exc, path):
+            raise
+        raise OSError(exc.errno, exc.strerror, str(path)) from exc
     finally:
-        if os.path.exists(tmp):
+        if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
 
 
@@ -145,6 +151,18 @@ def _remove(target: Path) -> None:
         target.unlink()
     else:
         shutil.rmtree(target)
+
+
+def _names_no_target(exc: OSError, path: Path) -> bool:
+    """Whether ``exc`` names the hidden temporary file beside ``path``, or no file (a write
+    through a file object): then it is reported on ``path``, the file the user asked for."""
+    if exc.errno is None:
+        return False
+    if exc.filename is None:
+        return True
+    name = Path(os.fsdecode(exc.filename)) if isinstance(exc.filename, str | bytes) else None
+    return name is not None and name.parent == path.parent and name.name.startswith(
+        f".{path.name}.")
 
 
 def write_text(path: str | Path, text: str) -> Path:

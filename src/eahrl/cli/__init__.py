@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import signal
 import sys
 
 import typer
 import typer.core
 
 from eahrl.cli import battery, energy, reproduce, sim_commands, train
+from eahrl.cli.common import os_error_line
 
 try:  # typer >= 0.2x carries its own click
     from typer._click.exceptions import BadParameter, ClickException, UsageError
@@ -43,10 +45,16 @@ def usage_error_line(exc: ClickException, args: list[str]) -> str:
     return f"error: {message}"
 
 
+OS_ERROR_EXIT = 2
+"""The exit status of a command stopped by an OS error (the status of every one-line error)."""
+
+
 class OneLineErrors(typer.core.TyperGroup):
     """The top command group: errors of the command-line parser are printed as one line
     ``error: ...`` on stderr with exit status 2, like every other input error of the commands
-    (typer would draw a box of several lines with the usage above it)."""
+    (typer would draw a box of several lines with the usage above it). So is an OS error that
+    no command caught (a full disk, a file-size limit, a folder not writable): the path and
+    the cause, no traceback; a broken pipe stays typer's (exit status 1, nothing printed)."""
 
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True,
              **extra):
@@ -66,6 +74,9 @@ class OneLineErrors(typer.core.TyperGroup):
         except typer.Abort:
             typer.echo("Aborted!", err=True)
             sys.exit(1)
+        except OSError as exc:  # a full disk, a file-size limit, a folder not writable
+            typer.echo(os_error_line(exc), err=True)
+            sys.exit(OS_ERROR_EXIT)
         # without standalone mode typer returns a typer.Exit's code, or the command's value
         # (None for every command here)
         sys.exit(rv if isinstance(rv, int) else 0)
@@ -90,4 +101,8 @@ def main() -> None:
 
     # here, not in the app: in-process callers (the tests' CliRunner) keep their own cache
     enable_compile_cache()
+    # past a file-size limit (ulimit -f) the kernel's SIGXFSZ would kill the process midway;
+    # ignored, the write fails with EFBIG, which is reported like a full disk
+    if hasattr(signal, "SIGXFSZ"):
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     app(prog_name="eahrl")  # also when started as `python -c` or `python -m`

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import functools
 import sys
 from collections.abc import Callable, Iterator
@@ -44,11 +45,31 @@ def fail_cleanly(command: Callable) -> Callable:
         try:
             return command(*args, **kwargs)
         except (ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
-            message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            typer.echo(f"error: {message}", err=True)
+            typer.echo(error_line(exc), err=True)
             raise typer.Exit(code=2) from None
 
     return wrapper
+
+
+def error_line(exc: Exception) -> str:
+    """``error: <one line>``: an OS error as its path and cause, anything else its message."""
+    if isinstance(exc, OSError) and exc.errno is not None and exc.strerror:
+        return os_error_line(exc)
+    message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return f"error: {message}"
+
+
+def os_error_line(exc: OSError) -> str:
+    """``error: PATH: cause (ECODE)`` for an OS error (a full disk, a file-size limit, a
+    folder not writable), without Python's ``[Errno N]``: what a user can act on."""
+    cause = exc.strerror or type(exc).__name__
+    cause = cause[:1].lower() + cause[1:]
+    code = errno.errorcode.get(exc.errno) if isinstance(exc.errno, int) else None
+    if code is not None:
+        cause += f" ({code})"
+    paths = [str(p) for p in (exc.filename, exc.filename2) if p is not None]
+    where = " -> ".join(paths)
+    return f"error: {where}: {cause}" if where else f"error: {cause}"
 
 
 @contextlib.contextmanager

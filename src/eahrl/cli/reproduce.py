@@ -156,7 +156,7 @@ def _dry_run(budget: str, out: Path, seeds: int | None, ablations: bool, backend
 
     check_run_options(backend, address, jobs)
     plan = make_plan(budget, seeds, ablations, only, test_missions)
-    check_out_dir(out)
+    check_out_dir(out, plan)
     if reference is not None and not reference.is_dir():
         raise FileNotFoundError(f"--reference {reference}: no such folder")
     if bench is not None:

@@ -55,6 +55,7 @@ from eahrl.sim.scenarios import Scenario, load_scenario
 # step).
 ENV_ID = "eahrl/SarDelivery-v0"
 GOAL_ENV_ID = "eahrl/SarDeliveryGoal-v0"
+SEED_LIMIT = 2**32  # jax.random.PRNGKey takes the seed modulo 2^32: larger ones would alias
 
 
 def _spaces(params):
@@ -131,6 +132,13 @@ _STEP_AFTER_END = (
 )
 
 
+def check_seed(seed: int | None) -> None:
+    """Refuse a ``reset`` seed outside [0, 2^32) (ValueError naming it), as the CLI does:
+    seed 2^32 would fly the mission of seed 0."""
+    if seed is not None and not 0 <= seed < SEED_LIMIT:
+        raise ValueError(f"seed {seed}: seeds must be in [0, 2^32) (mission seeds are 32-bit)")
+
+
 class SarDeliveryEnv(gym.Env):
     """One search-and-rescue delivery mission per episode; the reward is the mission reward.
 
@@ -172,6 +180,7 @@ class SarDeliveryEnv(gym.Env):
         return self._state
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        check_seed(seed)
         super().reset(seed=seed)
         # Seed s is mission s everywhere (evaluate, render, this env): see sim.core.mission_key.
         key_seed = seed if seed is not None else int(self.np_random.integers(2**31 - 1))
@@ -264,6 +273,7 @@ class SarDeliveryVectorEnv(gym.vector.VectorEnv):
         return self._states
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        check_seed(seed)
         key_seed = seed if seed is not None else int(np.random.SeedSequence().entropy % 2**31)
         self._key, sub = jax.random.split(jax.random.PRNGKey(key_seed))
         obs, self._states = self._reset(jax.random.split(sub, self.num_envs), self.params)
@@ -548,6 +558,7 @@ class SarDeliveryGoalEnv(GoalRewardMixin, gym.Env):
         return self._state
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        check_seed(seed)
         super().reset(seed=seed)
         key_seed = seed if seed is not None else int(self.np_random.integers(2**31 - 1))
         self._key, reset_key = sim.mission_key(key_seed)
@@ -643,6 +654,7 @@ class SarDeliveryGoalVectorEnv(GoalRewardMixin, gym.vector.VectorEnv):
         return self._states
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        check_seed(seed)
         key_seed = seed if seed is not None else int(np.random.SeedSequence().entropy % 2**31)
         self._key, sub = jax.random.split(jax.random.PRNGKey(key_seed))
         self._states, obs = self._programs.reset_vector(jax.random.split(sub, self.num_envs))

@@ -266,12 +266,16 @@ class Plan:
     def train_command(self, algo: str, seed: int, out: Path) -> list[str]:
         return train_command(algo, seed, self.budget, out)
 
+    def units(self) -> list[tuple[str, int]]:
+        """Every (algorithm, seed) that is trained."""
+        return [(a, s) for a in self.algos for s in self.seeds]
+
     def train_tasks(self, out: Path) -> list[Task]:
         """The training units, longest first (:data:`TRAIN_COST`), so that no worker is left
         with a long unit after the others are done; among equals, every algorithm's first
         seed before any second one, so the later seeds find the first one's programs in the
         compilation cache."""
-        units = sorted(((a, s) for a in self.algos for s in self.seeds),
+        units = sorted(self.units(),
                        key=lambda unit: (-TRAIN_COST.get(base_algo(unit[0]), 1.0), unit[1]))
         return [Task(_train_name(a, s), train_unit, (str(out), a, s, self.budget_name))
                 for a, s in units]
@@ -337,18 +341,29 @@ def check_run_options(backend: str, address: str | None, jobs: int) -> None:
         raise ValueError("--address is for --backend ray")
 
 
-def check_out_dir(out: Path) -> None:
-    """Refuse an ``out`` that holds a single ``eahrl train`` run at its top (its
-    ``config.json``, ``summary.json``, ``checkpoints``, ...): a reproduction keeps its runs
-    under ``OUT/runs`` and never writes those names at the top, so such a folder is a
-    mistake (a reproduction's files would be mixed into that run's)."""
-    from eahrl.rl.run_dir import LOCK_FILE, RUN_FILES
+def check_out_dir(out: Path, plan: Plan | None = None) -> None:
+    """Refuse, writing nothing, an ``out`` that is an ``eahrl train`` run's folder (its marker,
+    :mod:`eahrl.rl.run_dir`): a reproduction keeps its runs under ``OUT/runs`` and never
+    writes a run's files at the top, so such a folder is a mistake (a reproduction's files
+    would be mixed into that run's). With the ``plan``, also refuse now, not hours into the
+    work, a unit's run folder that its training would refuse: one holding files that are
+    not its run's."""
+    from eahrl.rl.run_dir import RunDirError, foreign_files, run_entries
 
-    found = [name for name in (*RUN_FILES, LOCK_FILE) if (Path(out) / name).exists()]
+    found = run_entries(Path(out))
     if found:
-        raise ValueError(f"--out {out}: holds an `eahrl train` run ({', '.join(found)}), not a "
-                         "reproduction; give a folder of its own (the reproduction's runs go "
-                         "in OUT/runs)")
+        raise RunDirError(f"--out {out}: holds an `eahrl train` run ({', '.join(found)}), not a "
+                          "reproduction; give a folder of its own (the reproduction's runs go "
+                          "in OUT/runs)")
+    for algo, seed in () if plan is None else plan.units():
+        directory = run_dir(out, algo, seed)
+        if (directory / "summary.json").exists() and (directory / "unit.json").exists():
+            continue  # a finished unit is kept as it is, whatever lies beside it
+        foreign = foreign_files(directory)
+        if foreign:
+            shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+            raise RunDirError(f"--out {out}: {directory} holds files that are not its run's "
+                              f"({shown}); move them out, or give another --out")
 
 
 def run_reproduce(budget_name: str, out: Path, seeds: int | None = None,
@@ -362,7 +377,7 @@ def run_reproduce(budget_name: str, out: Path, seeds: int | None = None,
     log = log or (lambda line: print(line, file=sys.stderr, flush=True))
     check_run_options(backend, address, jobs)
     plan = make_plan(budget_name, seeds, ablations, only, test_missions)
-    check_out_dir(out)
+    check_out_dir(out, plan)
     started = time.perf_counter()
     if backend == "ray":
         start_ray(address, jobs)

@@ -139,10 +139,8 @@ def _legacy_run(out: Path) -> bool:
     return isinstance(config, dict) and all(k in config for k in LEGACY_KEYS)
 
 
-def _ownership(out: Path) -> tuple[tuple[str, ...] | None, list[str]]:
-    """(the run's files, the foreign entries) of ``out``; (None, []) for a missing or empty
-    folder. Refuses a non-empty folder that is not a run of ours."""
-    entries = _entries(out)
+def _run_files(out: Path) -> tuple[str, ...] | None:
+    """The files of the run in ``out`` (None: no run there, by marker or by config.json)."""
     files = read_marker(out)
     if files is None and _legacy_run(out):
         # a run made before the marker existed: ours by its config.json (algo, build and
@@ -151,6 +149,39 @@ def _ownership(out: Path) -> tuple[tuple[str, ...] | None, list[str]]:
         # other file counts as foreign. A resume adds no marker (a refused one must leave the
         # folder as it was); a fresh start or an overwrite marks the folder.
         files = RUN_FILES
+    return files
+
+
+def _foreign(files: tuple[str, ...] | None, entries: list[str]) -> list[str]:
+    if files is None:
+        return entries
+    return [n for n in entries if n != MARKER_FILE and n not in files
+            and not _is_leftover(n, files)]
+
+
+def foreign_files(out: Path) -> list[str]:
+    """What ``out`` holds that is not its run's (everything, where no run is there), besides
+    the lock and the companions: the files a fresh start there with ``overwrite`` refuses."""
+    return _foreign(_run_files(out), _entries(out))
+
+
+def run_entries(out: Path) -> list[str]:
+    """What in ``out`` shows a run there: its marker (or the ``config.json`` of a run made
+    before the marker), the run's files present, and the lock. Empty: no run's folder."""
+    out = Path(out)
+    files = _run_files(out)
+    lock = [LOCK_FILE] if (out / LOCK_FILE).exists() else []
+    if files is None:
+        return lock
+    marker = [MARKER_FILE] if (out / MARKER_FILE).exists() else []
+    return marker + [n for n in files if (out / n).exists()] + lock
+
+
+def _ownership(out: Path) -> tuple[tuple[str, ...] | None, list[str]]:
+    """(the run's files, the foreign entries) of ``out``; (None, []) for a missing or empty
+    folder. Refuses a non-empty folder that is not a run of ours."""
+    entries = _entries(out)
+    files = _run_files(out)
     if files is None:
         if entries:
             shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
@@ -158,9 +189,7 @@ def _ownership(out: Path) -> tuple[tuple[str, ...] | None, list[str]]:
                               f"({shown}); give an empty or new folder (--overwrite clears only "
                               "eahrl runs)")
         return None, []
-    foreign = [n for n in entries if n != MARKER_FILE and n not in files
-               and not _is_leftover(n, files)]
-    return files, foreign
+    return files, _foreign(files, entries)
 
 
 def check_run_dir(out: Path, resume: bool, overwrite: bool) -> tuple[str, ...] | None:
