@@ -59,7 +59,8 @@ def test_sac_loop_bare_checkpoint_and_evaluation_figures():
     assert sac["networks"] == [{"head": "gaussian", "obs_dim": 83, "actions": 2,
                                 "hidden": [8], "batch_size": 64}]
     assert sac["bare_block_updates"] == 100  # one per vector step of a chunk
-    assert r["eval_missions"] == 2 and r["evaluation_s"] > r["evaluation_compile_s_jax"] > 0
+    # the evaluation's compile seconds are 0 where its program came from the cache
+    assert r["eval_missions"] == 2 and r["evaluation_s"] > r["evaluation_compile_s_jax"] >= 0
 
 
 def test_a_level_of_several_networks_times_them_all_each_on_its_own_batch():

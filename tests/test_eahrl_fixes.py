@@ -4,6 +4,9 @@ before these settings load."""
 
 from __future__ import annotations
 
+import dataclasses
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,7 +18,7 @@ from eahrl.agents.eahrl.governor import best_range_speed
 from eahrl.agents.eahrl.networks import step_energy_from_obs
 from eahrl.agents.eahrl.options import STATION_GOAL, OptionState, flown_action
 from eahrl.agents.eahrl.switching import init_switch, update_switch
-from eahrl.agents.eahrl.trainer import ALGORITHM, check_description
+from eahrl.agents.eahrl.trainer import ALGORITHM
 from eahrl.battery.cruise_power import cruise_power
 from eahrl.sim.core import reset, step
 from eahrl.sim.geometry import disc_detour_length
@@ -126,29 +129,32 @@ def test_hlc_entropy_target_is_below_uniform():
     assert cfg.llc.target_entropy_scale == pytest.approx(0.98)  # the LLC is continuous anyway
 
 
+def _build(**config):
+    """The description of a trainer with ``config``'s settings, every other one saved."""
+    saved = json.loads(json.dumps(dataclasses.asdict(EAHRLConfig())))
+    saved = {k: v for k, v in {**saved, **config}.items() if v is not None}
+    return {"config": saved, "scenario": SCENARIO.to_dict(), "n_envs": 1, "chunk_steps": 10,
+            "eval_episodes": 3, "eval_seed": 0}
+
+
 def test_runs_from_before_the_governor_load_as_they_were():
     """A config.json without the governor, detour and per-metre settings is rebuilt with the
     straight-line B_est, λ per step and no governor, whatever the defaults are."""
-    old = check_description({"config": {"horizon": 20}})
-    assert old["config"] == {"horizon": 20, "path_estimate": "straight",
-                             "energy_price": "per_step", "governor": False}
-    current = {"config": {"governor": True, "path_estimate": "detour"}}
-    assert check_description(current) == current
-    trainer = ALGORITHM.from_description({
-        "config": {}, "scenario": SCENARIO.to_dict(), "n_envs": 1, "chunk_steps": 10})
+    before = {name: None for name in EAHRLConfig.ADDED_SETTINGS}
+    trainer = ALGORITHM.from_description(_build(**before))
     assert trainer.config.path_estimate == "straight" and not trainer.config.governor
+    assert trainer.config.energy_price == "per_step"
+    current = ALGORITHM.from_description(_build(governor=True, path_estimate="detour"))
+    assert current.config.governor and current.config.path_estimate == "detour"
 
 
 def test_a_saved_taken_row_setting_loads_and_the_all_rows_loss_is_refused():
     """``hlc_critic_taken_row: true`` (runs saved while it was a setting) means the loss the
     method has; ``false`` asked for the loss on every row, which is gone."""
-    build = {"scenario": SCENARIO.to_dict(), "n_envs": 1, "chunk_steps": 10}
-    trainer = ALGORITHM.from_description(
-        {**build, "config": {"governor": False, "hlc_critic_taken_row": True}})
-    assert trainer.config == EAHRLConfig(governor=False)
+    trainer = ALGORITHM.from_description(_build(hlc_critic_taken_row=True))
+    assert trainer.config == EAHRLConfig()
     with pytest.raises(ValueError, match="on every candidate's row was removed") as err:
-        ALGORITHM.from_description(
-            {**build, "config": {"governor": False, "hlc_critic_taken_row": False}})
+        ALGORITHM.from_description(_build(hlc_critic_taken_row=False))
     assert "hlc_critic_taken_row=false" in str(err.value) and "\n" not in str(err.value)
 
 

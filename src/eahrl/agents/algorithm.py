@@ -93,5 +93,7 @@ class Algorithm:
                 config = settings.override(config, path, option.convert(value))
         return settings.apply_sets(config, list(sets))
 
-    def config_from_dict(self, data: dict):
-        return settings.from_dict(self.config_type, data)
+    def config_from_dict(self, data: dict, where: str = ""):
+        """The config a description's ``data`` holds (:func:`settings.from_dict`; ``where``:
+        its place in the file, which errors name)."""
+        return settings.from_dict(self.config_type, data, where)

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 from eahrl import io
 from eahrl.agents.algorithm import Algorithm
 from eahrl.agents.rewards import HRLRewardConfig
+from eahrl.agents.settings import check_fields
 from eahrl.policies import Policy
 from eahrl.rl.buffer import (
     HERConfig,
@@ -146,15 +147,22 @@ def hierarchy_algorithm(trainer_cls, check=None, **record) -> Algorithm:
         if check is not None:
             build = check(build) or build
         scenario, loop = hierarchy_from_description(build)
-        return trainer_cls(algorithm.config_from_dict(build["config"]), scenario, loop)
+        return trainer_cls(algorithm.config_from_dict(build["config"], "config."), scenario,
+                           loop)
 
     algorithm = Algorithm(make_trainer=make_trainer, from_description=from_description,
                           **record)
     return algorithm
 
 
+HIERARCHY_DESCRIPTION = {"scenario": dict, "config": dict, "n_envs": int, "chunk_steps": int,
+                         "eval_episodes": int, "eval_seed": int}
+"""What :func:`describe_hierarchy` writes, every field required."""
+
+
 def hierarchy_from_description(build: dict) -> tuple[Scenario, LoopConfig]:
-    scenario = from_dict(build["scenario"], source="agent description")
-    return scenario, LoopConfig(n_envs=build["n_envs"], chunk_steps=build["chunk_steps"],
-                                eval_episodes=build.get("eval_episodes", 200),
-                                eval_seed=build.get("eval_seed", 0))
+    fields = check_fields(build, HIERARCHY_DESCRIPTION)
+    scenario = from_dict(fields["scenario"], source="scenario")
+    return scenario, LoopConfig(n_envs=fields["n_envs"], chunk_steps=fields["chunk_steps"],
+                                eval_episodes=fields["eval_episodes"],
+                                eval_seed=fields["eval_seed"])

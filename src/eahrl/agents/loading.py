@@ -15,11 +15,14 @@ never a mix; agents exported before the checksum load unchecked. Every run direc
 ``config.json`` holds its trainer's description, which the registry's algorithm rebuilds the
 trainer from; directories written before the one driver (hierarchical runs with the
 description at the top level, flat runs with none, whose checkpoint fingerprint holds it) are
-still read.
+still read. Every file is read whole: a field missing or of another type is a one-line
+ValueError naming the file and the field (only the settings an algorithm's config lists in
+``ADDED_SETTINGS`` may be absent, :func:`eahrl.agents.settings.from_dict`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -30,7 +33,7 @@ import numpy as np
 
 from eahrl import io
 from eahrl.agents.registry import ALGORITHMS, get_algorithm
-from eahrl.agents.settings import FLIGHT_SETTINGS
+from eahrl.agents.settings import FLIGHT_SETTINGS, check_fields
 from eahrl.policies import Policy
 from eahrl.rl.driver import get_path, parts_namespace
 
@@ -51,9 +54,30 @@ def user_agents_dir() -> Path:
     return Path(data) / "eahrl" / "agents"
 
 
-def _build(algo: str, build: dict):
-    """The trainer of ``algo`` from its description (what its ``describe()`` wrote)."""
-    return get_algorithm(algo).from_description(build)
+AGENT_FIELDS = {"format": str, "name": str, "algo": str, "parts": tuple[str, ...],
+                "build": dict, "source": dict}
+"""What every exported agent's ``config.json`` holds (``flown_with`` and ``trained_with``
+only where it flies with other settings than it trained with)."""
+RUN_FIELDS = {"algo": str, "build": dict, "fingerprint": str, "seeds": tuple[int, ...]}
+"""What a run's ``config.json`` holds since the one driver."""
+
+
+@contextlib.contextmanager
+def _naming(path: Path):
+    """A ValueError raised inside names ``path``: the file the user opens to mend it."""
+    try:
+        yield
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+
+
+def _build(algo: str, build: dict, source: Path):
+    """The trainer of ``algo`` from its description (what its ``describe()`` wrote) in the
+    file ``source``; a description it cannot rebuild is refused in one line naming it."""
+    with _naming(source):
+        if algo not in ALGORITHMS:
+            raise ValueError(f"unknown algorithm {algo!r} (known: {', '.join(ALGORITHMS)})")
+        return get_algorithm(algo).from_description(build)
 
 
 def _checkpoint_meta(ckpt_dir: Path) -> dict:
@@ -95,10 +119,14 @@ def _describe(run_dir: Path) -> tuple[str, dict, str, list]:
     if config_path.exists():
         describe = _read_json(config_path)
         if "build" in describe:  # every run since the one driver
-            return (describe["algo"], describe["build"], describe["fingerprint"],
-                    list(describe["seeds"]))
+            with _naming(config_path):
+                run = check_fields(describe, RUN_FIELDS)
+            return run["algo"], run["build"], run["fingerprint"], list(run["seeds"])
         if describe.get("algo") in ("eahrl", "hac"):  # earlier hierarchical runs
-            return describe["algo"], describe, describe["fingerprint"], list(describe["seeds"])
+            with _naming(config_path):
+                run = check_fields(describe, {k: v for k, v in RUN_FIELDS.items()
+                                              if k != "build"})
+            return run["algo"], describe, run["fingerprint"], list(run["seeds"])
     # earlier flat runs: the checkpoint's fingerprint describes the task and the SAC config
     meta = _checkpoint_meta(run_dir / "checkpoints")
     fingerprint = json.loads(meta["fingerprint"])
@@ -118,7 +146,7 @@ def _restore_parts(run_dir: Path, seed_index: int) -> tuple[str, dict, object, d
     n_seeds = len(seeds)
     if not 0 <= seed_index < n_seeds:
         raise ValueError(f"--seed-index: {run_dir} has {n_seeds} seed(s), got {seed_index}")
-    trainer = _build(algo, build)
+    trainer = _build(algo, build, run_dir / "config.json")
     template = jax.eval_shape(jax.vmap(trainer.init),
                               jax.numpy.zeros((n_seeds, 2), jax.numpy.uint32))
     template = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), template)
@@ -221,13 +249,20 @@ def _refuse_if_written(run_dir: Path) -> None:
 
 
 def _final_evaluation(run_dir: Path, seed_index: int) -> dict:
-    """What a finished run's summary.json says of the seed's final evaluation ({} without)."""
+    """What a finished run's summary.json says of seed ``seed_index``'s final evaluation
+    ({} while the run has not finished), each field checked."""
     summary_path = run_dir / "summary.json"
     if not summary_path.exists():
         return {}
     summary = _read_json(summary_path)
-    final = summary["per_seed"][str(summary["seeds"][seed_index])]
-    return {"final_evaluation": final["final"], "final_evaluation_steps": final["steps"]}
+    with _naming(summary_path):
+        fields = check_fields(summary, {"seeds": tuple[int, ...], "per_seed": dict})
+        if not 0 <= seed_index < len(fields["seeds"]):
+            raise ValueError(f"seeds: no seed at index {seed_index}")
+        seed = fields["seeds"][seed_index]
+        per_seed = check_fields(fields["per_seed"], {str(seed): dict}, "per_seed.")[str(seed)]
+        per_seed = check_fields(per_seed, {"steps": int, "final": dict}, f"per_seed.{seed}.")
+    return {"final_evaluation": per_seed["final"], "final_evaluation_steps": per_seed["steps"]}
 
 
 def export_agent(run_dir: Path, name: str, seed_index: int = 0,
@@ -307,6 +342,19 @@ def resolve_pretrained(name_or_path: str | Path, agents_dir: Path | None = None)
                      f"({'known: ' + ', '.join(known) if known else 'none shipped yet'})")
 
 
+def _read_agent_config(path: Path) -> dict:
+    """An exported agent's ``config.json``, its fields checked (:data:`AGENT_FIELDS`); the
+    description in ``build`` is checked where the trainer is rebuilt from it."""
+    config = _read_json(path)
+    if config.get("format") != FORMAT:
+        raise ValueError(f"{path.parent}: not an exported eahrl agent (format "
+                         f"{config.get('format')!r})")
+    with _naming(path):
+        check_fields(config, AGENT_FIELDS)
+        check_fields(config, {k: dict for k in ("flown_with", "trained_with") if k in config})
+    return config
+
+
 def load_pretrained(name_or_path: str | Path, agents_dir: Path | None = None,
                     fly_with: tuple[str, ...] = ()) -> tuple[Policy, dict]:
     """A shipped (or exported) agent as a Policy, and its ``config.json``; no network.
@@ -314,14 +362,14 @@ def load_pretrained(name_or_path: str | Path, agents_dir: Path | None = None,
     from flax import serialization
 
     folder = resolve_pretrained(name_or_path, agents_dir)
-    config = _read_json(folder / "config.json")
-    if config.get("format") != FORMAT:
-        raise ValueError(f"{folder}: not an exported eahrl agent (format "
-                         f"{config.get('format')!r})")
+    config_path = folder / "config.json"
+    config = _read_agent_config(config_path)
     params = _read_params(folder, config)
-    config = with_flight_settings(config, fly_with)
-    algo = config["algo"]
-    trainer = _build(algo, config["build"])
+    # the file's own settings first: an error of the file names it, not --fly-with
+    trainer = _build(config["algo"], config["build"], config_path)
+    if fly_with:
+        config = with_flight_settings(config, fly_with)
+        trainer = _build(config["algo"], config["build"], config_path)
     template = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))  # shapes only: no buffer
     try:
         state = serialization.msgpack_restore(params)

@@ -21,6 +21,7 @@ from functools import lru_cache
 import jax
 import jax.numpy as jnp
 
+from eahrl.agents import settings
 from eahrl.agents.algorithm import Algorithm, Option
 from eahrl.policies import Policy, learned_policy
 from eahrl.rl.driver import LoopConfig
@@ -124,16 +125,20 @@ def make_trainer(config: FlatSACConfig, scenario: str, loop: LoopConfig) -> Trai
 
 def describe_loop(build: dict) -> tuple[Scenario, SACConfig, LoopConfig]:
     """(scenario, SAC config, loop) of a flat run's description (refused for toy tasks)."""
-    algo, task_config = build["algo"], build["task_config"]
+    fields = settings.check_fields(build, {"algo": str, "task_config": object,
+                                           "train_config": dict})
+    task_config = fields["task_config"]
     if not isinstance(task_config, dict) or "scenario" not in task_config:
-        raise ValueError(f"{algo} run on {build.get('task')}: not a simulator task, "
+        raise ValueError(f"{fields['algo']} run on {build.get('task')}: not a simulator task, "
                          "so not an agent that flies missions")
-    scenario = from_dict(task_config["scenario"], source="agent description")
-    tc = build["train_config"]
-    sac = ALGORITHM.config_from_dict({"sac": tc["sac"]}).sac
+    task = settings.check_fields(task_config, {"scenario": dict, "eval_episodes": int,
+                                               "eval_seed": int}, "task_config.")
+    tc = settings.check_fields(fields["train_config"], {"sac": dict, "n_envs": int,
+                                                        "chunk_steps": int}, "train_config.")
+    scenario = from_dict(task["scenario"], source="task_config.scenario")
+    sac = settings.from_dict(SACConfig, tc["sac"], "train_config.sac.")
     loop = LoopConfig(n_envs=tc["n_envs"], chunk_steps=tc["chunk_steps"],
-                      eval_episodes=task_config["eval_episodes"],
-                      eval_seed=task_config["eval_seed"])
+                      eval_episodes=task["eval_episodes"], eval_seed=task["eval_seed"])
     return scenario, sac, loop
 
 

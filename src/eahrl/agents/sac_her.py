@@ -33,6 +33,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 from eahrl import io
+from eahrl.agents import settings
 from eahrl.agents.algorithm import Algorithm, Option
 from eahrl.agents.goal_conditioned import goal_task_reward_fn, goal_transition, sample_llc
 from eahrl.agents.sac import (
@@ -142,9 +143,12 @@ def from_description(build: dict) -> Trainer:
     if "goal_reward" not in task_config:
         raise ValueError("a sac_her run from before the goal-task reward (a sparse reward, "
                          "every target in the view); retrain it")
-    her = task_config["her"]
-    rewards = GoalReward(**task_config["goal_reward"])
-    task = her_task(scenario, HERConfig(tuple(her["strategies"]), her["n_sampled_goal"]),
+    her = settings.check_fields(task_config, {"her": dict}, "task_config.")["her"]
+    her = settings.check_fields(her, {"strategies": tuple[str, ...], "n_sampled_goal": int},
+                                "task_config.her.")
+    rewards = settings.from_dict(GoalReward, task_config["goal_reward"],
+                                 "task_config.goal_reward.")
+    task = her_task(scenario, HERConfig(her["strategies"], her["n_sampled_goal"]),
                     rewards, loop.eval_episodes, loop.eval_seed)
     return make_train(train_config(sac, loop), task, algo="sac_her")
 

@@ -13,9 +13,11 @@ so their ``__post_init__`` checks run on the new value.
 from __future__ import annotations
 
 import ast
+import contextlib
 import dataclasses
 import functools
 import inspect
+import json
 import textwrap
 import types
 import typing
@@ -118,26 +120,92 @@ def apply_sets(config, assignments: list[str]):
     return config
 
 
-def from_dict(cls: type, data: dict):
+def from_dict(cls: type, data: dict, where: str = ""):
     """The ``cls`` instance that :func:`dataclasses.asdict` turned into ``data`` (JSON).
 
-    A setting ``cls`` lists in its ``REMOVED_SETTINGS`` ({name: (value, change)}) is dropped
-    when it holds the value that means what ``cls`` does now, and refused otherwise."""
+    Every field must be there, of its type: a saved config that lacks a setting would fly with
+    today's default instead of what it was trained with, so it is refused (a one-line
+    ValueError naming the field by its dotted path, after ``where``). Only a setting ``cls``
+    lists in ``ADDED_SETTINGS`` ({name: value}) may be absent: it did not exist in format 1,
+    and ``value`` is what the method did before it. A setting ``cls`` lists in its
+    ``REMOVED_SETTINGS`` ({name: (value, change)}) is dropped when it holds the value that
+    means what ``cls`` does now, and refused otherwise."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{where.rstrip('.') or cls.__name__}: expected an object of "
+                         f"settings, got {_shown(data)}")
     data = _without_removed(cls, data)
+    added = getattr(cls, "ADDED_SETTINGS", {})
     kwargs = {}
     for f in _fields(cls):
-        if f.name not in data:
-            continue
-        tp, value = _hints(cls)[f.name], data[f.name]
-        if _is_dataclass_type(tp) and isinstance(value, dict):
-            value = from_dict(tp, value)
-        elif isinstance(value, list):
-            value = tuple(value)
-        kwargs[f.name] = value
+        tp, path = _hints(cls)[f.name], f"{where}{f.name}"
+        if f.name not in data and f.name in added:
+            kwargs[f.name] = added[f.name]
+        elif f.name not in data:
+            raise ValueError(f"lacks {path}")
+        elif _is_dataclass_type(tp):
+            kwargs[f.name] = from_dict(tp, data[f.name], f"{path}.")
+        else:
+            kwargs[f.name] = check_value(tp, data[f.name], path)
     unknown = sorted(set(data) - {f.name for f in _fields(cls)})
     if unknown:
         raise ValueError(f"{cls.__name__}: unknown settings {', '.join(unknown)}")
     return cls(**kwargs)
+
+
+def check_fields(data: dict, types_: dict[str, Any], where: str = "") -> dict:
+    """The ``types_`` fields of ``data`` (a JSON object), each checked by
+    :func:`check_value`; one line naming the first one missing or of another type."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{where.rstrip('.') or 'file'}: expected a JSON object, got "
+                         f"{_shown(data)}")
+    missing = [name for name in types_ if name not in data]
+    if missing:
+        raise ValueError(f"lacks {', '.join(where + name for name in missing)}")
+    return {name: check_value(tp, data[name], where + name) for name, tp in types_.items()}
+
+
+_KINDS = {bool: "true or false", int: "a whole number", float: "a number", str: "a string",
+          dict: "an object"}
+
+
+def check_value(tp, value, where: str):
+    """``value`` (read from JSON) as a value of type ``tp`` (a list becomes a tuple); a
+    one-line ValueError naming ``where`` if it is of another type. A float field takes an
+    integer (a hand-edited file may write 10 for 10.0); a bool is never a number."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        for option in (a for a in args if a is not type(None)):
+            with contextlib.suppress(ValueError):
+                return check_value(option, value, where)
+    elif origin is tuple:
+        if isinstance(value, list | tuple):
+            return tuple(check_value(args[0] if args else Any, v, where) for v in value)
+    elif tp in _KINDS:
+        number = isinstance(value, int | float) and not isinstance(value, bool)
+        ok = {bool: isinstance(value, bool), int: number and isinstance(value, int),
+              float: number, str: isinstance(value, str), dict: isinstance(value, dict)}[tp]
+        if ok:
+            return value
+    else:
+        return value  # a type JSON cannot hold: nothing to check here
+    raise ValueError(f"{where}: expected {_kind(tp)}, got {_shown(value)}")
+
+
+def _kind(tp) -> str:
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is tuple:
+        return f"a list (each {_kind(args[0])})" if args else "a list"
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_kind(a) for a in args)
+    return "null" if tp is type(None) else _KINDS.get(tp, getattr(tp, "__name__", str(tp)))
+
+
+def _shown(value) -> str:
+    """``value`` as the file writes it, cut to one short line."""
+    text = json.dumps(value)
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def _without_removed(cls: type, data: dict) -> dict:

@@ -82,16 +82,22 @@ class PowerParams:
 
     @classmethod
     def load(cls, path: str | Path) -> PowerParams:
-        """Read coefficients from a JSON file: either flat, or under a ``"coefficients"`` key."""
+        """Read coefficients from a JSON file: either flat, or under a ``"coefficients"`` key.
+        Every coefficient must be there: one left out would be the literature default, which
+        belongs to another airframe than the file's (the files have had every coefficient
+        from the first)."""
         path = Path(path)
         try:
             data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ValueError(f"{path}: cannot read power-model coefficients ({exc})") from exc
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{path}: cannot read power-model coefficients ({exc})") from None
         if isinstance(data, dict) and "coefficients" in data:
             data = data["coefficients"]
         if not isinstance(data, dict):
             raise ValueError(f"{path}: expected a JSON object of coefficients")
+        missing = [f.name for f in fields(cls) if f.name not in data]
+        if missing:
+            raise ValueError(f"{path}: lacks power-model coefficient(s) {', '.join(missing)}")
         try:
             return cls.from_dict(data)
         except ValueError as exc:

@@ -168,18 +168,49 @@ def across_seeds(finals: list[dict]) -> dict:
     return out
 
 
-def truncate_csv(path: Path, rows: int) -> None:
-    if not path.exists():
+def cut_metrics(path: Path, rows: int, columns: tuple[str, ...]) -> None:
+    """Cut ``metrics.csv`` back to its header and the ``rows`` rows the checkpoint counts (the
+    chunks that follow write the later ones again). Refused in one line naming the file where
+    it holds fewer rows, other columns or no text: the resumed run would end with chunks
+    missing from its record, and no file holds them to restore."""
+    if rows == 0 and not path.exists():
         return
-    lines = path.read_text().splitlines(keepends=True)
-    io.write_text(path, "".join(lines[: rows + 1]))
+    try:
+        lines = path.read_text().splitlines(keepends=True)
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: missing, and its checkpoint counts {rows} rows in it; "
+                              "they cannot be rebuilt (start again with --overwrite)") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CheckpointError(f"{path}: not readable as CSV text ({type(exc).__name__})") \
+            from None
+    kept = lines[: rows + 1]
+    _check_rows(path, list(csv.reader(kept)), rows, columns)
+    if len(kept) < len(lines):
+        io.write_text(path, "".join(kept))
 
 
-def resume_from(template, ckpt_dir: Path, fingerprint_: str, metrics_path: Path):
+def _check_rows(path: Path, parsed: list[list[str]], rows: int,
+                columns: tuple[str, ...]) -> None:
+    if not parsed or parsed[0] != list(columns):
+        raise CheckpointError(f"{path}: its header is not this run's columns "
+                              f"({', '.join(columns[:4])}, ...)")
+    if len(parsed) - 1 < rows:
+        raise CheckpointError(f"{path}: holds {len(parsed) - 1} of the {rows} rows its "
+                              "checkpoint counts; the missing rows cannot be rebuilt (start "
+                              "again with --overwrite)")
+    short = next((n for n, row in enumerate(parsed) if len(row) != len(columns)), None)
+    if short is not None:
+        raise CheckpointError(f"{path}: row {short} has {len(parsed[short])} fields, the "
+                              f"header {len(columns)}")
+
+
+def resume_from(template, ckpt_dir: Path, fingerprint_: str, metrics_path: Path,
+                columns: tuple[str, ...]):
     """(state, host bookkeeping) of the latest checkpoint, shaped like ``template`` (refused
-    unless its fingerprint matches), with the metrics rows written after it dropped."""
+    unless its fingerprint matches and ``metrics_path`` holds every row it counts), with the
+    metrics rows written after it dropped (:func:`cut_metrics`)."""
     state, meta = restore_checkpoint(ckpt_dir, template, fingerprint_)
-    truncate_csv(metrics_path, meta["host"]["rows"])
+    cut_metrics(metrics_path, meta["host"]["rows"], columns)
     return jax.device_put(state), meta["host"]
 
 
@@ -219,7 +250,7 @@ def _run(trainer: Trainer, spec: RunSpec, out: Path, resume: bool, on_chunk, on_
     if resume:  # from the state's shapes: a checkpoint of another run, or a damaged one, is
         # refused before anything is written and before the minutes of compilation
         state, host = resume_from(jax.eval_shape(programs[0], keys), ckpt_dir, print_,
-                                  metrics_path)
+                                  metrics_path, columns)
     else:
         host = {"chunk": 0, "rows": 0, "checkpoint": 0, "evaluations": {}, "finals": {},
                 "last_checkpoint_episodes": 0}

@@ -98,6 +98,17 @@ class EAHRLConfig:
     """Settings a saved ``config.json`` may still carry: {name: (the value that means what
     the method does now, what changed)}. That value is read as the method; any other is
     refused (:func:`eahrl.agents.settings.from_dict`)."""
+    ADDED_SETTINGS: ClassVar[dict[str, object]] = {
+        "path_estimate": "straight", "energy_price": "per_step", "governor": False,
+        "turn_cap": False, "tour_lookahead": False, "tour_prune": 0.0,
+    }
+    """Settings added after the first saved configs of format 1 (agents ``eahrl-agent/1``
+    and run ``config.json`` files; the shipped ``--pretrained eahrl`` lacks them): what a
+    config without one did (straight-line B_est, λ per step, no governor, no turn cap, no
+    tour lookahead or pruning). Every other setting missing is refused
+    (:func:`eahrl.agents.settings.from_dict`). A run rebuilt this way loads its policy; its
+    training state does not resume (its switch and lane records have another layout; the
+    fingerprint refuses)."""
 
     def __post_init__(self):
         if self.switch_mode not in ("never", "always", "adaptive"):

@@ -546,28 +546,8 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
                                    parts.switch.switched, self._margin_frac(parts.margin), name)
 
 
-LEGACY_EAHRL_SETTINGS = {"path_estimate": "straight", "energy_price": "per_step",
-                         "governor": False}
-"""What a saved eahrl run did for the settings that did not exist before the governor, the
-detour path estimate and the per-metre energy price were added: straight-line B_est, λ per
-step, no governor. Such a run's ``config.json`` has no ``governor`` field (the shipped
-``--pretrained eahrl`` is one)."""
-
-
-def check_description(build: dict) -> dict:
-    """A saved run whose settings have no ``governor`` field is rebuilt as it was trained,
-    with :data:`LEGACY_EAHRL_SETTINGS` (its other settings are all in its config.json). Its
-    policy loads; its training state does not resume (its switch and lane records have
-    another layout; the fingerprint refuses)."""
-    config = build.get("config", {})
-    if "governor" in config:
-        return build
-    return {**build, "config": {**LEGACY_EAHRL_SETTINGS, **config}}
-
-
 ALGORITHM = hierarchy_algorithm(
     HierarchicalTrainer,
-    check=check_description,
     name="eahrl", label="Proposed HRL",
     summary="the proposed energy-aware hierarchy (HLC + LLC, predictor, HER)",
     config_type=EAHRLConfig,
