@@ -128,6 +128,29 @@ def sim_logs(tmp_path):
     return tmp_path / "logs"
 
 
+TINY_TRAIN = ["train", "--algo", "sac", "--scenario", "E1", "--steps", "200", "--chunk-steps",
+              "100", "--hidden", "8", "--buffer-size", "500", "--learning-starts", "50",
+              "--eval-episodes", "2", "--checkpoint-every", "0", "--quiet"]
+"""The smallest `eahrl train` of a mission agent (it can be exported): two chunks, one
+checkpoint at the end. Every test file that trains through the CLI uses these options, so its
+programs come from the compilation cache after the first file that compiled them (the flat SAC
+run of `test_bench_train.py` is the same)."""
+
+
+@pytest.fixture(scope="session")
+def finished_tiny_run(tmp_path_factory):
+    """One finished TINY_TRAIN run per worker; a test that damages or extends it works on a
+    copy (``shutil.copytree``), never on this folder."""
+    from typer.testing import CliRunner
+
+    from eahrl.cli import app
+
+    out = tmp_path_factory.mktemp("finished") / "run"
+    result = CliRunner().invoke(app, [*TINY_TRAIN, "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    return out
+
+
 @contextlib.contextmanager
 def lock_held_by_a_live_process(folder: Path):
     """``folder/run.lock`` naming a live process of this machine (its pid is yielded), which

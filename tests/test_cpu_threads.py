@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import TINY_TRAIN
 
 from eahrl.experiments.reproduce import Task, _run_local
 from eahrl.rl.cpu_threads import available_cores, limit_cpu_threads
@@ -77,13 +78,10 @@ def _eahrl(*args: str) -> subprocess.CompletedProcess:
 
 @needs_affinity
 def test_train_on_one_core_records_it(tmp_path):
-    # its own process: the count must be set before JAX starts, which it has in this one; a
-    # tiny network and two evaluation missions, as what is checked is the count, not the run
+    # its own process: the count must be set before JAX starts, which it has in this one;
+    # the smallest run, as what is checked is the count, not the run
     out = tmp_path / "run"
-    result = _eahrl("train", "--algo", "sac", "--scenario", "pendulum", "--steps", "200",
-                    "--chunk-steps", "100", "--hidden", "8", "--buffer-size", "500",
-                    "--learning-starts", "50", "--eval-episodes", "2", "--checkpoint-every",
-                    "0", "--cpu-threads", "1", "--out", str(out), "--quiet")
+    result = _eahrl(*TINY_TRAIN, "--cpu-threads", "1", "--out", str(out))
     assert result.returncode == 0, result.stderr[-2000:]
     assert json.loads((out / "timing.json").read_text())["cpu_threads"] == 1
 

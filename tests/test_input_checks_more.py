@@ -13,11 +13,13 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import TINY_TRAIN
 from typer.testing import CliRunner
 
 from eahrl.cli import app
@@ -262,20 +264,14 @@ def test_parser_errors_from_the_installed_command_and_help_still_work() -> None:
 
 # --- 10. orbax's log lines about a damaged checkpoint ------------------------------------------
 
-TINY = ["train", "--algo", "sac", "--scenario", "pendulum", "--steps", "200", "--chunk-steps",
-        "100", "--hidden", "8", "--buffer-size", "500", "--learning-starts", "50",
-        "--eval-episodes", "2", "--checkpoint-every", "1", "--quiet"]
-
-
-def test_a_damaged_orbax_metadata_file_shows_only_our_line(tmp_path: Path) -> None:
-    out = tmp_path / "x"
-    result = cli(*TINY, "--out", str(out))
-    assert result.exit_code == 0, result.output
+def test_a_damaged_orbax_metadata_file_shows_only_our_line(tmp_path: Path,
+                                                           finished_tiny_run: Path) -> None:
+    out = Path(shutil.copytree(finished_tiny_run, tmp_path / "x"))
     latest = max((p for p in (out / "checkpoints").iterdir() if p.name.isdigit()),
                  key=lambda p: int(p.name))
     (latest / "_CHECKPOINT_METADATA").write_text("garbage{{")  # orbax logs an ERROR per read
     (latest / "meta" / "metadata").write_text('{"format": "\x01')
-    done = subprocess.run([sys.executable, "-c", "from eahrl.cli import main; main()", *TINY,
+    done = subprocess.run([sys.executable, "-c", "from eahrl.cli import main; main()", *TINY_TRAIN,
                            "--out", str(out), "--resume", str(out)],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 2, done.stderr

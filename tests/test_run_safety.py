@@ -10,17 +10,13 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import lock_held_by_a_live_process
+from conftest import TINY_TRAIN, lock_held_by_a_live_process
 from typer.testing import CliRunner
 
 from eahrl.cli import app
 
 runner = CliRunner()
-TINY = ["train", "--algo", "sac", "--scenario", "E1", "--steps", "200", "--chunk-steps",
-        "100", "--hidden", "8", "--buffer-size", "500", "--learning-starts", "50",
-        "--eval-episodes", "2", "--checkpoint-every", "0", "--quiet"]
-"""A mission agent, so that it can be exported; its programs are those of the flat SAC run in
-`test_bench_train.py`, so a worker that ran that file loads them from the compilation cache."""
+TINY = TINY_TRAIN
 
 
 def _train(*extra):
@@ -34,14 +30,35 @@ def _error(result) -> str:
     return lines[0]
 
 
-@pytest.fixture(scope="module")
-def finished_run(tmp_path_factory):
-    """One finished TINY run with a checkpoint after every episode. Training it is most of a
-    test's time, so the tests that damage or refuse a run work on a copy of this one."""
-    out = tmp_path_factory.mktemp("finished") / "x"
-    result = _train("--out", str(out), "--checkpoint-every", "1")
-    assert result.exit_code == 0, result.output
-    return out
+@pytest.fixture
+def finished_run(finished_tiny_run):
+    """A finished TINY run (read only: the tests that damage or refuse a run copy it)."""
+    return finished_tiny_run
+
+
+class ReachedThePrograms(Exception):
+    """Where a run builds its programs: every check of its folder let it through."""
+
+
+def _stop_at_the_programs(monkeypatch) -> None:
+    from eahrl.rl import driver
+
+    def reached(*args, **kwargs):
+        raise ReachedThePrograms
+
+    monkeypatch.setattr(driver, "seed_programs", reached)
+
+
+@pytest.fixture
+def stop_at_the_programs(monkeypatch):
+    """Ends a run that its folder checks accepted where it would build its programs: what a
+    test of a folder's acceptance needs, without the seconds of tracing and training (whole
+    runs are the finished run's and the progress test's)."""
+    _stop_at_the_programs(monkeypatch)
+
+
+def _accepted(result) -> bool:
+    return isinstance(result.exception, ReachedThePrograms)
 
 
 def _copy_of(run, tmp_path):
@@ -49,7 +66,7 @@ def _copy_of(run, tmp_path):
 
 
 def test_a_fresh_run_refuses_an_out_that_holds_a_run_and_overwrite_clears_it(
-        tmp_path, finished_run):
+        tmp_path, finished_run, stop_at_the_programs):
     out = _copy_of(finished_run, tmp_path)
     first = (out / "summary.json").read_text()
     (out / "checkpoints" / "99").mkdir()  # a later checkpoint of the old run
@@ -57,21 +74,20 @@ def test_a_fresh_run_refuses_an_out_that_holds_a_run_and_overwrite_clears_it(
     assert line.startswith(f"error: --out {out} holds a run") and "--resume" in line \
         and "--overwrite" in line
     assert (out / "summary.json").read_text() == first  # nothing touched
-    result = _train("--out", str(out), "--steps", "100", "--overwrite")
-    assert result.exit_code == 0, result.output
-    assert not (out / "checkpoints" / "99").exists()  # the old run is gone whole
-    assert json.loads((out / "summary.json").read_text())["total_steps"] == 100
+    assert _accepted(_train("--out", str(out), "--steps", "100", "--overwrite"))
+    # the old run is gone whole before the new one starts
+    assert sorted(p.name for p in out.iterdir()) == ["eahrl-run.json"]
 
 
-def test_a_second_writer_is_refused_and_a_stale_lock_is_taken_over(tmp_path):
+def test_a_second_writer_is_refused_and_a_stale_lock_is_taken_over(tmp_path,
+                                                                     stop_at_the_programs):
     out = tmp_path / "x"
     out.mkdir()
     with lock_held_by_a_live_process(out) as pid:
         line = _error(_train("--out", str(out)))
         assert f"process {pid}" in line and "writing" in line
-    result = _train("--out", str(out))  # the holder died: its lock is stale
-    assert result.exit_code == 0, result.output
-    assert not (out / "run.lock").exists()  # released at the end
+    assert _accepted(_train("--out", str(out)))  # the holder died: its lock is stale
+    assert not (out / "run.lock").exists()  # released on the way out
 
 
 COUNTS = "must be between 1 and 2,147,483,647 (the loop's 32-bit counters), got"
@@ -204,7 +220,6 @@ def test_a_truncated_checkpoint_gives_one_line_and_no_asyncio_tracebacks(
     # real stderr, and at the interpreter's exit
     out = _copy_of(finished_run, tmp_path)
     args = list(TINY) + ["--out", str(out)]
-    args[args.index("--checkpoint-every") + 1] = "1"
     latest = max((p for p in (out / "checkpoints").iterdir() if p.name.isdigit()),
                  key=lambda p: int(p.name))
     for chunk in (latest / "state").rglob("d/*"):
@@ -221,7 +236,7 @@ def test_a_damaged_checkpoint_metadata_file_is_named(tmp_path, finished_run):
     latest = max((p for p in (out / "checkpoints").iterdir() if p.name.isdigit()),
                  key=lambda p: int(p.name))
     (latest / "meta" / "metadata").write_text('{"format": "\x01')
-    line = _error(_train("--out", str(out), "--checkpoint-every", "1", "--resume", str(out)))
+    line = _error(_train("--out", str(out), "--resume", str(out)))
     assert line.startswith(f"error: checkpoint {latest}: unreadable metadata {latest / 'meta'} "
                            "(JSONDecodeError: Invalid control character")
 
@@ -246,14 +261,15 @@ def test_output_paths_under_a_file_are_refused_in_one_line(tmp_path):
     assert line.startswith(f"error: --out {blocker / 'm.png'}: cannot create the folder")
 
 
-def test_a_start_that_failed_before_its_first_chunk_does_not_block_the_next(tmp_path):
+def test_a_start_that_failed_before_its_first_chunk_does_not_block_the_next(
+        tmp_path, stop_at_the_programs):
     from eahrl.rl.run_dir import write_marker
 
     out = tmp_path / "x"
     out.mkdir()
     write_marker(out)  # what a start that died while compiling leaves
     (out / "config.json").write_text("{}")
-    assert _train("--out", str(out)).exit_code == 0
+    assert _accepted(_train("--out", str(out)))
 
 
 def _tree(folder: Path) -> dict:
@@ -377,17 +393,17 @@ def test_a_run_from_before_the_marker_resumes_and_overwrite_clears_only_its_file
     assert _tree(out) == before
     line = _error(_train("--out", str(out)))
     assert line.startswith(f"error: --out {out} holds a run")
-    result = _train("--out", str(out), "--steps", "100", "--overwrite")
-    assert result.exit_code == 0, result.output
-    assert (out / "eahrl-run.json").exists()
-    assert json.loads((out / "summary.json").read_text())["total_steps"] == 100
+    _stop_at_the_programs(monkeypatch)
+    assert _accepted(_train("--out", str(out), "--steps", "100", "--overwrite"))
+    assert sorted(p.name for p in out.iterdir()) == ["eahrl-run.json"]
 
 
-def test_a_lone_config_json_of_ours_from_before_the_marker_is_a_failed_start(tmp_path):
+def test_a_lone_config_json_of_ours_from_before_the_marker_is_a_failed_start(
+        tmp_path, stop_at_the_programs):
     out = tmp_path / "x"
     out.mkdir()
     (out / "config.json").write_text(json.dumps({"algo": "sac", "build": {}, "fingerprint": ""}))
-    assert _train("--out", str(out)).exit_code == 0
+    assert _accepted(_train("--out", str(out)))
     assert (out / "eahrl-run.json").exists()
 
 

@@ -12,6 +12,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+from conftest import TINY_TRAIN
 from typer.testing import CliRunner
 
 from eahrl.agents import loading
@@ -21,9 +22,7 @@ from eahrl.cli import app
 ROOT = Path(__file__).resolve().parents[1]
 HAC_RUN = ROOT / "results" / "paper" / "runs" / "hac" / "seed0"
 POWER_FILES = sorted((ROOT / "src" / "eahrl" / "data").glob("power_params*.json"))
-TINY = ["train", "--algo", "sac", "--scenario", "E1", "--steps", "200", "--chunk-steps", "100",
-        "--hidden", "8", "--buffer-size", "500", "--learning-starts", "50",
-        "--eval-episodes", "2", "--checkpoint-every", "0", "--quiet"]
+TINY = TINY_TRAIN
 runner = CliRunner()
 
 
@@ -127,19 +126,11 @@ def test_power_params_without_a_coefficient_are_refused_and_the_shipped_ones_loa
 # --- files of a run: summary.json on export, metrics.csv on resume ---------------------------
 
 
-@pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory):
-    """One finished TINY run (2 chunks, one checkpoint at its end): each test damages a
-    copy of it."""
-    out = tmp_path_factory.mktemp("tiny") / "run"
-    result = runner.invoke(app, [*TINY, "--out", str(out)])
-    assert result.exit_code == 0, result.output
-    return out
-
-
 @pytest.fixture
-def run_copy(tiny_run, tmp_path):
-    return Path(shutil.copytree(tiny_run, tmp_path / "run"))
+def run_copy(finished_tiny_run, tmp_path):
+    """A copy of a finished TINY run (2 chunks, one checkpoint at its end) for a test to
+    damage."""
+    return Path(shutil.copytree(finished_tiny_run, tmp_path / "run"))
 
 
 def test_a_damaged_summary_is_named_on_export(run_copy, tmp_path):
