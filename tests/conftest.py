@@ -137,17 +137,31 @@ programs come from the compilation cache after the first file that compiled them
 run of `test_bench_train.py` is the same)."""
 
 
+TINY_TRAIN_PENDULUM = [a if a != "E1" else "pendulum" for a in TINY_TRAIN]
+"""The same on the pendulum toy task, for the `eahrl train` processes that tests start: its
+episodes end every 200 steps, so the first checkpoint a signal test waits for comes soon, and
+it is the quickest run on one core."""
+
+
 @pytest.fixture(scope="session")
 def finished_tiny_run(tmp_path_factory):
-    """One finished TINY_TRAIN run per worker; a test that damages or extends it works on a
-    copy (``shutil.copytree``), never on this folder."""
+    """One finished TINY_TRAIN run for the whole session, both workers: the first to ask
+    trains it, under a file lock, in the folder the workers' temporary folders share. A test
+    that damages or extends it works on a copy (``shutil.copytree``), never on this folder."""
+    import fcntl
+
     from typer.testing import CliRunner
 
     from eahrl.cli import app
 
-    out = tmp_path_factory.mktemp("finished") / "run"
-    result = CliRunner().invoke(app, [*TINY_TRAIN, "--out", str(out)])
-    assert result.exit_code == 0, result.output
+    base = tmp_path_factory.getbasetemp()
+    shared = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    out = shared / "finished-tiny-run"
+    with open(shared / "finished-tiny-run.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (out / "summary.json").exists():  # the last file a run writes but timing.json
+            result = CliRunner().invoke(app, [*TINY_TRAIN, "--out", str(out), "--overwrite"])
+            assert result.exit_code == 0, result.output
     return out
 
 

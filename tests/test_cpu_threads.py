@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import TINY_TRAIN
+from conftest import TINY_TRAIN_PENDULUM
 
 from eahrl.experiments.reproduce import Task, _run_local
 from eahrl.rl.cpu_threads import available_cores, limit_cpu_threads
@@ -81,7 +81,7 @@ def test_train_on_one_core_records_it(tmp_path):
     # its own process: the count must be set before JAX starts, which it has in this one;
     # the smallest run, as what is checked is the count, not the run
     out = tmp_path / "run"
-    result = _eahrl(*TINY_TRAIN, "--cpu-threads", "1", "--out", str(out))
+    result = _eahrl(*TINY_TRAIN_PENDULUM, "--cpu-threads", "1", "--out", str(out))
     assert result.returncode == 0, result.stderr[-2000:]
     assert json.loads((out / "timing.json").read_text())["cpu_threads"] == 1
 

@@ -20,16 +20,16 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import TINY_TRAIN
+from conftest import TINY_TRAIN_PENDULUM
 from test_input_checks_more import boom, cli, one_line_error
 from typer.testing import CliRunner
 
 from eahrl.rl.run_dir import write_marker
 
 runner = CliRunner()
-TINY = TINY_TRAIN
+TINY = TINY_TRAIN_PENDULUM
 # TINY's options in the order the command declares them: how the interrupt hint rebuilds them
-TINY_REBUILT = ["eahrl", "train", "--algo", "sac", "--scenario", "E1", "--steps", "200",
+TINY_REBUILT = ["eahrl", "train", "--algo", "sac", "--scenario", "pendulum", "--steps", "200",
                 "--eval-episodes", "2", "--checkpoint-every", "0", "--chunk-steps", "100",
                 "--hidden", "8", "--buffer-size", "500", "--learning-starts", "50", "--quiet"]
 SCENARIO_TRAIN = ["train", "--algo", "sac", "--steps", "200", "--quiet"]

@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import TINY_TRAIN, lock_held_by_a_live_process
+from conftest import TINY_TRAIN, TINY_TRAIN_PENDULUM, lock_held_by_a_live_process
 from typer.testing import CliRunner
 
 from eahrl.cli import app
@@ -194,7 +194,7 @@ def test_sigint_exits_130_and_says_how_to_resume(tmp_path):
     import time
 
     out = tmp_path / "x"
-    args = list(TINY) + ["--out", str(out)]
+    args = list(TINY_TRAIN_PENDULUM) + ["--out", str(out)]
     args[args.index("--steps") + 1] = "100000"
     args[args.index("--checkpoint-every") + 1] = "1"
     # the child gets SIGINT's default action: a pytest-xdist worker may ignore SIGINT, a child
