@@ -128,6 +128,12 @@ def sim_logs(tmp_path):
     return tmp_path / "logs"
 
 
+VECTOR_LANES = 4
+"""The lanes of every test's Gymnasium vector env: one vmapped program per lane count, shared
+through the compilation cache by every file that steps a vector env (the scenario is an
+argument of the program, not part of it)."""
+
+
 TINY_TRAIN = ["train", "--algo", "sac", "--scenario", "E1", "--steps", "200", "--chunk-steps",
               "100", "--hidden", "8", "--buffer-size", "500", "--learning-starts", "50",
               "--eval-episodes", "2", "--checkpoint-every", "0", "--quiet"]

@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import VECTOR_LANES
 
 from eahrl import sim
 from eahrl.energy.defaults import default_power_params
@@ -295,7 +296,7 @@ def test_cruise_power_at_10_mps_by_hand():
 # ---------------------------------------------------------------------------------------------
 
 
-N_LANES = 6  # both vector-env tests: their vmapped programs compile once
+N_LANES = VECTOR_LANES  # one vmapped program for both vector-env tests and other files
 
 
 def test_vector_final_obs_is_the_single_envs_terminal_observation():
@@ -306,7 +307,7 @@ def test_vector_final_obs_is_the_single_envs_terminal_observation():
     venv.reset(seed=11)
     rng = np.random.default_rng(0)
     checked = 0
-    for _ in range(120):
+    for _ in range(200):
         lanes_before = venv.states
         actions = rng.uniform(-1, 1, (n, 2)).astype(np.float32)
         obs, rewards, term, trunc, infos = venv.step(actions)

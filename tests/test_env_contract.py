@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import VECTOR_LANES
 from typer.testing import CliRunner
 
 from eahrl import sim
@@ -80,12 +81,12 @@ def test_a_huge_but_finite_action_is_still_flown_as_full_command(env):
 
 @pytest.fixture(scope="module")
 def venv():
-    return SarDeliveryVectorEnv(4, "E1")
+    return SarDeliveryVectorEnv(VECTOR_LANES, "E1")
 
 
 def test_vector_env_refuses_a_nan_or_infinite_action_naming_the_lane(venv):
     venv.reset(seed=0)
-    actions = np.zeros((4, 2), np.float32)
+    actions = np.zeros((VECTOR_LANES, 2), np.float32)
     actions[2, 1] = np.nan
     with pytest.raises(ValueError, match="finite") as err:
         venv.step(actions)

@@ -6,6 +6,7 @@ import gymnasium as gym
 import jax
 import numpy as np
 import pytest
+from conftest import VECTOR_LANES
 from gymnasium.utils.env_checker import check_env
 
 import eahrl  # noqa: F401  (registers the env)
@@ -60,15 +61,16 @@ def test_mission_env_is_not_a_goal_env():
 
 
 def test_vector_env_runs_n_missions_with_autoreset():
-    venv = SarDeliveryVectorEnv(8, "train")
+    n = VECTOR_LANES
+    venv = SarDeliveryVectorEnv(n, "train")
     obs, _ = venv.reset(seed=0)
-    assert obs["observation"].shape == (8, sim.FLAT_FEATURES)
+    assert obs["observation"].shape == (n, sim.FLAT_FEATURES)
     rng = np.random.default_rng(0)
     finished = 0
-    for _ in range(80):
-        obs, rewards, term, trunc, infos = venv.step(rng.uniform(-1, 1, (8, 2)))
+    for _ in range(160):
+        obs, rewards, term, trunc, infos = venv.step(rng.uniform(-1, 1, (n, 2)))
         finished += int(np.sum(term | trunc))
-        assert rewards.shape == (8,) and "final_obs" in infos
+        assert rewards.shape == (n,) and "final_obs" in infos
     assert finished > 0  # random flight ends missions; they restart in the same step
 
 
