@@ -193,9 +193,11 @@ def lock_held_by_a_live_process(folder: Path):
 # collection order, and a long file left to the end keeps one worker busy while the other
 # idles. The list is a hint, not a contract: a file not named keeps its place after these.
 LONGEST_FIRST = ("test_reproduce_smoke.py", "test_every_algorithm_learns.py",
-                 "test_sigkill_resume.py", "test_fast_blocks.py", "test_train.py",
-                 "test_run_safety.py", "test_battery.py", "test_bench_train.py",
-                 "test_eahrl_agent.py", "test_planner.py", "test_cli.py")
+                 "test_sigkill_resume.py", "test_fast_blocks.py", "test_kill_at_each_write.py",
+                 "test_run_safety.py", "test_eahrl_agent.py", "test_bench_train.py",
+                 "test_planner.py", "test_train.py", "test_mission_ends.py", "test_cli.py",
+                 "test_hac.py", "test_battery.py", "test_energy_bookkeeping.py",
+                 "test_cpu_threads.py", "test_env_contract.py", "test_fly_with.py")
 
 
 def pytest_collection_modifyitems(session, config, items):
