@@ -1,11 +1,11 @@
-"""Faults met as one line: SIGTERM stops a run as Ctrl-C does; scenario files with values out of
-the simulator's integer range or of the wrong type, and paths that are not regular files, are
-refused naming the field and the file; `--resume` of a run that has no checkpoint yet says how
-to start it again.
+"""Faults met as one line: SIGINT and SIGTERM stop a run with the command that continues it;
+scenario files with values out of the simulator's integer range or of the wrong type, and paths
+that are not regular files, are refused naming the field and the file; `--resume` of a run that
+has no checkpoint yet says how to start it again.
 
 Each refusal is checked as a user sees it (exit status 2, one line `error: ...`) and before
 anything is written: the work it must come before fails the test when called, and the --out
-folder is absent or unchanged. Only the SIGTERM check trains, in a process of its own.
+folder is absent or unchanged. Only the signal checks train, each in a process of its own.
 """
 
 from __future__ import annotations
@@ -53,22 +53,26 @@ def _cli(*args):
     return [sys.executable, "-c", "from eahrl.cli import main; main()", *args]
 
 
-# --- SIGTERM -----------------------------------------------------------------------------------
+# --- SIGINT and SIGTERM ------------------------------------------------------------------------
 
 
-def test_sigterm_exits_143_and_says_how_to_resume(tmp_path):
+@pytest.mark.parametrize("signum, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_stops_train_with_the_hint_how_to_resume(tmp_path, signum, status):
     out = tmp_path / "x"
     args = list(TINY) + ["--out", str(out)]
     args[args.index("--steps") + 1] = "100000"
     args[args.index("--checkpoint-every") + 1] = "1"
-    proc = subprocess.Popen(_cli(*args), stderr=subprocess.PIPE, text=True)
+    # the child gets SIGINT's default action: a pytest-xdist worker may ignore SIGINT, a child
+    # inherits that, and Python then never raises KeyboardInterrupt (the run ran to its end)
+    proc = subprocess.Popen(_cli(*args), stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 240
     while time.time() < deadline and not any(
             p.name.isdigit() for p in (out / "checkpoints").glob("*")):
         time.sleep(0.05)
-    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(signum)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 143, err
+    assert proc.returncode == status, err
     lines = err.strip().splitlines()
     assert lines[-1].startswith(f"interrupted: {out} keeps its last checkpoint; continue with: "
                                 "eahrl train --algo sac") and lines[-1].endswith(f"--resume {out}")

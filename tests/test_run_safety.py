@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import TINY_TRAIN, TINY_TRAIN_PENDULUM, lock_held_by_a_live_process
+from conftest import TINY_TRAIN, lock_held_by_a_live_process
 from typer.testing import CliRunner
 
 from eahrl.cli import app
@@ -187,31 +187,6 @@ def test_progress_off_a_terminal_names_its_phases_and_counts_end_at_the_total(tm
     assert lines[-1].startswith("[train] done 250/250")
     summary = json.loads((tmp_path / "x" / "summary.json").read_text())
     assert summary["per_seed"]["0"]["steps"] == 300  # the true count is recorded
-
-
-def test_sigint_exits_130_and_says_how_to_resume(tmp_path):
-    import signal
-    import time
-
-    out = tmp_path / "x"
-    args = list(TINY_TRAIN_PENDULUM) + ["--out", str(out)]
-    args[args.index("--steps") + 1] = "100000"
-    args[args.index("--checkpoint-every") + 1] = "1"
-    # the child gets SIGINT's default action: a pytest-xdist worker may ignore SIGINT, a child
-    # inherits that, and Python then never raises KeyboardInterrupt (the run ran to its end)
-    proc = subprocess.Popen(_cli(*args), stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    deadline = time.time() + 240
-    while time.time() < deadline and not any(
-            p.name.isdigit() for p in (out / "checkpoints").glob("*")):
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err
-    last = err.strip().splitlines()[-1]
-    assert last.startswith(f"interrupted: {out} keeps its last checkpoint; continue with: eahrl "
-                           "train") and last.endswith(f"--resume {out}")
-    assert not (out / "run.lock").exists()
 
 
 def test_a_truncated_checkpoint_gives_one_line_and_no_asyncio_tracebacks(

@@ -47,7 +47,7 @@ from scipy import stats
 
 from eahrl.policies import Policy
 from eahrl.rollout import rollout
-from eahrl.sim.core import mission_key
+from eahrl.sim.core import SEED_LIMIT, mission_key
 from eahrl.sim.scenarios import Scenario
 
 END_KEYS = ("end_causes", "end_counts", "failures_by_leg", "end_speed_mps", "missions")
@@ -57,7 +57,7 @@ CHUNK = 250  # missions per rollout call: bounds the memory of the per-step reco
 
 def check_mission_seeds(seed: int, n: int) -> None:
     """Mission seeds are 32-bit: refuse a range that would wrap around (one line)."""
-    if not (0 <= seed and seed + n <= 2**32):
+    if not (0 <= seed and seed + n <= SEED_LIMIT):
         raise ValueError(f"--seed: missions {seed} .. {seed + n - 1} must lie in [0, 2^32) "
                          "(mission seeds are 32-bit)")
 

@@ -234,8 +234,8 @@ def _agent_folder(name: str, agents_dir: Path | None, overwrite: bool,
 def _write_agent(out: Path, params: bytes, config: dict) -> Path:
     """Put the agent folder ``out`` in place whole (see :func:`eahrl.io.write_folder`)."""
     config = {**config, CHECKSUM_KEY: hashlib.sha256(params).hexdigest()}
-    text = json.dumps(config, indent=2, sort_keys=True) + "\n"
-    return io.write_folder(out, {PARAMS_FILE: params, "config.json": text.encode()})
+    return io.write_folder(out, {PARAMS_FILE: params,
+                                 "config.json": io.json_text(config).encode()})
 
 
 def _refuse_if_written(run_dir: Path) -> None:

@@ -391,7 +391,7 @@ def register_bench(bench: typer.Typer) -> None:
 
         apply_cpu_threads(cpu_threads)  # first: before anything starts JAX
         from eahrl.cli.common import check_between
-        from eahrl.rl.driver import SEED_LIMIT
+        from eahrl.sim.core import SEED_LIMIT
 
         check_between("--n-envs", n_envs, 1, 65_536)
         check_between("--chunks", chunks, 1, 10_000)
@@ -440,7 +440,8 @@ def register_bench(bench: typer.Typer) -> None:
 
         from eahrl.cli.common import check_between
         from eahrl.rl.bench import pendulum_sac_config, run_sac_benchmark
-        from eahrl.rl.driver import COUNT_LIMIT, SEED_LIMIT
+        from eahrl.rl.driver import COUNT_LIMIT
+        from eahrl.sim.core import SEED_LIMIT
 
         check_between("--steps", steps, 1, COUNT_LIMIT, "the loop's 32-bit counters")
         check_between("--seeds", seeds, 1, MAX_SEEDS)

@@ -46,6 +46,7 @@ from gymnasium.vector import AutoresetMode
 
 from eahrl import sim
 from eahrl.sim import goal_task
+from eahrl.sim.core import SEED_LIMIT
 from eahrl.sim.goal_task import HUNDRED_M, REACH_TOLERANCE_M, GoalReward
 from eahrl.sim.observations import LLC_CORE, current_goal, llc_core
 from eahrl.sim.scenarios import Scenario, load_scenario
@@ -55,7 +56,6 @@ from eahrl.sim.scenarios import Scenario, load_scenario
 # step).
 ENV_ID = "eahrl/SarDelivery-v0"
 GOAL_ENV_ID = "eahrl/SarDeliveryGoal-v0"
-SEED_LIMIT = 2**32  # jax.random.PRNGKey takes the seed modulo 2^32: larger ones would alias
 
 
 def _spaces(params):

@@ -47,9 +47,9 @@ from eahrl.rl.checkpoint import (
 from eahrl.rl.cpu_threads import available_cores
 from eahrl.rl.programs import compile_seed_programs, seed_programs, seed_slice
 from eahrl.rl.run_dir import check_run_dir, claim_run_dir, run_lock
+from eahrl.sim.core import SEED_LIMIT
 
 PAPER_EVAL_POINTS = (2000, 5000, 10000)  # paper Table 5
-SEED_LIMIT = 2**32  # jax.random.PRNGKey takes the seed modulo 2^32: larger ones would alias
 COUNT_LIMIT = 2**31 - 1  # episodes and steps are int32 counters in the training state
 ROW_HEAD = ("chunk", "seed", "global_step", "episodes")
 ROW_TAIL = ("charts/steps_per_s",)

@@ -25,6 +25,7 @@ from eahrl.sim.observations import flat_observation
 from eahrl.sim.types import MAX_TARGETS, EnvParams, EnvState
 
 WH_PER_J = 1.0 / 3600.0
+SEED_LIMIT = 2**32  # jax.random.PRNGKey takes the seed modulo 2^32: larger ones would alias
 
 
 def mission_key(seed) -> tuple[jax.Array, jax.Array]:
