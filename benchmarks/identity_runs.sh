@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Short fixed-seed training runs of every algorithm; prints the SHA-256 of each summary.json.
+# Short fixed-seed training runs of every algorithm; prints the SHA-256 of each summary.json
+# and one digest of the arrays in each run's last checkpoint (benchmarks/identity_leaves.py).
 # Run it before and after a change that should not change behaviour and compare the hashes:
 #   benchmarks/identity_runs.sh /tmp/before   (on the old commit)
 #   benchmarks/identity_runs.sh /tmp/after    (on the new one)
@@ -13,4 +14,6 @@ $E train --algo sac_her --scenario train $C --n-envs 2 --out "$R/sac_her" > /dev
 $E train --algo sac_her --scenario pointgoal --steps 2000 --chunk-steps 500 --eval-episodes 20 --quiet --out "$R/sac_her_pointgoal" > /dev/null
 $E train --algo eahrl --scenario train $C --n-envs 2 --seeds 2 --out "$R/eahrl" > /dev/null
 $E train --algo hac --scenario train $C --out "$R/hac" > /dev/null
+PY=${PYTHON:-$(dirname "$0")/../.venv/bin/python}
+"$PY" "$(dirname "$0")/identity_leaves.py" "$R"/*
 cd "$R"; sha256sum */summary.json

@@ -57,6 +57,7 @@ from eahrl.rl import buffer as replay
 from eahrl.rl.driver import LoopConfig, loss_means
 from eahrl.rl.loop import ChunkedLoop, MissionCounts, mission_row, zero_sums
 from eahrl.rl.sac import SAC, Batch, SACConfig, SACState
+from eahrl.sim.batch import where_lanes
 from eahrl.sim.core import reset, step
 from eahrl.sim.goal_task import GoalReward, check_goal_reward, crashed, goal_free_reward
 from eahrl.sim.observations import LLC_CORE, LLC_INPUT, current_goal, llc_compose, llc_core
@@ -334,16 +335,14 @@ class HACTrainer(HierarchyHost, ChunkedLoop):
         def renew(lanes):
             def fresh(envs):
                 new = jax.vmap(lambda k: reset(k, p)[1])(ev["k_reset"])
-                return jax.tree_util.tree_map(lambda a, b: jnp.where(
-                    done.reshape(done.shape + (1,) * (a.ndim - 1)), a, b), new, envs)
+                return where_lanes(done, new, envs)
 
             envs = jax.lax.cond(jnp.any(done), fresh, lambda envs: envs, lanes.env)
             renewed = jax.vmap(lambda e, k, r, n: self._lane(e, high_actor, k, explore_high,
                                                              r, n))(
                 envs, ev["k_prop"], jnp.where(done, 0.0, ev["return"]),
                 jnp.where(done, 0.0, ev["length"]))
-            return jax.tree_util.tree_map(lambda a, b: jnp.where(
-                ended.reshape(ended.shape + (1,) * (a.ndim - 1)), a, b), renewed, lanes)
+            return where_lanes(ended, renewed, lanes)
 
         return jax.lax.cond(jnp.any(ended), renew, lambda lanes: lanes, lanes)
 

@@ -46,6 +46,7 @@ from gymnasium.vector import AutoresetMode
 
 from eahrl import sim
 from eahrl.sim import goal_task
+from eahrl.sim.batch import where_lanes
 from eahrl.sim.core import SEED_LIMIT
 from eahrl.sim.goal_task import HUNDRED_M, REACH_TOLERANCE_M, GoalReward
 from eahrl.sim.observations import LLC_CORE, current_goal, llc_core
@@ -226,10 +227,8 @@ def _vector_step(keys, states, actions, reset_keys, params):
         _step_goal, in_axes=(0, 0, 0, None))(keys, states, actions, params)
     done = terminated | truncated
     fresh_obs, fresh_states = jax.vmap(_reset_goal, in_axes=(0, None))(reset_keys, params)
-    pick = lambda new, old: jnp.where(  # noqa: E731
-        done.reshape(done.shape + (1,) * (new.ndim - 1)), new, old)
-    next_states = jax.tree_util.tree_map(pick, fresh_states, states)
-    next_obs = jax.tree_util.tree_map(pick, fresh_obs, obs)
+    next_states = where_lanes(done, fresh_states, states)
+    next_obs = where_lanes(done, fresh_obs, obs)
     return next_obs, next_states, reward, terminated, truncated, info, obs, done
 
 
@@ -377,9 +376,7 @@ class _GoalPrograms:
             key, k_reset = jax.random.split(key)
             fresh, obs = jax.vmap(_goal_reset, in_axes=(0, None))(
                 jax.random.split(k_reset, done.shape[0]), params)
-            pick = lambda new, old: jnp.where(  # noqa: E731
-                done.reshape(done.shape + (1,) * (new.ndim - 1)), new, old)
-            return key, jax.tree_util.tree_map(pick, fresh, states), obs
+            return key, where_lanes(done, fresh, states), obs
 
         self.step = jax.jit(step)
         self.reset = jax.jit(lambda reset_key: _goal_reset(reset_key, params))

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from eahrl.rl.buffer import HERConfig
+from eahrl.sim.batch import where_lanes
 
 
 def identity_compose(obs: jax.Array, goal: jax.Array) -> jax.Array:
@@ -63,8 +64,6 @@ class Task:
         """
         def fresh(_):
             new = jax.vmap(self.reset)(jax.random.split(key, done.shape[0]))
-            return jax.tree_util.tree_map(
-                lambda n, o: jnp.where(done.reshape(done.shape + (1,) * (o.ndim - 1)), n, o),
-                new, states)
+            return where_lanes(done, new, states)
 
         return jax.lax.cond(jnp.any(done), fresh, lambda _: states, None)

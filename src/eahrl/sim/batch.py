@@ -21,6 +21,14 @@ batched_reset = jax.vmap(reset, in_axes=(0, None))
 batched_step = jax.vmap(step, in_axes=(0, 0, 0, None))
 
 
+def where_lanes(mask: jax.Array, new, old):
+    """``new`` in the lanes where ``mask`` holds, ``old`` elsewhere: a pytree select along the
+    leading lane axis (every leaf's first axis is the lane). The one way every loop and env
+    face puts fresh missions, options or windows into the lanes that finished."""
+    return jax.tree_util.tree_map(
+        lambda a, b: jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b), new, old)
+
+
 def default_pool_size(batch_size: int) -> int:
     return max(batch_size // 16, 1)
 
@@ -37,8 +45,5 @@ def autoreset_from_pool(key: jax.Array, states: EnvState, params: EnvParams,
     take = done & (rank < pool_size)
     index = jnp.clip(rank, 0, pool_size - 1)
 
-    def pick(fresh, old):
-        fresh = fresh[index]
-        return jnp.where(take.reshape(take.shape + (1,) * (old.ndim - 1)), fresh, old)
-
-    return jax.tree_util.tree_map(pick, pool, states), take
+    fresh = jax.tree_util.tree_map(lambda x: x[index], pool)
+    return where_lanes(take, fresh, states), take

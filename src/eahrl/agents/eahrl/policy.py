@@ -23,6 +23,7 @@ from eahrl.agents.eahrl.networks import Agents
 from eahrl.agents.eahrl.options import OptionEnd, OptionState, flown_action, option_end
 from eahrl.agents.goal_conditioned import reached_goal
 from eahrl.policies import Policy, learned_policy
+from eahrl.sim.batch import where_lanes
 from eahrl.sim.core import reset, step
 from eahrl.sim.observations import llc_compose, llc_core
 from eahrl.sim.types import EnvParams, EnvState
@@ -110,9 +111,7 @@ def hlc_pick_stats(policy: Policy, params, keys) -> dict:
             ps, s = carry
             key = jax.random.PRNGKey(t)
             action, new = jax.vmap(policy.act, in_axes=(None, 0, 0, None))(key, ps, s, params)
-            new = jax.tree_util.tree_map(
-                lambda a, b: jnp.where(s.done.reshape(s.done.shape + (1,) * (a.ndim - 1)), b, a),
-                new, ps)
+            new = where_lanes(s.done, ps, new)
             s = jax.vmap(step, in_axes=(None, 0, 0, None))(key, s, action, params)[1]
             return (new, s), None
 

@@ -78,6 +78,7 @@ from eahrl.rl.buffer import (
 from eahrl.rl.driver import LoopConfig, loss_means
 from eahrl.rl.loop import ChunkedLoop, MissionCounts, mission_row, zero_sums
 from eahrl.rl.sac import Batch, SACState
+from eahrl.sim.batch import where_lanes
 from eahrl.sim.core import reset, step
 from eahrl.sim.observations import N_CANDIDATES, llc_compose
 from eahrl.sim.scenarios import Scenario
@@ -455,9 +456,7 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
             # learning check (tests/test_eahrl_agent_learning.py) from 0.98 to 0.58 success.
             new = jax.vmap(lambda k, e: self._start_lane(k, e, parts, jnp.array(True)))(
                 jax.random.split(k_dec, n), envs)
-            return jax.tree_util.tree_map(
-                lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (b.ndim - 1)), a, b),
-                new, lanes)
+            return where_lanes(done, new, lanes)
 
         lanes = jax.lax.cond(jnp.any(done), fresh, lambda lanes: lanes, lanes)
         steps = rs.steps + 1
