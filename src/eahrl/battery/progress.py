@@ -19,7 +19,8 @@ import sys
 import time
 from typing import TextIO
 
-from eahrl.battery.train import EpochInfo
+from eahrl.battery.features import Windows
+from eahrl.battery.train import EpochInfo, fold_masks
 
 #: Training windows per second and CPU core at 128 units, window 20, batch 128 (the paper's
 #: network): measured on the 2-core development machine (one core, the other one busy; 6675
@@ -57,6 +58,36 @@ def expected_seconds(
     return COMPILE_S + n_models * windows_per_epoch * epochs / rate
 
 
+def plan_line(
+    what: str,
+    n_models: int,
+    n_windows: int,
+    stride: int,
+    epochs: int,
+    *,
+    patience: int,
+    hidden: int,
+    devices: int,
+    stop: bool = True,
+) -> str:
+    """The line announcing a stage: what it trains, how much an epoch, and the time to expect
+    (typical and worst case when it may stop early; ``stop=False``: it runs every epoch)."""
+    per_epoch = max(1, n_windows // stride)
+    worst = expected_seconds(n_models, per_epoch, epochs, hidden, devices)
+    typical = expected_seconds(n_models, per_epoch, min(epochs, TYPICAL_EPOCHS), hidden, devices)
+    stops = stop and patience and epochs > TYPICAL_EPOCHS
+    return (
+        f"{what}: {n_models} model(s) trained together, ~{per_epoch} windows each an epoch "
+        f"(stride {stride}), {'at most ' if stop and patience else ''}{epochs} epochs"
+        + (f", stopping after {patience} without clear improvement" if stop and patience
+           else "")
+        + "; expected "
+        + (f"about {fmt_seconds(typical)} if it stops near epoch {TYPICAL_EPOCHS}, "
+           f"at most {fmt_seconds(worst)}" if stops else f"about {fmt_seconds(worst)}")
+        + " (at the rate measured on one core of the 2-core development machine)"
+    )
+
+
 class FitProgress:
     """Callable with :class:`~eahrl.battery.train.EpochInfo`; prints one line per epoch."""
 
@@ -89,6 +120,25 @@ class FitProgress:
     def _print(self, text: str) -> None:
         if not self.quiet:
             print(f"battery fit: {text}", file=self.stream or sys.stderr, flush=True)
+
+    def say_folds(self, w: Windows, n_folds: int, seed: int, rows: list[dict]) -> None:
+        """One line per fold: its held-out flights and every candidate's RMSE on them; then
+        one line per candidate: its out-of-fold error beside the two baselines."""
+        _, val = fold_masks(w, n_folds, seed)
+        for k in range(n_folds):
+            n_f = len(set(w.group[val[k]].tolist()))
+            vals = ", ".join(f"{r['inputs']} {r['fold_rmse'][k]:.4g}" for r in rows)
+            self.say(f"cv fold {k + 1} of {n_folds} ({n_f} flights, {int(val[k].sum())} windows "
+                     f"held out): RMSE [{w.unit}] {vals}")
+        for r in rows:
+            cv = r["cv"]
+            b = cv["baselines"]
+            self.say(
+                f"cv {r['inputs']}: out-of-fold next-step RMSE {cv['next_step_rmse']:.4g} "
+                f"{w.unit} at epoch {r['best_epoch']} (persistence "
+                f"{b['persistence']['next_step_rmse']:.4g}, linear trend "
+                f"{b['linear_trend']['next_step_rmse']:.4g})"
+            )
 
     def stage(self, name: str, labels: tuple[str, ...] = ()) -> None:
         """Epoch lines that follow belong to ``name``; ``labels`` name the model groups."""

@@ -34,27 +34,6 @@ SEED_MAX = 2**63 - 1
 #: Most missions one `battery simulate` flies: they fly as one batch, and all their logs stay in
 #: memory until written (up to some 40 kB per mission of 500 steps).
 MAX_MISSIONS = 100_000
-#: The paper's chosen setting (Table 4), what --no-grid trains unless told otherwise.
-PAPER_DROPOUT, PAPER_LEARNING_RATE = 0.5, 1e-3
-
-
-def use_all_cpu_cores() -> int:
-    """Expose every CPU core this process may use (its affinity, e.g. under ``taskset``) as a
-    JAX device, so the stacked fits split across cores (XLA runs these small recurrent matmuls
-    on one thread per device). Only possible before JAX has run
-    anything in this process (importing ``eahrl`` already runs JAX), otherwise it keeps what
-    there is; ``JAX_NUM_CPU_DEVICES=N`` in the environment always works. Returns the count."""
-    import jax
-
-    try:
-        cores = len(os.sched_getaffinity(0))  # the cores this process may run on
-    except AttributeError:  # not Linux
-        cores = os.cpu_count() or 1
-    try:
-        jax.config.update("jax_num_cpu_devices", cores)
-    except RuntimeError:
-        pass
-    return len(jax.devices())
 
 
 def _windows(data: Path, fmt: str | None, columns: str | None, dt: float):
@@ -196,21 +175,57 @@ def fit(
 ) -> None:
     """Cross-validate (grouped by flight), choose the inputs, setting and epoch count, train the
     final model to OUT. Progress goes to stderr as plain lines."""
+    from eahrl.battery import fit as bf
+    from eahrl.battery.progress import FitProgress
+
     # Every option and output path is checked before any work: a refusal costs a second, not
     # the training.
-    if grid:
-        given = [(o, i) for o, v, i in (("--dropout", dropout, 0),
-                                        ("--learning-rate", learning_rate, 1)) if v is not None]
-        if given:
-            from eahrl.battery.train import GRID
+    options = _fit_options(
+        grid=grid, cv=cv, final=final, inputs=inputs, epochs=epochs, patience=patience,
+        folds=folds, stride=stride, dt=dt, dropout=dropout, learning_rate=learning_rate,
+        hidden=hidden, seed=seed, relative_history=relative_history, drop_feature=drop_feature,
+    )
+    report = report or out.with_suffix(".json")
+    plot = plot or out.with_name(out.stem + "_curves.png")
+    cv_plot = cv_plot or out.with_name(out.stem + "_cv_fig4.png")
+    check_outputs(
+        {
+            "--out": out if final else None,
+            "--report": report,
+            "--plot": plot if options.with_cv else None,
+            "--cv-plot": cv_plot if options.with_cv else None,
+        }
+    )
+    started = time.perf_counter()
+    devices = bf.use_all_cpu_cores()
+    w, fmt = _windows(data, fmt, columns, dt)
+    if options.with_cv:
+        _check_folds(w, data, folds, stride)
+    try:
+        result = bf.fit_predictor(
+            w, options, FitProgress(quiet=quiet, unit=w.unit), data=data, fmt=fmt,
+            command=command_line(), devices=devices, started=started,
+        )
+    except ValueError as exc:
+        fail(f"{data}: {exc}")
+    doc = bf.write_fit(result, report, model=out, plot=plot, cv_plot=cv_plot)
+    if as_json:
+        echo_json(doc)
+        return
+    _print_fit(doc, out, report)
 
-            option, i = given[0]
-            tried = ", ".join(f"{v:g}" for v in sorted({g[i] for g in GRID}, reverse=True))
-            fail(f"{option}: the grid (--grid) sets it, trying {tried}; leave out --grid "
-                 "to train one setting")
-        if not cv:
-            fail("--no-cv: the grid (--grid) cross-validates every setting; leave out --grid "
-                 "to train one setting without cross-validation")
+
+def _fit_options(*, grid: bool, cv: bool, final: bool, inputs: str, epochs: int, patience: int,
+                 folds: int, stride: int | None, dt: float, dropout: float | None,
+                 learning_rate: float | None, hidden: int, seed: int,
+                 relative_history: bool | None, drop_feature: list[str] | None):
+    """The options of `fit`, checked (one error line on the first that is wrong), as the
+    :class:`~eahrl.battery.fit.FitOptions` they give."""
+    from eahrl.battery.features import INPUT_CONFIGS, INPUTS
+    from eahrl.battery.fit import PAPER_DROPOUT, PAPER_LEARNING_RATE, FitOptions
+
+    if grid:
+        _refuse_what_the_grid_sets(cv, dropout, learning_rate)
     dropout = PAPER_DROPOUT if dropout is None else dropout
     learning_rate = PAPER_LEARNING_RATE if learning_rate is None else learning_rate
     require("--epochs", epochs, at_least=1)
@@ -223,8 +238,6 @@ def fit(
     require("--learning-rate", learning_rate, above=0, at_most=1)
     require("--hidden", hidden, at_least=1)
     require("--seed", seed, at_least=0, at_most=SEED_MAX)
-    from eahrl.battery.features import DEFAULT_INPUTS, INPUT_CONFIGS, INPUTS
-
     drop = tuple(drop_feature or ())
     for f in drop:
         if f not in INPUTS:
@@ -235,267 +248,39 @@ def fit(
     if custom and inputs != "auto":
         fail(f"--inputs {inputs}: give either --inputs or --relative-history/--level-history "
              "and --drop-feature (a custom configuration), not both")
-    with_cv = grid or cv
-    if custom:
-        names = ["custom"]
-    elif inputs == "auto":
-        names = list(INPUT_CONFIGS) if with_cv else [DEFAULT_INPUTS]
-    else:
-        names = [inputs]
-    custom_inputs = {"relative": bool(relative_history), "drop": drop} if custom else {}
-    report = report or out.with_suffix(".json")
-    plot = plot or out.with_name(out.stem + "_curves.png")
-    cv_plot = cv_plot or out.with_name(out.stem + "_cv_fig4.png")
-    check_outputs(
-        {
-            "--out": out if final else None,
-            "--report": report,
-            "--plot": plot if with_cv else None,
-            "--cv-plot": cv_plot if with_cv else None,
-        }
+    return FitOptions(
+        grid=grid, cv=cv, final=final, inputs=inputs, epochs=epochs, patience=patience,
+        folds=folds, stride=stride, dropout=dropout, learning_rate=learning_rate,
+        hidden=hidden, seed=seed, relative_history=relative_history, drop_features=drop,
     )
-    t_start = time.perf_counter()
-    from eahrl.battery import save
-    from eahrl.battery import train as tr
-    from eahrl.battery.plots import predicted_vs_measured, validation_curves
-    from eahrl.battery.progress import (
-        TYPICAL_EPOCHS,
-        FitProgress,
-        expected_seconds,
-        fmt_seconds,
-    )
-    from eahrl.energy.calibration import write_json
 
-    n_devices = use_all_cpu_cores()
-    w, fmt = _windows(data, fmt, columns, dt)
-    say = FitProgress(quiet=quiet, unit=w.unit)
-    if with_cv:
-        n_flights = len(w.flight_ids)
-        if folds > n_flights:
-            fail(
-                f"--folds {folds}: {data} has {n_flights} flight(s) long enough for a window, "
-                "and grouped cross-validation needs at least one flight per fold"
-            )
-        if stride is not None and not (w.start % stride == 0).any():
-            fail(f"--stride {stride}: keeps no training window of {data} ({len(w)} windows)")
-    n_fold_train = int(round(len(w) * (folds - 1) / folds))
-    cv_stride = stride or tr.auto_stride(n_fold_train)
-    timing = {"read_s": time.perf_counter() - t_start}
-    say.announce(
-        f"{len(w.flight_ids)} flights, {len(w)} windows of {w.signal_kind} ({w.unit}) at "
-        f"{dt:g} s, {n_devices} JAX device(s), read in "
-        f"{fmt_seconds(time.perf_counter() - t_start)}"
-    )
-    doc: dict = {
-        "data": str(data),
-        "format": fmt,
-        "unit": w.unit,
-        "signal": w.signal_kind,
-        "dt_s": dt,
-        "window": int(w.x.shape[1]),
-        "n_flights": len(w.flight_ids),
-        "n_windows": len(w),
-        "folds": folds,
-        "epochs": epochs,
-        "patience": patience,
-        "cv_train_stride": cv_stride,
-        "devices": n_devices,
-        "inputs_tried": names,
-        "command": command_line(),
-    }
 
-    def plan(what: str, n_models: int, n_windows: int, stage_stride: int,
-             n_epochs: int = epochs, stop: bool = True) -> None:
-        per_epoch = max(1, n_windows // stage_stride)
-        worst = expected_seconds(n_models, per_epoch, n_epochs, hidden, n_devices)
-        typical = expected_seconds(
-            n_models, per_epoch, min(n_epochs, TYPICAL_EPOCHS), hidden, n_devices
+def _refuse_what_the_grid_sets(cv: bool, dropout: float | None,
+                               learning_rate: float | None) -> None:
+    given = [(o, i) for o, v, i in (("--dropout", dropout, 0),
+                                    ("--learning-rate", learning_rate, 1)) if v is not None]
+    if given:
+        from eahrl.battery.train import GRID
+
+        option, i = given[0]
+        tried = ", ".join(f"{v:g}" for v in sorted({g[i] for g in GRID}, reverse=True))
+        fail(f"{option}: the grid (--grid) sets it, trying {tried}; leave out --grid "
+             "to train one setting")
+    if not cv:
+        fail("--no-cv: the grid (--grid) cross-validates every setting; leave out --grid "
+             "to train one setting without cross-validation")
+
+
+def _check_folds(w, data: Path, folds: int, stride: int | None) -> None:
+    """Cross-validation needs a flight per fold, and a stride that keeps a training window."""
+    n_flights = len(w.flight_ids)
+    if folds > n_flights:
+        fail(
+            f"--folds {folds}: {data} has {n_flights} flight(s) long enough for a window, "
+            "and grouped cross-validation needs at least one flight per fold"
         )
-        stops = stop and patience and n_epochs > TYPICAL_EPOCHS
-        say.announce(
-            f"{what}: {n_models} model(s) trained together, ~{per_epoch} windows each an epoch "
-            f"(stride {stage_stride}), {'at most ' if stop and patience else ''}{n_epochs} epochs"
-            + (f", stopping after {patience} without clear improvement" if stop and patience
-               else "")
-            + "; expected "
-            + (f"about {fmt_seconds(typical)} if it stops near epoch {TYPICAL_EPOCHS}, "
-               f"at most {fmt_seconds(worst)}" if stops else f"about {fmt_seconds(worst)}")
-            + " (at the rate measured on one core of the 2-core development machine)"
-        )
-
-    rows: list[dict] = []
-    best: dict = {"dropout": dropout, "learning_rate": learning_rate, "inputs": names[0]}
-    selection_rows: list[dict] = []
-    try:
-        if with_cv:
-            d0, lr0 = (PAPER_DROPOUT, PAPER_LEARNING_RATE) if grid else (dropout, learning_rate)
-            what = (f"grouped {folds}-fold CV of {len(names)} input configuration(s) "
-                    f"({', '.join(names)}) at dropout {d0:g}, lr {lr0:g}")
-            plan(what, folds * len(names), n_fold_train, cv_stride)
-            say.stage("cv", tuple(names))
-            sel = tr.cross_validate(
-                w, d0, lr0, n_folds=folds, epochs=epochs, batch_size=128, stride=cv_stride,
-                seed=seed, progress=say, hidden=hidden,
-                inputs=names if not custom else "custom", patience=patience, **custom_inputs,
-            )
-            selection_rows = list(sel["rows"])
-            timing["cv_training_s"] = sel["train_seconds"]
-            best = sel["rows"][sel["best"]]
-            rows = [best]
-            _say_folds(say, w, folds, seed, sel["rows"])
-            say.say(f"inputs chosen by CV: {best['inputs']}")
-            if grid:
-                chosen = best["inputs"]
-                todo = len(tr.GRID) - 1
-                plan(f"Table 4 grid on inputs {chosen}: {todo} more settings x {folds} folds",
-                     folds * todo, n_fold_train, cv_stride)
-                say.stage("grid", tuple(f"{d:g}/{lr:g}" for d, lr in tr.GRID
-                                        if (d, lr) != (d0, lr0)))
-                g = tr.grid_search(
-                    w, tr.GRID, folds, epochs, 128, cv_stride, seed, say, hidden=hidden,
-                    inputs=chosen if not custom else "custom", patience=patience,
-                    done={(d0, lr0): best}, **custom_inputs,
-                )
-                rows = g["rows"]
-                best = rows[g["best"]]
-                selection_rows += [r for r in rows if r is not sel["rows"][sel["best"]]]
-                doc["grid_seconds"] = g["seconds"]
-            doc["cv_seconds"] = time.perf_counter() - t_start
-        timing["cv_s"] = time.perf_counter() - t_start - timing["read_s"]
-        predictor = None
-        t_final = time.perf_counter()
-        if final:
-            n_epochs = int(best.get("best_epoch", epochs)) if with_cv else epochs
-            selection = _selection_record(doc, selection_rows, best) if with_cv else ""
-            if with_cv:
-                plan(f"final model on all {len(w.flight_ids)} flights, {best['inputs']}, "
-                     f"dropout {best['dropout']:g}, lr {best['learning_rate']:g}, "
-                     f"{n_epochs} epochs (the count CV chose)", 1, len(w), cv_stride,
-                     n_epochs, False)
-            elif patience:
-                plan(f"model on {folds - 1} of {folds} folds of flights, {best['inputs']}, "
-                     "stopped early on the remaining fold", 1, n_fold_train, cv_stride)
-            else:
-                plan(f"model on all {len(w.flight_ids)} flights, {best['inputs']}, "
-                     f"{epochs} epochs", 1, len(w), cv_stride, epochs, False)
-            say.stage("final", ("held-out fold",) if not with_cv and patience else ())
-            predictor = tr.fit_final(
-                w,
-                best["dropout"],
-                best["learning_rate"],
-                n_epochs,
-                128,
-                seed,
-                say,
-                trained_on=f"{fmt}:{data.name}",
-                command=command_line(),
-                hidden=hidden,
-                inputs=best["inputs"] if not custom else "custom",
-                stride=cv_stride,
-                holdout_folds=0 if with_cv else folds,
-                patience=patience,
-                selection=selection,
-                **custom_inputs,
-            )
-            timing["final_s"] = time.perf_counter() - t_final
-    except ValueError as exc:
-        fail(f"{data}: {exc}")
-    if predictor is not None:
-        save(predictor, out)
-    doc["timing"] = timing
-    doc["seconds"] = time.perf_counter() - t_start
-    doc["model"] = str(out) if predictor is not None else None
-    keys = ("inputs", "relative_history", "dropped_features", "dropout", "learning_rate",
-            "batch_size", "best_epoch", "epochs_run", "mean_mse", "mean_rmse", "fold_rmse",
-            "seconds")
-    doc["grid"] = [{k: r[k] for k in keys if k in r} for r in rows]
-    doc["selection"] = [
-        {**{k: r[k] for k in keys if k in r}, "cv": r["cv"]} for r in selection_rows
-    ]
-    doc["chosen"] = {
-        "inputs": best["inputs"],
-        "dropout": best["dropout"],
-        "learning_rate": best["learning_rate"],
-        "epochs": predictor.config.epochs if predictor is not None else best.get("best_epoch"),
-    }
-    if rows:
-        doc["cv"] = best["cv"]
-        doc["curves"] = {
-            f"{r['inputs']} {r['dropout']}/{r['learning_rate']:g}": r["val_curve"]
-            for r in selection_rows
-        }
-        doc["paper_table4"] = [
-            dict(
-                zip(
-                    ("dropout", "learning_rate", "batch_size", "mean_mse", "mean_rmse"),
-                    r,
-                    strict=True,
-                )
-            )
-            for r in tr.PAPER_TABLE4
-        ]
-    t_report = time.perf_counter()
-    if rows:
-        validation_curves(selection_rows, w.unit, plot)
-        predicted_vs_measured(w, best["oof"], cv_plot)
-    timing["figures_s"] = time.perf_counter() - t_report
-    write_json(doc, report)
-    say.say(f"done in {fmt_seconds(doc['seconds'])}")
-    if as_json:
-        echo_json(doc)
-        return
-    _print_fit(doc, out, report)
-
-
-def _say_folds(say, w, folds: int, seed: int, rows: list[dict]) -> None:
-    """One line per fold: its held-out flights and every candidate's RMSE on them."""
-    from eahrl.battery.train import fold_masks
-
-    _, val = fold_masks(w, folds, seed)
-    for k in range(folds):
-        n_f = len(set(w.group[val[k]].tolist()))
-        vals = ", ".join(f"{r['inputs']} {r['fold_rmse'][k]:.4g}" for r in rows)
-        say.say(f"cv fold {k + 1} of {folds} ({n_f} flights, {int(val[k].sum())} windows "
-                f"held out): RMSE [{w.unit}] {vals}")
-    for r in rows:
-        cv = r["cv"]
-        b = cv["baselines"]
-        say.say(
-            f"cv {r['inputs']}: out-of-fold next-step RMSE {cv['next_step_rmse']:.4g} {w.unit} "
-            f"at epoch {r['best_epoch']} (persistence {b['persistence']['next_step_rmse']:.4g}, "
-            f"linear trend {b['linear_trend']['next_step_rmse']:.4g})"
-        )
-
-
-def _selection_record(doc: dict, rows: list[dict], best: dict) -> str:
-    """What the model file keeps of how it was chosen (JSON text, see model.selection)."""
-    import json
-
-    from eahrl.io import json_safe
-
-    rec = {
-        "method": f"grouped {doc['folds']}-fold CV by flight",
-        "data": doc["data"],
-        "n_flights": doc["n_flights"],
-        "n_windows": doc["n_windows"],
-        "cv_train_stride": doc["cv_train_stride"],
-        "patience": doc["patience"],
-        "table": [
-            {
-                "inputs": r["inputs"],
-                "dropout": r["dropout"],
-                "learning_rate": r["learning_rate"],
-                "best_epoch": r["best_epoch"],
-                "mean_rmse": r["mean_rmse"],
-                "cv_next_step_rmse": r["cv"]["next_step_rmse"],
-                "cv_horizon_energy_rel_error": r["cv"]["horizon_energy_rel_error"],
-            }
-            for r in rows
-        ],
-        "baselines": rows[0]["cv"]["baselines"] if rows else {},
-        "chosen": {k: best[k] for k in ("inputs", "dropout", "learning_rate", "best_epoch")},
-    }
-    return json.dumps(json_safe(rec), sort_keys=True)
+    if stride is not None and not (w.start % stride == 0).any():
+        fail(f"--stride {stride}: keeps no training window of {data} ({len(w)} windows)")
 
 
 def _print_fit(doc: dict, out: Path, report: Path) -> None:
