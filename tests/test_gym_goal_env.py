@@ -186,6 +186,24 @@ def test_step_reward_is_compute_reward_on_rollouts_relabelled_goals_included(
         assert reached_legs == len(seeds)
 
 
+def test_the_numpy_reward_is_goal_tasks_on_random_steps(env):
+    """goal_reward_np (the env's float32 NumPy reward) against goal_task's JAX definition on
+    random steps, goals at, near and far from the segment: within 1e-5, same reach decisions."""
+    rng = np.random.default_rng(7)
+    n = 600
+    p0 = rng.uniform(0, 1, (n, 2)).astype(np.float32)
+    achieved = (p0 + rng.normal(0, 0.03, (n, 2))).astype(np.float32)
+    near = achieved + rng.normal(0, env.params.reach_radius_m / env.params.area_m, (n, 2))
+    desired = np.where(rng.uniform(size=(n, 1)) < 0.5, near, rng.uniform(0, 1, (n, 2)))
+    desired = desired.astype(np.float32)
+    other = rng.uniform(-25, 0, n).astype(np.float32)
+    want, reached = jax_goal_reward(env, achieved, desired, p0, other)
+    got, hit = goal_reward_np(env._c, achieved, desired, p0, other)
+    assert 0 < hit.sum() < n
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
+    np.testing.assert_array_equal(hit, reached)
+
+
 def test_compute_reward_shapes_and_what_it_needs(env):
     obs, _ = env.reset(seed=2)
     obs, reward, _, _, info = env.step(np.array([0.5, 0.1], np.float32))

@@ -16,7 +16,9 @@ from __future__ import annotations
 import jax.numpy as jnp
 from flax import struct
 
-HUNDRED_M = 100.0
+from eahrl.sim.goal_task import HUNDRED_M, GoalReward, battery_low, progress_reward, reach_bonus
+
+_GOAL_TASK = GoalReward()  # the low level's constants are the goal task's
 
 
 @struct.dataclass
@@ -48,20 +50,20 @@ class HRLRewardConfig:
     """Below this, the battery is "critically low"."""
     needless_recharge_frac: float = 0.6
     """Above this, a recharge is unnecessary."""
-    # Low level (eq. 20-21 and R_L1..R_L5).
-    progress_per_100m: float = 1.0
+    # Low level (eq. 20-21 and R_L1..R_L5): by default the goal task's constants.
+    progress_per_100m: float = _GOAL_TASK.progress_per_100m
     """Scale of R1 = d(s_t) - d(s_t+1)."""
-    r_l1: float = 10.0
+    r_l1: float = _GOAL_TASK.reached
     """Goal reached."""
-    r_l2: float = 0.05
+    r_l2: float = _GOAL_TASK.step
     """Per step."""
-    r_l3: float = 1.0
+    r_l3: float = _GOAL_TASK.low_battery
     """Battery below the threshold."""
-    r_l4: float = 0.5
+    r_l4: float = _GOAL_TASK.safety_zone
     """Inside an obstacle's safety zone."""
-    r_l5: float = 20.0
+    r_l5: float = _GOAL_TASK.crash
     """Collision (R_L5 > R_L4, as the paper requires)."""
-    low_battery_frac: float = 0.1
+    low_battery_frac: float = _GOAL_TASK.low_battery_frac
     """Threshold of R5."""
 
 
@@ -111,11 +113,11 @@ def llc_reward(cfg: HRLRewardConfig, *, distance_before_m, distance_after_m, rea
     ``battery_at_goal_wh`` is B_HLC (the charge the HLC expects on arrival: the option's start
     charge minus its budget); ``predicted_battery_wh`` is the predictor's B_est for this state.
     """
-    r1 = cfg.progress_per_100m * (distance_before_m - distance_after_m) / HUNDRED_M
-    r2 = jnp.where(reached, cfg.r_l1, 0.0)
+    r1 = progress_reward(cfg.progress_per_100m, distance_before_m, distance_after_m)
+    r2 = reach_bonus(reached, cfg.r_l1)
     r3 = -cfg.r_l2
     r4 = (battery_wh - battery_at_goal_wh) * (predicted_battery_wh - battery_wh) / capacity_wh
-    r5 = jnp.where(battery_wh < cfg.low_battery_frac * capacity_wh, -cfg.r_l3, 0.0)
+    r5 = jnp.where(battery_low(battery_wh, capacity_wh, cfg.low_battery_frac), -cfg.r_l3, 0.0)
     r6 = jnp.where(in_safety_zone, -cfg.r_l4, 0.0)
     r7 = jnp.where(collision, -cfg.r_l5, 0.0)
     return r1 + r2 + r3 + r4 + r5 + r6 + r7

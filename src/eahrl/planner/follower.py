@@ -24,7 +24,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from eahrl.planner.profile import CUT_TOLERANCE_M, PLAN_DECEL_MPS2
-from eahrl.sim.geometry import wrap_angle
+from eahrl.sim.geometry import on_station, wrap_angle
 from eahrl.sim.types import MAX_TARGETS, EnvParams, EnvState
 
 MAX_WAYPOINTS = 256
@@ -67,7 +67,7 @@ def _hold_done(fs: FollowerState, state: EnvState, params: EnvParams):
     # Arriving with a battery the station would not refill counts as done too, or the drone
     # would wait at the station forever.
     full_enough = state.battery_wh >= params.recharge_below_frac * params.battery_wh
-    at_station = jnp.linalg.norm(state.position - state.station) <= params.reach_radius_m
+    at_station = on_station(state.position, state.station, params.reach_radius_m)
     station_done = (code == STATION_HOLD) & (recharged | (full_enough & at_station))
     point_done = (code == POINT_HOLD) & (
         jnp.linalg.norm(state.position - fs.waypoints[fs.hold_index]) <= POINT_REACH_M)

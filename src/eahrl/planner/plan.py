@@ -27,6 +27,7 @@ from eahrl.planner.profile import speed_profile
 from eahrl.planner.smoothing import round_hold_corners
 from eahrl.planner.tour import STATION, BatteryBudget, best_order
 from eahrl.planner.visibility import build_graph
+from eahrl.sim.geometry import on_station
 from eahrl.sim.types import EnvParams, EnvState
 
 # The order is priced at ideal cruise; flying adds speed changes, turns and slow arcs. The
@@ -132,7 +133,7 @@ def _mission(state: EnvState, params: EnvParams) -> _Mission:
         station=station, target_ids=target_ids,
         payloads=_host(state.payloads_kg).astype(np.float64)[target_ids],
         battery_wh=float(state.battery_wh),
-        in_station=bool(np.linalg.norm(position - station) <= float(params.reach_radius_m)))
+        in_station=bool(on_station(position, station, float(params.reach_radius_m), xp=np)))
 
 
 def plan_mission(state: EnvState, params: EnvParams) -> Plan:

@@ -12,15 +12,23 @@ batches of missions that end at different times (see :func:`step` for exactly wh
 
 ``obs`` is the flat view (:func:`eahrl.sim.observations.flat_observation`); the hierarchical
 agents compute their own views from ``state``.
+
+:func:`step` runs in stages, each a pure function: the flight dynamics (the commanded
+segment and its power), the events along the swept segment (failures, deliveries), the
+recharge, the reward (:func:`eahrl.sim.mission_reward.mission_reward`), the next state, and
+the freeze of a finished mission.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from eahrl.energy.power_model import electrical_power, max_feasible_speed, within_motor_limits
 from eahrl.sim import geometry, mission
+from eahrl.sim.mission_reward import mission_reward
 from eahrl.sim.observations import flat_observation
 from eahrl.sim.types import MAX_TARGETS, EnvParams, EnvState
 
@@ -136,6 +144,176 @@ def _within_motor_limits(params: EnvParams, mass, v0, v_cmd, dpsi):
     return v0 + k * (v1 - v0), k * dpsi
 
 
+class _Flight(NamedTuple):
+    """The step as commanded: the swept segment p0 -> p1 and what flying it costs."""
+
+    p0: jax.Array
+    p1: jax.Array
+    v1: jax.Array  # speed at the step's end
+    heading: jax.Array  # heading flown (the new one)
+    v_mean: jax.Array  # speed along the segment
+    power_w: jax.Array
+    energy_wh: jax.Array  # energy of the whole segment
+
+
+class _Outcome(NamedTuple):
+    """How far along the segment the step got and what happened there."""
+
+    newly_served: jax.Array  # [MAX_TARGETS] bool
+    served: jax.Array  # [MAX_TARGETS] bool
+    success: jax.Array
+    collision: jax.Array  # an obstacle hit
+    out_of_bounds: jax.Array  # the area left
+    depleted: jax.Array
+    terminated: jax.Array
+    recharged: jax.Array
+    s_end: jax.Array  # segment parameter where the step ends
+    p_end: jax.Array
+    energy_used: jax.Array  # Wh drawn from the battery
+    battery: jax.Array  # charge at the step's end
+    extra_steps: jax.Array  # control steps a recharge adds
+
+
+def _flight_dynamics(state: EnvState, action, params: EnvParams) -> _Flight:
+    v1, dpsi, v_mean, power_w = commanded_motion(state, action, params)
+    heading1 = geometry.wrap_angle(state.heading + dpsi)
+    direction = jnp.stack([jnp.cos(heading1), jnp.sin(heading1)])
+    p0 = state.position
+    p1 = p0 + params.dt_s * v_mean * direction
+    return _Flight(p0, p1, v1, heading1, v_mean, power_w, power_w * params.dt_s * WH_PER_J)
+
+
+def _failure_points(state: EnvState, flight: _Flight, params: EnvParams):
+    """Where on the segment each failure would happen (inf: it does not): an obstacle hit,
+    leaving the area, the battery running out; and the first of them."""
+    s_hit = jnp.min(jnp.where(state.obstacle_mask, geometry.segment_circle_entry(
+        flight.p0, flight.p1, state.obstacles, params.obstacle_radius_m), jnp.inf))
+    s_out = geometry.segment_box_exit(flight.p0, flight.p1, params.area_m)
+    s_empty = jnp.where(flight.energy_wh > state.battery_wh,
+                        state.battery_wh / jnp.maximum(flight.energy_wh, 1e-9), jnp.inf)
+    return s_hit, s_out, jnp.minimum(jnp.minimum(s_hit, s_out), s_empty)
+
+
+def _deliveries(state: EnvState, flight: _Flight, s_fail, params: EnvParams):
+    """The survivors served on the segment: reached (entering the reach circle, at the entry's
+    segment parameter, which orders it against the failures) before any failure."""
+    open_targets = state.target_mask & ~state.served
+    s_reach = jnp.where(open_targets, geometry.segment_circle_entry(
+        flight.p0, flight.p1, state.targets, params.reach_radius_m), jnp.inf)
+    newly_served = s_reach <= jnp.minimum(s_fail, 1.0)
+    served = state.served | newly_served
+    success = jnp.all(served | ~state.target_mask)
+    s_last_delivery = jnp.max(jnp.where(newly_served, s_reach, 0.0))
+    return newly_served, served, success, s_last_delivery
+
+
+def _events_along_segment(state: EnvState, flight: _Flight, params: EnvParams) -> _Outcome:
+    """Deliveries and failures located on the segment: the step ends at the last delivery on
+    a success, at the first failure, or at the segment's end."""
+    s_hit, s_out, s_fail = _failure_points(state, flight, params)
+    newly_served, served, success, s_last_delivery = _deliveries(state, flight, s_fail, params)
+    failed = ~success & (s_fail <= 1.0)
+    s_end = jnp.where(success, s_last_delivery, jnp.where(failed, s_fail, 1.0))
+
+    collision = failed & (s_hit == s_fail)
+    out_of_bounds = failed & ~collision & (s_out == s_fail)
+    depleted = failed & ~collision & ~out_of_bounds
+    p_end = flight.p0 + s_end * (flight.p1 - flight.p0)
+    energy_used = jnp.where(depleted, state.battery_wh, s_end * flight.energy_wh)
+    battery = jnp.maximum(state.battery_wh - energy_used, 0.0)
+    return _Outcome(newly_served, served, success, collision, out_of_bounds, depleted,
+                    terminated=success | failed, recharged=jnp.array(False), s_end=s_end,
+                    p_end=p_end, energy_used=energy_used, battery=battery,
+                    extra_steps=jnp.int32(0))
+
+
+def _recharge(state: EnvState, flight: _Flight, out: _Outcome, params: EnvParams) -> _Outcome:
+    """A recharge is a landing: entering the station zone with a charge below
+    ``recharge_below_frac`` ends the step there; the drone lands on the station, recharges
+    for ``recharge_steps`` and waits at rest (speed 0, heading kept) for its next command, so
+    the next step cannot carry it out of the area from a station near the edges. A drone
+    already in the zone lands by stopping there: a step that ends at rest in the zone below
+    that charge recharges too, without flying out and back in."""
+    s_station = geometry.segment_circle_entry(flight.p0, flight.p1, state.station,
+                                              params.reach_radius_m)
+    entered_station = ~state.at_station & (s_station <= out.s_end)
+    charge_on_arrival = state.battery_wh - jnp.minimum(s_station, 1.0) * flight.energy_wh
+    low = params.recharge_below_frac * params.battery_wh
+    arrived = entered_station & ~out.terminated & (charge_on_arrival < low)
+    stopped_on_pad = (state.at_station & (flight.v1 <= 0.0)
+                      & geometry.on_station(out.p_end, state.station, params.reach_radius_m))
+    landed = ~entered_station & stopped_on_pad & ~out.terminated & (out.battery < low)
+    recharged = arrived | landed
+    return out._replace(
+        recharged=recharged,
+        energy_used=jnp.where(arrived, s_station * flight.energy_wh, out.energy_used),
+        battery=jnp.where(recharged, params.battery_wh, out.battery),
+        s_end=jnp.where(arrived, s_station, out.s_end),
+        p_end=jnp.where(arrived, state.station, out.p_end),
+        extra_steps=jnp.where(recharged, params.recharge_steps, 0),
+    )
+
+
+def _reward(state: EnvState, flight: _Flight, out: _Outcome, params: EnvParams):
+    progress = (_distance_to_nearest_unserved(flight.p0, state)
+                - _distance_to_nearest_unserved(out.p_end, state))
+    return mission_reward(params.reward, deliveries=jnp.sum(out.newly_served),
+                          success=out.success, crashed=out.collision | out.out_of_bounds,
+                          depleted=out.depleted, energy_wh=out.energy_used, progress_m=progress)
+
+
+def _next_state(state: EnvState, flight: _Flight, out: _Outcome, step_count, done,
+                params: EnvParams) -> EnvState:
+    # At rest after a failure or a landing; a success keeps the speed it ended with.
+    speed = jnp.where(out.terminated, jnp.where(out.success, flight.v1, 0.0),
+                      jnp.where(out.recharged, 0.0, flight.v1))
+    elapsed = out.s_end * params.dt_s + out.extra_steps * params.dt_s
+    new_state = state.replace(
+        position=out.p_end,
+        speed=speed,
+        heading=flight.heading,
+        battery_wh=out.battery,
+        energy_wh=state.energy_wh + out.energy_used,
+        time_s=state.time_s + elapsed,
+        step=step_count,
+        path_length_m=state.path_length_m + jnp.linalg.norm(out.p_end - flight.p0),
+        served=out.served,
+        at_station=geometry.on_station(out.p_end, state.station, params.reach_radius_m),
+        recharge_count=state.recharge_count + out.recharged,
+        done=done,
+    )
+    return new_state.replace(goal_index=jnp.where(
+        out.served[state.goal_index], nearest_unserved(new_state, out.served), state.goal_index))
+
+
+def _step_info(new_state: EnvState, flight: _Flight, out: _Outcome, frozen, params: EnvParams):
+    """The step's events (none on a frozen mission) and the running totals of ``new_state``."""
+    # Clearance along the whole swept segment, so a step cannot cut the safety zone unseen.
+    clearance = swept_clearance(flight.p0, new_state.position, new_state, params)
+    return {
+        "delivered": jnp.sum(new_state.served & new_state.target_mask).astype(jnp.int32),
+        "newly_delivered": jnp.where(frozen, 0, jnp.sum(out.newly_served)).astype(jnp.int32),
+        "collision": ~frozen & (out.collision | out.out_of_bounds),
+        "out_of_bounds": ~frozen & out.out_of_bounds,
+        "depleted": ~frozen & out.depleted,
+        "is_success": ~frozen & out.success,
+        "recharged": ~frozen & out.recharged,
+        "battery_wh": new_state.battery_wh,
+        "energy_wh": new_state.energy_wh,
+        "step_energy_wh": jnp.where(frozen, 0.0, out.energy_used),
+        "power_w": jnp.where(frozen, 0.0, flight.power_w),
+        # The speed flown on the step: the drone covers its segment at the mean of its old and
+        # new speed, so this is the speed at the step's end, a collision's or depletion's
+        # included (``state.speed`` is set to 0 on a failure and cannot tell it); 0 if frozen.
+        "speed_mps": jnp.where(frozen, 0.0, flight.v_mean).astype(jnp.float32),
+        "min_obstacle_distance_m": clearance,
+        "in_safety_zone": clearance < params.safety_distance_m,
+        "time_s": new_state.time_s,
+        "position": new_state.position,
+        "path_length_m": new_state.path_length_m,
+    }
+
+
 def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
     """One control step of one mission (vmap it for many).
 
@@ -150,9 +328,11 @@ def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
         params: the scenario's :class:`EnvParams`.
 
     Returns:
-        ``(obs, state, reward, terminated, truncated, info)``. ``terminated`` on success,
-        collision (obstacle or the area's edge) or depletion; ``truncated`` when the step limit
-        is reached first; the step that ends a mission sets ``state.done``.
+        ``(obs, state, reward, terminated, truncated, info)``. ``reward`` is the mission
+        reward (:func:`eahrl.sim.mission_reward.mission_reward`); less its delivery term it is
+        ``less_delivery(params.reward, reward, info["newly_delivered"])``. ``terminated`` on
+        success, collision (obstacle or the area's edge) or depletion; ``truncated`` when the
+        step limit is reached first; the step that ends a mission sets ``state.done``.
 
     Stepping a finished mission (``state.done``) returns it frozen: the state comes back
     unchanged (leaf for leaf), the observation is that state's, the reward is 0,
@@ -168,122 +348,20 @@ def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
         raise ValueError(f"action: expected shape (2,) (speed and heading commands), got shape "
                          f"{tuple(jnp.shape(action))}")
     del key  # the dynamics are deterministic; the key keeps the gymnax signature
-    v1, dpsi, v_mean, power_w = commanded_motion(state, action, params)
-    heading1 = geometry.wrap_angle(state.heading + dpsi)
-    direction = jnp.stack([jnp.cos(heading1), jnp.sin(heading1)])
-    p0 = state.position
-    p1 = p0 + params.dt_s * v_mean * direction
-    step_energy_wh = power_w * params.dt_s * WH_PER_J
-
-    # Where on the segment each failure would happen (inf: it does not).
-    r = params.obstacle_radius_m
-    s_hit = jnp.min(jnp.where(
-        state.obstacle_mask, geometry.segment_circle_entry(p0, p1, state.obstacles, r), jnp.inf))
-    s_out = geometry.segment_box_exit(p0, p1, params.area_m)
-    s_empty = jnp.where(step_energy_wh > state.battery_wh,
-                        state.battery_wh / jnp.maximum(step_energy_wh, 1e-9), jnp.inf)
-    s_fail = jnp.minimum(jnp.minimum(s_hit, s_out), s_empty)
-
-    # Deliveries count if they happen before any failure on the segment.
-    open_targets = state.target_mask & ~state.served
-    s_reach = jnp.where(open_targets, geometry.segment_circle_entry(
-        p0, p1, state.targets, params.reach_radius_m), jnp.inf)
-    newly_served = s_reach <= jnp.minimum(s_fail, 1.0)
-    served = state.served | newly_served
-    success = jnp.all(served | ~state.target_mask)
-    s_last_delivery = jnp.max(jnp.where(newly_served, s_reach, 0.0))
-    failed = ~success & (s_fail <= 1.0)
-    s_end = jnp.where(success, s_last_delivery, jnp.where(failed, s_fail, 1.0))
-
-    collision = failed & (s_hit == s_fail)
-    out_of_bounds = failed & ~collision & (s_out == s_fail)
-    depleted = failed & ~collision & ~out_of_bounds
-    p_end = p0 + s_end * (p1 - p0)
-    energy_used = jnp.where(depleted, state.battery_wh, s_end * step_energy_wh)
-    battery = jnp.maximum(state.battery_wh - energy_used, 0.0)
-    terminated = success | failed
-
-    # A recharge is a landing: entering the station zone with a charge below
-    # recharge_below_frac ends the step there; the drone lands on the station, recharges for
-    # recharge_steps and waits at rest (speed 0, heading kept) for its next command, so the
-    # next step cannot carry it out of the area from a station near the edges. A drone
-    # already in the zone lands by stopping there: a step that ends at rest in the zone below
-    # that charge recharges too, without flying out and back in.
-    s_station = geometry.segment_circle_entry(p0, p1, state.station, params.reach_radius_m)
-    entered_station = ~state.at_station & (s_station <= s_end)
-    charge_on_arrival = state.battery_wh - jnp.minimum(s_station, 1.0) * step_energy_wh
-    low = params.recharge_below_frac * params.battery_wh
-    arrived = entered_station & ~terminated & (charge_on_arrival < low)
-    stopped_on_pad = (state.at_station & (v1 <= 0.0)
-                      & (jnp.linalg.norm(p_end - state.station) <= params.reach_radius_m))
-    landed = ~entered_station & stopped_on_pad & ~terminated & (battery < low)
-    recharged = arrived | landed
-    energy_used = jnp.where(arrived, s_station * step_energy_wh, energy_used)
-    battery = jnp.where(recharged, params.battery_wh, battery)
-    s_end = jnp.where(arrived, s_station, s_end)
-    p_end = jnp.where(arrived, state.station, p_end)
-    extra_steps = jnp.where(recharged, params.recharge_steps, 0)
-
-    step_count = state.step + 1 + extra_steps
-    truncated = ~terminated & (step_count >= params.max_steps)
-    elapsed = s_end * params.dt_s + extra_steps * params.dt_s
-
-    rw = params.reward
-    progress = (_distance_to_nearest_unserved(p0, state)
-                - _distance_to_nearest_unserved(p_end, state))
-    reward = (rw.delivery * jnp.sum(newly_served) + rw.success * success
-              + rw.collision * (collision | out_of_bounds) + rw.depletion * depleted
-              + rw.step + rw.energy_per_wh * energy_used + rw.progress_per_m * progress)
-
-    goal_served = served[state.goal_index]
-    new_state = state.replace(
-        position=p_end,
-        speed=jnp.where(terminated, jnp.where(success, v1, 0.0),
-                        jnp.where(recharged, 0.0, v1)),
-        heading=heading1,
-        battery_wh=battery,
-        energy_wh=state.energy_wh + energy_used,
-        time_s=state.time_s + elapsed,
-        step=step_count,
-        path_length_m=state.path_length_m + jnp.linalg.norm(p_end - p0),
-        served=served,
-        at_station=jnp.linalg.norm(p_end - state.station) <= params.reach_radius_m,
-        recharge_count=state.recharge_count + recharged,
-        done=terminated | truncated,
-    )
-    new_state = new_state.replace(goal_index=jnp.where(
-        goal_served, nearest_unserved(new_state, served), state.goal_index))
+    flight = _flight_dynamics(state, action, params)
+    out = _recharge(state, flight, _events_along_segment(state, flight, params), params)
+    step_count = state.step + 1 + out.extra_steps
+    truncated = ~out.terminated & (step_count >= params.max_steps)
+    reward = _reward(state, flight, out, params)
+    new_state = _next_state(state, flight, out, step_count, out.terminated | truncated, params)
 
     # A finished mission stays as it was.
     frozen = state.done
     new_state = jax.tree_util.tree_map(lambda old, new: jnp.where(frozen, old, new),
                                        state, new_state)
     reward = jnp.where(frozen, 0.0, reward)
-    terminated = ~frozen & terminated
+    terminated = ~frozen & out.terminated
     truncated = ~frozen & truncated
-    # Clearance along the whole swept segment, so a step cannot cut the safety zone unseen.
-    clearance = swept_clearance(p0, new_state.position, new_state, params)
-    info = {
-        "delivered": jnp.sum(new_state.served & new_state.target_mask).astype(jnp.int32),
-        "newly_delivered": jnp.where(frozen, 0, jnp.sum(newly_served)).astype(jnp.int32),
-        "collision": ~frozen & (collision | out_of_bounds),
-        "out_of_bounds": ~frozen & out_of_bounds,
-        "depleted": ~frozen & depleted,
-        "is_success": ~frozen & success,
-        "recharged": ~frozen & recharged,
-        "battery_wh": new_state.battery_wh,
-        "energy_wh": new_state.energy_wh,
-        "step_energy_wh": jnp.where(frozen, 0.0, energy_used),
-        "power_w": jnp.where(frozen, 0.0, power_w),
-        # The speed flown on the step: the drone covers its segment at the mean of its old and
-        # new speed, so this is the speed at the step's end, a collision's or depletion's
-        # included (``state.speed`` is set to 0 on a failure and cannot tell it); 0 if frozen.
-        "speed_mps": jnp.where(frozen, 0.0, v_mean).astype(jnp.float32),
-        "min_obstacle_distance_m": clearance,
-        "in_safety_zone": clearance < params.safety_distance_m,
-        "time_s": new_state.time_s,
-        "position": new_state.position,
-        "path_length_m": new_state.path_length_m,
-    }
+    info = _step_info(new_state, flight, out, frozen, params)
     return (flat_observation(new_state, params), new_state, reward.astype(jnp.float32),
             terminated, truncated, info)

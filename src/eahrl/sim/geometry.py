@@ -107,3 +107,16 @@ def disc_detour_length(start, end, centres, mask, radius):
               + r * jnp.maximum(arc, 0.0))
     extra = jnp.where(blocked & mask, jnp.maximum(around - chord[..., None], 0.0), 0.0)
     return chord + jnp.sum(extra, axis=-1)
+
+
+def on_station(position, station, reach_radius_m, xp=jnp):
+    """Whether ``position`` is on the station pad: within the reach radius of ``station``.
+
+    ``xp`` is the array module: ``numpy`` keeps a host-side caller (the planner) in float64.
+    """
+    return xp.linalg.norm(position - station) <= reach_radius_m
+
+
+def passes_within(point, p0, p1, radius_m, tolerance_m):
+    """Whether the segment p0->p1 passes within ``radius_m + tolerance_m`` of ``point``."""
+    return point_segment_distance(point, p0, p1) <= radius_m + tolerance_m

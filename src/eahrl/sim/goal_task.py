@@ -13,7 +13,9 @@ with a battery-budget term on top (:func:`eahrl.agents.rewards.llc_reward`).
   goal-dependent part is recomputed from positions for any relabelled goal
   (:func:`goal_reward`); the goal-free part is computed once per step
   (:func:`goal_free_reward`) and carried beside the transition (``extras["other"]``, or
-  ``info["goal_free_reward"]`` in the Gymnasium env).
+  ``info["goal_free_reward"]`` in the Gymnasium env). The terms eq. 20 shares with the
+  proposed LLC's reward (:func:`progress_reward`, :func:`reach_bonus`, :func:`battery_low`)
+  are defined here once, and :class:`GoalReward`'s defaults are the LLC's.
 - **End of a goal phase**: reaching the goal ends it (no bootstrap past the goal), as does a
   crash; so a relabelled goal that the step reaches is terminal too.
 
@@ -32,6 +34,7 @@ from eahrl.sim.types import EnvParams
 REACH_TOLERANCE_M = 1e-3
 """Slack of the reach test (m): the float round-off of a step clipped onto the reach circle."""
 HUNDRED_M = 100.0
+"""Distances enter the low level's rewards in units of 100 m (both levels' progress terms)."""
 
 
 @struct.dataclass
@@ -60,9 +63,25 @@ class GoalReward:
     """Threshold of the low-battery cost."""
 
 
+def progress_reward(per_100m, distance_before_m, distance_after_m):
+    """R1 of eq. 20: ``per_100m`` for each 100 m gained toward the goal."""
+    return per_100m * (distance_before_m - distance_after_m) / HUNDRED_M
+
+
+def reach_bonus(reached, bonus):
+    """R2 of eq. 20: ``bonus`` on the step that reaches the goal."""
+    return jnp.where(reached, bonus, 0.0)
+
+
+def battery_low(battery_wh, capacity_wh, low_frac):
+    """The condition of the low-battery cost (R5 of eq. 20): below ``low_frac`` of capacity."""
+    return battery_wh < low_frac * capacity_wh
+
+
 def goal_reached(goal_xy, p0, p1, reach_radius_m):
-    """The segment p0 -> p1 (m) passes within the reach radius of ``goal_xy`` (m)."""
-    return geometry.point_segment_distance(goal_xy, p0, p1) <= reach_radius_m + REACH_TOLERANCE_M
+    """The segment p0 -> p1 (m) passes within the reach radius of ``goal_xy`` (m), up to
+    :data:`REACH_TOLERANCE_M`."""
+    return geometry.passes_within(goal_xy, p0, p1, reach_radius_m, REACH_TOLERANCE_M)
 
 
 def reached_scaled(params: EnvParams, achieved_goal, goal, p0):
@@ -81,7 +100,7 @@ def goal_free_reward(cfg: GoalReward, params: EnvParams, info) -> jnp.ndarray:
     """The part of a step's goal reward that does not depend on the goal, from the step's
     ``info`` (:func:`eahrl.sim.core.step`): time, energy, a low battery, the safety zone and
     a crash."""
-    low = info["battery_wh"] < cfg.low_battery_frac * params.battery_wh
+    low = battery_low(info["battery_wh"], params.battery_wh, cfg.low_battery_frac)
     return (-cfg.step - cfg.energy_per_wh * info["step_energy_wh"]
             - jnp.where(low, cfg.low_battery, 0.0)
             - jnp.where(info["in_safety_zone"], cfg.safety_zone, 0.0)
@@ -96,8 +115,7 @@ def dense_reward(params: EnvParams, progress_per_100m, reached_bonus, achieved_g
     d0 = jnp.linalg.norm(goal * a - p0 * a, axis=-1)
     d1 = jnp.linalg.norm(goal * a - achieved_goal * a, axis=-1)
     hit = reached_scaled(params, achieved_goal, goal, p0)
-    return (progress_per_100m * (d0 - d1) / HUNDRED_M + jnp.where(hit, reached_bonus, 0.0)
-            + other)
+    return progress_reward(progress_per_100m, d0, d1) + reach_bonus(hit, reached_bonus) + other
 
 
 def goal_reward(params: EnvParams, cfg: GoalReward, achieved_goal, goal, p0, other):

@@ -25,9 +25,23 @@ import jax.numpy as jnp
 
 from eahrl.energy.power_model import PowerParams, within_motor_limits
 from eahrl.sim.mission import cell_capacity
+from eahrl.sim.mission_reward import MissionReward
 from eahrl.sim.types import MAX_OBSTACLES, MAX_TARGETS, EnvParams
 
 DEFAULT_BATTERY_WH = 8.0
+
+# What every scenario shares (no scenario key sets these): the control step, the airframe's
+# flight envelope and sensing, the station, and the generator's gaps (see sim/mission.py).
+DT_S = 1.0
+MAX_SPEED_MPS = 20.0
+MAX_ACCEL_MPS2 = 2.0  # |speed change| per second at action +-1
+MAX_YAW_RATE_RPS = float(jnp.pi / 6)  # |heading change| per second at action +-1
+LIDAR_RANGE_M = 50.0
+LIDAR_SEES_BOUNDARY = True  # the area's edge shows on the lidar like a wall
+CORNER_INSET_M = 10.0  # a corner start's distance from both edges
+RECHARGE_BELOW_FRAC = 0.95  # arriving at the station below this charge recharges
+OBSTACLE_GAP_M = 8.0  # minimum free gap between obstacle surfaces and to the edge
+TARGET_CLEARANCE_M = 12.0  # minimum gap from a target or the start to any obstacle
 
 # Physical ranges (see the Scenario docstring for why each bound is where it is).
 BATTERY_WH_RANGE = (0.1, 100.0)
@@ -110,13 +124,19 @@ class Scenario:
             area_m=float(self.area_m), n_obstacles=int(self.n_obstacles),
             obstacle_radius_m=float(self.obstacle_radius_m), n_targets=int(self.n_targets),
             payloads_kg=payloads, start_in_corner=corner, start_xy=start_xy,
+            corner_inset_m=CORNER_INSET_M,
             battery_wh=float(self.battery_wh), initial_charge_low=low, initial_charge_high=high,
+            dt_s=DT_S, max_speed_mps=MAX_SPEED_MPS, max_accel_mps2=MAX_ACCEL_MPS2,
+            max_yaw_rate_rps=MAX_YAW_RATE_RPS, lidar_range_m=LIDAR_RANGE_M,
+            lidar_sees_boundary=LIDAR_SEES_BOUNDARY,
             safety_margin=float(self.safety_margin), reach_radius_m=float(self.reach_radius_m),
-            max_steps=int(self.max_steps), recharge_steps=int(self.recharge_steps),
+            max_steps=int(self.max_steps),
             min_targets=int(self.n_targets if self.min_targets is None else self.min_targets),
             min_obstacles=int(self.n_obstacles if self.min_obstacles is None
                               else self.min_obstacles),
-            power=power,
+            recharge_steps=int(self.recharge_steps), recharge_below_frac=RECHARGE_BELOW_FRAC,
+            obstacle_gap_m=OBSTACLE_GAP_M, target_clearance_m=TARGET_CLEARANCE_M,
+            power=power, reward=MissionReward(),
         )
 
     def to_dict(self) -> dict:
@@ -258,7 +278,7 @@ def _check_safety_margin(s: Scenario) -> None:
     if not 0 <= _number("safety_margin", s.safety_margin) <= SAFETY_MARGIN_MAX:
         raise ScenarioError(f"safety_margin: must be between 0 and {SAFETY_MARGIN_MAX:g} (a "
                             f"fraction of the obstacle radius), got {s.safety_margin}")
-    clearance = EnvParams().target_clearance_m
+    clearance = TARGET_CLEARANCE_M
     zone = s.safety_margin * s.obstacle_radius_m
     if zone > clearance:
         raise ScenarioError(
@@ -277,8 +297,7 @@ def _check_reach_radius(s: Scenario) -> None:
 
 
 def _check_room(s: Scenario) -> None:
-    defaults = EnvParams()
-    cells = cell_capacity(s.area_m, s.obstacle_radius_m, defaults.obstacle_gap_m)
+    cells = cell_capacity(s.area_m, s.obstacle_radius_m, OBSTACLE_GAP_M)
     usable = cells - 9  # the start's cell and its neighbours stay free
     if s.n_obstacles + s.n_targets > usable:
         raise ScenarioError(

@@ -24,7 +24,7 @@ from eahrl.agents.eahrl.networks import (
 from eahrl.agents.eahrl.options import STATION_GOAL, OptionState
 from eahrl.agents.eahrl.tour import energy_to_go_wh
 from eahrl.battery.cruise_power import CruisePower, cruise_power
-from eahrl.sim.geometry import disc_detour_length
+from eahrl.sim.geometry import disc_detour_length, on_station
 from eahrl.sim.observations import N_CANDIDATES, hlc_observation
 from eahrl.sim.types import EnvParams, EnvState
 
@@ -79,11 +79,11 @@ def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,
     # then looks infeasible (the margin is conservative), the targets are tried anyway: the
     # station cannot add charge, and offering it makes the drone hover on the pad until a
     # landing recharges it, again and again. Kept only when no target is left.
-    on_station = jnp.linalg.norm(state.position - state.station) <= params.reach_radius_m
+    on_pad = on_station(state.position, state.station, params.reach_radius_m)
     topped_up = state.battery_wh >= params.recharge_below_frac * params.battery_wh
-    on_pad_full = is_station & on_station & topped_up
+    on_pad_full = is_station & on_pad & topped_up
     without = mask & ~on_pad_full
-    targets_anyway = obs.valid & ~is_station & on_station & topped_up
+    targets_anyway = obs.valid & ~is_station & on_pad & topped_up
     mask = jnp.where(jnp.any(without), without,
                      jnp.where(jnp.any(targets_anyway), targets_anyway, mask))
     return HLCView(obs=flat, mask=mask, leg_wh=leg, need_wh=need, feasible=feasible)

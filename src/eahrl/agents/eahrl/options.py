@@ -18,6 +18,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from eahrl.agents.eahrl.governor import govern
+from eahrl.sim.geometry import on_station
 from eahrl.sim.types import MAX_TARGETS, EnvParams, EnvState
 
 STATION_GOAL = MAX_TARGETS  # OptionState.goal_index of the station
@@ -84,7 +85,7 @@ def flown_action(action, state: EnvState, params: EnvParams, option: OptionState
     LLC's own ``action``."""
     goal = option.goal_xy if turn_cap else None
     flown = govern(state, action, params, goal) if governor else action
-    on_pad = jnp.linalg.norm(state.position - state.station) <= params.reach_radius_m
+    on_pad = on_station(state.position, state.station, params.reach_radius_m)
     low = state.battery_wh < params.recharge_below_frac * params.battery_wh
     land = (option.goal_index == STATION_GOAL) & on_pad & low
     return jnp.where(land, jnp.array([-1.0, 0.0], flown.dtype), flown)

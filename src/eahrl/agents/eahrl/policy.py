@@ -21,10 +21,10 @@ from eahrl.agents.eahrl.config import EAHRLConfig
 from eahrl.agents.eahrl.decisions import Decision, decide, fresh_option
 from eahrl.agents.eahrl.networks import Agents
 from eahrl.agents.eahrl.options import OptionEnd, OptionState, flown_action, option_end
-from eahrl.agents.goal_conditioned import reached_goal
 from eahrl.policies import Policy, learned_policy
 from eahrl.sim.batch import where_lanes
 from eahrl.sim.core import reset, step
+from eahrl.sim.goal_task import goal_reached
 from eahrl.sim.observations import llc_compose, llc_core
 from eahrl.sim.types import EnvParams, EnvState
 
@@ -71,7 +71,7 @@ def _policy_fns(agents: Agents, cfg: EAHRLConfig):
 
     def act(weights, key, ps: PolicyState, state, params):
         llc_actor, hlc_actor, budget_actor, switched, margin_frac = weights
-        reached = reached_goal(ps.option.goal_xy, ps.prev_position, state.position,
+        reached = goal_reached(ps.option.goal_xy, ps.prev_position, state.position,
                                params.reach_radius_m)
         # option_end tests ``steps + 1 >= horizon`` on the count before the step.
         end = option_end(ps.option.replace(steps=ps.option.steps - 1), reached_goal=reached,
