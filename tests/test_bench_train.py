@@ -64,7 +64,7 @@ def test_sac_loop_bare_checkpoint_and_evaluation_figures():
 
 
 def test_a_level_of_several_networks_times_them_all_each_on_its_own_batch():
-    from eahrl.rl.bench import bare_update_program, random_batch
+    from eahrl.bench.updates import bare_update_program, random_batch
     from eahrl.rl.sac import SAC, SACConfig
 
     choice = SAC(SACConfig(hidden=(8,)), obs_dim=5, n_actions=3)
@@ -77,8 +77,9 @@ def test_a_level_of_several_networks_times_them_all_each_on_its_own_batch():
 
 
 def test_levels_interleave_in_the_loops_ratio_of_updates():
-    from eahrl.experiments.train_bench import Level, mix_groups
-    from eahrl.rl.bench import bare_mix_program
+    from eahrl.agents.algorithm import UpdateLevel as Level
+    from eahrl.bench.train import mix_groups
+    from eahrl.bench.updates import bare_mix_program
     from eahrl.rl.sac import SAC, SACConfig
 
     low = SAC(SACConfig(hidden=(8,)), obs_dim=5, action_dim=2)
@@ -108,13 +109,12 @@ def test_eahrl_times_both_levels_each_at_its_own_size():
 
 def test_every_registered_algorithm_has_its_levels_in_the_bench():
     from eahrl.agents.registry import ALGORITHMS
-    from eahrl.experiments.train_bench import update_levels
     from eahrl.rl.driver import LoopConfig
 
     for name, algorithm in ALGORITHMS.items():
         config = algorithm.build_config({"buffer_size": 1000})
         trainer = algorithm.make_trainer(config, "train", LoopConfig())
-        levels = update_levels(trainer)
+        levels = algorithm.update_levels(trainer)
         # the names of the registry's update counts (the data protocol table)
         assert [lv.name for lv in levels] == list(algorithm.updates_per_vector_step(config)), name
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from conftest import TINY_TRAIN_PENDULUM
 
-from eahrl.experiments.reproduce import Task, _run_local
+from eahrl.experiments.reproduce import Unit, _run_local
 from eahrl.rl.cpu_threads import available_cores, limit_cpu_threads
 
 needs_affinity = pytest.mark.skipif(not hasattr(os, "sched_setaffinity"),
@@ -29,9 +29,9 @@ def report_cores(name: str) -> dict:
 @needs_affinity
 def test_pinned_workers_get_one_core_each_and_run_in_order():
     lines = []
-    tasks = [Task("b", report_cores, ("b",), after="a"), Task("a", report_cores, ("a",)),
-             Task("c", report_cores, ("c",))]
-    results = _run_local(tasks, 2, lines.append, cpu_threads=1)
+    units = [Unit("b", report_cores, ("b",), after="a"), Unit("a", report_cores, ("a",)),
+             Unit("c", report_cores, ("c",))]
+    results = _run_local(units, 2, lines.append, cpu_threads=1)
     order = [r["unit"] for r in results]
     assert sorted(order) == ["a", "b", "c"] and order.index("a") < order.index("b")
     assert len(lines) == 3 and all(": ran" in line for line in lines)
@@ -45,14 +45,14 @@ def test_pinned_workers_get_one_core_each_and_run_in_order():
 
 @needs_affinity
 def test_one_job_with_a_core_count_still_runs_in_a_pinned_worker():
-    results = _run_local([Task("a", report_cores, ("a",))], 1, lambda line: None,
+    results = _run_local([Unit("a", report_cores, ("a",))], 1, lambda line: None,
                          cpu_threads=1)
     assert len(results[0]["cores"]) == 1
 
 
-def test_a_task_waiting_on_a_unit_that_never_runs_is_an_error():
+def test_a_unit_waiting_on_a_unit_that_never_runs_is_an_error():
     with pytest.raises(RuntimeError, match="never run"):
-        _run_local([Task("b", report_cores, ("b",), after="missing")], 2, lambda line: None)
+        _run_local([Unit("b", report_cores, ("b",), after="missing")], 2, lambda line: None)
 
 
 def test_limit_refuses_impossible_counts_and_a_started_jax():

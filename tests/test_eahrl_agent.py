@@ -25,7 +25,7 @@ from eahrl.agents.eahrl.options import OptionEnd, option_end
 from eahrl.agents.eahrl.trainer import HierarchicalTrainer
 from eahrl.agents.goal_conditioned import reached_batch, sample_llc
 from eahrl.battery.cruise_power import cruise_power
-from eahrl.rl.bench import random_batch
+from eahrl.bench.updates import random_batch
 from eahrl.rl.buffer import HERConfig, Transition, buffer_add, buffer_init
 from eahrl.rl.driver import LoopConfig
 from eahrl.rl.sac import SAC, SACConfig

@@ -56,14 +56,14 @@ def no_work(monkeypatch):
     """The long computations of every command here fail the test when called."""
     from eahrl.battery import simulate as sim_mod
     from eahrl.battery import train as tr
-    from eahrl.bench import env_bench
+    from eahrl.bench import env as env_bench
+    from eahrl.bench import sac as sac_bench
     from eahrl.energy import calibration as cal
-    from eahrl.rl import bench as rl_bench
     from eahrl.viz import flight
 
     for module, name in ((tr, "grid_search"), (tr, "cross_validate"), (tr, "fit_final"),
                          (cal, "calibrate"), (cal, "evaluate"), (sim_mod, "simulate_flights"),
-                         (env_bench, "run_env_benchmark"), (rl_bench, "run_sac_benchmark"),
+                         (env_bench, "run_env_benchmark"), (sac_bench, "run_sac_benchmark"),
                          (flight, "fly_and_draw")):
         monkeypatch.setattr(module, name, boom)
 

@@ -19,11 +19,10 @@ LAYERS: list[list[str]] = [
     ["eahrl.io", "eahrl.telemetry", "eahrl.energy", "eahrl.data"],  # eahrl.data: no code
     ["eahrl.sim"],
     ["eahrl.planner", "eahrl.battery"],
-    ["eahrl.policies", "eahrl.rollout", "eahrl.evaluation", "eahrl.viz", "eahrl.envs",
-     "eahrl.bench"],
+    ["eahrl.policies", "eahrl.rollout", "eahrl.evaluation", "eahrl.viz", "eahrl.envs"],
     ["eahrl.rl"],
     ["eahrl.agents"],
-    ["eahrl.experiments"],
+    ["eahrl.experiments", "eahrl.bench"],  # the train bench runs any registered algorithm
     ["eahrl.cli"],
     # The top-level package: it may import whatever it re-exports, and (being the top) may be
     # imported by none of its modules. Matched exactly, not as a prefix of everything.

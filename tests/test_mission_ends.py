@@ -4,7 +4,6 @@ every evaluation, on the command line and in the reproduction's report."""
 from __future__ import annotations
 
 import json
-from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -179,8 +178,9 @@ def synthetic_eval(ends_of_missions: list[str], old: bool = False) -> dict:
 def test_report_draws_the_failure_causes_from_eval_files(tmp_path):
     from eahrl.experiments import report
     from eahrl.experiments.protocol import TEST_ENVS, eval_dir
+    from eahrl.experiments.reproduce import make_plan
 
-    plan = SimpleNamespace(algos=("eahrl", "sac"), seeds=(0, 1))
+    plan = make_plan("smoke", 2, False, only=("eahrl", "sac"))
     for algo, seed in [("eahrl", 0), ("eahrl", 1), ("sac", 0), ("sac", 1), ("planner", None)]:
         for env in TEST_ENVS:
             missions = {"eahrl": ["success", "success", "obstacle", "timeout"],
@@ -209,8 +209,9 @@ def test_report_draws_the_failure_causes_from_eval_files(tmp_path):
 def test_report_copes_with_only_old_eval_files(tmp_path):
     from eahrl.experiments import report
     from eahrl.experiments.protocol import TEST_ENVS, eval_dir
+    from eahrl.experiments.reproduce import make_plan
 
-    plan = SimpleNamespace(algos=("sac",), seeds=(0,))
+    plan = make_plan("smoke", 1, False, only=("sac",))
     for algo, seed in [("sac", 0), ("planner", None)]:
         for env in TEST_ENVS:
             io.write_json(eval_dir(tmp_path, algo, seed) / f"{env}.json",

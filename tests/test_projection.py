@@ -21,8 +21,18 @@ from eahrl.experiments.projection import (
     schedule,
     steps_for_episodes,
 )
-from eahrl.experiments.protocol import ALGOS, EVAL_ENVS, VARIANTS, Budget, run_dir
+from eahrl.experiments.protocol import (
+    RECHARGE_ENVS,
+    TEST_ENVS,
+    VARIANTS,
+    Budget,
+    protocol_algos,
+    run_dir,
+)
 from eahrl.experiments.reproduce import make_plan
+
+ALGOS = protocol_algos()
+EVAL_ENVS = TEST_ENVS + RECHARGE_ENVS  # what every plan's evaluation units fly
 
 runner = CliRunner()
 ROWS = [(10, 1000), (20, 2000), (30, 4000), (40, 6000), (50, 8000)]  # (episodes, global_step)

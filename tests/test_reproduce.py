@@ -13,9 +13,9 @@ from typer.testing import CliRunner
 
 from eahrl.cli import app
 from eahrl.experiments.protocol import TEST_ENVS
-from eahrl.experiments.reproduce import ALGOS, VARIANTS
+from eahrl.experiments.reproduce import VARIANTS, protocol_algos
 
-ROWS = ALGOS + tuple(VARIANTS)  # the four and the governor row
+ROWS = protocol_algos() + tuple(VARIANTS)  # the four and the governor row
 
 runner = CliRunner()
 SMOKE_SEEDS = ("--seeds", "1")
@@ -61,7 +61,7 @@ def test_only_picks_rows_in_the_protocols_order():
     # the evaluation units fly the plan's missions, not the named budget's
     plan = make_plan("small", 1, False, only=("eahrl",), test_missions=200)
     assert plan.budget.test_missions == 200 and plan.budget.episodes == 1500
-    assert {task.args[-1] for task in plan.eval_tasks(Path("out"))} == {200}
+    assert {unit.args[-1] for unit in plan.eval_units(Path("out"))} == {200}
     with pytest.raises(ValueError, match="--test-missions"):
         make_plan("small", 1, False, test_missions=0)
 
@@ -80,13 +80,13 @@ def test_every_row_has_a_colour_of_its_own():
 def test_each_agent_is_evaluated_as_soon_as_it_is_trained():
     from eahrl.experiments.reproduce import _take_ready, make_plan
 
-    pending = make_plan("paper", 2, False, only=("eahrl", "sac")).tasks(Path("out"))
+    pending = make_plan("paper", 2, False, only=("eahrl", "sac")).units(Path("out"))
     done = set()
     order = []
-    while (task := _take_ready(pending, done)) is not None:
-        order.append(task.name)
-        if task.name.startswith("train"):  # one worker: each unit ends before the next
-            done.add(task.name)
+    while (unit := _take_ready(pending, done)) is not None:
+        order.append(unit.name)
+        if unit.name.startswith("train"):  # one worker: each unit ends before the next
+            done.add(unit.name)
     assert order[:3] == ["eval planner", "train eahrl seed 0", "eval eahrl seed 0"]
     for name in order:
         if name.startswith("train"):
@@ -161,3 +161,52 @@ def test_ablation_table_reads_each_rows_evaluations(tmp_path):
 def _md_rows_text(text: str) -> list[list[str]]:
     lines = [line for line in text.splitlines() if line.startswith("|")]
     return [[c.strip() for c in line.strip("|").split("|")] for line in lines]
+
+
+def test_the_report_takes_any_number_of_test_environments(tmp_path):
+    """The whole report of a smoke plan with a fifth test environment, from made-up files:
+    its Table 6 rows, ablation columns, energy bars and mission figures follow the plan's
+    environments; the paper's numbers stay with E1-E4."""
+    from dataclasses import replace
+
+    from eahrl import io
+    from eahrl.experiments import report
+    from eahrl.experiments.reproduce import eval_dir, make_plan, run_dir
+
+    plan = make_plan("smoke", 1, False, only=("eahrl", "sac", "eahrl_no_her"))
+    plan = replace(plan, test_envs=(*TEST_ENVS, "E5"))
+    assert plan.eval_envs == ("E1", "E2", "E3", "E4", "E5", "recharge")
+    metrics = {"episodes": 10, "success_rate": 0.5, "collision_rate": 0.5,
+               "depletion_rate": 0.0, "avg_reward": 1.0, "energy_per_delivery_wh": 1.0}
+    for algo in plan.algos:
+        points = report.algo_points(plan, algo)
+        io.write_json(run_dir(tmp_path, algo, 0) / "summary.json", {
+            "episodes": points[-1], "per_seed": {"0": {
+                "evaluations": [{"at_episodes": p, "metrics": metrics} for p in points[:-1]],
+                "final": metrics}}})
+        io.write_text(run_dir(tmp_path, algo, 0) / "metrics.csv",
+                      "episodes,charts/episodes_in_chunk,charts/episodic_return,"
+                      "charts/success_rate\n1,1,-3.0,0.0\n2,1,-2.0,0.5\n")
+    for algo, seed in [(a, 0) for a in plan.algos] + [("planner", None)]:
+        for env in plan.eval_envs:
+            io.write_json(eval_dir(tmp_path, algo, seed) / f"{env}.json", metrics)
+    for number, env in enumerate(plan.test_envs, start=8):  # kept, not flown
+        (tmp_path / f"fig{number}_mission_{env}.png").write_bytes(b"png")
+        (tmp_path / f"fig{number}_mission_{env}.json").write_text("{}")
+
+    written = report.write_all(tmp_path, plan, [], command="eahrl reproduce (test)",
+                               backend="local", jobs=1, wall_s=1.0, log=lambda line: None)
+    assert "fig12_mission_E5.png" in written and "energy_vs_planner.png" in written
+    table6 = _csv(tmp_path / "table6.csv")
+    assert {r["env"] for r in table6} == set(plan.test_envs)
+    e5 = [r for r in table6 if r["env"] == "E5"]
+    assert e5 and all(r["paper"] == "n/a" for r in e5)  # the paper has no fifth environment
+    assert {r["paper"] for r in table6 if (r["env"], r["algo"], r["metric"])
+            == ("E4", "eahrl", "success_rate")} == {"89.4"}
+    ablations = (tmp_path / "ablations.md").read_text()
+    assert "| row | E1 | E2 | E3 | E4 | E5 | mean E1-E5 | against the full method |" in ablations
+    text = (tmp_path / "report.md").read_text()
+    assert "test environments: E1, E2, E3, E4, E5;" in text
+    assert "- Fig. 12, a mission of E5 flown by the proposed agent (seed 0): " \
+           "![](fig12_mission_E5.png)" in text
+    assert {row[1] for row in _md_rows(tmp_path / "table6.md")[2:]} == set(plan.test_envs)

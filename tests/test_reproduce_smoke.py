@@ -25,7 +25,7 @@ from test_reproduce import FIGURES, ROWS, SMOKE_SEEDS, _csv, _md_rows, runner
 
 from eahrl.cli import app
 from eahrl.experiments.protocol import RECHARGE_ENVS, TEST_ENVS
-from eahrl.experiments.reproduce import ALGOS, run_dir
+from eahrl.experiments.reproduce import protocol_algos, run_dir
 
 pytestmark = pytest.mark.learning
 
@@ -120,7 +120,7 @@ def test_second_call_keeps_everything(smoke):
     assert wall < 120, f"a call with nothing to do took {wall:.0f} s"
 
 
-@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("algo", protocol_algos())
 def test_export_round_trip_same_actions(smoke, tmp_path, algo):
     """The shipped format (actor parameters only) flies exactly as the training checkpoint."""
     import jax

@@ -104,7 +104,7 @@ def test_resume_without_checkpoint_is_refused(tmp_path):
 
 
 def test_sac_benchmark_reports_throughput_bare_update_and_curve():
-    from eahrl.rl.bench import run_sac_benchmark
+    from eahrl.bench.sac import run_sac_benchmark
 
     r = run_sac_benchmark("pendulum", steps=200, chunk_steps=100, sac=SMALL)
     assert r["steps"] == 200 and r["steps_per_s"] > 0
@@ -130,7 +130,7 @@ def test_sac_benchmark_reports_throughput_bare_update_and_curve():
 def test_gymnasium_pendulum_scores_the_actor_from_the_peers_starts():
     import gymnasium as gym
 
-    from eahrl.rl.bench import gymnasium_pendulum_returns
+    from eahrl.bench.sac import gymnasium_pendulum_returns
     from eahrl.rl.sac import SAC
 
     sac = SAC(SMALL, obs_dim=3, action_dim=1)

@@ -10,6 +10,11 @@ reproduction budget) reach each algorithm's config through its :attr:`Algorithm.
 the config fields they set. An option an algorithm does not list is refused with one line,
 never silently dropped. Any field, listed or not, is reachable as ``--set path=value``
 (:mod:`eahrl.agents.settings`).
+
+A record also says what the programs around training need of its algorithm: the SAC levels its
+loop updates (:attr:`Algorithm.update_levels`, which ``eahrl bench train`` times against their
+bare updates; the default reads a single-level :mod:`eahrl.rl.loop` trainer) and whether it is
+a row of the paper's protocol (:attr:`Algorithm.in_protocol`, the rows of ``eahrl reproduce``).
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from eahrl.agents import settings
 
 if TYPE_CHECKING:  # annotations only: the CLI reads SHARED_OPTIONS without importing JAX
     from eahrl.rl.driver import LoopConfig, Trainer
+    from eahrl.rl.sac import SAC
 
 SHARED_OPTIONS = {
     "hidden": "Hidden widths of every network, comma-separated.",
@@ -51,6 +57,24 @@ class Option:
 
 
 @dataclass(frozen=True)
+class UpdateLevel:
+    """One level of an algorithm's updates, as its loop runs them."""
+
+    name: str
+    """The level's name in the record's update counts (:attr:`Algorithm.updates`)."""
+    parts: tuple[tuple[SAC, int], ...]
+    """(network, batch size) of each SAC that one update of this level trains."""
+    counter: str
+    """The field of the loop's chunk sums that counts this level's updates."""
+
+
+def single_sac_level(trainer) -> tuple[UpdateLevel, ...]:
+    """The one level of a :func:`eahrl.rl.loop.make_train` trainer: its SAC, updated every
+    vector step (the level :attr:`Algorithm.updates` names ``SAC`` by default)."""
+    return (UpdateLevel("SAC", ((trainer.sac, trainer.config.sac.batch_size),), "updates"),)
+
+
+@dataclass(frozen=True)
 class Algorithm:
     name: str
     """Registry key and ``--algo`` value."""
@@ -71,6 +95,11 @@ class Algorithm:
     updates: Callable[[Any], Mapping[str, float]] | None = None
     """config -> gradient updates per vector step of each level it trains (the data
     protocol table of docs/reproduce.md); None: one SAC update per vector step."""
+    update_levels: Callable[[Trainer], tuple[UpdateLevel, ...]] = single_sac_level
+    """trainer -> the SAC levels its loop updates, one per key of :attr:`updates`, read from
+    the trainer's own networks (``eahrl bench train`` times each against its bare updates)."""
+    in_protocol: bool = True
+    """A row of the paper's protocol: ``eahrl reproduce`` trains and evaluates it."""
 
     def updates_per_vector_step(self, config) -> dict[str, float]:
         return dict(self.updates(config)) if self.updates else {"SAC": 1.0}

@@ -1,4 +1,5 @@
-"""What every command shares: one-line errors for bad input, and progress bars."""
+"""What every command shares: one-line errors for bad input, progress bars, and help that
+names what the registries hold."""
 
 from __future__ import annotations
 
@@ -9,6 +10,35 @@ import sys
 from collections.abc import Callable, Iterator
 
 import typer
+import typer.core
+
+
+def registry_names() -> dict[str, str]:
+    """What a command's help names from the registries: ``algorithms`` (the algorithm registry,
+    :mod:`eahrl.agents.registry`) and ``presets`` (the scenario presets,
+    :data:`eahrl.sim.scenarios.PRESETS`), each comma-separated."""
+    from eahrl.agents.registry import ALGORITHMS
+    from eahrl.sim.scenarios import PRESETS
+
+    return {"algorithms": ", ".join(ALGORITHMS), "presets": ", ".join(PRESETS)}
+
+
+class RegistryHelp(typer.core.TyperCommand):
+    """A command whose options' help says ``{algorithms}`` or ``{presets}``, filled in from
+    :func:`registry_names` when the help is printed: the registries import JAX and every
+    agent, which no other use of the command line should wait for."""
+
+    def format_help(self, ctx, formatter):
+        if not hasattr(self, "_templates"):  # kept: the registries may grow between two helps
+            self._templates = {param.name: getattr(param, "help", None) for param in self.params}
+        names = registry_names()
+        for param in self.params:
+            text = self._templates[param.name]
+            if text:
+                for key, value in names.items():
+                    text = text.replace("{" + key + "}", value)
+                param.help = text
+        return super().format_help(ctx, formatter)
 
 
 def echo_json(data) -> None:

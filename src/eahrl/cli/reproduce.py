@@ -60,9 +60,9 @@ def register(app: typer.Typer) -> None:
             "--json", help="With --dry-run: print the projection as JSON (a run always "
                            "prints JSON).")] = False,
     ) -> None:
-        """Train the four algorithms and the governor row on the `train` scenario, evaluate
-        every final agent and the planner on E1-E4, and write Tables 5 and 6, the figures and
-        report.md.
+        """Train the protocol's algorithms (the paper's four) and the governor row on the
+        `train` scenario, evaluate every final agent and the planner on E1-E4, and write
+        Tables 5 and 6, the figures and report.md.
 
         Resumable: run the same command again after an interruption; finished runs and
         evaluations are kept.

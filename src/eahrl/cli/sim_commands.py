@@ -9,10 +9,10 @@ from typing import Annotated
 import typer
 
 from eahrl.agents.settings import flight_settings_text
-from eahrl.cli.common import check_between, echo_json, fail_cleanly, progress_bar
+from eahrl.cli.common import RegistryHelp, check_between, echo_json, fail_cleanly, progress_bar
 
 ScenarioOpt = Annotated[str, typer.Option(
-    "--scenario", "-s", help="Preset (train, E1, E2, E3, E4) or a TOML scenario file.")]
+    "--scenario", "-s", help="Preset ({presets}) or a TOML scenario file.")]
 PolicyOpt = Annotated[str, typer.Option(
     "--policy", "-p", help="Who flies: planner (classical reference) or random.")]
 
@@ -67,7 +67,7 @@ def register(app: typer.Typer) -> None:
 
     register_bench(bench)  # `bench sac` lives with the training commands
 
-    @app.command()
+    @app.command(cls=RegistryHelp)
     @fail_cleanly
     def demo(
         out: Annotated[Path, typer.Option(help="Folder for the figure and metrics.")] = Path(
@@ -114,7 +114,7 @@ def register(app: typer.Typer) -> None:
                    f"{summary['mean_energy_wh']:.2f} Wh, {summary['mean_path_length_m']:.0f} m; "
                    f"wrote {out / 'mission.png'} and {out / 'metrics.json'}")
 
-    @app.command()
+    @app.command(cls=RegistryHelp)
     @fail_cleanly
     def render(
         scenario: ScenarioOpt = "E1",
@@ -141,7 +141,7 @@ def register(app: typer.Typer) -> None:
         else:
             typer.echo(f"{summary['outcome']}; wrote {out}")
 
-    @app.command()
+    @app.command(cls=RegistryHelp)
     @fail_cleanly
     def evaluate(
         policy: PolicyOpt = "planner",
@@ -193,7 +193,7 @@ def register(app: typer.Typer) -> None:
             for line in describe_ends(result):
                 typer.echo(line)
 
-    @bench.command("env")
+    @bench.command("env", cls=RegistryHelp)
     @fail_cleanly
     def bench_env(
         scenario: ScenarioOpt = "train",
@@ -208,7 +208,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Steps per second of the batched JAX core (vmapped, in a jitted scan, random actions)
         against one Gymnasium env stepped from Python."""
-        from eahrl.bench.env_bench import run_env_benchmark
+        from eahrl.bench.env import run_env_benchmark
 
         try:
             sizes = [int(b) for b in batch_sizes.split(",") if b.strip()]

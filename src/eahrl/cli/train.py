@@ -11,10 +11,9 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-import typer.core
 
 from eahrl.agents.algorithm import SHARED_OPTIONS as SHARED
-from eahrl.cli.common import echo_json, fail_cleanly
+from eahrl.cli.common import RegistryHelp, echo_json, fail_cleanly
 
 MAX_SEEDS = 256  # seeds trained at once, each with its own replay buffer in memory
 
@@ -175,7 +174,7 @@ def _algorithms_help() -> str:
     return "\n".join(lines)
 
 
-class _TrainCommand(typer.core.TyperCommand):
+class _TrainCommand(RegistryHelp):
     """Its epilog lists the registry's algorithms, built only when help is asked for (the
     registry imports JAX and every agent)."""
 
@@ -198,11 +197,11 @@ def register(app: typer.Typer) -> None:
     def train(
         ctx: typer.Context,
         algo: Annotated[str, typer.Option(
-            help="Algorithm from the registry (listed below): eahrl, hac, sac, sac_her.")]
+            help="Algorithm from the registry (listed below): {algorithms}.")]
         = "sac",
         scenario: Annotated[str, typer.Option(
             "--scenario", "-s",
-            help="Preset (train, E1..E4), a TOML scenario file, or a toy: pendulum, pointgoal."
+            help="Preset ({presets}), a TOML scenario file, or a toy: pendulum, pointgoal."
         )] = "train",
         episodes: Annotated[int | None, typer.Option(help="Episodes per seed.")] = None,
         steps: Annotated[int | None, typer.Option(
@@ -353,13 +352,13 @@ def register_bench(bench: typer.Typer) -> None:
     """`eahrl bench sac` and `eahrl bench train` (added to the `bench` group that
     sim_commands creates)."""
 
-    @bench.command("train")
+    @bench.command("train", cls=RegistryHelp)
     @fail_cleanly
     def bench_train(
         algo: Annotated[str, typer.Option(
-            help="Algorithm from the registry: eahrl, hac, sac, sac_her.")] = "sac",
+            help="Algorithm from the registry: {algorithms}.")] = "sac",
         scenario: Annotated[str, typer.Option(
-            "--scenario", "-s", help="Preset (train, E1..E4), a TOML scenario file, or a toy "
+            "--scenario", "-s", help="Preset ({presets}), a TOML scenario file, or a toy "
                                      "(pendulum, pointgoal).")] = "train",
         n_envs: Annotated[int, typer.Option(help="Environments per seed (lanes).")] = 4,
         chunks: Annotated[int, typer.Option(
@@ -400,7 +399,7 @@ def register_bench(bench: typer.Typer) -> None:
         check_between("--seed", seed, 0, SEED_LIMIT - 1)
         if buffer_size is not None:
             check_between("--buffer-size", buffer_size, 1, 2**31 - 1)
-        from eahrl.experiments.train_bench import run_train_benchmark, summary_table
+        from eahrl.bench.train import run_train_benchmark, summary_table
 
         def say(line: str) -> None:
             if not quiet:
@@ -438,8 +437,8 @@ def register_bench(bench: typer.Typer) -> None:
         """SAC training throughput (paper hyperparameters, one update per step) and return,
         with the bare jitted update timed between the loop's chunks."""
 
+        from eahrl.bench.sac import pendulum_sac_config, run_sac_benchmark
         from eahrl.cli.common import check_between
-        from eahrl.rl.bench import pendulum_sac_config, run_sac_benchmark
         from eahrl.rl.driver import COUNT_LIMIT
         from eahrl.sim.core import SEED_LIMIT
 

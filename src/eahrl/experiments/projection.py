@@ -36,7 +36,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from eahrl.experiments.protocol import EVAL_ENVS, LOOP_SETTINGS, Budget, base_algo, run_dir
+from eahrl.experiments.protocol import LOOP_SETTINGS, Budget, base_algo, run_dir
 from eahrl.experiments.reproduce import Plan
 
 TAIL_FRACTION = 0.2
@@ -144,7 +144,7 @@ def measure_bench(plan: Plan, log: Callable[[str], None] = lambda line: None,
                   chunks: int = MEASURE_CHUNKS) -> dict[str, BenchFigures]:
     """Run a short `eahrl bench train` of every base algorithm at the budget's own settings
     (lanes, chunk length, buffer, missions per evaluation), so no figure needs scaling."""
-    from eahrl.experiments.train_bench import run_train_benchmark
+    from eahrl.bench.train import run_train_benchmark
 
     bench = {}
     for algo in base_algos(plan):
@@ -266,7 +266,7 @@ def train_row(algo: str, seed: int, budget: Budget, bench: BenchFigures,
 
 
 def eval_row(algo: str, seed: int | None, budget: Budget, bench: BenchFigures | None,
-             envs: Sequence[str] = EVAL_ENVS) -> dict:
+             envs: Sequence[str]) -> dict:
     """The evaluation unit of ``algo`` flying ``envs`` (those whose files are missing)."""
     missions = budget.test_missions
     # the rollout compiles once per agent: the environments differ in values, not shapes
@@ -277,13 +277,14 @@ def eval_row(algo: str, seed: int | None, budget: Budget, bench: BenchFigures | 
             "seconds": seconds, "status": "to run" if envs else "kept"}
 
 
-def _eval_todo(out: Path | None, algo: str, seed: int | None) -> tuple[str, ...]:
-    """The test environments ``eahrl reproduce`` would still fly for this unit (read only)."""
+def _eval_todo(plan: Plan, out: Path | None, algo: str, seed: int | None) -> tuple[str, ...]:
+    """The environments of ``plan`` that ``eahrl reproduce`` would still fly for this unit
+    (read only)."""
     if out is None:
-        return EVAL_ENVS
+        return plan.eval_envs
     folder = Path(out) / "eval" / algo
     folder = folder if seed is None else folder / f"seed{seed}"
-    return tuple(env for env in EVAL_ENVS if not (folder / f"{env}.json").is_file())
+    return tuple(env for env in plan.eval_envs if not (folder / f"{env}.json").is_file())
 
 
 def project(plan: Plan, bench: dict[str, BenchFigures], reference: Path | None, jobs: int,
@@ -329,9 +330,10 @@ def project(plan: Plan, bench: dict[str, BenchFigures], reference: Path | None, 
             row = train_row(a, s, budget, bench[base_algo(a)], steps[a])
             kept = out is not None and (run_dir(out, a, s) / "summary.json").is_file()
             units.append(dict(row, status="kept", seconds=0.0) if kept else row)
-    units += [eval_row(a, s, budget, bench[base_algo(a)], _eval_todo(out, a, s))
+    units += [eval_row(a, s, budget, bench[base_algo(a)], _eval_todo(plan, out, a, s))
               for a in plan.algos for s in plan.seeds]
-    units.append(eval_row("planner", None, budget, None, _eval_todo(out, "planner", None)))
+    units.append(eval_row("planner", None, budget, None,
+                          _eval_todo(plan, out, "planner", None)))
     notes.append("planner: no bench figure; its evaluation unit is not in the totals")
 
     def phase(kind: str) -> list[float]:

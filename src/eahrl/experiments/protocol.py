@@ -3,8 +3,9 @@ where each unit's files go, and the ``eahrl train`` command that makes each run.
 
 Both :mod:`~eahrl.experiments.reproduce` (which runs the units) and
 :mod:`~eahrl.experiments.report` (which reads their files) take it from here. Algorithms come
-from the registry (:mod:`eahrl.agents.registry`); an ablation is a registered algorithm with
-config overrides (``--set`` assignments), a budget is loop settings plus shared options.
+from the registry (:mod:`eahrl.agents.registry`: its records with ``in_protocol``, read when a
+plan is made); an ablation is a registered algorithm with config overrides (``--set``
+assignments), a budget is loop settings plus shared options.
 """
 
 from __future__ import annotations
@@ -14,8 +15,11 @@ from pathlib import Path
 
 from eahrl.agents.registry import ALGORITHMS, get_algorithm
 
-ALGOS = tuple(ALGORITHMS)
-"""The paper's four algorithms: the proposed EA-HRL, HAC + SAC, flat SAC, SAC + HER."""
+
+def protocol_algos() -> tuple[str, ...]:
+    """The protocol's algorithms: the registry's records with ``in_protocol``, in its order
+    (the paper's four: the proposed EA-HRL, HAC + SAC, flat SAC, SAC + HER)."""
+    return tuple(name for name, algorithm in ALGORITHMS.items() if algorithm.in_protocol)
 
 
 @dataclass(frozen=True)
@@ -52,10 +56,10 @@ VARIANTS = {
 row in every reproduction beside the four algorithms (on the same ``train`` scenario)."""
 EXTENSIONS = {**ABLATIONS, **VARIANTS}
 TEST_ENVS = ("E1", "E2", "E3", "E4")
+"""The paper's test environments: a plan's own (``Plan.test_envs``) unless it names others."""
 RECHARGE_ENVS = ("recharge",)
 """Evaluated beside E1-E4: missions that need a recharge (5 x 75 g, half charge),
 which the paper's tests never do. Its own table; no paper figures."""
-EVAL_ENVS = TEST_ENVS + RECHARGE_ENVS
 TEST_SEED = 0
 """Seed of the first test mission: every agent and the planner fly the same missions, and
 ``eahrl evaluate --scenario E1 --episodes N --seed 0`` flies them again."""
@@ -150,12 +154,13 @@ BUDGETS: dict[str, Budget] = {
 }
 
 
-def data_protocol(budget: Budget, algos=ALGOS) -> list[dict]:
-    """What each algorithm trains on under ``budget``: episodes, environments per seed,
-    gradient updates per environment step of each level, and the random warm-up in
-    environment steps (the table of docs/reproduce.md, printed in the report)."""
+def data_protocol(budget: Budget, algos: tuple[str, ...] | None = None) -> list[dict]:
+    """What each algorithm (default: :func:`protocol_algos`) trains on under ``budget``:
+    episodes, environments per seed, gradient updates per environment step of each level, and
+    the random warm-up in environment steps (the table of docs/reproduce.md, printed in the
+    report)."""
     rows = []
-    for algo in algos:
+    for algo in protocol_algos() if algos is None else algos:
         settings = budget.settings(algo)
         algorithm = get_algorithm(base_algo(algo))
         config = algorithm.build_config({"learning_starts": settings["learning_starts"]},

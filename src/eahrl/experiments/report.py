@@ -27,16 +27,14 @@ import numpy as np
 from eahrl import io
 from eahrl.experiments.protocol import (
     ABLATIONS,
-    ALGOS,
-    EVAL_ENVS,
     EXTENSIONS,
     RECHARGE_ENVS,
-    TEST_ENVS,
     TEST_SEED,
     data_protocol,
     eval_dir,
     label,
     paper_point,
+    protocol_algos,
     run_dir,
 )
 
@@ -48,7 +46,7 @@ PALETTE = ("tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:
 
 def color(algo: str) -> str:
     """One color per algorithm and ablation, in the protocol's order; the planner gray."""
-    names = ALGOS + tuple(EXTENSIONS)
+    names = protocol_algos() + tuple(EXTENSIONS)
     return PALETTE[names.index(algo) % len(PALETTE)] if algo in names else "tab:gray"
 
 
@@ -64,6 +62,7 @@ PAPER_TABLE5 = {
                 "collision_rate": {2000: 24.2, 5000: 17.4, 10000: 9.3}},
 }
 # Paper Table 6: success and collision rate (percent) and average reward, per environment.
+PAPER_ENVS = ("E1", "E2", "E3", "E4")  # the columns of each PAPER_TABLE6 row
 PAPER_TABLE6 = {
     "success_rate": {"eahrl": (90.1, 95.3, 93.6, 89.4), "sac": (59.2, 64.1, 61.7, 55.4),
                      "hac": (81.1, 85.5, 82.2, 76.6), "sac_her": (75.4, 82.2, 79.7, 71.2)},
@@ -72,6 +71,19 @@ PAPER_TABLE6 = {
     "avg_reward": {"eahrl": (26.7, 28.43, 46.48, 62.32), "sac": (15.90, 18.21, 30.78, 38.51),
                    "hac": (24.33, 25.61, 41.50, 56.62), "sac_her": (21.37, 23.25, 39.15, 54.14)},
 }
+
+
+def paper_table6(metric: str, algo: str, env: str) -> float | None:
+    """The paper's Table 6 value of ``algo`` on ``env`` (None: the paper has none)."""
+    row = PAPER_TABLE6.get(metric, {}).get(algo)
+    return None if row is None or env not in PAPER_ENVS else row[PAPER_ENVS.index(env)]
+
+
+def envs_span(envs) -> str:
+    """How the text names a plan's test environments together: ``E1-E4``."""
+    return envs[0] if len(envs) == 1 else f"{envs[0]}-{envs[-1]}"
+
+
 TABLE5_METRICS = ("success_rate", "collision_rate")
 TABLE6_METRICS = ("success_rate", "collision_rate", "depletion_rate", "avg_reward",
                   "energy_per_delivery_wh", "energy_vs_planner")
@@ -157,7 +169,7 @@ def load_evals(out: Path, plan) -> dict:
     evals = {}
     for algo, seeds in [(a, plan.seeds) for a in plan.algos] + [("planner", (None,))]:
         for seed in seeds:
-            for env in EVAL_ENVS:
+            for env in plan.eval_envs:
                 path = eval_dir(out, algo, seed) / f"{env}.json"
                 if not path.exists() and env in RECHARGE_ENVS:
                     continue  # evaluations older than the preset have none: its table says so
@@ -244,7 +256,7 @@ def table6(out: Path, plan, evals: dict) -> dict:
     algos = list(plan.algos) + ["planner"]
     rows, md_rows = [], []
     for metric in TABLE6_METRICS:
-        for j, env in enumerate(TEST_ENVS):
+        for env in plan.test_envs:
             planner = evals["planner"][None][env]
             planner_energy = planner.get("energy_per_delivery_wh")
             md = [METRIC_LABELS[metric], env]
@@ -256,8 +268,7 @@ def table6(out: Path, plan, evals: dict) -> dict:
                           "ci_low": ci[0], "ci_high": ci[1], "n": 0 if value is None else 1}
                 else:
                     st = seed_stats(_per_seed_values(evals, algo, env, metric, planner_energy))
-                paper_row = PAPER_TABLE6.get(metric, {}).get(algo)
-                paper = None if paper_row is None else paper_row[j]
+                paper = paper_table6(metric, algo, env)
                 rows.append({"metric": metric, "env": env, "algo": algo,
                              "mean": _csv_number(st["mean"]),
                              "ci95_low": _csv_number(st["ci_low"]),
@@ -291,18 +302,20 @@ ABLATION_METRICS = ("success_rate", "collision_rate", "depletion_rate", "energy_
 
 def ablation_table(out: Path, plan, evals: dict) -> str | None:
     """What each part of the proposed method buys: per ablation row, success,
-    collisions, depletions and energy against the planner on each of E1-E4 (mean over seeds),
-    their mean over the four, and that mean's difference from the full method's. None when
-    the plan has no ablation rows or no full ``eahrl`` row to compare them with."""
+    collisions, depletions and energy against the planner on each test environment of the plan
+    (mean over seeds), their mean over them, and that mean's difference from the full
+    method's. None when the plan has no ablation rows or no full ``eahrl`` row to compare them
+    with."""
     rows_in = [a for a in plan.algos if a in ABLATIONS]
     if not rows_in or "eahrl" not in plan.algos:
         return None
+    envs, span = plan.test_envs, envs_span(plan.test_envs)
     csv_rows, sections = [], []
     for metric in ABLATION_METRICS:
         means = {}
         for algo in ["eahrl", *rows_in]:
             means[algo] = []
-            for env in TEST_ENVS:
+            for env in envs:
                 planner_energy = evals["planner"][None][env].get("energy_per_delivery_wh")
                 st = seed_stats(_per_seed_values(evals, algo, env, metric, planner_energy))
                 means[algo].append(st["mean"])
@@ -320,16 +333,16 @@ def ablation_table(out: Path, plan, evals: dict) -> str | None:
             md_rows.append([label(algo), *(_fmt(v, metric in PERCENT) for v in values),
                             _fmt(mean, metric in PERCENT), delta])
         sections.append(f"### {METRIC_LABELS[metric]}\n\n" + _md_table(
-            ["row", *TEST_ENVS, "mean E1-E4", "against the full method"], md_rows))
+            ["row", *envs, f"mean {span}", "against the full method"], md_rows))
     _write_csv(out / "ablations.csv", csv_rows)
     changes = "\n".join(f"- {label(a)}: `{' '.join('--set ' + s for s in ABLATIONS[a].sets)}`"
                         for a in rows_in)
     text = (f"# Ablations: what each part of the proposed method buys\n\n"
             f"Each row is the proposed method (`eahrl`, trained as in Table 5) with one change, "
-            f"evaluated on {plan.budget.test_missions} seeded missions of each of E1-E4; mean "
+            f"evaluated on {plan.budget.test_missions} seeded missions of each of {span}; mean "
             f"over {len(plan.seeds)} seeds (per-seed intervals are in ablations.csv). Rates in "
             f"percent; energy over the planner's on the same missions. The last column is the "
-            f"row's mean over E1-E4 minus the full method's.\n\n{changes}\n\n"
+            f"row's mean over {span} minus the full method's.\n\n{changes}\n\n"
             + "\n".join(sections))
     io.write_text(out / "ablations.md", text)
     return text
@@ -380,7 +393,7 @@ def end_cause_shares(plan, evals: dict) -> tuple[dict, list[str]]:
     from eahrl.evaluation import END_CAUSES
 
     shares, notes = {}, []
-    for env in TEST_ENVS:
+    for env in plan.test_envs:
         shares[env] = {}
         for algo in list(plan.algos) + ["planner"]:
             kept = []
@@ -527,13 +540,13 @@ def energy_figure(out: Path, plan, evals: dict) -> str:
     width = 0.8 / len(plan.algos)
     for k, algo in enumerate(plan.algos):
         means, lows, highs = [], [], []
-        for env in TEST_ENVS:
+        for env in plan.test_envs:
             planner = evals["planner"][None][env].get("energy_per_delivery_wh")
             st = seed_stats(_per_seed_values(evals, algo, env, "energy_vs_planner", planner))
             means.append(st["mean"])
             lows.append(st["mean"] - st["ci_low"])
             highs.append(st["ci_high"] - st["mean"])
-        x = np.arange(len(TEST_ENVS)) + (k - (len(plan.algos) - 1) / 2) * width
+        x = np.arange(len(plan.test_envs)) + (k - (len(plan.algos) - 1) / 2) * width
         ax.bar(x, np.nan_to_num(means), width, yerr=[np.nan_to_num(lows), np.nan_to_num(highs)],
                color=color(algo), label=label(algo), capsize=2)
         for xi, m in zip(x, means, strict=True):
@@ -541,7 +554,7 @@ def energy_figure(out: Path, plan, evals: dict) -> str:
                 ax.text(xi, 0.02, "n/a", ha="center", fontsize=7, rotation=90)
     ax.axhline(1.0, color="k", lw=1, ls="--", label="planner")
     ax.axhline(1.25, color="k", lw=0.8, ls=":", label="1.25 × planner")
-    ax.set_xticks(np.arange(len(TEST_ENVS)), TEST_ENVS)
+    ax.set_xticks(np.arange(len(plan.test_envs)), plan.test_envs)
     ax.set_ylabel("energy per delivery / planner's")
     ax.set_title("energy of each algorithm relative to the planner", fontsize=10)
     # outside the axes, on the right: a legend inside would hide some of the bars
@@ -550,15 +563,19 @@ def energy_figure(out: Path, plan, evals: dict) -> str:
     return _save(fig, out / "energy_vs_planner.png")
 
 
+FIRST_MISSION_FIGURE = 8  # the paper's Fig. 8 is E1's mission, Fig. 11 E4's
+
+
 def mission_figures(out: Path, plan, log) -> list[str]:
-    """Figs. 8-11: one mission (seed TEST_SEED) of each test environment flown by the
-    proposed agent of the first seed. Kept when present: flying needs a compilation."""
+    """Figs. 8-11 (8 onwards, one per test environment of the plan): one mission (seed
+    TEST_SEED) of each test environment flown by the proposed agent of the first seed. Kept
+    when present: flying needs a compilation."""
     from eahrl.agents.loading import load_agent
     from eahrl.viz.flight import fly_and_draw
 
     algo = plan.algos[0]  # the proposed method, first in the registry
     written, policy = [], None
-    for number, env in zip(range(8, 12), TEST_ENVS, strict=True):
+    for number, env in enumerate(plan.test_envs, start=FIRST_MISSION_FIGURE):
         name = f"fig{number}_mission_{env}.png"
         path, meta = out / name, out / f"fig{number}_mission_{env}.json"
         if not (path.exists() and meta.exists()):
@@ -643,7 +660,7 @@ def write_all(out: Path, plan, units: list[dict], command: str | None, backend: 
         "# Reproduction report", "",
         f"Command: `{command}`", "",
         f"Budget `{plan.budget_name}`; algorithms: {', '.join(plan.algos)}; seeds: "
-        f"{', '.join(map(str, plan.seeds))}; test environments: {', '.join(TEST_ENVS)}; "
+        f"{', '.join(map(str, plan.seeds))}; test environments: {', '.join(plan.test_envs)}; "
         f"backend `{backend}`, {jobs} job(s).", "",
         f"Wall time of this invocation: {wall_s:.0f} s (units this time: "
         f"{', '.join(sorted(done))}). Training wall time per run, as recorded by the last "
@@ -669,9 +686,9 @@ def write_all(out: Path, plan, units: list[dict], command: str | None, backend: 
         "- Energy relative to the planner: ![](energy_vs_planner.png)",
         "- Why the test missions ended, per environment and algorithm: "
         "![](failure_causes.png)",
-    ] + [f"- Fig. {8 + i}, a mission of {env} flown by the proposed agent (seed "
-         f"{plan.seeds[0]}): ![]({m})" for i, (env, m) in enumerate(zip(TEST_ENVS, missions,
-                                                                       strict=True))] + [
+    ] + [f"- Fig. {number}, a mission of {env} flown by the proposed agent (seed "
+         f"{plan.seeds[0]}): ![]({m})" for number, (env, m) in enumerate(
+             zip(plan.test_envs, missions, strict=True), start=FIRST_MISSION_FIGURE)] + [
         "", "## Software and machine", "",
         _md_table(["package", "version"], [[k, v] for k, v in versions().items()]),
         _md_table(["machine", "value"], [[k, str(v)] for k, v in machine().items()]),

@@ -5,9 +5,10 @@
 The unit of work is one training run per (algorithm, seed) on the ``train`` scenario, in
 ``OUT/runs/<algo>/seed<k>/`` — an ordinary ``eahrl train --seeds 1 --seed k`` run directory
 (``unit.json`` beside it holds the equivalent command) — then one evaluation unit per trained
-agent, which flies the same seeded missions of E1-E4 (``OUT/eval/<algo>/seed<k>/<env>.json``),
-and the planner once per environment (``OUT/eval/planner/<env>.json``). Units are independent,
-so they run one after the other in this process, in ``--jobs N`` processes, or as Ray tasks;
+agent, which flies the same seeded missions of the plan's test environments (E1-E4) and
+``recharge`` (``OUT/eval/<algo>/seed<k>/<env>.json``), and the planner once per environment
+(``OUT/eval/planner/<env>.json``). Units (:class:`Unit`) are independent, so they run one after
+the other in this process, in ``--jobs N`` processes, or as Ray tasks;
 trainings start longest first, each evaluation once its agent is trained. A unit's result
 depends only on its (algorithm, seed, budget) and on the number of cores its process had,
 which a budget with ``cpu_threads`` fixes by pinning each local worker to cores of its own
@@ -29,9 +30,9 @@ from pathlib import Path
 from eahrl import io
 from eahrl.experiments.protocol import (
     ABLATIONS,
-    ALGOS,
-    EVAL_ENVS,
     LOOP_SETTINGS,
+    RECHARGE_ENVS,
+    TEST_ENVS,
     TEST_SEED,
     TRAIN_COST,
     TRAIN_EVAL_SEED,
@@ -41,6 +42,7 @@ from eahrl.experiments.protocol import (
     base_algo,
     eval_dir,
     get_budget,
+    protocol_algos,
     run_dir,
     train_command,
 )
@@ -100,9 +102,11 @@ def train_unit(out: str, algo: str, seed: int, budget_name: str) -> dict:
             "wall_s": time.perf_counter() - started}
 
 
-def eval_unit(out: str, algo: str, seed: int | None, budget_name: str, missions: int) -> dict:
+def eval_unit(out: str, algo: str, seed: int | None, budget_name: str, envs: tuple[str, ...],
+              missions: int) -> dict:
     """Fly ``missions`` seeded missions (the plan's: the budget's or ``--test-missions``) of
-    each of E1-E4 and ``recharge`` with a trained agent (or the planner)."""
+    each of ``envs`` (the plan's: E1-E4 and ``recharge``) with a trained agent (or the
+    planner)."""
     from eahrl.evaluation import evaluate
     from eahrl.sim.scenarios import load_scenario
 
@@ -110,7 +114,7 @@ def eval_unit(out: str, algo: str, seed: int | None, budget_name: str, missions:
     name = _eval_name(algo, seed)
     folder = eval_dir(out, algo, seed)
     todo = []
-    for env in EVAL_ENVS:
+    for env in envs:
         path = folder / f"{env}.json"
         if path.exists():
             if json.loads(path.read_text()).get("episodes") != missions:
@@ -143,7 +147,7 @@ def eval_unit(out: str, algo: str, seed: int | None, budget_name: str, missions:
 
 
 @dataclass(frozen=True)
-class Task:
+class Unit:
     """One unit to run: ``fn(*args)``, once the unit named ``after`` (if any) has finished."""
 
     name: str
@@ -152,28 +156,28 @@ class Task:
     after: str | None = None
 
 
-def _take_ready(pending: list[Task], done: set[str]) -> Task | None:
-    """The first pending task whose prerequisite is done (the list is in priority order)."""
-    for i, task in enumerate(pending):
-        if task.after is None or task.after in done:
+def _take_ready(pending: list[Unit], done: set[str]) -> Unit | None:
+    """The first pending unit whose prerequisite is done (the list is in priority order)."""
+    for i, unit in enumerate(pending):
+        if unit.after is None or unit.after in done:
             return pending.pop(i)
     return None
 
 
-def _run_local(tasks: list[Task], jobs: int, log, cpu_threads: int | None = None) -> list[dict]:
-    """Run the tasks in their order, each as soon as its prerequisite is done and a worker is
-    free; with ``cpu_threads``, every task runs in a worker process pinned to that many cores of
+def _run_local(units: list[Unit], jobs: int, log, cpu_threads: int | None = None) -> list[dict]:
+    """Run the units in their order, each as soon as its prerequisite is done and a worker is
+    free; with ``cpu_threads``, every unit runs in a worker process pinned to that many cores of
     its own (also with one job: this process has already started JAX on all its cores)."""
-    pending, done, results = list(tasks), set(), []
+    pending, done, results = list(units), set(), []
 
-    def finish(task: Task, result: dict) -> None:
-        done.add(task.name)
+    def finish(unit: Unit, result: dict) -> None:
+        done.add(unit.name)
         results.append(result)
-        _log_result(log, len(results), len(tasks), result)
+        _log_result(log, len(results), len(units), result)
 
     if jobs == 1 and cpu_threads is None:
-        while (task := _take_ready(pending, done)) is not None:
-            finish(task, task.fn(*task.args))
+        while (unit := _take_ready(pending, done)) is not None:
+            finish(unit, unit.fn(*unit.args))
         return results
     import concurrent.futures as cf
     import multiprocessing
@@ -192,8 +196,8 @@ def _run_local(tasks: list[Task], jobs: int, log, cpu_threads: int | None = None
     with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=context, **pinning) as pool:
         running = {}
         while pending or running:
-            while len(running) < jobs and (task := _take_ready(pending, done)) is not None:
-                running[pool.submit(task.fn, *task.args)] = task
+            while len(running) < jobs and (unit := _take_ready(pending, done)) is not None:
+                running[pool.submit(unit.fn, *unit.args)] = unit
             if not running:
                 raise RuntimeError(f"units wait on units that never run: "
                                    f"{', '.join(t.name for t in pending)}")
@@ -203,18 +207,18 @@ def _run_local(tasks: list[Task], jobs: int, log, cpu_threads: int | None = None
     return results
 
 
-def _run_ray(tasks: list[Task], log) -> list[dict]:
+def _run_ray(units: list[Unit], log) -> list[dict]:
     import ray
 
-    remotes = {t.fn: ray.remote(num_cpus=1)(t.fn) for t in tasks}
+    remotes = {u.fn: ray.remote(num_cpus=1)(u.fn) for u in units}
     results = []
     # trainings first, then the evaluations (which read the trained agents)
-    for phase in ([t for t in tasks if t.after is None], [t for t in tasks if t.after]):
-        pending = [remotes[t.fn].remote(*t.args) for t in phase]
+    for phase in ([u for u in units if u.after is None], [u for u in units if u.after]):
+        pending = [remotes[u.fn].remote(*u.args) for u in phase]
         while pending:
             finished, pending = ray.wait(pending, num_returns=1)
             results.append(ray.get(finished[0]))
-            _log_result(log, len(results), len(tasks), results[-1])
+            _log_result(log, len(results), len(units), results[-1])
     return results
 
 
@@ -262,39 +266,46 @@ class Plan:
     budget: Budget
     algos: tuple[str, ...]
     seeds: tuple[int, ...]
+    test_envs: tuple[str, ...] = TEST_ENVS
+    """The test environments of the tables and figures (scenario presets or files)."""
+
+    @property
+    def eval_envs(self) -> tuple[str, ...]:
+        """Every environment each agent and the planner fly: the test ones and ``recharge``."""
+        return self.test_envs + RECHARGE_ENVS
 
     def train_command(self, algo: str, seed: int, out: Path) -> list[str]:
         return train_command(algo, seed, self.budget, out)
 
-    def units(self) -> list[tuple[str, int]]:
+    def runs(self) -> list[tuple[str, int]]:
         """Every (algorithm, seed) that is trained."""
         return [(a, s) for a in self.algos for s in self.seeds]
 
-    def train_tasks(self, out: Path) -> list[Task]:
+    def train_units(self, out: Path) -> list[Unit]:
         """The training units, longest first (:data:`TRAIN_COST`), so that no worker is left
         with a long unit after the others are done; among equals, every algorithm's first
         seed before any second one, so the later seeds find the first one's programs in the
         compilation cache."""
-        units = sorted(self.units(),
-                       key=lambda unit: (-TRAIN_COST.get(base_algo(unit[0]), 1.0), unit[1]))
-        return [Task(_train_name(a, s), train_unit, (str(out), a, s, self.budget_name))
-                for a, s in units]
+        runs = sorted(self.runs(),
+                      key=lambda run: (-TRAIN_COST.get(base_algo(run[0]), 1.0), run[1]))
+        return [Unit(_train_name(a, s), train_unit, (str(out), a, s, self.budget_name))
+                for a, s in runs]
 
-    def eval_tasks(self, out: Path) -> list[Task]:
+    def eval_units(self, out: Path) -> list[Unit]:
         """The evaluation units: each agent's after its training, the planner's any time."""
-        missions = self.budget.test_missions
-        return ([Task(_eval_name(a, s), eval_unit,
-                      (str(out), a, s, self.budget_name, missions), after=_train_name(a, s))
+        flown = (self.budget_name, self.eval_envs, self.budget.test_missions)
+        return ([Unit(_eval_name(a, s), eval_unit, (str(out), a, s, *flown),
+                      after=_train_name(a, s))
                  for a in self.algos for s in self.seeds]
-                + [Task(_eval_name("planner", None), eval_unit,
-                        (str(out), "planner", None, self.budget_name, missions))])
+                + [Unit(_eval_name("planner", None), eval_unit,
+                        (str(out), "planner", None, *flown))])
 
-    def tasks(self, out: Path) -> list[Task]:
+    def units(self, out: Path) -> list[Unit]:
         """Every unit in priority order: the evaluations before the trainings, so that each
         agent is evaluated as soon as it is trained (an evaluation waits for its training).
         A run stopped midway then has every finished agent's evaluation, which needs the
         agent's checkpoint, and results/ keeps no checkpoints. Ray runs them in two phases."""
-        return self.eval_tasks(out) + self.train_tasks(out)
+        return self.eval_units(out) + self.train_units(out)
 
 
 def _train_name(algo: str, seed: int) -> str:
@@ -307,9 +318,10 @@ def _eval_name(algo: str, seed: int | None) -> str:
 
 def make_plan(budget_name: str, seeds: int | None, ablations: bool,
               only: tuple[str, ...] | None = None, test_missions: int | None = None) -> Plan:
-    """The rows and seeds to train: the four algorithms and the variants, with the ablations
-    if asked; ``only`` picks rows by name instead (the ablation study trains ``eahrl`` and
-    its ablations alone), kept in the protocol's order so that the proposed method leads.
+    """The rows and seeds to train: the protocol's algorithms (:func:`protocol_algos`) and the
+    variants, with the ablations if asked; ``only`` picks rows by name instead (the ablation
+    study trains ``eahrl`` and its ablations alone), kept in the protocol's order so that the
+    proposed method leads.
     ``test_missions`` replaces the budget's missions per test environment."""
     budget = get_budget(budget_name)
     n = budget.seeds if seeds is None else seeds
@@ -319,7 +331,8 @@ def make_plan(budget_name: str, seeds: int | None, ablations: bool,
         if test_missions < 1:
             raise ValueError(f"--test-missions: must be at least 1, got {test_missions}")
         budget = replace(budget, test_missions=test_missions)
-    every = ALGOS + tuple(VARIANTS) + tuple(ABLATIONS)
+    algos = protocol_algos()
+    every = algos + tuple(VARIANTS) + tuple(ABLATIONS)
     if only is not None:
         unknown = [name for name in only if name not in every]
         if unknown or not only:
@@ -327,7 +340,7 @@ def make_plan(budget_name: str, seeds: int | None, ablations: bool,
                              f"(known: {', '.join(every)})")
         algos = tuple(name for name in every if name in only)
     else:
-        algos = ALGOS + tuple(VARIANTS) + (tuple(ABLATIONS) if ablations else ())
+        algos = algos + tuple(VARIANTS) + (tuple(ABLATIONS) if ablations else ())
     return Plan(budget_name, budget, algos, tuple(range(n)))
 
 
@@ -355,7 +368,7 @@ def check_out_dir(out: Path, plan: Plan | None = None) -> None:
         raise RunDirError(f"--out {out}: holds an `eahrl train` run ({', '.join(found)}), not a "
                           "reproduction; give a folder of its own (the reproduction's runs go "
                           "in OUT/runs)")
-    for algo, seed in () if plan is None else plan.units():
+    for algo, seed in () if plan is None else plan.runs():
         directory = run_dir(out, algo, seed)
         if (directory / "summary.json").exists() and (directory / "unit.json").exists():
             continue  # a finished unit is kept as it is, whatever lies beside it
@@ -384,14 +397,14 @@ def run_reproduce(budget_name: str, out: Path, seeds: int | None = None,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
 
-    tasks = plan.tasks(out)
+    units = plan.units(out)
 
     log(f"reproduce --budget {budget_name}: {len(plan.algos)} algorithms x "
         f"{len(plan.seeds)} seeds, {plan.budget.episodes} episodes each, then "
-        f"{plan.budget.test_missions} missions of each of {', '.join(EVAL_ENVS)}; "
+        f"{plan.budget.test_missions} missions of each of {', '.join(plan.eval_envs)}; "
         f"output in {out}")
-    units = (_run_ray(tasks, log) if backend == "ray"
-             else _run_local(tasks, jobs, log, plan.budget.cpu_threads))
+    results = (_run_ray(units, log) if backend == "ray"
+               else _run_local(units, jobs, log, plan.budget.cpu_threads))
     if backend == "ray":
         import ray
 
@@ -399,7 +412,7 @@ def run_reproduce(budget_name: str, out: Path, seeds: int | None = None,
     enable_compile_cache()
     log("tables, figures and report ...")
     wall = time.perf_counter() - started
-    written = report.write_all(out, plan, units, command=command, backend=backend, jobs=jobs,
+    written = report.write_all(out, plan, results, command=command, backend=backend, jobs=jobs,
                                wall_s=wall, log=log)
     return {"out": str(out), "budget": budget_name, "budget_settings": asdict(plan.budget),
             "wall_s": time.perf_counter() - started, "written": written}

@@ -9,9 +9,9 @@ One run measures, in one process:
   defaults, one seed, no checkpoints or evaluations), its init and chunk compiled ahead (the
   compile seconds apart), then ``chunks`` chunks: environment steps per second and the
   updates each level really ran per second (none in the warm-ups);
-- the bare updates of every level (:func:`update_levels`): a jitted scan of updates of that
-  level's networks, at its own batch and network size, on fixed random batches
-  (:func:`eahrl.rl.bench.bare_update_program`); a block per level after every chunk, as many
+- the bare updates of every level (the registry record's ``update_levels``): a jitted scan of
+  updates of that level's networks, at its own batch and network size, on fixed random batches
+  (:func:`eahrl.bench.updates.bare_update_program`); a block per level after every chunk, as many
   updates as the level runs per chunk once learning, so the loop and its ceiling see the same
   machine (a shared virtual machine's core speed drifts by 10-20 % within minutes);
 - ``loop_vs_bare``: the seconds the bare updates would take for the loop's own update counts
@@ -36,14 +36,14 @@ import os
 import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import jax
 import numpy as np
 
+from eahrl.agents.algorithm import UpdateLevel
 from eahrl.agents.registry import get_algorithm
-from eahrl.rl.bench import bare_update_program
+from eahrl.bench.updates import bare_update_program
 from eahrl.rl.cpu_threads import available_cores
 from eahrl.rl.driver import LoopConfig
 from eahrl.rl.programs import compile_seed_programs
@@ -72,46 +72,15 @@ def compile_seconds():
         jax.monitoring.unregister_event_duration_listener(listen)
 
 
-@dataclass(frozen=True)
-class Level:
-    """One level of an algorithm's updates, as its loop runs them."""
-
-    name: str
-    """The level's name in the registry's update counts (``Algorithm.updates``)."""
-    parts: tuple[tuple[SAC, int], ...]
-    """(network, batch size) of each SAC that one update of this level trains."""
-    counter: str
-    """The field of the loop's chunk sums that counts this level's updates."""
-
-
-def update_levels(trainer) -> tuple[Level, ...]:
-    """The SAC levels of a trainer, read from its own attributes (the networks its loop
-    updates and the chunk counter of each)."""
-    algo = trainer.algo
-    if algo in ("sac", "sac_her"):  # rl.loop.Trainer: one SAC, every vector step
-        return (Level("SAC", ((trainer.sac, trainer.config.sac.batch_size),), "updates"),)
-    if algo == "hac":
-        cfg = trainer.config
-        return (Level("low", ((trainer.low, cfg.low.batch_size),), "low_updates"),
-                Level("high", ((trainer.high, cfg.high.batch_size),), "high_updates"))
-    if algo == "eahrl":  # an HLC update trains the choice and the budget head on one sample
-        cfg, agents = trainer.config, trainer.agents
-        return (Level("LLC", ((agents.llc, cfg.llc.batch_size),), "llc_updates"),
-                Level("HLC", ((agents.hlc, cfg.hlc.batch_size),
-                              (agents.budget, cfg.hlc.batch_size)), "hlc_updates"))
-    raise ValueError(f"--algo {algo}: its networks are unknown to the bench; add them to "
-                     "eahrl.experiments.train_bench.update_levels")
-
-
-def chunk_updates(levels: Sequence[Level], per_step: Mapping[str, float],
+def chunk_updates(levels: Sequence[UpdateLevel], per_step: Mapping[str, float],
                   chunk_steps: int) -> dict[str, int]:
     """Updates each level runs in a chunk once learning: the size of its bare block."""
     return {lv.name: max(1, round(chunk_steps * per_step.get(lv.name, 1.0))) for lv in levels}
 
 
-def mix_groups(levels: Sequence[Level], per_step: Mapping[str, float], chunk_steps: int
+def mix_groups(levels: Sequence[UpdateLevel], per_step: Mapping[str, float], chunk_steps: int
                ) -> tuple[tuple[tuple[tuple[SAC, int], ...], int], ...] | None:
-    """The levels' updates of one chunk as :func:`eahrl.rl.bench.bare_mix_program` runs them
+    """The levels' updates of one chunk as :func:`eahrl.bench.updates.bare_mix_program` runs them
     interleaved: (groups of (parts, repeats), blocks), in the loop's ratio of updates (eahrl:
     8 LLC updates to one HLC update; hac: one to one). None when the ratio is not whole."""
     rates = [per_step.get(lv.name, 1.0) for lv in levels]
@@ -149,7 +118,7 @@ def run_train_benchmark(algo: str, scenario: str = "train", n_envs: int = 4, chu
                          f"environment(s) per seed, got {n_envs}")
     loop = LoopConfig(n_envs=n_envs, chunk_steps=chunk_steps, eval_episodes=max(eval_missions, 1))
     trainer = algorithm.make_trainer(config, scenario, loop)
-    levels = update_levels(trainer)
+    levels = algorithm.update_levels(trainer)
     per_step = algorithm.updates_per_vector_step(config)
     block = chunk_updates(levels, per_step, chunk_steps)
 
