@@ -19,7 +19,8 @@ import jax
 import numpy as np
 
 from eahrl.rl.buffer import HERConfig
-from eahrl.rl.loop import TrainConfig, make_train
+from eahrl.rl.driver import LoopConfig
+from eahrl.rl.loop import SingleLevelConfig, make_train
 from eahrl.rl.sac import SACConfig
 from eahrl.rl.toy_tasks import point_goal_task
 
@@ -29,7 +30,8 @@ CHUNK = 1000
 def curve(her: HERConfig | None, seed: int, steps: int, every: int) -> list[dict]:
     """Evaluations of one run at every ``every`` steps; the test's ``_train`` at the end."""
     task = point_goal_task(her=her)
-    trainer = make_train(TrainConfig(sac=SACConfig(buffer_size=steps), chunk_steps=CHUNK), task)
+    trainer = make_train(SingleLevelConfig(SACConfig(buffer_size=steps)), task,
+                         LoopConfig(chunk_steps=CHUNK))
     run_chunks = jax.jit(trainer.run_chunks, static_argnums=1)  # the test's trainer.train, cut
     state = trainer.init(jax.random.PRNGKey(seed))
     rows = []

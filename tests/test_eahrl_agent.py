@@ -23,13 +23,14 @@ from eahrl.agents.eahrl.networks import (
 )
 from eahrl.agents.eahrl.options import OptionEnd, option_end
 from eahrl.agents.eahrl.trainer import HierarchicalTrainer
-from eahrl.agents.goal_conditioned import reached_batch, sample_llc
+from eahrl.agents.goal_conditioned import sample_llc
 from eahrl.battery.cruise_power import cruise_power
 from eahrl.bench.updates import random_batch
 from eahrl.rl.buffer import HERConfig, Transition, buffer_add, buffer_init
 from eahrl.rl.driver import LoopConfig
 from eahrl.rl.sac import SAC, SACConfig
 from eahrl.sim.core import reset, step
+from eahrl.sim.goal_task import reached_scaled
 from eahrl.sim.observations import N_CANDIDATES
 from eahrl.sim.scenarios import Scenario
 
@@ -329,5 +330,5 @@ def test_failure_relabeling_of_a_crashed_option_makes_the_crash_point_the_goal()
     r_l1 = trainer.config.rewards.r_l1
     assert np.all(rewards[last] > r_l1 - 20.0 - 0.1)  # reach reward on top of the crash terms
     assert np.all(rewards[~last] < 0.5)  # earlier steps: progress and the step cost only
-    hit = reached_batch(PARAMS, positions[2:3], positions[2:3], positions[1:2])
+    hit = reached_scaled(PARAMS, positions[2:3], positions[2:3], positions[1:2])
     assert bool(hit[0])

@@ -10,6 +10,8 @@ bit of every leaf of the state.
 
 from __future__ import annotations
 
+import copy
+
 import jax
 import numpy as np
 import pytest
@@ -30,10 +32,9 @@ CASES = {  # algo: (--set, chunk steps): chunks that are not whole blocks (but s
 
 def _without_fast_blocks(trainer):
     """The same trainer, every step one at a time behind its ``cond`` gates."""
-    generic = type("Generic" + type(trainer).__name__, (type(trainer),),
-                   {"fast_block_steps": 0})
-    fields = {name: getattr(trainer, name) for name in trainer.__dataclass_fields__}
-    return generic(**fields)
+    generic = copy.copy(trainer)
+    generic.fast_blocks = False
+    return generic
 
 
 @pytest.mark.parametrize("algo", sorted(CASES))

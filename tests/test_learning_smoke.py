@@ -9,7 +9,8 @@ import jax
 import pytest
 
 from eahrl.rl.buffer import HERConfig
-from eahrl.rl.loop import TrainConfig, make_train
+from eahrl.rl.driver import LoopConfig
+from eahrl.rl.loop import SingleLevelConfig, make_train
 from eahrl.rl.sac import SACConfig
 from eahrl.rl.toy_tasks import point_goal_task
 
@@ -18,8 +19,8 @@ pytestmark = pytest.mark.learning
 
 def _success(her, steps: int = 8000) -> float:
     task = point_goal_task(her=her, eval_episodes=100)
-    trainer = make_train(TrainConfig(sac=SACConfig(buffer_size=steps, hidden=(64, 64)),
-                                     chunk_steps=1000), task)
+    trainer = make_train(SingleLevelConfig(SACConfig(buffer_size=steps, hidden=(64, 64))), task,
+                         LoopConfig(chunk_steps=1000))
     state = jax.jit(trainer.train, static_argnums=1)(jax.random.PRNGKey(0), steps // 1000)
     return task.evaluate(trainer.sac, state.agent.actor_params)["success_rate"]
 

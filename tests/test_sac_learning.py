@@ -12,7 +12,8 @@ import jax
 import pytest
 
 from eahrl.rl.buffer import HERConfig
-from eahrl.rl.loop import TrainConfig, make_train
+from eahrl.rl.driver import LoopConfig
+from eahrl.rl.loop import SingleLevelConfig, make_train
 from eahrl.rl.sac import SACConfig
 from eahrl.rl.toy_tasks import pendulum_task, point_goal_task
 
@@ -20,8 +21,8 @@ pytestmark = pytest.mark.slow
 
 
 def _train(task, steps: int, seed: int = 0, **sac):
-    trainer = make_train(TrainConfig(sac=SACConfig(buffer_size=steps, **sac), chunk_steps=1000),
-                         task)
+    trainer = make_train(SingleLevelConfig(SACConfig(buffer_size=steps, **sac)), task,
+                         LoopConfig(chunk_steps=1000))
     state = jax.jit(trainer.train, static_argnums=1)(jax.random.PRNGKey(seed), steps // 1000)
     return task.evaluate(trainer.sac, state.agent.actor_params)
 

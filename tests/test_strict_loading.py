@@ -188,3 +188,12 @@ def test_rows_past_the_checkpoint_are_cut_and_other_columns_refused(tmp_path):
     path.write_text("chunk,seed,x\n1,0\n2,0,0.25\n")
     with pytest.raises(CheckpointError, match=f"^{path}: row 1 has 2 fields, the header 3"):
         cut_metrics(path, 2, columns)
+
+
+def test_a_metrics_file_with_the_levels_older_column_names_resumes_under_the_new_ones(tmp_path):
+    from eahrl.rl.driver import cut_metrics
+
+    path = tmp_path / "metrics.csv"
+    path.write_text("chunk,losses/low_qf_loss,losses/high_actor_loss\r\n1,0.5,0.25\r\n2,0.1,0.2\r\n")
+    cut_metrics(path, 1, ("chunk", "losses/llc_qf_loss", "losses/hlc_actor_loss"))
+    assert path.read_text() == "chunk,losses/llc_qf_loss,losses/hlc_actor_loss\n1,0.5,0.25\n"

@@ -20,9 +20,10 @@ from typer.testing import CliRunner
 
 from eahrl.agents import registry, sac
 from eahrl.agents.algorithm import Algorithm
+from eahrl.agents.two_level import run_from_description
 from eahrl.cli import app
 from eahrl.rl.driver import LoopConfig
-from eahrl.rl.loop import Trainer, make_train
+from eahrl.rl.loop import SingleLevelTrainer, make_train
 from eahrl.rl.sac import SACConfig
 from eahrl.sim.scenarios import load_scenario
 
@@ -40,15 +41,15 @@ class ToyConfig:
     """SAC hyperparameters; no update runs (``updates_per_step=0``)."""
 
 
-def make_trainer(config: ToyConfig, scenario: str, loop: LoopConfig) -> Trainer:
+def make_trainer(config: ToyConfig, scenario: str, loop: LoopConfig) -> SingleLevelTrainer:
     task = sac.flat_task(load_scenario(scenario), loop.eval_episodes, loop.eval_seed)
-    return make_train(sac.train_config(config.sac, loop), task, algo="toy")
+    return make_train(config, task, loop, algo="toy")
 
 
-def from_description(build: dict) -> Trainer:
-    scenario, sac_config, loop = sac.describe_loop(build)
+def from_description(build: dict) -> SingleLevelTrainer:
+    scenario, loop = run_from_description(build)
     task = sac.flat_task(scenario, loop.eval_episodes, loop.eval_seed)
-    return make_train(sac.train_config(sac_config, loop), task, algo="toy")
+    return make_train(TOY.config_from_dict(build["config"], "config."), task, loop, algo="toy")
 
 
 TOY = Algorithm(

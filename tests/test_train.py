@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 from eahrl.agents.registry import get_algorithm
 from eahrl.cli import app
 from eahrl.rl.driver import LoopConfig, RunSpec, run_training
-from eahrl.rl.loop import TrainConfig, make_train
+from eahrl.rl.loop import SingleLevelConfig, make_train
 from eahrl.rl.programs import compile_seed_programs
 from eahrl.rl.sac import SACConfig
 from eahrl.rl.toy_tasks import pendulum_task
@@ -25,7 +25,7 @@ SMALL = SACConfig(hidden=(16, 16), buffer_size=2000, batch_size=16, learning_sta
 def small_loop():
     """The SMALL trainer on the pendulum and its whole two-chunk run as one jitted program,
     shared: that program is one of the largest compilations here."""
-    trainer = make_train(TrainConfig(sac=SMALL, chunk_steps=100), pendulum_task())
+    trainer = make_train(SingleLevelConfig(SMALL), pendulum_task(), LoopConfig(chunk_steps=100))
     return trainer, jax.jit(lambda k: trainer.train(k, 2))
 
 

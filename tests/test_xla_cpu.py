@@ -8,15 +8,16 @@ import sys
 import jax
 import numpy as np
 
-import eahrl.rl.sac  # noqa: F401  (installs the lowering at import)
 from eahrl.rl import xla_cpu
+
+xla_cpu.use_fixed_carry_threefry()  # what every trainer's construction does
 
 # Every way the project draws: raw bits, splits (also vmapped), fold_in, the float and integer
 # samplers, under jit and eagerly. The child prints them with or without our lowering.
 DRAWS = """
 import json, jax
-import eahrl.rl.sac
 from eahrl.rl import xla_cpu
+xla_cpu.use_fixed_carry_threefry()
 k = jax.random.PRNGKey(11)
 j = jax.jit
 print(json.dumps({

@@ -9,48 +9,26 @@ progress and reach recomputed from positions for any relabeled goal, the goal-fr
 carried in the transition's ``extras``: paper eqs. 20-21 for the proposed LLC
 (:func:`llc_reward_fn`), the goal task of :mod:`eahrl.sim.goal_task` for HAC's lower level and
 SAC + HER (:func:`goal_task_reward_fn`). A goal counts as
-reached when the step's swept segment passes within the reach radius, as the simulator
-counts a delivery (:func:`reached_goal`).
-
-Both hierarchies also describe their runs the same way (:func:`describe_hierarchy`: the
-``config.json`` and shipped-agent format) and evaluate their policy the same way
-(:func:`evaluate_policy`).
+reached when the step's swept segment passes within the reach radius
+(:func:`eahrl.sim.goal_task.goal_reached`). The rest both hierarchies share, their loop, host
+side and run format, is :mod:`eahrl.agents.two_level`.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict
-
 import jax.numpy as jnp
 
-from eahrl import io
-from eahrl.agents.algorithm import Algorithm
 from eahrl.agents.rewards import HRLRewardConfig
-from eahrl.agents.settings import check_fields
-from eahrl.policies import Policy
 from eahrl.rl.buffer import (
     HERConfig,
     ReplayBuffer,
     Transition,
     sample_rows,
 )
-from eahrl.rl.driver import LoopConfig, select_parts
 from eahrl.rl.sac import Batch
 from eahrl.sim import goal_task
 from eahrl.sim.observations import llc_compose
-from eahrl.sim.scenarios import Scenario, from_dict, load_scenario
 from eahrl.sim.types import EnvParams
-
-
-def reached_goal(goal_xy, p0, p1, reach_radius_m):
-    """The step's swept segment passes within the reach radius of the goal (as the simulator
-    counts a delivery; :func:`eahrl.sim.goal_task.goal_reached`)."""
-    return goal_task.goal_reached(goal_xy, p0, p1, reach_radius_m)
-
-
-def reached_batch(params: EnvParams, achieved_goal, goal, p0):
-    """:func:`reached_goal` on batches of goal-space points (positions / area)."""
-    return goal_task.reached_scaled(params, achieved_goal, goal, p0)
 
 
 def llc_reward_fn(params: EnvParams, cfg: HRLRewardConfig):
@@ -94,75 +72,8 @@ def sample_llc(buffer: ReplayBuffer, key, batch_size: int, her: HERConfig | None
     if her is not None:
         reward = jnp.where(relabeled, reward_fn(sample.achieved_goal, goal, sample.extras),
                            reward)
-        hit = reached_batch(params, sample.achieved_goal, goal, sample.extras["p0"])
+        hit = goal_task.reached_scaled(params, sample.achieved_goal, goal, sample.extras["p0"])
         terminated = jnp.where(relabeled, sample.extras["crash"] | hit, terminated)
     return Batch(obs=compose(sample.obs, goal), action=sample.action, reward=reward,
                  next_obs=compose(sample.next_obs, goal),
                  terminated=terminated.astype(jnp.float32))
-
-
-def evaluate_policy(policy: Policy, scenario: Scenario, loop: LoopConfig) -> dict:
-    """The evaluation every hierarchy reports: the mission metrics of ``loop``'s seeded
-    missions, and the policy's own diagnostics on the same missions."""
-    from eahrl.evaluation import evaluate, mission_keys
-
-    result = evaluate(policy, scenario, episodes=loop.eval_episodes, seed=loop.eval_seed)
-    if policy.diagnostics is not None:
-        result.update(policy.diagnostics(scenario.to_params(),
-                                         mission_keys(loop.eval_seed, loop.eval_episodes)))
-    return result
-
-
-def describe_hierarchy(algo: str, scenario: Scenario, config, loop: LoopConfig) -> dict:
-    """The description both hierarchies write (``config.json``, shipped agents)."""
-    return {"algo": algo, "scenario": scenario.to_dict(), "config": io.json_safe(asdict(config)),
-            "n_envs": loop.n_envs, "chunk_steps": loop.chunk_steps,
-            "eval_episodes": loop.eval_episodes, "eval_seed": loop.eval_seed}
-
-
-class HierarchyHost:
-    """The host side (rl/driver.py's Trainer protocol) both hierarchies share; the trainer
-    has ``algo``, ``scenario``, ``config``, ``loop``, ``policy_parts`` and ``policy``."""
-
-    def evaluate(self, state, i: int) -> dict:
-        return evaluate_policy(self.policy(select_parts(state, self.policy_parts, i)),
-                               self.scenario, self.loop)
-
-    def describe(self) -> dict:
-        return describe_hierarchy(self.algo, self.scenario, self.config, self.loop)
-
-    def summary_header(self) -> dict:
-        return {"task": f"{self.algo}/{self.scenario.name}", "task_config": self.describe()}
-
-
-def hierarchy_algorithm(trainer_cls, check=None, **record) -> Algorithm:
-    """The registry record of a hierarchy whose trainer is ``trainer_cls(config, scenario,
-    loop)``: built from a scenario name, or rebuilt from :func:`describe_hierarchy`
-    (``check(build)`` first refuses descriptions the trainer can no longer rebuild, or returns
-    the description completed with what an older run did)."""
-    def make_trainer(config, scenario: str, loop: LoopConfig):
-        return trainer_cls(config, load_scenario(scenario), loop)
-
-    def from_description(build: dict):
-        if check is not None:
-            build = check(build) or build
-        scenario, loop = hierarchy_from_description(build)
-        return trainer_cls(algorithm.config_from_dict(build["config"], "config."), scenario,
-                           loop)
-
-    algorithm = Algorithm(make_trainer=make_trainer, from_description=from_description,
-                          **record)
-    return algorithm
-
-
-HIERARCHY_DESCRIPTION = {"scenario": dict, "config": dict, "n_envs": int, "chunk_steps": int,
-                         "eval_episodes": int, "eval_seed": int}
-"""What :func:`describe_hierarchy` writes, every field required."""
-
-
-def hierarchy_from_description(build: dict) -> tuple[Scenario, LoopConfig]:
-    fields = check_fields(build, HIERARCHY_DESCRIPTION)
-    scenario = from_dict(fields["scenario"], source="scenario")
-    return scenario, LoopConfig(n_envs=fields["n_envs"], chunk_steps=fields["chunk_steps"],
-                                eval_episodes=fields["eval_episodes"],
-                                eval_seed=fields["eval_seed"])

@@ -41,31 +41,39 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from eahrl.agents.algorithm import Option
+from eahrl.agents.algorithm import Option, UpdateLevel
 from eahrl.agents.goal_conditioned import (
-    HierarchyHost,
     goal_task_reward_fn,
     goal_transition,
-    hierarchy_algorithm,
-    reached_batch,
-    reached_goal,
     sample_llc,
 )
 from eahrl.agents.settings import check_ranges
+from eahrl.agents.two_level import (
+    MissionCounts,
+    TwoLevelTrainer,
+    hierarchy_algorithm,
+    where_done,
+)
 from eahrl.policies import Policy, learned_policy
 from eahrl.rl import buffer as replay
-from eahrl.rl.driver import LoopConfig, loss_means
-from eahrl.rl.loop import ChunkedLoop, MissionCounts, mission_row, zero_sums
+from eahrl.rl.driver import LoopConfig
+from eahrl.rl.loop import Update, after_warm_up
 from eahrl.rl.sac import SAC, Batch, SACConfig, SACState
-from eahrl.sim.batch import where_lanes
-from eahrl.sim.core import reset, step
-from eahrl.sim.goal_task import GoalReward, check_goal_reward, crashed, goal_free_reward
+from eahrl.sim.core import step
+from eahrl.sim.goal_task import (
+    GoalReward,
+    check_goal_reward,
+    crashed,
+    goal_free_reward,
+    goal_reached,
+    reached_scaled,
+)
 from eahrl.sim.observations import LLC_CORE, LLC_INPUT, current_goal, llc_compose, llc_core
 from eahrl.sim.scenarios import Scenario
 from eahrl.sim.types import EnvParams, EnvState
 
-LOSS_KEYS = ("losses/low_qf_loss", "losses/low_actor_loss", "losses/high_qf_loss",
-             "losses/high_actor_loss")
+LOSS_KEYS = ("losses/llc_qf_loss", "losses/llc_actor_loss", "losses/hlc_qf_loss",
+             "losses/hlc_actor_loss")
 HIGH_INPUT = LLC_CORE + 4  # core, target (/ area), target - position (/ area)
 
 
@@ -128,7 +136,7 @@ def high_reward_fn(params: EnvParams, bound: float):
     """0 when the window's last step reaches the goal, -``bound`` when it crashed, else -1
     (recomputed for relabeled goals; a failed test's -H lives in its own buffer)."""
     def reward(achieved_goal, goal, extras):
-        hit = reached_batch(params, achieved_goal, goal, extras["p0"])
+        hit = reached_scaled(params, achieved_goal, goal, extras["p0"])
         return jnp.where(hit, 0.0, jnp.where(extras["crash"], -bound, -1.0)).astype(
             jnp.float32)
 
@@ -193,40 +201,38 @@ class HACState:
     chunk: HACChunk
 
 
-def _zero_chunk() -> HACChunk:
-    return zero_sums(HACChunk, LOSS_KEYS, "windows", "tests_failed", "low_updates",
-                     "high_updates")
+COLUMNS = ("charts/hac_windows", "charts/hac_failed_tests")
 
 
-COLUMNS = ("charts/episodes_in_chunk", "charts/episodic_return", "charts/episodic_length",
-           "charts/success_rate", "charts/collision_rate", "charts/depletion_rate",
-           "charts/hac_windows", "charts/hac_failed_tests", "charts/llc_updates",
-           "charts/hlc_updates", *LOSS_KEYS)
-
-
-@dataclass(frozen=True, eq=False)
-class HACTrainer(HierarchyHost, ChunkedLoop):
-    config: HACConfig
-    scenario: Scenario
-    loop: LoopConfig = LoopConfig()
-
+class HACTrainer(TwoLevelTrainer):
     algo = "hac"
-    columns = COLUMNS
     policy_parts = ("low.actor_params", "high.actor_params")
+    chunk_type = HACChunk
+    chunk_counters = ("windows", "tests_failed", "low_updates", "high_updates")
+    loss_keys = LOSS_KEYS
+    level_columns = COLUMNS
+    scan_whole_block = True  # tests/test_fast_blocks.py: high_updates_every > 1
 
-    def __post_init__(self):
-        object.__setattr__(self, "params", self.scenario.to_params())
-        object.__setattr__(self, "n_envs", self.loop.n_envs)
-        object.__setattr__(self, "chunk_steps", self.loop.chunk_steps)
-        cfg = self.config
-        bound = high_bound(self.params, cfg.horizon)
-        object.__setattr__(self, "bound", bound)
-        object.__setattr__(self, "low", SAC(cfg.low, obs_dim=LLC_INPUT, action_dim=2))
-        object.__setattr__(self, "high", SAC(cfg.high, obs_dim=HIGH_INPUT, action_dim=2,
-                                             target_bounds=(-bound, 0.0)))
-        object.__setattr__(self, "her", replay.HERConfig(("future",), cfg.n_sampled_goal))
-        object.__setattr__(self, "low_reward", goal_task_reward_fn(self.params, cfg.rewards))
-        object.__setattr__(self, "high_reward", high_reward_fn(self.params, bound))
+    def __init__(self, config: HACConfig, scenario: Scenario, loop: LoopConfig | None = None):
+        super().__init__(config, scenario, loop)
+        cfg, n = config, self.n_envs
+        self.bound = bound = high_bound(self.params, cfg.horizon)
+        self.low = SAC(cfg.low, obs_dim=LLC_INPUT, action_dim=2)
+        self.high = SAC(cfg.high, obs_dim=HIGH_INPUT, action_dim=2, target_bounds=(-bound, 0.0))
+        self.her = replay.HERConfig(("future",), cfg.n_sampled_goal)
+        self.low_reward = goal_task_reward_fn(self.params, cfg.rewards)
+        self.high_reward = high_reward_fn(self.params, bound)
+
+        def high_ready(rs):
+            # every lane has a window in the upper buffer, and all lanes a batch's worth
+            return ((jnp.min(rs.high_buffer.head) >= 1)
+                    & (jnp.sum(rs.high_buffer.head) >= cfg.high.batch_size))
+
+        self.schedule = (
+            Update("llc", ("low",), self._low_update, LOSS_KEYS[:2], "low_updates",
+                   after_warm_up(cfg.low.learning_starts, n)),
+            Update("hlc", ("high",), self._high_update, LOSS_KEYS[2:], "high_updates",
+                   high_ready, every=cfg.high_updates_every))
 
     # -- proposing a subgoal --------------------------------------------------------------
 
@@ -250,7 +256,7 @@ class HACTrainer(HierarchyHost, ChunkedLoop):
         cfg, p, n = self.config, self.params, self.n_envs
         k_low, k_high, k_env, k_lane, k_run = jax.random.split(key, 5)
         low, high = self.low.init(k_low), self.high.init(k_high)
-        envs = jax.vmap(lambda k: reset(k, p)[1])(jax.random.split(k_env, n))
+        envs = self._fresh_envs(jax.random.split(k_env, n))
         lanes = jax.vmap(lambda e, k: self._lane(e, high.actor_params, k, jnp.array(True),
                                                  jnp.float32(0.0), jnp.float32(0.0)))(
             envs, jax.random.split(k_lane, n))
@@ -266,8 +272,7 @@ class HACTrainer(HierarchyHost, ChunkedLoop):
             low=low, high=high, low_buffer=replay.buffer_init(cfg.low.buffer_size, n, example),
             high_buffer=replay.buffer_init(cfg.high_buffer_size, n, example, lane_heads=True),
             penalties=replay.ring_init(cfg.high_buffer_size, penalty), lane=lanes, key=k_run,
-            steps=jnp.int32(0), episodes=jnp.int32(0), successes=jnp.int32(0),
-            chunk=_zero_chunk())
+            **self._fresh_counters())
 
     # -- one step -------------------------------------------------------------------------
 
@@ -287,8 +292,8 @@ class HACTrainer(HierarchyHost, ChunkedLoop):
         _, env1, r_mission, terminated, truncated, info = step(k_step, env, action, p)
         core1 = _core(env1, p)
         p0, p1 = env.position, env1.position
-        reached_sub = reached_goal(lane.subgoal, p0, p1, p.reach_radius_m)
-        hit_target = reached_goal(lane.target, p0, p1, p.reach_radius_m)
+        reached_sub = goal_reached(lane.subgoal, p0, p1, p.reach_radius_m)
+        hit_target = goal_reached(lane.target, p0, p1, p.reach_radius_m)
         crash = crashed(info)
         mission_done = terminated | truncated
         ended = (reached_sub | hit_target | crash | mission_done
@@ -325,50 +330,19 @@ class HACTrainer(HierarchyHost, ChunkedLoop):
 
     def _renew_lanes(self, lanes: HACLane, ev, high_actor, explore_high) -> HACLane:
         """The next window in the lanes whose window ended (a fresh mission first where the
-        mission ended). Inside the lane ``vmap`` a ``cond`` on one lane's flag runs both
-        branches, so the mission generator and the upper actor would run every step in every
-        lane; here each runs, for all lanes, only on the steps where some lane needs it (on
-        one seed: under the seeds' ``vmap`` both branches run on every step)."""
-        p = self.params
-        ended, done = ev["ended"], ev["mission_done"]
+        mission ended)."""
+        done = ev["mission_done"]
 
         def renew(lanes):
-            def fresh(envs):
-                new = jax.vmap(lambda k: reset(k, p)[1])(ev["k_reset"])
-                return where_lanes(done, new, envs)
-
-            envs = jax.lax.cond(jnp.any(done), fresh, lambda envs: envs, lanes.env)
-            renewed = jax.vmap(lambda e, k, r, n: self._lane(e, high_actor, k, explore_high,
-                                                             r, n))(
+            envs = where_done(done, lambda envs: self._fresh_envs(ev["k_reset"]), lanes.env)
+            return jax.vmap(lambda e, k, r, n: self._lane(e, high_actor, k, explore_high, r, n))(
                 envs, ev["k_prop"], jnp.where(done, 0.0, ev["return"]),
                 jnp.where(done, 0.0, ev["length"]))
-            return where_lanes(ended, renewed, lanes)
 
-        return jax.lax.cond(jnp.any(ended), renew, lambda lanes: lanes, lanes)
+        return where_done(ev["ended"], renew, lanes)
 
-    @property
-    def fast_block_steps(self) -> int:
-        return self.config.high_updates_every
-
-    def _fast_ready(self, rs: HACState) -> jax.Array:
-        # The low level learns from the block's first step on; the upper buffer is full
-        # enough now, so also at the block's end (its heads only grow).
-        cfg = self.config
-        return (((rs.steps + 1) * self.n_envs >= cfg.low.learning_starts)
-                & (jnp.min(rs.high_buffer.head) >= 1)
-                & (jnp.sum(rs.high_buffer.head) >= cfg.high.batch_size))
-
-    def _fast_block(self, rs: HACState) -> HACState:
-        """Every step of the block in the scan: with the last one written out (ChunkedLoop's
-        way), the upper update fused differently and a run with ``high_updates_every`` above 1
-        came out other in the last bits than its gated steps (tests/test_fast_blocks.py)."""
-        rs, keys = jax.lax.scan(lambda rs, _: self._advance(rs, learning=True), rs, None,
-                                length=self.fast_block_steps)
-        return self._periodic_update(rs, keys[-1], due=True)
-
-    def _advance(self, rs: HACState, learning: bool | None):
-        """One vector step up to the low level's update (``learning=True``: known to be on,
-        no ``cond``); also returns the step's key for the upper update (ChunkedLoop)."""
+    def _env_step(self, rs: HACState):
+        """One vector step, no update; the keys of the step's two updates."""
         cfg, p, n = self.config, self.params, self.n_envs
         key, k_lanes, k_low, k_high = jax.random.split(rs.key, 4)
         # Warm-ups count environment steps (low) and windows (high), all lanes together.
@@ -378,101 +352,54 @@ class HACTrainer(HierarchyHost, ChunkedLoop):
             self._lane_step, in_axes=(0, None, 0, None))(
             rs.lane, rs.low.actor_params, jax.random.split(k_lanes, n), explore_low)
         lane = self._renew_lanes(lane, ev, rs.high.actor_params, explore_high)
-        low_buffer = replay.buffer_add(rs.low_buffer, low_t, cfg.horizon, track_episodes=True)
-        high_buffer = replay.buffer_add(rs.high_buffer, high_t, int(p.max_steps),
-                                        track_episodes=True, write=ev["ended"])
-        penalties = replay.ring_add(rs.penalties, penalty, ev["failed_test"])
-
-        steps = rs.steps + 1
-        losses = dict(rs.chunk.losses)
-        low_on = steps * n >= cfg.low.learning_starts
-
-        def low_update(agent):
-            batch = sample_llc(low_buffer, k_low, cfg.low.batch_size, self.her,
-                               self.low_reward, p)
-            agent, info = self.low.update(agent, batch, jax.random.fold_in(k_low, 1))
-            return agent, (info["losses/qf_loss"], info["losses/actor_loss"])
-
-        zero2 = (jnp.float32(0.0),) * 2
-        if learning:
-            low, l_info = low_update(rs.low)
-            low_on = jnp.array(True)
-        else:
-            low, l_info = jax.lax.cond(low_on, low_update, lambda a: (a, zero2), rs.low)
-        for name, v in zip(LOSS_KEYS[:2], l_info, strict=True):
-            losses[name] = losses[name] + v
-        done = ev["mission_done"]
         c = rs.chunk
-        chunk = c.replace(
-            missions=c.missions.add(jnp.sum(done), jnp.sum(ev["success"]),
-                                    jnp.sum(ev["collision"]), jnp.sum(ev["depleted"]),
-                                    jnp.sum(jnp.where(done, ev["return"], 0.0)),
-                                    jnp.sum(jnp.where(done, ev["length"], 0.0))),
-            windows=c.windows + jnp.sum(ev["ended"]),
-            tests_failed=c.tests_failed + jnp.sum(ev["failed_test"]),
-            low_updates=c.low_updates + low_on, losses=losses)
-        rs = HACState(low=low, high=rs.high, low_buffer=low_buffer, high_buffer=high_buffer,
-                      penalties=penalties, lane=lane, key=key, steps=steps,
-                      episodes=rs.episodes + jnp.sum(done).astype(jnp.int32),
-                      successes=rs.successes + jnp.sum(ev["success"]).astype(jnp.int32),
-                      chunk=chunk)
-        return rs, k_high
+        rs = rs.replace(
+            low_buffer=replay.buffer_add(rs.low_buffer, low_t, cfg.horizon, track_episodes=True),
+            high_buffer=replay.buffer_add(rs.high_buffer, high_t, int(p.max_steps),
+                                          track_episodes=True, write=ev["ended"]),
+            penalties=replay.ring_add(rs.penalties, penalty, ev["failed_test"]), lane=lane,
+            key=key, steps=rs.steps + 1,
+            chunk=c.replace(windows=c.windows + jnp.sum(ev["ended"]),
+                            tests_failed=c.tests_failed + jnp.sum(ev["failed_test"])))
+        rs = self._count_missions(rs, ev["mission_done"], ev["success"], ev["collision"],
+                                  ev["depleted"], ev["return"], ev["length"])
+        return rs, (k_low, k_high)
 
-    def _periodic_update(self, rs: HACState, k_high, due: bool | None) -> HACState:
-        """The upper level's update of the step just taken: every ``high_updates_every``
-        steps once its buffer holds a batch (``due=True``: known to be due, no ``cond``)."""
-        cfg, p = self.config, self.params
+    # -- updates --------------------------------------------------------------------------
+
+    def _low_update(self, parts, rs: HACState, key):
+        cfg = self.config
+        batch = sample_llc(rs.low_buffer, key, cfg.low.batch_size, self.her, self.low_reward,
+                           self.params)
+        agent, info = self.low.update(parts[0], batch, jax.random.fold_in(key, 1))
+        return (agent,), (info["losses/qf_loss"], info["losses/actor_loss"])
+
+    def _high_update(self, parts, rs: HACState, key):
+        """An upper batch: windows with HER ``future``, failed tests mixed in."""
+        cfg, size = self.config, self.config.high.batch_size
         high_buffer, penalties = rs.high_buffer, rs.penalties
-
-        def high_update(agent):
-            size = cfg.high.batch_size
-            batch = sample_llc(high_buffer, k_high, size, self.her, self.high_reward, p,
-                               compose=high_compose)
-            # Penalties at their natural rate, as if they shared the upper buffer (Levy et
-            # al. store them with the other transitions): a row is one with probability
-            # penalties / (penalties + windows).
-            pen = replay.ring_sample(penalties, jax.random.fold_in(k_high, 2), size)
-            n_pen = jnp.minimum(penalties.head, cfg.high_buffer_size).astype(jnp.float32)
-            n_win = jnp.sum(jnp.minimum(high_buffer.head, replay.capacity_per_lane(
-                high_buffer))).astype(jnp.float32)
-            take = (jax.random.uniform(jax.random.fold_in(k_high, 3), (size,))
-                    < n_pen / (n_pen + n_win))
-            batch = jax.tree_util.tree_map(
-                lambda b, q: jnp.where(take.reshape((size,) + (1,) * (b.ndim - 1)),
-                                       q.astype(b.dtype), b), batch, pen)
-            agent, info = self.high.update(agent, batch, jax.random.fold_in(k_high, 1))
-            return agent, (info["losses/qf_loss"], info["losses/actor_loss"])
-
-        if due:
-            high, h_info = high_update(rs.high)
-            high_on = jnp.array(True)
-        else:
-            high_on = ((jnp.min(high_buffer.head) >= 1)
-                       & (jnp.sum(high_buffer.head) >= cfg.high.batch_size)
-                       & (rs.steps % cfg.high_updates_every == 0))
-            zero2 = (jnp.float32(0.0),) * 2
-            high, h_info = jax.lax.cond(high_on, high_update, lambda a: (a, zero2), rs.high)
-        losses = dict(rs.chunk.losses)
-        for name, v in zip(LOSS_KEYS[2:], h_info, strict=True):
-            losses[name] = losses[name] + v
-        chunk = rs.chunk.replace(high_updates=rs.chunk.high_updates + high_on, losses=losses)
-        return rs.replace(high=high, chunk=chunk)
-
-    @staticmethod
-    def _zero_chunk() -> HACChunk:
-        return _zero_chunk()
+        batch = sample_llc(high_buffer, key, size, self.her, self.high_reward, self.params,
+                           compose=high_compose)
+        # Penalties at their natural rate, as if they shared the upper buffer (Levy et al.
+        # store them with the other transitions): a row is one with probability
+        # penalties / (penalties + windows).
+        pen = replay.ring_sample(penalties, jax.random.fold_in(key, 2), size)
+        n_pen = jnp.minimum(penalties.head, cfg.high_buffer_size).astype(jnp.float32)
+        n_win = jnp.sum(jnp.minimum(high_buffer.head, replay.capacity_per_lane(
+            high_buffer))).astype(jnp.float32)
+        take = (jax.random.uniform(jax.random.fold_in(key, 3), (size,))
+                < n_pen / (n_pen + n_win))
+        batch = jax.tree_util.tree_map(
+            lambda b, q: jnp.where(take.reshape((size,) + (1,) * (b.ndim - 1)),
+                                   q.astype(b.dtype), b), batch, pen)
+        agent, info = self.high.update(parts[0], batch, jax.random.fold_in(key, 1))
+        return (agent,), (info["losses/qf_loss"], info["losses/actor_loss"])
 
     # -- the host side (rl/driver.py's Trainer protocol) ----------------------------------
 
-    def metrics_row(self, state: HACState, i: int, chunk: HACChunk) -> dict:
-        """Seed ``i``'s metrics.csv row for a chunk (host values)."""
-        low, high = int(chunk.low_updates), int(chunk.high_updates)
-        row = mission_row(chunk.missions)
-        row.update({"charts/hac_windows": int(chunk.windows),
-                    "charts/hac_failed_tests": int(chunk.tests_failed),
-                    "charts/llc_updates": low, "charts/hlc_updates": high})
-        row.update(loss_means(chunk.losses, LOSS_KEYS, "low", low, high))
-        return row
+    def level_row(self, state: HACState, i: int, chunk: HACChunk) -> dict:
+        return {"charts/hac_windows": int(chunk.windows),
+                "charts/hac_failed_tests": int(chunk.tests_failed)}
 
     def final_extras(self, state: HACState, i: int) -> dict:
         return {"switch_episode": None}  # no switch; the key every hierarchy's summary has
@@ -512,8 +439,8 @@ def _hac_policy_fns(trainer: HACTrainer):
         low_actor, high_actor = weights
         p0, p1 = ps.prev_position, state.position
         ended = (~ps.started | (ps.steps >= cfg.horizon)
-                 | reached_goal(ps.subgoal, p0, p1, params.reach_radius_m)
-                 | reached_goal(ps.target, p0, p1, params.reach_radius_m))
+                 | goal_reached(ps.subgoal, p0, p1, params.reach_radius_m)
+                 | goal_reached(ps.target, p0, p1, params.reach_radius_m))
         core = _core(state, params)
         target = current_goal(state)
         proposal = trainer.high.act(high_actor, high_compose(core, target / params.area_m),
@@ -539,16 +466,17 @@ def check_description(build: dict) -> None:
                          "upper view, another reward); retrain it")
 
 
+BOTH_LEVELS = ("hidden", "buffer_size", "batch_size", "learning_rate")
+OPTIONS = {**{name: Option((f"low.{name}", f"high.{name}")) for name in BOTH_LEVELS},
+           "learning_starts": Option(("low.learning_starts",)),
+           "n_sampled_goal": Option(("n_sampled_goal",))}
+"""The shared options HAC takes: most set both levels alike."""
+
 ALGORITHM = hierarchy_algorithm(
-    HACTrainer,
-    name="hac", label="HAC+SAC",
+    HACTrainer, name="hac", label="HAC+SAC",
     summary="HAC with SAC at both levels (Levy et al. 2019), two levels",
-    config_type=HACConfig,
-    options={"hidden": Option(("low.hidden", "high.hidden")),
-             "buffer_size": Option(("low.buffer_size", "high.buffer_size")),
-             "batch_size": Option(("low.batch_size", "high.batch_size")),
-             "learning_rate": Option(("low.learning_rate", "high.learning_rate")),
-             "learning_starts": Option(("low.learning_starts",)),
-             "n_sampled_goal": Option(("n_sampled_goal",))},
+    config_type=HACConfig, options=OPTIONS, check=check_description,
     updates=lambda c: {"low": 1.0, "high": 1.0 / c.high_updates_every},
-    check=check_description)
+    update_levels=lambda t: (
+        UpdateLevel("low", ((t.low, t.config.low.batch_size),), "low_updates"),
+        UpdateLevel("high", ((t.high, t.config.high.batch_size),), "high_updates")))

@@ -23,9 +23,10 @@ import jax.numpy as jnp
 
 from eahrl.agents import settings
 from eahrl.agents.algorithm import Algorithm, Option
+from eahrl.agents.two_level import run_from_description
 from eahrl.policies import Policy, learned_policy
 from eahrl.rl.driver import LoopConfig
-from eahrl.rl.loop import TrainConfig, Trainer, make_train
+from eahrl.rl.loop import SingleLevelTrainer, make_train
 from eahrl.rl.sac import SAC, SACConfig
 from eahrl.rl.task import Task, identity_compose
 from eahrl.rl.toy_tasks import pendulum_task
@@ -107,11 +108,7 @@ def flat_task(scenario: Scenario, eval_episodes: int = 200, eval_seed: int = 0) 
                   "eval_episodes": eval_episodes, "eval_seed": eval_seed})
 
 
-def train_config(sac: SACConfig, loop: LoopConfig) -> TrainConfig:
-    return TrainConfig(sac=sac, n_envs=loop.n_envs, chunk_steps=loop.chunk_steps)
-
-
-def make_trainer(config: FlatSACConfig, scenario: str, loop: LoopConfig) -> Trainer:
+def make_trainer(config: FlatSACConfig, scenario: str, loop: LoopConfig) -> SingleLevelTrainer:
     if scenario == "pendulum":
         task = pendulum_task(eval_episodes=min(loop.eval_episodes, 50))
     elif scenario == "pointgoal":
@@ -120,11 +117,12 @@ def make_trainer(config: FlatSACConfig, scenario: str, loop: LoopConfig) -> Trai
         task = point_goal_task(her=None, eval_episodes=loop.eval_episodes)
     else:
         task = flat_task(load_scenario(scenario), loop.eval_episodes, loop.eval_seed)
-    return make_train(train_config(config.sac, loop), task, algo="sac")
+    return make_train(config, task, loop, algo="sac")
 
 
-def describe_loop(build: dict) -> tuple[Scenario, SACConfig, LoopConfig]:
-    """(scenario, SAC config, loop) of a flat run's description (refused for toy tasks)."""
+def legacy_flat_run(build: dict) -> tuple[Scenario, SACConfig, LoopConfig]:
+    """(scenario, SAC config, loop) of a description a single-level run wrote before the one
+    run format (``task_config`` and ``train_config``; refused for toy tasks)."""
     fields = settings.check_fields(build, {"algo": str, "task_config": object,
                                            "train_config": dict})
     task_config = fields["task_config"]
@@ -142,10 +140,15 @@ def describe_loop(build: dict) -> tuple[Scenario, SACConfig, LoopConfig]:
     return scenario, sac, loop
 
 
-def from_description(build: dict) -> Trainer:
-    scenario, sac, loop = describe_loop(build)
+def from_description(build: dict) -> SingleLevelTrainer:
+    if "train_config" in build:
+        scenario, sac, loop = legacy_flat_run(build)
+        config = FlatSACConfig(sac)
+    else:
+        scenario, loop = run_from_description(build)
+        config = ALGORITHM.config_from_dict(build["config"], "config.")
     task = flat_task(scenario, loop.eval_episodes, loop.eval_seed)
-    return make_train(train_config(sac, loop), task, algo="sac")
+    return make_train(config, task, loop, algo="sac")
 
 
 SAC_OPTIONS = {name: Option((f"sac.{name}",)) for name in

@@ -38,15 +38,15 @@ from eahrl.agents.algorithm import Algorithm, Option
 from eahrl.agents.goal_conditioned import goal_task_reward_fn, goal_transition, sample_llc
 from eahrl.agents.sac import (
     SAC_OPTIONS,
-    describe_loop,
     goals,
+    legacy_flat_run,
     sim_evaluator,
     sim_policy,
-    train_config,
 )
+from eahrl.agents.two_level import run_from_description
 from eahrl.rl.buffer import HERConfig, Transition
 from eahrl.rl.driver import LoopConfig
-from eahrl.rl.loop import Trainer, make_train
+from eahrl.rl.loop import SingleLevelTrainer, make_train
 from eahrl.rl.sac import SACConfig
 from eahrl.rl.task import Task
 from eahrl.rl.toy_tasks import point_goal_task
@@ -125,7 +125,7 @@ def her_task(scenario: Scenario, her: HERConfig | None = None,
                   "eval_episodes": eval_episodes, "eval_seed": eval_seed})
 
 
-def make_trainer(config: SACHERConfig, scenario: str, loop: LoopConfig) -> Trainer:
+def make_trainer(config: SACHERConfig, scenario: str, loop: LoopConfig) -> SingleLevelTrainer:
     her = HERConfig(config.her_strategies, config.n_sampled_goal)
     if scenario == "pendulum":
         raise ValueError("pendulum has no goals: use --algo sac")
@@ -134,11 +134,13 @@ def make_trainer(config: SACHERConfig, scenario: str, loop: LoopConfig) -> Train
     else:
         task = her_task(load_scenario(scenario), her, config.rewards, loop.eval_episodes,
                         loop.eval_seed)
-    return make_train(train_config(config.sac, loop), task, algo="sac_her")
+    return make_train(config, task, loop, algo="sac_her")
 
 
-def from_description(build: dict) -> Trainer:
-    scenario, sac, loop = describe_loop(build)
+def legacy_her_config(build: dict) -> tuple[Scenario, SACHERConfig, LoopConfig]:
+    """A description written before the one run format: the goal-task reward and the HER
+    settings in ``task_config`` (runs from before the goal-task reward refused)."""
+    scenario, sac, loop = legacy_flat_run(build)
     task_config = build["task_config"]
     if "goal_reward" not in task_config:
         raise ValueError("a sac_her run from before the goal-task reward (a sparse reward, "
@@ -148,9 +150,20 @@ def from_description(build: dict) -> Trainer:
                                 "task_config.her.")
     rewards = settings.from_dict(GoalReward, task_config["goal_reward"],
                                  "task_config.goal_reward.")
-    task = her_task(scenario, HERConfig(her["strategies"], her["n_sampled_goal"]),
-                    rewards, loop.eval_episodes, loop.eval_seed)
-    return make_train(train_config(sac, loop), task, algo="sac_her")
+    config = SACHERConfig(sac=sac, rewards=rewards, her_strategies=tuple(her["strategies"]),
+                          n_sampled_goal=her["n_sampled_goal"])
+    return scenario, config, loop
+
+
+def from_description(build: dict) -> SingleLevelTrainer:
+    if "train_config" in build:
+        scenario, config, loop = legacy_her_config(build)
+    else:
+        scenario, loop = run_from_description(build)
+        config = ALGORITHM.config_from_dict(build["config"], "config.")
+    task = her_task(scenario, HERConfig(config.her_strategies, config.n_sampled_goal),
+                    config.rewards, loop.eval_episodes, loop.eval_seed)
+    return make_train(config, task, loop, algo="sac_her")
 
 
 ALGORITHM = Algorithm(

@@ -29,7 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from eahrl.bench.updates import bare_update_program
-from eahrl.rl.loop import TrainConfig, make_train
+from eahrl.rl.driver import LoopConfig
+from eahrl.rl.loop import SingleLevelConfig, make_train
 from eahrl.rl.programs import compile_seed_programs, seed_slice
 from eahrl.rl.sac import SACConfig, update_flops
 from eahrl.rl.toy_tasks import pendulum_task
@@ -83,7 +84,7 @@ def run_sac_benchmark(env: str = "pendulum", steps: int = 20_000, seeds: int = 1
         raise ValueError(f"--steps {steps} must be a multiple of the chunk ({chunk_steps})")
     sac = sac or pendulum_sac_config(steps)
     task = pendulum_task(eval_episodes=10)
-    trainer = make_train(TrainConfig(sac=sac, chunk_steps=chunk_steps), task)
+    trainer = make_train(SingleLevelConfig(sac), task, LoopConfig(chunk_steps=chunk_steps))
     keys = jnp.stack([jax.random.PRNGKey(seed + s) for s in range(seeds)])
 
     load_start = os.getloadavg()[0]

@@ -16,8 +16,9 @@ in a run of that seed alone. ``resume`` restores the latest checkpoint, cuts ``m
 back to the rows it had then, and goes on: the chunks that follow are the same computation,
 so the run ends with the same ``summary.json``.
 
-``OUT/config.json`` holds the trainer's description (:meth:`Trainer.describe`), from which
-:mod:`eahrl.agents.loading` rebuilds the agent. ``summary.json`` holds only what the
+``OUT/config.json`` holds the trainer's description (:meth:`Trainer.describe`, in the one
+format of :func:`describe_run` for every algorithm), from which :mod:`eahrl.agents.loading`
+rebuilds the agent. ``summary.json`` holds only what the
 computation determines (no wall times: those go to ``OUT/timing.json``), so the same seed on
 the same machine gives the same file.
 """
@@ -29,7 +30,7 @@ import json
 import time
 import types
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -53,6 +54,11 @@ PAPER_EVAL_POINTS = (2000, 5000, 10000)  # paper Table 5
 COUNT_LIMIT = 2**31 - 1  # episodes and steps are int32 counters in the training state
 ROW_HEAD = ("chunk", "seed", "global_step", "episodes")
 ROW_TAIL = ("charts/steps_per_s",)
+RENAMED_COLUMNS = {f"losses/{old}_{loss}": f"losses/{new}_{loss}"
+                   for old, new in (("low", "llc"), ("high", "hlc"))
+                   for loss in ("qf_loss", "actor_loss")}
+"""metrics.csv columns by their older names (the two levels were once also named low and
+high): a run resumed from a file written then goes on under the current names."""
 
 
 @dataclass(frozen=True)
@@ -78,6 +84,20 @@ class LoopConfig:
         if not (0 <= self.eval_seed and self.eval_seed + self.eval_episodes <= SEED_LIMIT):
             raise ValueError(f"--eval-seed: missions {self.eval_seed} .. "
                              f"{self.eval_seed + self.eval_episodes - 1} must lie in [0, 2^32)")
+
+
+def describe_run(algo: str, scenario: dict | None, config, loop: LoopConfig) -> dict:
+    """The description every algorithm gives of a run (``config.json``, shipped agents): the
+    algorithm, its scenario (None: a toy task, not rebuilt), its settings (a frozen
+    dataclass) and how the run was driven. Its fields are :data:`RUN_DESCRIPTION`."""
+    return {"algo": algo, "scenario": scenario, "config": io.json_safe(asdict(config)),
+            "n_envs": loop.n_envs, "chunk_steps": loop.chunk_steps,
+            "eval_episodes": loop.eval_episodes, "eval_seed": loop.eval_seed}
+
+
+RUN_DESCRIPTION = {"scenario": dict, "config": dict, "n_envs": int, "chunk_steps": int,
+                   "eval_episodes": int, "eval_seed": int}
+"""What :func:`describe_run` writes beside ``algo``, every field required."""
 
 
 class Trainer(Protocol):
@@ -184,8 +204,14 @@ def cut_metrics(path: Path, rows: int, columns: tuple[str, ...]) -> None:
         raise CheckpointError(f"{path}: not readable as CSV text ({type(exc).__name__})") \
             from None
     kept = lines[: rows + 1]
-    _check_rows(path, list(csv.reader(kept)), rows, columns)
-    if len(kept) < len(lines):
+    parsed = list(csv.reader(kept))
+    renamed = bool(parsed) and any(name in RENAMED_COLUMNS for name in parsed[0])
+    if renamed:  # a file written before the columns' current names: its header renamed
+        parsed[0] = [RENAMED_COLUMNS.get(name, name) for name in parsed[0]]
+        ending = kept[0][len(kept[0].rstrip("\r\n")):]
+        kept[0] = ",".join(parsed[0]) + ending
+    _check_rows(path, parsed, rows, columns)
+    if renamed or len(kept) < len(lines):
         io.write_text(path, "".join(kept))
 
 
@@ -395,12 +421,3 @@ def select_parts(state, paths: tuple[str, ...], i: int | None = None):
 
     return parts_namespace({p: jax.tree_util.tree_map(pick, get_path(state, p))
                             for p in paths})
-
-
-def loss_means(losses: dict, keys, low_tag: str, n_low: int, n_high: int) -> dict:
-    """Chunk sums of losses over the number of updates of their level."""
-    out = {}
-    for k in keys:
-        n = n_low if low_tag in k else n_high
-        out[k] = float(losses[k]) / n if n else float("nan")
-    return out

@@ -1,9 +1,10 @@
-"""The single-level training loop: rollout and SAC updates fused in ``jit``, chunks by ``lax.scan``.
+"""Every loop's chunk skeleton and its update schedule; the single-level loop (rollout and SAC
+updates fused in ``jit``, chunks by ``lax.scan``).
 
-    trainer = make_train(TrainConfig(sac=SACConfig()), task)   # any Task: sac, sac_her, toys
+    trainer = make_train(SingleLevelConfig(SACConfig()), task, LoopConfig(n_envs=4))  # any Task
     state = trainer.init(key)                  # one seed; jax.vmap(trainer.init) for many
     state = trainer.run_chunk(state)           # chunk_steps environment steps + updates
-    state = trainer.train(key)                 # PureJaxRL style: the whole run in one jit
+    state = trainer.train(key, n_chunks)       # PureJaxRL style: the whole run in one jit
 
 Each step of a chunk: observe every lane, act (uniform random before ``learning_starts``,
 then a sample of the squashed Gaussian), step the environments, write the transitions to
@@ -13,13 +14,15 @@ the task has an HER config) from the buffer. Everything a run is made of lives i
 :class:`RunnerState` pytree (agent, buffer, environments, RNG key, counters, the chunk's
 metric sums), so seeds are a ``vmap`` away and a checkpoint of that pytree resumes exactly.
 
-:class:`Trainer` is also what :func:`eahrl.rl.driver.run_training` drives (the driver's
-``Trainer`` protocol); :class:`ChunkedLoop` is the chunk skeleton every algorithm's loop
-shares (the hierarchical agents' loops included).
+:class:`ChunkedLoop` is the skeleton every algorithm's loop shares (the hierarchies' included:
+:mod:`eahrl.agents.two_level`): an algorithm gives one environment step and declares its
+:class:`Update` schedule; the loop gates, fuses and counts the updates.
+:class:`SingleLevelTrainer` follows the driver's :class:`~eahrl.rl.driver.Trainer` protocol.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -29,153 +32,154 @@ from flax import struct
 
 from eahrl.policies import Policy
 from eahrl.rl.buffer import ReplayBuffer, Transition, buffer_add, buffer_init, buffer_sample
+from eahrl.rl.driver import LoopConfig, describe_run
 from eahrl.rl.sac import SAC, SACConfig, SACState
 from eahrl.rl.task import Task
+from eahrl.rl.xla_cpu import use_fixed_carry_threefry
 
 LOSS_KEYS = ("losses/qf_loss", "losses/qf_values", "losses/actor_loss", "losses/alpha_loss",
              "losses/alpha", "losses/entropy")
 
 
 @dataclass(frozen=True)
-class TrainConfig:
-    """How a run is driven; the agent's hyperparameters are in ``sac``."""
+class Update:
+    """One level's updates in a loop's schedule.
 
-    sac: SACConfig = field(default_factory=SACConfig)
-    """SAC hyperparameters (paper Table 2 defaults)."""
-    n_envs: int = 1
-    """Environments stepped together per seed (lanes); one update per step is per seed."""
-    chunk_steps: int = 1000
-    """Environment steps per jitted chunk; metrics, evaluations and checkpoints happen between."""
+    The loop runs ``run(parts, state, key)`` on the state after an environment step, with
+    ``parts`` the state's fields named in ``parts`` (what the update trains; the rest of the
+    state is read only), and gets back the new parts and one value per name in ``losses``
+    (summed into the chunk's ``losses``); ``counter`` is the field of the chunk sums that
+    counts the level's updates (``repeats`` per run). The update runs once ``ready(state)``:
+    the warm-up gate. A gate reads only what never decreases (steps, buffer heads), so it
+    opens once and stays open; the loop relies on that. ``every=None``: at every vector step;
+    a number: a periodic level, updated at the steps that are multiples of it (the loop's
+    fast blocks are that long, the update at their last step).
+    """
 
-    def __post_init__(self):
-        if self.n_envs < 1 or self.chunk_steps < 1:
-            raise ValueError("n_envs and chunk_steps must be at least 1")
-
-
-@struct.dataclass
-class ChunkMetrics:
-    episodes: jax.Array
-    successes: jax.Array
-    return_sum: jax.Array
-    length_sum: jax.Array
-    updates: jax.Array
-    losses: dict
-
-
-@struct.dataclass
-class RunnerState:
-    agent: SACState
-    buffer: ReplayBuffer
-    env_state: Any
-    key: jax.Array
-    steps: jax.Array  # vectorised environment steps taken
-    episodes: jax.Array  # episodes finished, all lanes
-    successes: jax.Array
-    ep_return: jax.Array  # [L] running return of each lane's episode
-    ep_length: jax.Array  # [L]
-    chunk: ChunkMetrics  # sums over the current chunk
+    level: str
+    parts: tuple[str, ...]
+    run: Callable[[tuple, Any, jax.Array], tuple[tuple, tuple]]
+    losses: tuple[str, ...]
+    counter: str
+    ready: Callable[[Any], jax.Array]
+    every: int | None = None
+    repeats: int = 1
 
 
-def _zero_metrics() -> ChunkMetrics:
-    # distinct arrays, not one shared zero: a donated state must not hold a buffer twice
-    return ChunkMetrics(episodes=jnp.int32(0), successes=jnp.int32(0),
-                        return_sum=jnp.zeros((), jnp.float32),
-                        length_sum=jnp.zeros((), jnp.float32), updates=jnp.int32(0),
-                        losses={k: jnp.zeros((), jnp.float32) for k in LOSS_KEYS})
-
-
-@struct.dataclass
-class MissionCounts:
-    """A chunk's sums over the missions that ended in it (the hierarchies' loops)."""
-
-    episodes: jax.Array
-    successes: jax.Array
-    collisions: jax.Array
-    depletions: jax.Array
-    return_sum: jax.Array
-    length_sum: jax.Array
-
-    @staticmethod
-    def zero() -> MissionCounts:
-        z = lambda: jnp.zeros((), jnp.int32)  # noqa: E731 - distinct arrays (donation-safe)
-        return MissionCounts(episodes=z(), successes=z(), collisions=z(), depletions=z(),
-                             return_sum=jnp.zeros((), jnp.float32),
-                             length_sum=jnp.zeros((), jnp.float32))
-
-    def add(self, episodes, successes, collisions, depletions, returns, lengths):
-        """The counts with one step's increments added."""
-        return MissionCounts(episodes=self.episodes + episodes,
-                             successes=self.successes + successes,
-                             collisions=self.collisions + collisions,
-                             depletions=self.depletions + depletions,
-                             return_sum=self.return_sum + returns,
-                             length_sum=self.length_sum + lengths)
-
-
-def zero_sums(cls, loss_keys, *counters: str):
-    """A hierarchy's chunk sums ``cls`` at zero: its ``missions``, the named int counters and
-    a ``losses`` dict (distinct arrays, not one shared zero: a donated state must not hold a
-    buffer twice)."""
-    return cls(missions=MissionCounts.zero(),
-               losses={k: jnp.zeros((), jnp.float32) for k in loss_keys},
-               **{name: jnp.zeros((), jnp.int32) for name in counters})
-
-
-def mission_row(counts: MissionCounts) -> dict:
-    """Per-episode means of a chunk's mission counts (host values)."""
-    episodes = int(counts.episodes)
-
-    def per_episode(x):
-        return float(x) / episodes if episodes else float("nan")
-
-    return {"charts/episodes_in_chunk": episodes,
-            "charts/episodic_return": per_episode(counts.return_sum),
-            "charts/episodic_length": per_episode(counts.length_sum),
-            "charts/success_rate": per_episode(counts.successes),
-            "charts/collision_rate": per_episode(counts.collisions),
-            "charts/depletion_rate": per_episode(counts.depletions)}
+def after_warm_up(learning_starts: int, n_envs: int) -> Callable[[Any], jax.Array]:
+    """The gate of a level that learns once ``learning_starts`` environment steps (all lanes)
+    were taken: the same warm-up for every algorithm."""
+    return lambda rs: rs.steps * n_envs >= learning_starts
 
 
 class ChunkedLoop:
     """The chunk skeleton of every loop: ``chunk_steps`` steps, the chunk's metric sums
     restarted from ``_zero_chunk()``.
 
-    A loop gives ``_advance(rs, learning)``: one vector step up to and including its
-    every-step updates, and the key of the step; and ``_periodic_update(rs, key, due)``: the
-    update of its least frequent level, every ``fast_block_steps`` steps (none by default).
-    With ``learning=None`` / ``due=None`` each update sits behind a ``lax.cond`` on its
-    schedule (the warm-up, a full enough buffer, every k-th step): that is ``_step``. On the
+    A loop gives ``_env_step(rs)``: one vector step with every counter advanced but no update,
+    and the keys of the step's updates, one per entry of its ``schedule`` (a tuple of
+    :class:`Update`). The loop builds two ways to run the schedule. On the gated path each
+    update sits behind a ``lax.cond`` on its gate and its period: that is ``_step``. On the
     CPU a ``cond`` whose branch holds an update costs about a fifth of the update itself,
     taken or not: its operands, the level's parameters and optimiser state, are copied in and
-    out. Every gate opens once and stays open (steps and buffer heads only grow), so a loop
-    with ``fast_block_steps`` also gives ``_fast_ready(rs)``: whether every gate is open for
-    the next block's steps, given that ``rs.steps`` is a multiple of the block. The chunk then
-    runs ``_step`` until the fast block may run, whole ``_fast_block``s after it (every
-    update unconditional, ``learning=True`` / ``due=True``), and ``_step`` for the steps left
-    over. Both paths compute the same updates in the same order, so a run's results are the
-    same bit for bit (tests/test_fast_blocks.py).
+    out. Every gate opens once and stays open, so once every gate is open for the next
+    ``fast_block_steps`` (the period of the periodic updates; 1 without) steps, and
+    ``rs.steps`` is a multiple of that block, the chunk runs whole ``_fast_block``s: every
+    update unconditional, the every-step ones at every step, the periodic ones at the block's
+    last. It runs ``_step`` before the first
+    such block and for the steps left over. Both paths compute the same updates in the same
+    order, so a run's results are the same bit for bit (tests/test_fast_blocks.py).
+
+    The last step of a block is written out, not scanned, so that its every-step updates and
+    the periodic ones share one computation and XLA runs them side by side (eahrl: ~3 % of a
+    chunk on 2 cores). A loop with ``scan_whole_block`` scans every step of the block instead
+    and runs the periodic updates after the scan (hac: with its upper update fused into the
+    last step its runs with a period above 1 came out other in the last bits than its gated
+    steps).
     """
 
-    fast_block_steps: int = 0
+    schedule: tuple[Update, ...] = ()
+    scan_whole_block: bool = False
+    fast_blocks: bool = True
+    """False: every step behind its gates (the reference the fast blocks are checked on)."""
 
-    def _periodic_update(self, rs, key, due: bool | None):
+    def __init__(self):
+        # the runtime's choice for every training program: JAX's Threefry on CPU without the
+        # carry copies of its loop lowering, the same random bits (eahrl.rl.xla_cpu)
+        use_fixed_carry_threefry()
+
+    @property
+    def fast_block_steps(self) -> int:
+        if not self.fast_blocks or not self.schedule:
+            return 0
+        periods = {u.every for u in self.schedule if u.every is not None}
+        if len(periods) > 1:
+            raise ValueError(f"periodic updates of one loop share their period, got {periods}")
+        return periods.pop() if periods else 1
+
+    def _fast_ready(self, rs) -> jax.Array:
+        """Every gate is open for the next block's steps (given ``rs.steps`` at its start)."""
+        after = rs.replace(steps=rs.steps + 1)
+        ready = jnp.array(True)
+        for u in self.schedule:
+            ready = ready & u.ready(after)
+        return ready
+
+    def _update(self, rs, u: Update, key, gated: bool):
+        parts = tuple(getattr(rs, name) for name in u.parts)
+
+        def run(parts):
+            return u.run(parts, rs, key)
+
+        if gated:
+            on = u.ready(rs)
+            if u.every is not None:
+                on = on & (rs.steps % u.every == 0)
+            zeros = tuple(jnp.float32(0.0) for _ in u.losses)
+            parts, values = jax.lax.cond(on, run, lambda parts: (parts, zeros), parts)
+        else:
+            parts, values = run(parts)
+            on = jnp.array(True)
+        sums = dict(rs.chunk.losses)
+        for name, v in zip(u.losses, values, strict=True):
+            sums[name] = sums[name] + v
+        counted = getattr(rs.chunk, u.counter) + on.astype(jnp.int32) * u.repeats
+        chunk = rs.chunk.replace(losses=sums, **{u.counter: counted})
+        return rs.replace(chunk=chunk, **dict(zip(u.parts, parts, strict=True)))
+
+    def _updates(self, rs, keys, gated: bool, every_step: bool = True, periodic: bool = True):
+        """The schedule's updates after a step (those of every step, the periodic ones)."""
+        for u, key in zip(self.schedule, keys, strict=True):
+            if (every_step if u.every is None else periodic):
+                rs = self._update(rs, u, key, gated)
         return rs
 
     def _step(self, rs, _):
         """One vector step, each update behind a ``cond`` on its schedule."""
-        rs, key = self._advance(rs, learning=None)
-        return self._periodic_update(rs, key, due=None), None
+        rs, keys = self._env_step(rs)
+        return self._updates(rs, keys, gated=True), None
+
+    def _fast_step(self, rs, _):
+        """One vector step of a fast block, its every-step updates unconditional; also the
+        keys of its periodic updates."""
+        rs, keys = self._env_step(rs)
+        periodic = tuple(k for u, k in zip(self.schedule, keys, strict=True)
+                         if u.every is not None)
+        return self._updates(rs, keys, gated=False, periodic=False), periodic
 
     def _fast_block(self, rs):
-        """``fast_block_steps`` steps, every update unconditional, the periodic one at the
-        last. The last step is written out, not scanned, so that its every-step updates and
-        the periodic one share one computation and XLA runs them side by side (eahrl: ~3 %
-        of a chunk on 2 cores)."""
-        if self.fast_block_steps > 1:
-            rs, _ = jax.lax.scan(lambda rs, _: self._advance(rs, learning=True), rs, None,
-                                 length=self.fast_block_steps - 1)
-        rs, key = self._advance(rs, learning=True)
-        return self._periodic_update(rs, key, due=True)
+        """``fast_block_steps`` steps, every update unconditional, the periodic ones at the
+        last."""
+        block = self.fast_block_steps
+        if self.scan_whole_block:
+            rs, keys = jax.lax.scan(self._fast_step, rs, None, length=block)
+            last = iter(k[-1] for k in keys)
+            keys = tuple(None if u.every is None else next(last) for u in self.schedule)
+            return self._updates(rs, keys, gated=False, every_step=False)
+        if block > 1:
+            rs, _ = jax.lax.scan(self._fast_step, rs, None, length=block - 1)
+        rs, keys = self._env_step(rs)
+        return self._updates(rs, keys, gated=False)
 
     def run_chunk(self, rs):
         """``chunk_steps`` steps; the chunk's metric sums start from zero."""
@@ -209,27 +213,85 @@ class ChunkedLoop:
         return self.run_chunks(self.init(key), n_chunks)
 
 
+def zero_losses(keys) -> dict:
+    # distinct arrays, not one shared zero: a donated state must not hold a buffer twice
+    return {k: jnp.zeros((), jnp.float32) for k in keys}
+
+
+def update_means(losses: dict, schedule: tuple[Update, ...], counts: dict[str, int]) -> dict:
+    """Each level's chunk sums of losses over its number of updates (``counts``: by level)."""
+    return {k: float(losses[k]) / counts[u.level] if counts[u.level] else float("nan")
+            for u in schedule for k in u.losses}
+
+
+# -- the single-level loop ----------------------------------------------------------------
+
+
+@struct.dataclass
+class ChunkMetrics:
+    episodes: jax.Array
+    successes: jax.Array
+    return_sum: jax.Array
+    length_sum: jax.Array
+    updates: jax.Array
+    losses: dict
+
+
+@struct.dataclass
+class RunnerState:
+    agent: SACState
+    buffer: ReplayBuffer
+    env_state: Any
+    key: jax.Array
+    steps: jax.Array  # vectorised environment steps taken
+    episodes: jax.Array  # episodes finished, all lanes
+    successes: jax.Array
+    ep_return: jax.Array  # [L] running return of each lane's episode
+    ep_length: jax.Array  # [L]
+    chunk: ChunkMetrics  # sums over the current chunk
+
+
+def _zero_metrics() -> ChunkMetrics:
+    return ChunkMetrics(episodes=jnp.int32(0), successes=jnp.int32(0),
+                        return_sum=jnp.zeros((), jnp.float32),
+                        length_sum=jnp.zeros((), jnp.float32), updates=jnp.int32(0),
+                        losses=zero_losses(LOSS_KEYS))
+
+
 COLUMNS = ("charts/episodes_in_chunk", "charts/episodic_return", "charts/episodic_length",
            "charts/success_rate", "charts/updates_in_chunk", *LOSS_KEYS)
 
 
-@dataclass(frozen=True, eq=False)
-class Trainer(ChunkedLoop):
-    config: TrainConfig
-    task: Task
-    sac: SAC
-    algo: str = "sac"
+@dataclass(frozen=True)
+class SingleLevelConfig:
+    """A single-level agent's settings: its SAC's hyperparameters (what a run is driven by
+    is the :class:`~eahrl.rl.driver.LoopConfig`)."""
+
+    sac: SACConfig = field(default_factory=SACConfig)
+    """SAC hyperparameters (paper Table 2 defaults)."""
+
+
+class SingleLevelTrainer(ChunkedLoop):
+    """One SAC agent on a :class:`~eahrl.rl.task.Task`, driven by ``loop``; ``config`` is the
+    algorithm's settings (a :class:`SingleLevelConfig` or any with its SAC's in ``sac``)."""
 
     columns = COLUMNS
     policy_parts = ("agent.actor_params",)
 
-    @property
-    def n_envs(self) -> int:
-        return self.config.n_envs
-
-    @property
-    def chunk_steps(self) -> int:
-        return self.config.chunk_steps
+    def __init__(self, config, task: Task, loop: LoopConfig | None = None,
+                 algo: str | None = None):
+        super().__init__()
+        loop = loop or LoopConfig()
+        self.config, self.task, self.loop = config, task, loop
+        self.algo = algo or task.name.split("/", 1)[0]
+        self.n_envs, self.chunk_steps = loop.n_envs, loop.chunk_steps
+        sac_config = self.sac_config = config.sac
+        self.sac = SAC(sac_config, obs_dim=task.obs_dim, action_dim=task.action_dim)
+        n_updates = sac_config.updates_per_step
+        self.schedule = (Update(
+            level="sac", parts=("agent",), run=self._sac_updates, losses=LOSS_KEYS,
+            counter="updates", ready=after_warm_up(sac_config.learning_starts, self.n_envs),
+            repeats=n_updates),) if n_updates else ()
 
     @staticmethod
     def _zero_chunk() -> ChunkMetrics:
@@ -250,11 +312,11 @@ class Trainer(ChunkedLoop):
         return self.task.store(example, env_state, next_state, info)
 
     def init(self, key: jax.Array) -> RunnerState:
-        n = self.config.n_envs
+        n = self.n_envs
         k_agent, k_env, k_run = jax.random.split(key, 3)
         env_state = jax.vmap(self.task.reset)(jax.random.split(k_env, n))
         one = jax.tree_util.tree_map(lambda x: x[0], env_state)
-        buffer = buffer_init(self.config.sac.buffer_size, n, self._example_transition(one))
+        buffer = buffer_init(self.sac_config.buffer_size, n, self._example_transition(one))
         return RunnerState(
             agent=self.sac.init(k_agent), buffer=buffer, env_state=env_state, key=k_run,
             steps=jnp.int32(0), episodes=jnp.int32(0), successes=jnp.int32(0),
@@ -263,9 +325,9 @@ class Trainer(ChunkedLoop):
 
     # -- one step -------------------------------------------------------------------------
 
-    def _updates(self, agent: SACState, buffer: ReplayBuffer, key: jax.Array):
-        cfg = self.config.sac
-        task = self.task
+    def _sac_updates(self, parts, rs: RunnerState, key: jax.Array):
+        """``updates_per_step`` SAC updates on batches of the buffer; the losses summed."""
+        cfg, task, buffer = self.sac_config, self.task, rs.buffer
 
         def one(agent, key):
             k_sample, k_update = jax.random.split(key)
@@ -277,19 +339,12 @@ class Trainer(ChunkedLoop):
             agent, info = self.sac.update(agent, batch, k_update)
             return agent, {k: info[k] for k in LOSS_KEYS}
 
-        agent, infos = jax.lax.scan(one, agent, jax.random.split(key, cfg.updates_per_step))
-        return agent, {k: jnp.sum(v) for k, v in infos.items()}
+        agent, infos = jax.lax.scan(one, parts[0], jax.random.split(key, cfg.updates_per_step))
+        return (agent,), tuple(jnp.sum(infos[k]) for k in LOSS_KEYS)
 
-    @property
-    def fast_block_steps(self) -> int:
-        return 1 if self.config.sac.updates_per_step else 0
-
-    def _fast_ready(self, rs: RunnerState) -> jax.Array:
-        return (rs.steps + 1) * self.config.n_envs >= self.config.sac.learning_starts
-
-    def _advance(self, rs: RunnerState, learning: bool | None):
-        """One vector step; ``learning=True``: the warm-up is known to be over (no ``cond``)."""
-        cfg, task, n = self.config.sac, self.task, self.config.n_envs
+    def _env_step(self, rs: RunnerState):
+        """One vector step: act, step, store, reset the lanes that finished, count."""
+        cfg, task, n = self.sac_config, self.task, self.n_envs
         key, k_act, k_random, k_step, k_reset, k_update = jax.random.split(rs.key, 6)
         obs, _, goal = jax.vmap(task.observe)(rs.env_state)
         policy_action = self.sac.act(rs.agent.actor_params, task.compose(obs, goal), k_act)
@@ -311,40 +366,22 @@ class Trainer(ChunkedLoop):
                             track_episodes=task.her is not None)
         done = terminated | truncated
         env_state = task.autoreset(k_reset, next_state, done)
-        steps = rs.steps + 1
-
-        n_updates = cfg.updates_per_step if cfg.updates_per_step else 0
-        if n_updates:
-            if learning:
-                agent, losses = self._updates(rs.agent, buffer, k_update)
-                did_update = jnp.int32(n_updates)
-            else:
-                zero_losses = {k: jnp.float32(0.0) for k in LOSS_KEYS}
-                learning = steps * n >= cfg.learning_starts
-                agent, losses = jax.lax.cond(
-                    learning, lambda a: self._updates(a, buffer, k_update),
-                    lambda a: (a, zero_losses), rs.agent)
-                did_update = learning.astype(jnp.int32) * n_updates
-        else:
-            agent, losses, did_update = rs.agent, {k: 0.0 for k in LOSS_KEYS}, jnp.int32(0)
 
         ep_return = rs.ep_return + reward
         ep_length = rs.ep_length + 1
         finished = jnp.sum(done).astype(jnp.int32)
         won = jnp.sum(done & success).astype(jnp.int32)
         c = rs.chunk
-        chunk = ChunkMetrics(
+        chunk = c.replace(
             episodes=c.episodes + finished, successes=c.successes + won,
             return_sum=c.return_sum + jnp.sum(jnp.where(done, ep_return, 0.0)),
-            length_sum=c.length_sum + jnp.sum(jnp.where(done, ep_length, 0)).astype(jnp.float32),
-            updates=c.updates + did_update,
-            losses={k: c.losses[k] + losses[k] for k in LOSS_KEYS})
+            length_sum=c.length_sum + jnp.sum(jnp.where(done, ep_length, 0)).astype(jnp.float32))
         rs = RunnerState(
-            agent=agent, buffer=buffer, env_state=env_state, key=key, steps=steps,
+            agent=rs.agent, buffer=buffer, env_state=env_state, key=key, steps=rs.steps + 1,
             episodes=rs.episodes + finished, successes=rs.successes + won,
             ep_return=jnp.where(done, 0.0, ep_return), ep_length=jnp.where(done, 0, ep_length),
             chunk=chunk)
-        return rs, None
+        return rs, (k_update,) if self.schedule else ()
 
     # -- the host side (rl/driver.py's Trainer protocol) ----------------------------------
 
@@ -361,11 +398,15 @@ class Trainer(ChunkedLoop):
         return {}
 
     def summary_header(self) -> dict:
+        # the single-level runs' description of how they were driven (older runs hold it)
+        train_config = {"sac": asdict(self.sac_config), "n_envs": self.n_envs,
+                        "chunk_steps": self.chunk_steps}
         return {"task": self.task.name, "task_config": self.task.describe,
-                "train_config": asdict(self.config)}
+                "train_config": train_config}
 
     def describe(self) -> dict:
-        return {"algo": self.algo, **self.summary_header()}
+        scenario = (self.task.describe or {}).get("scenario")
+        return describe_run(self.algo, scenario, self.config, self.loop)
 
     def policy(self, parts) -> Policy:
         if self.task.policy is None:
@@ -374,11 +415,10 @@ class Trainer(ChunkedLoop):
         return self.task.policy(self.sac, parts.agent.actor_params)
 
 
-def make_train(config: TrainConfig, task: Task, algo: str | None = None) -> Trainer:
+def make_train(config, task: Task, loop: LoopConfig | None = None,
+               algo: str | None = None) -> SingleLevelTrainer:
     """The loop of ``task`` (``algo`` defaults to the task's name before its '/')."""
-    sac = SAC(config.sac, obs_dim=task.obs_dim, action_dim=task.action_dim)
-    return Trainer(config=config, task=task, sac=sac,
-                   algo=algo or task.name.split("/", 1)[0])
+    return SingleLevelTrainer(config, task, loop, algo)
 
 
 def chunk_metrics_row(chunk: ChunkMetrics) -> dict[str, float]:

@@ -31,10 +31,6 @@ import numpy as np
 import optax
 from flax import struct
 
-from eahrl.rl.xla_cpu import use_fixed_carry_threefry
-
-use_fixed_carry_threefry()  # same random bits as JAX's CPU lowering, without its loop copies
-
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # as SB3/SBX: keeps exp(log_std) finite
 NEG_INF = -1e9  # masked logits: finite, so softmax and its gradient stay NaN-free
 

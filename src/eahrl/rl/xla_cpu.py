@@ -16,6 +16,10 @@ random number, and every result of this project, is bit for bit what JAX's own l
 (pinned by tests against it); compile time is unchanged. It touches a private JAX module: when
 that module has moved the call changes nothing and :data:`STATUS` says why.
 ``EAHRL_JAX_THREEFRY=1`` keeps JAX's lowering (the tests use it as the reference).
+
+It is a choice of the training runtime, made explicitly: every trainer calls it when it is
+built (:class:`eahrl.rl.loop.ChunkedLoop`), before any of its programs is traced; importing
+this package changes nothing. Programs traced earlier keep JAX's lowering (same numbers).
 """
 
 from __future__ import annotations
@@ -56,6 +60,8 @@ def threefry2x32(key1, key2, x1, x2):
 def use_fixed_carry_threefry() -> bool:
     """Lower Threefry on CPU with :func:`threefry2x32`; True when the lowering is in place."""
     global STATUS
+    if STATUS == "fixed-carry loop":  # registered once per process
+        return True
     if os.environ.get("EAHRL_JAX_THREEFRY") == "1":
         STATUS = "JAX's lowering kept (EAHRL_JAX_THREEFRY=1)"
         return False

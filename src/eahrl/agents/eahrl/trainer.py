@@ -41,13 +41,11 @@ low level's view, reach test, reward and replay sampling are shared with HAC
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from eahrl.agents.algorithm import Option
+from eahrl.agents.algorithm import Option, UpdateLevel
 from eahrl.agents.eahrl import feasibility, switching
 from eahrl.agents.eahrl.config import EAHRLConfig
 from eahrl.agents.eahrl.decisions import STATION, Decision, decide, fresh_option
@@ -55,14 +53,12 @@ from eahrl.agents.eahrl.networks import budget_obs, hlc_obs_dim, make_agents
 from eahrl.agents.eahrl.options import OptionEnd, OptionState, flown_action, option_end
 from eahrl.agents.eahrl.policy import hierarchical_policy, option_core
 from eahrl.agents.goal_conditioned import (
-    HierarchyHost,
     goal_transition,
-    hierarchy_algorithm,
     llc_reward_fn,
-    reached_goal,
     sample_llc,
 )
 from eahrl.agents.rewards import hlc_reward, llc_reward
+from eahrl.agents.two_level import MissionCounts, TwoLevelTrainer, hierarchy_algorithm, where_done
 from eahrl.policies import Policy
 from eahrl.rl.buffer import (
     HERConfig,
@@ -75,11 +71,12 @@ from eahrl.rl.buffer import (
     ring_init,
     ring_sample,
 )
-from eahrl.rl.driver import LoopConfig, loss_means
-from eahrl.rl.loop import ChunkedLoop, MissionCounts, mission_row, zero_sums
+from eahrl.rl.driver import LoopConfig
+from eahrl.rl.loop import Update, after_warm_up
 from eahrl.rl.sac import Batch, SACState
-from eahrl.sim.batch import where_lanes
-from eahrl.sim.core import reset, step
+from eahrl.sim.core import step
+from eahrl.sim.goal_task import goal_reached
+from eahrl.sim.mission_reward import less_delivery
 from eahrl.sim.observations import N_CANDIDATES, llc_compose
 from eahrl.sim.scenarios import Scenario
 from eahrl.sim.types import EnvState
@@ -87,12 +84,9 @@ from eahrl.sim.types import EnvState
 LOSS_KEYS = ("losses/llc_qf_loss", "losses/llc_actor_loss", "losses/llc_alpha",
              "losses/hlc_qf_loss", "losses/hlc_actor_loss", "losses/hlc_alpha",
              "losses/budget_qf_loss")
-COLUMNS = ("charts/episodes_in_chunk", "charts/episodic_return", "charts/episodic_length",
-           "charts/success_rate", "charts/collision_rate", "charts/depletion_rate",
-           "charts/hlc_decisions", "charts/hlc_infeasible_picks", "charts/switched",
+COLUMNS = ("charts/hlc_decisions", "charts/hlc_infeasible_picks", "charts/switched",
            "charts/switch_episode", "charts/switch_hlc_error", "charts/switch_predictor_error",
-           "charts/margin", "charts/llc_updates", "charts/hlc_updates",
-           *LOSS_KEYS)
+           "charts/margin")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -162,31 +156,28 @@ class HRLState:
     chunk: Chunk
 
 
-def _zero_chunk() -> Chunk:
-    return zero_sums(Chunk, LOSS_KEYS, "decisions", "infeasible", "llc_updates",
-                     "hlc_updates")
-
-
-@dataclass(frozen=True, eq=False)
-class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
-    config: EAHRLConfig
-    scenario: Scenario
-    loop: LoopConfig = LoopConfig()
-
+class HierarchicalTrainer(TwoLevelTrainer):
     algo = "eahrl"
-    columns = COLUMNS
     policy_parts = ("llc.actor_params", "hlc.actor_params", "budget.actor_params",
                     "switch.switched", "margin")
+    chunk_type = Chunk
+    chunk_counters = ("decisions", "infeasible", "llc_updates", "hlc_updates")
+    loss_keys = LOSS_KEYS
+    level_columns = COLUMNS
 
-    def __post_init__(self):
-        object.__setattr__(self, "params", self.scenario.to_params())
-        object.__setattr__(self, "n_envs", self.loop.n_envs)
-        object.__setattr__(self, "chunk_steps", self.loop.chunk_steps)
-        object.__setattr__(self, "agents", make_agents(self.config, self.params))
-        her = (HERConfig(self.config.her_strategies, self.config.n_sampled_goal)
-               if self.config.use_her else None)
-        object.__setattr__(self, "her", her)
-        object.__setattr__(self, "reward_fn", llc_reward_fn(self.params, self.config.rewards))
+    def __init__(self, config: EAHRLConfig, scenario: Scenario, loop: LoopConfig | None = None):
+        super().__init__(config, scenario, loop)
+        self.agents = make_agents(config, self.params)
+        self.her = (HERConfig(config.her_strategies, config.n_sampled_goal)
+                    if config.use_her else None)
+        self.reward_fn = llc_reward_fn(self.params, config.rewards)
+        self.schedule = (
+            Update("llc", ("llc",), self._llc_update, LOSS_KEYS[:3], "llc_updates",
+                   after_warm_up(config.llc.learning_starts, self.n_envs)),
+            # the HLC's buffer holds a batch: it only grows
+            Update("hlc", ("hlc", "budget"), self._hlc_update, LOSS_KEYS[3:], "hlc_updates",
+                   lambda rs: rs.hlc_buffer.head >= config.hlc.batch_size,
+                   every=config.hlc_updates_every))
 
     # -- lanes ----------------------------------------------------------------------------
 
@@ -219,7 +210,7 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
         k_llc, k_hlc, k_b, k_env, k_dec, k_run = jax.random.split(key, 6)
         agents = self.agents
         llc, hlc, budget = agents.llc.init(k_llc), agents.hlc.init(k_hlc), agents.budget.init(k_b)
-        envs = jax.vmap(lambda k: reset(k, self.params)[1])(jax.random.split(k_env, n))
+        envs = self._fresh_envs(jax.random.split(k_env, n))
         switch = switching.init_switch(cfg.effective_switch_mode)
         margin = feasibility.init_margin()
         frac = self._margin_frac(margin)
@@ -239,9 +230,7 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
             llc=llc, hlc=hlc, budget=budget,
             llc_buffer=buffer_init(cfg.llc.buffer_size, n, llc_example),
             hlc_buffer=ring_init(cfg.hlc_buffer_size, hlc_example), lanes=lanes,
-            switch=switch, margin=margin, key=k_run,
-            steps=jnp.int32(0), episodes=jnp.int32(0), successes=jnp.int32(0),
-            chunk=_zero_chunk())
+            switch=switch, margin=margin, key=k_run, **self._fresh_counters())
 
     def _margin_frac(self, margin):
         return feasibility.margin_fraction(margin, floor=self.config.margin_floor,
@@ -270,7 +259,7 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
         flown = flown_action(action, env, p, option, cfg.governor,
                              cfg.turn_cap)
         _, env1, r_mission, terminated, truncated, info = step(k_step, env, flown, p)
-        reached = reached_goal(option.goal_xy, env.position, env1.position, p.reach_radius_m)
+        reached = goal_reached(option.goal_xy, env.position, env1.position, p.reach_radius_m)
         crash = info["collision"] | info["depleted"]
         # Eq. 21: B_est is the charge the predictor expects at this point of the leg.
         progress = jnp.clip(1.0 - jnp.linalg.norm(option.goal_xy - env1.position)
@@ -294,8 +283,7 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
         # eq. 17-18 terms at the option's last step.
         gamma = cfg.hlc.gamma
         delivered = jnp.sum(env1.served & env1.target_mask).astype(jnp.int32)
-        new_now = delivered - jnp.sum(env.served & env.target_mask).astype(jnp.int32)
-        r_extrinsic = r_mission - p.reward.delivery * new_now
+        r_extrinsic = less_delivery(p.reward, r_mission, info["newly_delivered"])
         r_decision = hlc_reward(
             rcfg, chose_station=d.k == STATION, feasible=d.feasible, distance_m=d.distance_m,
             predicted_frac=d.need_frac, travelled_m=env1.path_length_m - lane.start_path,
@@ -359,14 +347,16 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
 
     # -- updates --------------------------------------------------------------------------
 
-    def _llc_update(self, agent: SACState, buffer, key):
-        batch = sample_llc(buffer, key, self.config.llc.batch_size, self.her, self.reward_fn,
-                           self.params)
-        k = jax.random.fold_in(key, 1)
-        agent, info = self.agents.llc.update(agent, batch, k)
-        return agent, info
+    def _llc_update(self, parts, rs: HRLState, key):
+        batch = sample_llc(rs.llc_buffer, key, self.config.llc.batch_size, self.her,
+                           self.reward_fn, self.params)
+        agent, info = self.agents.llc.update(parts[0], batch, jax.random.fold_in(key, 1))
+        return (agent,), (info["losses/qf_loss"], info["losses/actor_loss"],
+                          info["losses/alpha"])
 
-    def _hlc_update(self, hlc: SACState, budget: SACState, ring: Ring, key):
+    def _hlc_update(self, parts, rs: HRLState, key):
+        """The choice and the budget head, each on its own batch view of one HLC sample."""
+        (hlc, budget), ring = parts, rs.hlc_buffer
         k_s, k_h, k_b = jax.random.split(key, 3)
         t = ring_sample(ring, k_s, self.config.hlc.batch_size)
         batch = Batch(obs=t.obs, action=t.k, reward=t.reward, next_obs=t.next_obs,
@@ -375,24 +365,40 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
         b_batch = Batch(obs=budget_obs(t.obs, t.k), action=t.budget_action, reward=t.reward,
                         next_obs=budget_obs(t.next_obs, t.next_k), terminated=t.done)
         budget, info_b = self.agents.budget.update(budget, b_batch, k_b)
-        return hlc, budget, info_h, info_b
+        return (hlc, budget), (info_h["losses/qf_loss"], info_h["losses/actor_loss"],
+                               info_h["losses/alpha"], info_b["losses/qf_loss"])
 
     # -- one seed-level step --------------------------------------------------------------
 
-    @property
-    def fast_block_steps(self) -> int:
-        return self.config.hlc_updates_every
+    def _fold_legs(self, rs: HRLState, done, out: dict, lanes: Lane):
+        """The margin and the switch with the step's finished legs and episodes folded in,
+        lane by lane."""
+        cfg = self.config
 
-    def _fast_ready(self, rs: HRLState) -> jax.Array:
-        # The LLC learns from the block's first step on; the HLC's buffer is full enough now,
-        # so also at the block's end (it only grows).
-        return (((rs.steps + 1) * self.n_envs >= self.config.llc.learning_starts)
-                & (rs.hlc_buffer.head >= self.config.hlc.batch_size))
+        def fold(carry, x):
+            margin, switch, episodes = carry
+            lane_done, scored, predicted, flown, pred_err, budget_err, count = x
+            margin = jax.tree_util.tree_map(
+                lambda a, b: jnp.where(scored, a, b),
+                feasibility.update_margin(margin, predicted, flown), margin)
+            folded = switching.update_switch(
+                switch, mode=cfg.effective_switch_mode, episode=episodes,
+                hlc_abs=budget_err / jnp.maximum(count, 1),
+                predictor_abs=pred_err / jnp.maximum(count, 1),
+                capacity_wh=self.params.battery_wh, min_episodes=cfg.switch_min_episodes)
+            use = lane_done & (count > 0)
+            switch = jax.tree_util.tree_map(lambda a, b: jnp.where(use, a, b), folded, switch)
+            return (margin, switch, episodes + lane_done), None
 
-    def _advance(self, rs: HRLState, learning: bool | None):
-        """One vector step up to the LLC's update (``learning=True``: known to be on, no
-        ``cond``); also returns the step's key for the HLC's update (ChunkedLoop)."""
-        cfg, n, p = self.config, self.n_envs, self.params
+        (margin, switch, _), _ = jax.lax.scan(
+            fold, (rs.margin, rs.switch, rs.episodes),
+            (done, out["scored"], out["predicted"], out["flown"], lanes.ep_pred_error,
+             lanes.ep_budget_error, lanes.ep_pred_count))
+        return margin, switch
+
+    def _env_step(self, rs: HRLState):
+        """One vector step, no update; the keys of the step's LLC and HLC updates."""
+        cfg, n = self.config, self.n_envs
         key, k_lanes, k_reset, k_dec, k_llc, k_hlc = jax.random.split(rs.key, 6)
         # The warm-up counts environment steps (all lanes), as for every algorithm.
         explore_llc = rs.steps * self.n_envs < cfg.llc.learning_starts
@@ -409,131 +415,47 @@ class HierarchicalTrainer(HierarchyHost, ChunkedLoop):
         llc_t = out["llc"]
         llc_t = llc_t.replace(reward=self.reward_fn(llc_t.achieved_goal, llc_t.goal,
                                                     llc_t.extras))
-        llc_buffer = buffer_add(rs.llc_buffer, llc_t, cfg.horizon, track_episodes=True)
-        hlc_buffer = ring_add(rs.hlc_buffer, out["hlc"], out["ended"])
         done = out["mission_done"]
-
-        # Fold finished legs and episodes into the margin and the switch (lane by lane).
-        def fold(carry, x):
-            margin, switch, episodes = carry
-            lane_done, scored, predicted, flown, pred_err, budget_err, count = x
-            margin = jax.tree_util.tree_map(
-                lambda a, b: jnp.where(scored, a, b),
-                feasibility.update_margin(margin, predicted, flown), margin)
-            folded = switching.update_switch(
-                switch, mode=cfg.effective_switch_mode, episode=episodes,
-                hlc_abs=budget_err / jnp.maximum(count, 1),
-                predictor_abs=pred_err / jnp.maximum(count, 1), capacity_wh=p.battery_wh,
-                min_episodes=cfg.switch_min_episodes)
-            use = lane_done & (count > 0)
-            switch = jax.tree_util.tree_map(lambda a, b: jnp.where(use, a, b), folded, switch)
-            return (margin, switch, episodes + lane_done), None
-
-        (margin, switch, _), _ = jax.lax.scan(
-            fold, (rs.margin, rs.switch, rs.episodes),
-            (done, out["scored"], out["predicted"], out["flown"], lanes.ep_pred_error,
-             lanes.ep_budget_error, lanes.ep_pred_count))
-
-        chunk = rs.chunk
-        finished = jnp.sum(done).astype(jnp.int32)
-        won = jnp.sum(done & out["success"]).astype(jnp.int32)
-        chunk = chunk.replace(
-            missions=chunk.missions.add(
-                finished, won, jnp.sum(out["collision"]), jnp.sum(out["depleted"]),
-                jnp.sum(jnp.where(done, lanes.ep_return, 0.0)),
-                jnp.sum(jnp.where(done, lanes.ep_length, 0.0))),
-            decisions=chunk.decisions + jnp.sum(out["ended"]),
-            infeasible=chunk.infeasible + jnp.sum(out["infeasible_pick"] & ~done))
+        margin, switch = self._fold_legs(rs, done, out, lanes)
+        c = rs.chunk
+        counted = self._count_missions(
+            rs.replace(chunk=c.replace(
+                decisions=c.decisions + jnp.sum(out["ended"]),
+                infeasible=c.infeasible + jnp.sum(out["infeasible_pick"] & ~done))),
+            done, done & out["success"], out["collision"], out["depleted"], lanes.ep_return,
+            lanes.ep_length)
 
         # Fresh missions (and their first decisions) in the lanes that finished.
         parts = (rs.hlc.actor_params, rs.budget.actor_params, switch.switched,
                  self._margin_frac(margin))
 
         def fresh(lanes):
-            envs = jax.vmap(lambda k: reset(k, p)[1])(jax.random.split(k_reset, n))
+            envs = self._fresh_envs(jax.random.split(k_reset, n))
             # A fresh mission's first decision is uniformly random, as in the paper's code
             # path: deciding it by the policy after the warm-up lowers the easy-scenario
             # learning check (tests/test_eahrl_agent_learning.py) from 0.98 to 0.58 success.
-            new = jax.vmap(lambda k, e: self._start_lane(k, e, parts, jnp.array(True)))(
+            return jax.vmap(lambda k, e: self._start_lane(k, e, parts, jnp.array(True)))(
                 jax.random.split(k_dec, n), envs)
-            return where_lanes(done, new, lanes)
 
-        lanes = jax.lax.cond(jnp.any(done), fresh, lambda lanes: lanes, lanes)
-        steps = rs.steps + 1
-
-        losses = dict(chunk.losses)
-        llc_on = steps * self.n_envs >= cfg.llc.learning_starts
-
-        def llc_branch(agent):
-            agent, info = self._llc_update(agent, llc_buffer, k_llc)
-            return agent, (info["losses/qf_loss"], info["losses/actor_loss"],
-                           info["losses/alpha"])
-
-        if learning:
-            llc, l_info = llc_branch(rs.llc)
-            llc_on = jnp.array(True)
-        else:
-            zero3 = (jnp.float32(0.0),) * 3
-            llc, l_info = jax.lax.cond(llc_on, llc_branch, lambda a: (a, zero3), rs.llc)
-        for name, v in zip(LOSS_KEYS[:3], l_info, strict=True):
-            losses[name] = losses[name] + v
-        chunk = chunk.replace(llc_updates=chunk.llc_updates + llc_on, losses=losses)
-        rs = rs.replace(llc=llc, llc_buffer=llc_buffer, hlc_buffer=hlc_buffer, lanes=lanes,
-                        switch=switch, margin=margin, key=key, steps=steps,
-                        episodes=rs.episodes + finished, successes=rs.successes + won,
-                        chunk=chunk)
-        return rs, k_hlc
-
-    def _periodic_update(self, rs: HRLState, k_hlc, due: bool | None) -> HRLState:
-        """The HLC's update of the step just taken: every ``hlc_updates_every`` steps once
-        its buffer holds a batch (``due=True``: known to be due, no ``cond``)."""
-        cfg = self.config
-
-        def hlc_branch(args):
-            hlc, budget = args
-            hlc, budget, ih, ib = self._hlc_update(hlc, budget, rs.hlc_buffer, k_hlc)
-            return hlc, budget, (ih["losses/qf_loss"], ih["losses/actor_loss"],
-                                 ih["losses/alpha"], ib["losses/qf_loss"])
-
-        if due:
-            hlc, budget, h_info = hlc_branch((rs.hlc, rs.budget))
-            hlc_on = jnp.array(True)
-        else:
-            hlc_on = ((rs.hlc_buffer.head >= cfg.hlc.batch_size)
-                      & (rs.steps % cfg.hlc_updates_every == 0))
-            zero4 = (jnp.float32(0.0),) * 4
-            hlc, budget, h_info = jax.lax.cond(hlc_on, hlc_branch, lambda a: (*a, zero4),
-                                               (rs.hlc, rs.budget))
-        losses = dict(rs.chunk.losses)
-        for name, v in zip(LOSS_KEYS[3:], h_info, strict=True):
-            losses[name] = losses[name] + v
-        chunk = rs.chunk.replace(hlc_updates=rs.chunk.hlc_updates + hlc_on, losses=losses)
-        return rs.replace(hlc=hlc, budget=budget, chunk=chunk)
-
-    @staticmethod
-    def _zero_chunk() -> Chunk:
-        return _zero_chunk()
+        rs = counted.replace(
+            llc_buffer=buffer_add(rs.llc_buffer, llc_t, cfg.horizon, track_episodes=True),
+            hlc_buffer=ring_add(rs.hlc_buffer, out["hlc"], out["ended"]),
+            lanes=where_done(done, fresh, lanes), switch=switch, margin=margin, key=key,
+            steps=rs.steps + 1)
+        return rs, (k_llc, k_hlc)
 
     # -- the host side (rl/driver.py's Trainer protocol) ----------------------------------
 
-    def metrics_row(self, state: HRLState, i: int, chunk: Chunk) -> dict:
-        """Seed ``i``'s metrics.csv row for a chunk (``state`` batched over seeds; only its
-        small leaves are read, never the buffers)."""
+    def level_row(self, state: HRLState, i: int, chunk: Chunk) -> dict:
         switch = jax.tree_util.tree_map(lambda x: x[i], state.switch)
         margin = jax.tree_util.tree_map(lambda x: x[i], state.margin)
-        llc, hlc = int(chunk.llc_updates), int(chunk.hlc_updates)
-        row = mission_row(chunk.missions)
-        row.update({
-               "charts/hlc_decisions": int(chunk.decisions),
-               "charts/hlc_infeasible_picks": int(chunk.infeasible),
-               "charts/switched": bool(switch.switched),
-               "charts/switch_episode": int(switch.switch_episode),
-               "charts/switch_hlc_error": float(switch.hlc_error),
-               "charts/switch_predictor_error": float(switch.predictor_error),
-               "charts/margin": float(self._margin_frac(margin)),
-               "charts/llc_updates": llc, "charts/hlc_updates": hlc})
-        row.update(loss_means(chunk.losses, LOSS_KEYS, "llc", llc, hlc))
-        return row
+        return {"charts/hlc_decisions": int(chunk.decisions),
+                "charts/hlc_infeasible_picks": int(chunk.infeasible),
+                "charts/switched": bool(switch.switched),
+                "charts/switch_episode": int(switch.switch_episode),
+                "charts/switch_hlc_error": float(switch.hlc_error),
+                "charts/switch_predictor_error": float(switch.predictor_error),
+                "charts/margin": float(self._margin_frac(margin))}
 
     def final_extras(self, state: HRLState, i: int) -> dict:
         return {"switch_episode": int(state.switch.switch_episode[i])}
@@ -561,4 +483,9 @@ ALGORITHM = hierarchy_algorithm(
              "no_her": Option(("use_her",), lambda given: not given),
              "switch": Option(("switch_mode",)),
              "switch_min_episodes": Option(("switch_min_episodes",))},
-    updates=lambda c: {"LLC": 1.0, "HLC": 1.0 / c.hlc_updates_every})
+    updates=lambda c: {"LLC": 1.0, "HLC": 1.0 / c.hlc_updates_every},
+    # an HLC update trains the choice and the budget head on one sample
+    update_levels=lambda t: (
+        UpdateLevel("LLC", ((t.agents.llc, t.config.llc.batch_size),), "llc_updates"),
+        UpdateLevel("HLC", ((t.agents.hlc, t.config.hlc.batch_size),
+                            (t.agents.budget, t.config.hlc.batch_size)), "hlc_updates")))
