@@ -2,9 +2,10 @@
 else, trains, benches, evaluates, is listed by `eahrl train --help` and is a row of the
 reproduction's plan.
 
-The toy is flat SAC with its updates off (``updates_per_step=0``): random actions until
-``learning_starts``, then its untrained actor. No update is ever compiled, so its programs are
-the single-level loop's alone, at the sizes of ``TINY_TRAIN``.
+The toy is flat SAC's loop under a record of its own: nothing of the algorithm is new, so
+what is tested is the registration alone. Its programs are those of ``TINY_TRAIN``'s flat SAC
+run and of ``test_bench_train.py``'s flat SAC benchmark, so they come from the compilation
+cache.
 """
 
 from __future__ import annotations
@@ -35,10 +36,10 @@ runner = CliRunner()
 
 @dataclass(frozen=True)
 class ToyConfig:
-    """Flat SAC that never updates: what its random warm-up and untrained actor fly."""
+    """Flat SAC's settings under another algorithm's name."""
 
-    sac: SACConfig = field(default_factory=lambda: SACConfig(updates_per_step=0))
-    """SAC hyperparameters; no update runs (``updates_per_step=0``)."""
+    sac: SACConfig = field(default_factory=SACConfig)
+    """SAC hyperparameters."""
 
 
 def make_trainer(config: ToyConfig, scenario: str, loop: LoopConfig) -> SingleLevelTrainer:
@@ -53,9 +54,9 @@ def from_description(build: dict) -> SingleLevelTrainer:
 
 
 TOY = Algorithm(
-    name="toy", label="Toy", summary="a toy: flat SAC with its updates off",
+    name="toy", label="Toy", summary="a toy: flat SAC's loop under a record of its own",
     config_type=ToyConfig, make_trainer=make_trainer, from_description=from_description,
-    options=sac.SAC_OPTIONS, updates=lambda config: {}, update_levels=lambda trainer: ())
+    options=sac.SAC_OPTIONS, in_protocol=True)
 
 
 # --- its one registry line, for this file only --------------------------------------------------
@@ -74,10 +75,10 @@ def toy_registered():
 
 
 TOY_TRAIN = [a if a != "sac" else "toy" for a in TINY_TRAIN]
-BENCH = ["bench", "train", "--algo", "toy", "--scenario", "E1", "--chunks", "1",
+BENCH = ["bench", "train", "--algo", "toy", "--scenario", "E1", "--chunks", "2",
          "--chunk-steps", "100", "--n-envs", "1", "--buffer-size", "500", "--eval-missions", "2",
-         "--set", "sac.hidden=8", "--quiet"]
-"""One chunk of the toy's `TOY_TRAIN` loop, and an evaluation of its two missions."""
+         "--set", "sac.hidden=8", "--set", "sac.learning_starts=50", "--quiet"]
+"""The flat SAC benchmark of `test_bench_train.py`, for the toy."""
 
 
 @pytest.fixture(scope="module")
@@ -93,7 +94,7 @@ def test_the_toy_trains_through_the_cli(toy_run):
     assert config["algo"] == "toy"
     summary = json.loads((toy_run / "summary.json").read_text())
     assert summary["algo"] == "toy" and summary["total_steps"] == 200
-    assert summary["train_config"]["sac"]["updates_per_step"] == 0
+    assert summary["train_config"]["sac"]["hidden"] == [8]
     with (toy_run / "metrics.csv").open() as f:
         rows = f.read().splitlines()
     assert len(rows) == 3  # the header and one row per chunk
@@ -107,17 +108,18 @@ def test_the_toy_evaluates_from_its_run(toy_run):
     assert figures["episodes"] == 2 and 0.0 <= figures["success_rate"] <= 1.0
 
 
-def test_the_toy_benches_with_no_update_levels():
+def test_the_toy_benches_its_one_level():
     from eahrl.bench.train import summary_table
 
     result = runner.invoke(app, [*BENCH, "--json"])
     assert result.exit_code == 0, result.output
     figures = json.loads(result.stdout)
-    assert figures["algo"] == "toy" and figures["levels"] == {}
-    assert figures["env_steps"] == 100 and figures["updates_per_s"] == 0
+    # the record names no levels: the default, a single-level loop's one SAC
+    assert figures["algo"] == "toy" and list(figures["levels"]) == ["SAC"]
+    assert figures["env_steps"] == 200 and figures["levels"]["SAC"]["loop_updates"] == 151
     assert figures["eval_missions"] == 2 and figures["evaluation_s"] > 0
     table = summary_table(figures)  # what `bench train` prints without --json
-    assert table.startswith("toy on E1: 1 chunks x 100 steps x 1 env(s)")
+    assert table.startswith("toy on E1: 2 chunks x 100 steps x 1 env(s)")
 
 
 def _help_text(*args: str) -> str:
@@ -130,7 +132,7 @@ def _help_text(*args: str) -> str:
 def test_train_help_and_bench_help_name_the_toy():
     listed = _help_text("train")
     assert "registry (listed below): eahrl, hac, sac, sac_her, toy." in listed
-    assert "toy: a toy: flat SAC with its updates off." in listed
+    assert "toy: a toy: flat SAC's loop under a record of its own." in listed
     assert "registry: eahrl, hac, sac, sac_her, toy." in _help_text("bench", "train")
 
 
@@ -145,7 +147,7 @@ def test_the_toy_is_a_row_of_the_smoke_reproductions_plan(tmp_path):
     command = train_command("toy", 0, plan.budget, tmp_path)
     assert command[:4] == ["eahrl", "train", "--algo", "toy"]
     (row,) = [r for r in data_protocol(plan.budget) if r["algo"] == "toy"]
-    assert row["updates_per_env_step"] == {}
+    assert set(row["updates_per_env_step"]) == {"SAC"}
     # the dry run projects its units from bench figures (the toy's would be measured as above)
     bench = tmp_path / "bench"
     bench.mkdir()
