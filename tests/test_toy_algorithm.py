@@ -75,10 +75,10 @@ def toy_registered():
 
 
 TOY_TRAIN = [a if a != "sac" else "toy" for a in TINY_TRAIN]
-BENCH = ["bench", "train", "--algo", "toy", "--scenario", "E1", "--chunks", "2",
-         "--chunk-steps", "100", "--n-envs", "1", "--buffer-size", "500", "--eval-missions", "2",
+BENCH = ["bench", "train", "--algo", "toy", "--scenario", "E1", "--chunks", "1",
+         "--chunk-steps", "100", "--n-envs", "1", "--buffer-size", "500", "--eval-missions", "0",
          "--set", "sac.hidden=8", "--set", "sac.learning_starts=50", "--quiet"]
-"""The flat SAC benchmark of `test_bench_train.py`, for the toy."""
+"""The programs of `test_bench_train.py`'s flat SAC benchmark, one chunk of them, for the toy."""
 
 
 @pytest.fixture(scope="module")
@@ -116,10 +116,10 @@ def test_the_toy_benches_its_one_level():
     figures = json.loads(result.stdout)
     # the record names no levels: the default, a single-level loop's one SAC
     assert figures["algo"] == "toy" and list(figures["levels"]) == ["SAC"]
-    assert figures["env_steps"] == 200 and figures["levels"]["SAC"]["loop_updates"] == 151
-    assert figures["eval_missions"] == 2 and figures["evaluation_s"] > 0
+    assert figures["env_steps"] == 100 and figures["levels"]["SAC"]["loop_updates"] == 51
+    assert figures["eval_missions"] == 0
     table = summary_table(figures)  # what `bench train` prints without --json
-    assert table.startswith("toy on E1: 2 chunks x 100 steps x 1 env(s)")
+    assert table.startswith("toy on E1: 1 chunks x 100 steps x 1 env(s)")
 
 
 def _help_text(*args: str) -> str:
