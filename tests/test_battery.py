@@ -251,6 +251,31 @@ def test_cli_fit_and_evaluate(tmp_path: Path) -> None:
         app, ["evaluate", "--data", str(tmp_path / "nope"), "--format", "crazyflie"]
     )
     assert res.exit_code == 2 and "not a directory" in res.output
+    _library_fit_writes_what_the_command_wrote(tmp_path / "logs", out)
+
+
+def _library_fit_writes_what_the_command_wrote(logs: Path, model: Path) -> None:
+    """`eahrl.battery.fit` without the command line, on the options the command ran with: the
+    same model file, bit for bit, and the same report but for its times."""
+    from eahrl.battery.fit import FitOptions, fit_predictor, write_fit
+    from eahrl.cli.energy import command_line
+    from eahrl.telemetry import load as load_flights
+
+    w = prepare(load_flights(logs, "sim"), dt=1.0)
+    fit = fit_predictor(w, FitOptions(epochs=1, folds=2, hidden=TINY), data=logs, fmt="sim",
+                        command=command_line())
+    assert fit.predictor is not None and fit.best["inputs"] in fit.report["inputs_tried"]
+    lib = model.parent / "lib"
+    lib.mkdir()
+    write_fit(fit, lib / "model.json", model=lib / "model.msgpack",
+              plot=lib / "model_curves.png", cv_plot=lib / "model_cv_fig4.png")
+    assert (lib / "model.msgpack").read_bytes() == model.read_bytes()
+    cli_doc, lib_doc = (json.loads(p.read_text()) for p in (model.with_suffix(".json"),
+                                                             lib / "model.json"))
+    assert lib_doc.pop("model") == str(lib / "model.msgpack")
+    assert cli_doc.pop("model") == str(model)
+    assert _without_times(lib_doc) == _without_times(cli_doc)
+    assert (lib / "model_curves.png").exists() and (lib / "model_cv_fig4.png").exists()
 
 
 TIMES = {"seconds", "cv_seconds", "grid_seconds", "timing"}
@@ -264,38 +289,3 @@ def _without_times(doc):
     return doc
 
 
-@pytest.mark.learning  # two whole fits: the command's and the library's
-def test_library_fit_writes_what_the_command_writes(tmp_path: Path) -> None:
-    """`eahrl.battery.fit` without the command line: the same model file, bit for bit, and the
-    same report but for its times."""
-    from typer.testing import CliRunner
-
-    from eahrl.battery.fit import FitOptions, fit_predictor, write_fit
-    from eahrl.cli.battery import app
-    from eahrl.cli.energy import command_line
-    from eahrl.telemetry import load as load_flights
-    from eahrl.telemetry import write_csv
-
-    logs = tmp_path / "logs"
-    write_csv([power_flight(str(i), 45 + 5 * i, i) for i in range(4)], logs / "a.csv")
-    cli_dir, lib_dir = tmp_path / "cli", tmp_path / "lib"
-    res = CliRunner().invoke(app, [
-        "fit", "--data", str(logs), "--format", "sim", "--out", str(cli_dir / "m.msgpack"),
-        "--no-grid", "--epochs", "1", "--folds", "2", "--hidden", "4", "--quiet",
-    ])
-    assert res.exit_code == 0, res.output
-
-    w = prepare(load_flights(logs, "sim"), dt=1.0)
-    fit = fit_predictor(w, FitOptions(epochs=1, folds=2, hidden=4), data=logs, fmt="sim",
-                        command=command_line())
-    assert fit.predictor is not None and fit.best["inputs"] in fit.report["inputs_tried"]
-    lib_dir.mkdir()
-    write_fit(fit, lib_dir / "m.json", model=lib_dir / "m.msgpack",
-              plot=lib_dir / "m_curves.png", cv_plot=lib_dir / "m_cv_fig4.png")
-
-    assert (lib_dir / "m.msgpack").read_bytes() == (cli_dir / "m.msgpack").read_bytes()
-    cli_doc, lib_doc = (json.loads((d / "m.json").read_text()) for d in (cli_dir, lib_dir))
-    assert lib_doc.pop("model") == str(lib_dir / "m.msgpack")
-    assert cli_doc.pop("model") == str(cli_dir / "m.msgpack")
-    assert _without_times(lib_doc) == _without_times(cli_doc)
-    assert (lib_dir / "m_curves.png").exists() and (lib_dir / "m_cv_fig4.png").exists()
