@@ -19,7 +19,8 @@ LAYERS: list[list[str]] = [
     ["eahrl.io", "eahrl.telemetry", "eahrl.energy", "eahrl.data"],  # eahrl.data: no code
     ["eahrl.sim"],
     ["eahrl.planner", "eahrl.battery"],
-    ["eahrl.policies", "eahrl.rollout", "eahrl.evaluation", "eahrl.viz", "eahrl.envs"],
+    ["eahrl.policies", "eahrl.rollout", "eahrl.evaluation", "eahrl.family_evaluation",
+     "eahrl.viz", "eahrl.envs"],
     ["eahrl.rl"],
     ["eahrl.agents"],
     ["eahrl.experiments", "eahrl.bench"],  # the train bench runs any registered algorithm

@@ -17,7 +17,7 @@ compile again.
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import lru_cache, partial
 
 import jax
 import jax.numpy as jnp
@@ -31,15 +31,21 @@ _INIT_SALT = 1  # policy.init key of mission i: fold_in(keys[i], _INIT_SALT)
 _ACT_SALT = 2  # policy.act key at step t: fold_in(fold_in(keys[i], _ACT_SALT), t)
 
 
-@jax.jit
-def _reset_batch(keys, params):
-    return jax.vmap(reset, in_axes=(0, None))(keys, params)[1]
+@partial(jax.jit, static_argnames="params_axis")
+def _reset_batch(keys, params, params_axis=None):
+    return jax.vmap(reset, in_axes=(0, params_axis))(keys, params)[1]
+
+
+def stack_params(params: list[EnvParams]) -> EnvParams:
+    """One :class:`EnvParams` whose leaves hold mission i's at index i (``per_mission``)."""
+    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *params)
 
 
 @lru_cache(maxsize=32)
-def _scan_fn(act, n_steps: int):
+def _scan_fn(act, n_steps: int, params_axis: int | None = None):
     """The rollout's scan for ``act``: a learned policy's pure ``act(weights, ...)``, or a
-    :class:`Policy` (whose ``act`` then ignores the ``weights`` argument, ``None``)."""
+    :class:`Policy` (whose ``act`` then ignores the ``weights`` argument, ``None``).
+    ``params_axis``: 0 when every mission has its own params, None when they share one."""
     if isinstance(act, Policy):
         act = _without_weights(act.act)
 
@@ -51,7 +57,7 @@ def _scan_fn(act, n_steps: int):
                       action=action, position=state.position, speed=state.speed)
         return policy_state, state, record
 
-    batched = jax.vmap(one_step, in_axes=(None, 0, 0, 0, None, None))
+    batched = jax.vmap(one_step, in_axes=(None, 0, 0, 0, None, params_axis))
 
     @jax.jit
     def run(weights, states, policy_states, act_keys, params):
@@ -72,31 +78,39 @@ def _without_weights(act):
 
 
 @lru_cache(maxsize=32)
-def _init_batch(init):
-    return jax.jit(jax.vmap(init, in_axes=(None, 0, 0, None)))
+def _init_batch(init, params_axis: int | None = None):
+    return jax.jit(jax.vmap(init, in_axes=(None, 0, 0, params_axis)))
 
 
 def _init_keys(keys):
     return jax.vmap(lambda k: jax.random.fold_in(k, _INIT_SALT))(keys)
 
 
-def init_policy_states(policy: Policy, states: EnvState, params: EnvParams, keys):
+def init_policy_states(policy: Policy, states: EnvState, params: EnvParams, keys,
+                       params_axis: int | None = None):
     """``policy.init`` for each mission of a batched state, on the host, stacked (a learned
     policy's in one vmapped call)."""
     if policy.pure is not None:
-        return _init_batch(policy.pure[0])(policy.weights, _init_keys(keys), states, params)
+        return _init_batch(policy.pure[0], params_axis)(policy.weights, _init_keys(keys),
+                                                        states, params)
     host_states = jax.device_get(states)
     init_keys = np.asarray(_init_keys(keys))
     n = init_keys.shape[0]
+
+    def mission(tree, i):
+        return jax.tree.map(lambda x: x[i], tree)
+
     per_mission = [
-        policy.init(init_keys[i], jax.tree.map(lambda x, i=i: x[i], host_states), params)
+        policy.init(init_keys[i], mission(host_states, i),
+                    params if params_axis is None else mission(params, i))
         for i in range(n)
     ]
     return jax.tree.map(lambda *xs: jnp.asarray(np.stack([np.asarray(x) for x in xs])),
                         *per_mission)
 
 
-def rollout(policy: Policy, params: EnvParams, keys: jax.Array, max_steps: int | None = None):
+def rollout(policy: Policy, params: EnvParams, keys: jax.Array, max_steps: int | None = None,
+            per_mission: bool = False):
     """Fly ``len(keys)`` missions of ``policy`` under ``params``.
 
     Args:
@@ -105,6 +119,8 @@ def rollout(policy: Policy, params: EnvParams, keys: jax.Array, max_steps: int |
         keys: ``[N, 2]`` PRNG keys, one per mission (e.g. ``jax.random.split(key, N)``).
         max_steps: steps to scan; defaults to ``params.max_steps``, after which every mission
             has ended (recharges count toward the simulator's step limit).
+        per_mission: ``params`` holds one mission's params per index (:func:`stack_params`,
+            a family's missions); their step limit is the largest of them.
 
     Returns:
         ``(final_states, infos)``: the batched :class:`EnvState` after the last step, and a
@@ -117,11 +133,13 @@ def rollout(policy: Policy, params: EnvParams, keys: jax.Array, max_steps: int |
         ``terminated | truncated``): :func:`eahrl.evaluation.mission_outcomes`.
     """
     keys = jnp.asarray(keys)
-    n_steps = int(params.max_steps if max_steps is None else max_steps)
-    states = _reset_batch(keys, params)
-    policy_states = init_policy_states(policy, states, params, keys)
+    axis = 0 if per_mission else None
+    limit = np.max(np.asarray(params.max_steps)) if max_steps is None else max_steps
+    n_steps = int(limit)
+    states = _reset_batch(keys, params, params_axis=axis)
+    policy_states = init_policy_states(policy, states, params, keys, axis)
     act_keys = jax.vmap(lambda k: jax.random.fold_in(k, _ACT_SALT))(keys)
     if policy.pure is not None:
-        return _scan_fn(policy.pure[1], n_steps)(policy.weights, states, policy_states,
-                                                 act_keys, params)
-    return _scan_fn(policy, n_steps)(None, states, policy_states, act_keys, params)
+        return _scan_fn(policy.pure[1], n_steps, axis)(policy.weights, states, policy_states,
+                                                       act_keys, params)
+    return _scan_fn(policy, n_steps, axis)(None, states, policy_states, act_keys, params)

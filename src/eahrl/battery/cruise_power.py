@@ -86,13 +86,27 @@ def physics_table(power: PowerParams, speeds: np.ndarray, payloads: np.ndarray) 
     return CruisePower(jnp.asarray(speeds), jnp.asarray(payloads), table, "physics")
 
 
+PREDICTOR_PAYLOAD_KG = 0.175
+"""The most payload on board in the shipped simulator predictor's training telemetry
+(``eahrl battery simulate`` of ``train``: 25 + 25 + 50 + 75 g). Beyond it the network
+extrapolates and is not to be trusted: at 354 g it answered 440 W for a cruise that costs
+187 W, so that every survivor of a heavy mission looked out of reach."""
+
+
 def lstm_table(predictor, power: PowerParams, speeds: np.ndarray, payloads: np.ndarray,
-               n_iter: int = 16) -> CruisePower:
+               n_iter: int = 16, trusted_payload_kg: float = PREDICTOR_PAYLOAD_KG) -> CruisePower:
     """The predictor's fixed point for each (speed, payload), started from the physical
-    model's value (which only speeds up convergence: the fixed point forgets its start)."""
+    model's value (which only speeds up convergence: the fixed point forgets its start).
+
+    Above ``trusted_payload_kg`` the predictor answers at that payload, scaled by the
+    physical model's growth with mass from there: the table keeps the predictor's level and
+    the physics' slope, where the network never saw a flight."""
     from eahrl.battery.agent import leg_power, start_history
 
-    start = np.asarray(physics_table(power, speeds, payloads).power_w)
+    beyond = payloads > trusted_payload_kg + 1e-6  # the grid's float32 edge is not beyond
+    asked = np.where(beyond, np.float32(trusted_payload_kg), payloads).astype(np.float32)
+    start = np.asarray(physics_table(power, speeds, asked).power_w)
+    growth = np.asarray(physics_table(power, speeds, payloads).power_w) / start
     far = 10_000.0  # a leg longer than the window: every row describes cruise
 
     @jax.jit
@@ -103,11 +117,12 @@ def lstm_table(predictor, power: PowerParams, speeds: np.ndarray, payloads: np.n
                              n_iter=n_iter)
 
         v = jnp.broadcast_to(jnp.asarray(speeds)[:, None], start.shape)
-        kg = jnp.broadcast_to(jnp.asarray(payloads)[None, :], start.shape)
+        kg = jnp.broadcast_to(jnp.asarray(asked)[None, :], start.shape)
         return jax.vmap(one)(v.reshape(-1), kg.reshape(-1), start.reshape(-1)).reshape(
             start.shape)
 
     table = np.asarray(fill(jnp.asarray(start)))
+    table = np.where(beyond[None, :], table * growth, table)
     if not np.all(np.isfinite(table)):
         raise ValueError("battery predictor gave a non-finite cruise power")
     return CruisePower(jnp.asarray(speeds), jnp.asarray(payloads), jnp.asarray(table), "lstm")

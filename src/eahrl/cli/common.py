@@ -15,18 +15,21 @@ import typer.core
 
 def registry_names() -> dict[str, str]:
     """What a command's help names from the registries: ``algorithms`` (the algorithm registry,
-    :mod:`eahrl.agents.registry`) and ``presets`` (the scenario presets,
-    :data:`eahrl.sim.scenarios.PRESETS`), each comma-separated."""
+    :mod:`eahrl.agents.registry`), ``presets`` (the scenario presets,
+    :data:`eahrl.sim.scenarios.PRESETS`) and ``families`` (the family presets,
+    :data:`eahrl.sim.family.FAMILIES`), each comma-separated."""
     from eahrl.agents.registry import ALGORITHMS
+    from eahrl.sim.family import FAMILIES
     from eahrl.sim.scenarios import PRESETS
 
-    return {"algorithms": ", ".join(ALGORITHMS), "presets": ", ".join(PRESETS)}
+    return {"algorithms": ", ".join(ALGORITHMS), "presets": ", ".join(PRESETS),
+            "families": ", ".join(FAMILIES)}
 
 
 class RegistryHelp(typer.core.TyperCommand):
-    """A command whose options' help says ``{algorithms}`` or ``{presets}``, filled in from
-    :func:`registry_names` when the help is printed: the registries import JAX and every
-    agent, which no other use of the command line should wait for."""
+    """A command whose options' help says ``{algorithms}``, ``{presets}`` or ``{families}``,
+    filled in from :func:`registry_names` when the help is printed: the registries import JAX
+    and every agent, which no other use of the command line should wait for."""
 
     def format_help(self, ctx, formatter):
         if not hasattr(self, "_templates"):  # kept: the registries may grow between two helps

@@ -17,6 +17,32 @@ PolicyOpt = Annotated[str, typer.Option(
     "--policy", "-p", help="Who flies: planner (classical reference) or random.")]
 
 
+FamilyOpt = Annotated[str | None, typer.Option(
+    help="Fly missions drawn from a family instead of one scenario: a preset ({families}) "
+         "or a TOML family file (ranges of obstacles, radii, survivors, payloads, charge).")]
+
+
+def family_lines(result: dict) -> str:
+    """The text report of ``evaluate --family``: overall, then one line per cell."""
+    def pct(x):
+        return f"{100 * x:5.1f}"
+
+    lines = [f"{result['policy']} on {result['family']}, {result['episodes']} missions from "
+             f"seed {result['seed']}: success {pct(result['success_rate'])} %, collisions "
+             f"{pct(result['collision_rate'])} %, depletions {pct(result['depletion_rate'])} %, "
+             f"timeouts {pct(result['timeout_rate'])} %, "
+             f"{result['energy_per_delivery_wh']:.3f} Wh per delivery"
+             + (f" ({result['energy_ratio']:.2f} x the planner's)" if "planner" in result else "")]
+    lines.append("obstacles targets charge     missions success collisions depletions "
+                 "energy/planner")
+    for c in result["cells"]:
+        ratio = f"{c['energy_ratio']:.2f}" if "energy_ratio" in c else "-"
+        lines.append(f"{c['obstacles']:>9} {c['targets']:>7} {c['initial_charge']:>10} "
+                     f"{c['episodes']:8d} {pct(c['success_rate'])}   {pct(c['collision_rate'])}"
+                     f"      {pct(c['depletion_rate'])}      {ratio:>6}")
+    return "\n".join(lines)
+
+
 MAX_BATCH = 65_536
 """Largest batch of `bench env`: the most environments the training loop steps per seed
 (``LoopConfig.n_envs``); each holds a whole mission state in memory."""
@@ -118,6 +144,7 @@ def register(app: typer.Typer) -> None:
     @fail_cleanly
     def render(
         scenario: ScenarioOpt = "E1",
+        family: FamilyOpt = None,
         seed: Annotated[int, typer.Option(help="Mission seed.")] = 0,
         policy: PolicyOpt = "planner",
         out: Annotated[Path, typer.Option(
@@ -135,6 +162,10 @@ def register(app: typer.Typer) -> None:
 
         check_figure(out, "--out")
         pilot = _agent(policy, checkpoint, pretrained)
+        if family is not None:  # mission `seed` of the family: its own scenario, then layout
+            from eahrl.sim.family import load_family
+
+            scenario = load_family(family).draw(seed)
         summary = fly_and_draw(scenario, seed, pilot.name, out, policy=pilot)
         if as_json:
             echo_json(summary)
@@ -145,7 +176,13 @@ def register(app: typer.Typer) -> None:
     @fail_cleanly
     def evaluate(
         policy: PolicyOpt = "planner",
-        scenario: ScenarioOpt = "E1",
+        scenario: Annotated[str | None, typer.Option(
+            "--scenario", "-s", help="Preset ({presets}) or a TOML scenario file "
+                                     "[default: E1].")] = None,
+        family: FamilyOpt = None,
+        figure: Annotated[Path | None, typer.Option(
+            help="With --family: write the heat map of success per cell here (.png, .pdf, "
+                 "...).")] = None,
         episodes: Annotated[int, typer.Option(help="Number of seeded missions.")] = 200,
         seed: Annotated[int, typer.Option(help="Seed of the first mission.")] = 0,
         as_json: Annotated[bool, typer.Option("--json", help="Print the figures as JSON.")] = False,
@@ -157,11 +194,23 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Fly a fixed set of seeded missions and report success, collision, depletion,
         reward, energy per delivery, path length and mission time, and why each mission ended
-        (success, obstacle, boundary, depletion, timeout), at which leg and what speed."""
+        (success, obstacle, boundary, depletion, timeout), at which leg and what speed.
+
+        With --family, the missions are drawn from a family of missions (a scenario each),
+        the planner flies them too, and the report adds the energy against the planner's and
+        every cell of a grid of obstacle count × survivor count × initial charge."""
         from eahrl.evaluation import evaluate as run_evaluation
         from eahrl.sim.scenarios import load_scenario
 
-        scen = load_scenario(scenario)
+        if family is not None:
+            if scenario is not None:
+                raise ValueError("give --scenario or --family, not both")
+            _evaluate_family(family, figure, episodes, seed, as_json,
+                             _agent(policy, checkpoint, pretrained, fly_with))
+            return
+        if figure is not None:
+            raise ValueError("--figure: only with --family")
+        scen = load_scenario(scenario or "E1")
         pol = _agent(policy, checkpoint, pretrained, fly_with)
         policy = pol.name
         with progress_bar(f"{policy} on {scen.name}", episodes, quiet=as_json) as advance:
@@ -192,6 +241,36 @@ def register(app: typer.Typer) -> None:
             Console().print(table)
             for line in describe_ends(result):
                 typer.echo(line)
+
+    def _evaluate_family(name: str, figure: Path | None, episodes: int, seed: int,
+                         as_json: bool, pol) -> None:
+        from eahrl.cli.paths import check_figure
+        from eahrl.evaluation import MAX_EPISODES
+        from eahrl.family_evaluation import evaluate_family
+        from eahrl.policies import get_policy
+        from eahrl.sim.family import load_family
+
+        fam = load_family(name)
+        if not 1 <= episodes <= MAX_EPISODES:
+            raise ValueError(f"--episodes: must be between 1 and {MAX_EPISODES:,}, got {episodes}")
+        if figure is not None:
+            check_figure(figure, "--figure")
+        planner = get_policy("planner")
+        label = f"{pol.name} and the planner on {fam.name}"
+        with progress_bar(label, episodes, quiet=as_json) as advance:
+            result = evaluate_family(pol, fam, episodes, seed, progress=advance,
+                                     planner=None if pol.name == "planner" else planner)
+        if figure is not None:
+            from eahrl.viz.family_heatmap import family_heatmap
+            from eahrl.viz.mission_plot import save_figure
+
+            save_figure(family_heatmap(result), figure)
+        if as_json:
+            echo_json(result)
+            return
+        typer.echo(family_lines(result))
+        if figure is not None:
+            typer.echo(f"wrote {figure}")
 
     @bench.command("env", cls=RegistryHelp)
     @fail_cleanly

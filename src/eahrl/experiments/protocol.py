@@ -57,9 +57,10 @@ row in every reproduction beside the four algorithms (on the same ``train`` scen
 EXTENSIONS = {**ABLATIONS, **VARIANTS}
 TEST_ENVS = ("E1", "E2", "E3", "E4")
 """The paper's test environments: a plan's own (``Plan.test_envs``) unless it names others."""
-RECHARGE_ENVS = ("recharge",)
-"""Evaluated beside E1-E4: missions that need a recharge (5 x 75 g, half charge),
-which the paper's tests never do. Its own table; no paper figures."""
+RECHARGE_ENVS = ("recharge", "family")
+"""Evaluated beside E1-E4, which the paper's tests never do: missions that need a recharge
+(5 x 75 g, half charge), and the ``family`` of missions (:mod:`eahrl.sim.family`: 10-64
+obstacles, 1-8 survivors, 40-100 % charge). Their own table; no paper figures."""
 TEST_SEED = 0
 """Seed of the first test mission: every agent and the planner fly the same missions, and
 ``eahrl evaluate --scenario E1 --episodes N --seed 0`` flies them again."""

@@ -355,17 +355,17 @@ RECHARGE_METRICS = ("success_rate", "collision_rate", "depletion_rate", "recharg
 
 
 def recharge_table(plan, evals: dict) -> str:
-    """The ``recharge`` column: success, crashes, depletions, recharges per
+    """The ``recharge`` and ``family`` columns: success, crashes, depletions, recharges per
     mission and energy against the planner, per algorithm (mean over seeds), planner last."""
     header = ["env", "algorithm", "success %", "collisions %", "depletions %",
               "recharges / mission", "energy / planner's"]
-    rows = []
+    rows, missing = [], []
     for env in RECHARGE_ENVS:
         planner = evals["planner"][None].get(env)
         flown = all(env in result for algo in plan.algos for result in evals[algo].values())
         if planner is None or not flown:
-            return (f"Not evaluated: these evaluations predate the `{env}` preset; "
-                    f"a fresh `eahrl reproduce` run flies it.\n")
+            missing.append(env)
+            continue
         planner_energy = planner.get("energy_per_delivery_wh")
         for algo in list(plan.algos) + ["planner"]:
             cells = [env, label(algo)]
@@ -380,7 +380,9 @@ def recharge_table(plan, evals: dict) -> str:
                     st = seed_stats(values)
                 cells.append(_cell(st, metric in PERCENT))
             rows.append(cells)
-    return _md_table(header, rows)
+    note = "".join(f"\n`{env}`: not evaluated, these evaluations predate it; a fresh "
+                   f"`eahrl reproduce` run flies it.\n" for env in missing)
+    return (_md_table(header, rows) if rows else "") + note
 
 
 # --- why the missions ended ------------------------------------------------------------------
@@ -672,9 +674,11 @@ def write_all(out: Path, plan, units: list[dict], command: str | None, backend: 
         "## Data protocol", "", data_protocol_table(plan.budget, plan.algos),
         "## Table 5 (training)", "", t5["md"].split("\n", 2)[2],
         "## Table 6 (test environments)", "", t6["md"].split("\n", 2)[2],
-        "## Missions that need a recharge", "",
+        "## Beyond the paper's tests: recharges and the family of missions", "",
         f"{plan.budget.test_missions} seeded missions of the `recharge` preset (5 x 75 g, "
-        f"half charge; not in the paper).", "",
+        f"half charge) and of the `family` of missions (10-64 obstacles of 5-8 m, 1-8 "
+        f"survivors of 25-75 g, 40-100 % charge, `eahrl evaluate --family family`); neither "
+        f"is in the paper.", "",
         recharge_table(plan, evals),
     ] + ([] if ablations is None else ["## Ablations", "", ablations.split("\n", 2)[2]]) + [
         "## Why the missions ended (test environments)", "",

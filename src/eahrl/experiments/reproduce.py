@@ -105,10 +105,9 @@ def train_unit(out: str, algo: str, seed: int, budget_name: str) -> dict:
 def eval_unit(out: str, algo: str, seed: int | None, budget_name: str, envs: tuple[str, ...],
               missions: int) -> dict:
     """Fly ``missions`` seeded missions (the plan's: the budget's or ``--test-missions``) of
-    each of ``envs`` (the plan's: E1-E4 and ``recharge``) with a trained agent (or the
-    planner)."""
-    from eahrl.evaluation import evaluate
-    from eahrl.sim.scenarios import load_scenario
+    each of ``envs`` (the plan's: E1-E4, ``recharge`` and ``family``) with a trained agent
+    (or the planner)."""
+    from eahrl.family_evaluation import evaluate_named
 
     out = Path(out)
     name = _eval_name(algo, seed)
@@ -136,7 +135,7 @@ def eval_unit(out: str, algo: str, seed: int | None, budget_name: str, envs: tup
         source = run_dir(out, algo, seed)
         policy, _ = load_agent(source)
     for env in todo:
-        result = evaluate(policy, load_scenario(env), missions, seed=TEST_SEED)
+        result = evaluate_named(policy, env, missions, seed=TEST_SEED)
         result.update(algo=algo, train_seed=seed, run_dir=None if source is None
                       else str(source.relative_to(out)))
         io.write_json(folder / f"{env}.json", io.json_safe(result))

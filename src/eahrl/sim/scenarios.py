@@ -320,11 +320,15 @@ def _check_lift(s: Scenario) -> None:
 SCENARIO_KEYS = {f.name for f in fields(Scenario)}
 
 
-def from_dict(data: dict, *, source: str = "scenario") -> Scenario:
-    unknown = sorted(set(data) - SCENARIO_KEYS)
+def refuse_unknown_keys(data: dict, known: set[str], source: str) -> None:
+    unknown = sorted(set(data) - known)
     if unknown:
         raise ScenarioError(f"{source}: unknown key {unknown[0]!r} (known: "
-                            f"{', '.join(sorted(SCENARIO_KEYS))})")
+                            f"{', '.join(sorted(known))})")
+
+
+def from_dict(data: dict, *, source: str = "scenario") -> Scenario:
+    refuse_unknown_keys(data, SCENARIO_KEYS, source)
     data = dict(data)
     for key in ("payloads_g", "start", "initial_charge"):
         if isinstance(data.get(key), list):
@@ -359,7 +363,15 @@ PRESETS: dict[str, Scenario] = {
                            payloads_g=(50.0, 75.0, 25.0, 75.0, 50.0, 25.0, 75.0, 50.0),
                            initial_charge=(0.4, 1.0),
                            description="training family: 3-8 targets of 25-75 g, 20-60 "
-                                       "obstacles, 40-100 % charge")
+                                       "obstacles, 40-100 % charge"),
+    # What the shipped agents train on for the `family` of missions (sim/family.py): its
+    # counts and charges; one obstacle radius, one payload per slot, stations in the corners.
+    "train-family": Scenario(name="train-family", n_obstacles=64, min_obstacles=10,
+                             n_targets=8, min_targets=1,
+                             payloads_g=(50.0, 75.0, 25.0, 75.0, 50.0, 25.0, 75.0, 50.0),
+                             initial_charge=(0.4, 1.0),
+                             description="training for the family: 1-8 targets of 25-75 g, "
+                                         "10-64 obstacles, 40-100 % charge"),
 }
 TEST_ENVIRONMENTS = ("E1", "E2", "E3", "E4")
 
@@ -369,25 +381,30 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     key = str(name_or_path)
     if key in PRESETS:
         return PRESETS[key]
+    data, path = read_toml_table(key, what="scenario", presets=tuple(PRESETS))
+    data.setdefault("name", path.stem)
+    return from_dict(data, source=str(path))
+
+
+def read_toml_table(key: str, *, what: str, presets: tuple[str, ...]) -> tuple[dict, Path]:
+    """The table of a TOML ``what`` file (a scenario, a family), or one line saying why not."""
     path = Path(key)
     try:
         mode = os.stat(path).st_mode
     except (FileNotFoundError, NotADirectoryError, ValueError):  # ValueError: a NUL in it
         raise ScenarioError(
-            f"scenario {key!r}: neither a preset ({', '.join(PRESETS)}) nor an existing file"
+            f"{what} {key!r}: neither a preset ({', '.join(presets)}) nor an existing file"
         ) from None
     except OSError as exc:
         raise ScenarioError(f"{path}: not a readable TOML file "
                             f"({exc.strerror or type(exc).__name__})") from None
     if not stat.S_ISREG(mode):  # reading a named pipe or a device would wait for its writer
         raise ScenarioError(f"{path}: is {_file_kind(mode)}, not a regular file; give a TOML "
-                            "scenario file")
+                            f"{what} file")
     try:
-        data = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text()), path
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ScenarioError(f"{path}: not a readable TOML file ({exc})") from None
-    data.setdefault("name", path.stem)
-    return from_dict(data, source=str(path))
 
 
 def _file_kind(mode: int) -> str:

@@ -48,9 +48,11 @@ OUTCOME_WORDS = {"success": "success", "obstacle": "obstacle hit", "boundary": "
 """How a figure's title names each end of a mission (evaluation.END_CAUSES)."""
 
 
-def fly_and_draw(scenario_name: str, seed: int, policy_name: str, out: Path,
+def fly_and_draw(scenario_name, seed: int, policy_name: str, out: Path,
                  policy: Policy | None = None) -> dict:
-    """Fly mission `seed` of a scenario and write its figure; return the mission's figures.
+    """Fly mission `seed` of a scenario (a preset's name, a TOML file, or a
+    :class:`~eahrl.sim.scenarios.Scenario`, e.g. a family's draw) and write its figure;
+    return the mission's figures.
 
     ``policy`` (a Policy object, e.g. a loaded trained agent) flies when given, otherwise the
     named policy (``planner`` or ``random``). The dotted line joins the planner's waypoints
@@ -69,7 +71,8 @@ def fly_and_draw(scenario_name: str, seed: int, policy_name: str, out: Path,
     from eahrl.sim.scenarios import load_scenario
     from eahrl.viz.mission_plot import mission_figure, save_figure
 
-    scenario = load_scenario(scenario_name)
+    scenario = (load_scenario(scenario_name) if isinstance(scenario_name, str | Path)
+                else scenario_name)
     params = scenario.to_params()
     if policy is not None:
         policy_name = policy.name

@@ -59,6 +59,18 @@ class EAHRLConfig:
     """Above 0: the HLC chooses only among the targets whose tour energy to go
     (:mod:`eahrl.agents.eahrl.tour`) is within this fraction of the best choosable target's;
     the station stays choosable when feasible (beyond the paper; 0 is off)."""
+    stall_guard: bool = False
+    """A command that would keep the drone at rest while its mission goes on is replaced by
+    one that turns it to a free ray toward the goal and moves it again
+    (:mod:`eahrl.agents.eahrl.stall_guard`; beyond the paper)."""
+    last_resort: bool = False
+    """The endgame of the charge: when B_est says the charge left is just enough to reach the
+    station (with a margin and ``last_resort_reserve``), the station is the only choice, and
+    the deployed policy turns there at once (:func:`eahrl.agents.eahrl.decisions.must_return`);
+    the final survivor's feasibility needs no leg back, as its delivery ends the mission
+    (beyond the paper, whose test asks every target for the way back)."""
+    last_resort_reserve: float = 0.1
+    """The last-resort rule's reserve, a fraction of the pack kept beyond the margin."""
     use_predictor: bool = True
     """False: the --no-predictor ablation (no B_est, no feasibility mask, no λ term)."""
     use_her: bool = True
@@ -101,14 +113,15 @@ class EAHRLConfig:
     ADDED_SETTINGS: ClassVar[dict[str, object]] = {
         "path_estimate": "straight", "energy_price": "per_step", "governor": False,
         "turn_cap": False, "tour_lookahead": False, "tour_prune": 0.0,
+        "stall_guard": False, "last_resort": False, "last_resort_reserve": 0.1,
     }
     """Settings added after the first saved configs of format 1 (agents ``eahrl-agent/1``
     and run ``config.json`` files; the shipped ``--pretrained eahrl`` lacks them): what a
     config without one did (straight-line B_est, λ per step, no governor, no turn cap, no
-    tour lookahead or pruning). Every other setting missing is refused
-    (:func:`eahrl.agents.settings.from_dict`). A run rebuilt this way loads its policy; its
-    training state does not resume (its switch and lane records have another layout; the
-    fingerprint refuses)."""
+    tour lookahead or pruning, no stall guard, no last-resort rule). Every other setting
+    missing is refused (:func:`eahrl.agents.settings.from_dict`). A run rebuilt this way
+    loads its policy; its training state does not resume (its switch and lane records have
+    another layout; the fingerprint refuses)."""
 
     def __post_init__(self):
         if self.switch_mode not in ("never", "always", "adaptive"):
@@ -127,7 +140,7 @@ class EAHRLConfig:
                      at_least_one=("hlc_updates_every", "hlc_buffer_size"),
                      non_negative=("energy_lambda", "switch_min_episodes", "n_sampled_goal",
                                    "hlc_learning_starts"),
-                     fractions=("margin_floor", "tour_prune"))
+                     fractions=("margin_floor", "tour_prune", "last_resort_reserve"))
         check_rewards(self.rewards)
 
     @property

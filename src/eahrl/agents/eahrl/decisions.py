@@ -54,7 +54,10 @@ def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,
     back = energy.leg_energy_wh(points, state.station, after, cfg.cruise_speed_mps,
                                 _length_fn(state, params, cfg))
     is_station = jnp.arange(N_CANDIDATES) == STATION
-    need = leg + jnp.where(is_station, 0.0, back)
+    returns = ~is_station
+    if cfg.last_resort:  # the final delivery ends the mission: no leg back is needed after it
+        returns &= jnp.sum(state.target_mask & ~state.served) > 1
+    need = leg + jnp.where(returns, back, 0.0)
     feasible = feasibility.feasible_candidates(need, state.battery_wh, obs.valid, margin_frac,
                                                is_station)
     extra = jnp.stack([need / params.battery_wh, feasible.astype(jnp.float32)], axis=-1)
@@ -86,7 +89,39 @@ def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,
     targets_anyway = obs.valid & ~is_station & on_pad & topped_up
     mask = jnp.where(jnp.any(without), without,
                      jnp.where(jnp.any(targets_anyway), targets_anyway, mask))
+    if cfg.last_resort:
+        final_in_reach = ~jnp.any(returns) & jnp.any(feasible & ~is_station)
+        mask = jnp.where(must_return(state, params, cfg, margin_frac, leg[STATION])
+                         & ~final_in_reach, is_station, mask)
     return HLCView(obs=flat, mask=mask, leg_wh=leg, need_wh=need, feasible=feasible)
+
+
+def station_leg_wh(state: EnvState, params: EnvParams, cfg: EAHRLConfig,
+                   energy: CruisePower) -> jax.Array:
+    """B_est of flying from here to the station with the payload still on board."""
+    payload_now = jnp.sum(jnp.where(state.served, 0.0, state.payloads_kg))
+    return energy.leg_energy_wh(state.position, state.station[None], payload_now,
+                                cfg.cruise_speed_mps, _length_fn(state, params, cfg))[0]
+
+
+LAST_RESORT_MARGIN = 0.3
+"""The least margin on B_est of the way back: a leg flown home from mid-option starts with a
+turn, often from cruise through a stop (on the family, legs home cost up to about 1.4 × B_est
+and a turn's hover)."""
+
+
+def must_return(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,
+                station_wh) -> jax.Array:
+    """The last-resort rule (``cfg.last_resort``, beyond the paper): the charge left is just
+    enough to reach the station, by B_est ``station_wh`` with a margin (the feasibility
+    margin, at least :data:`LAST_RESORT_MARGIN`) and a reserve of ``cfg.last_resort_reserve``
+    of the pack, so the station is the only choice (and the deployed policy turns there at
+    once, mid-option), unless the last survivor is within reach. Never on the pad itself,
+    where the drone lands and recharges."""
+    on_pad = on_station(state.position, state.station, params.reach_radius_m)
+    margin = jnp.maximum(margin_frac, LAST_RESORT_MARGIN)
+    limit = station_wh * (1.0 + margin) + cfg.last_resort_reserve * params.battery_wh
+    return (state.battery_wh <= limit) & ~on_pad
 
 
 def _off_tour(to_go_wh, targets, tolerance):

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from eahrl.agents.eahrl.governor import govern
+from eahrl.agents.eahrl.stall_guard import guard
 from eahrl.sim.geometry import on_station
 from eahrl.sim.types import MAX_TARGETS, EnvParams, EnvState
 
@@ -75,16 +76,19 @@ def option_return(rewards, valid, gamma: float):
 
 
 def flown_action(action, state: EnvState, params: EnvParams, option: OptionState,
-                 governor: bool, turn_cap: bool = False):
+                 governor: bool, turn_cap: bool = False, stall_guard: bool = False):
     """What the drone is commanded on this step of ``option``: the LLC's ``action``, through
     the lidar speed governor when the config has it, and a landing (full brake, no turn)
     when the option goes to the station and the drone is already in its zone below the charge
     a recharge tops up: the simulator recharges a drone that stops on the pad, and an LLC left
     to hover there drains the battery. With ``turn_cap`` the governor also keeps
     the speed at which the drone can still turn onto the option's goal. Replay keeps the
-    LLC's own ``action``."""
+    LLC's own ``action``. With ``stall_guard``, a command that would keep the drone at rest
+    is replaced by :mod:`~eahrl.agents.eahrl.stall_guard`'s, which moves it again."""
     goal = option.goal_xy if turn_cap else None
     flown = govern(state, action, params, goal) if governor else action
+    if stall_guard:
+        flown = guard(flown, state, params, option.goal_xy)
     on_pad = on_station(state.position, state.station, params.reach_radius_m)
     low = state.battery_wh < params.recharge_below_frac * params.battery_wh
     land = (option.goal_index == STATION_GOAL) & on_pad & low

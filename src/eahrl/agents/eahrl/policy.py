@@ -18,7 +18,14 @@ import numpy as np
 from flax import struct
 
 from eahrl.agents.eahrl.config import EAHRLConfig
-from eahrl.agents.eahrl.decisions import Decision, decide, fresh_option
+from eahrl.agents.eahrl.decisions import (
+    STATION,
+    Decision,
+    decide,
+    fresh_option,
+    must_return,
+    station_leg_wh,
+)
 from eahrl.agents.eahrl.networks import Agents
 from eahrl.agents.eahrl.options import OptionEnd, OptionState, flown_action, option_end
 from eahrl.policies import Policy, learned_policy
@@ -80,13 +87,17 @@ def _policy_fns(agents: Agents, cfg: EAHRLConfig):
         renew = ~ps.started | (end != OptionEnd.RUNNING)
         d_new = decide(agents, hlc_actor, budget_actor, key, state, params, cfg, switched,
                        margin_frac, jnp.array(False), True)
+        if cfg.last_resort:  # turn for the station now, not when the option ends
+            station_wh = station_leg_wh(state, params, cfg, agents.energy)
+            renew |= (must_return(state, params, cfg, margin_frac, station_wh)
+                      & (ps.option.goal_index != STATION) & (d_new.k == STATION))
         d = jax.tree_util.tree_map(lambda a, b: jnp.where(renew, a, b), d_new, ps.decision)
         option = jax.tree_util.tree_map(lambda a, b: jnp.where(renew, a, b),
                                         fresh_option(d_new, state), ps.option)
         inp = llc_compose(option_core(state, params, option), option.goal_xy / params.area_m)
         action = agents.llc.act(llc_actor, inp, key, deterministic=True)
         action = flown_action(action, state, params, option, cfg.governor,
-                             cfg.turn_cap)
+                             cfg.turn_cap, cfg.stall_guard)
         ps = PolicyState(option=option.replace(steps=option.steps + 1), decision=d,
                          prev_position=state.position, started=jnp.array(True),
                          decisions=ps.decisions + renew,
