@@ -1,7 +1,8 @@
 """The mechanisms that keep a mission of the family alive: the stall guard moves a drone that
-rests facing an obstacle, the last-resort rule sends a drone home when the charge is just
-enough, the final survivor needs no way back, and the predictor's table follows the physics
-beyond the payloads it was trained on."""
+rests facing an obstacle, the pad approach lands a drone that would circle the station, the
+last-resort rule sends a drone home when the charge is just enough, the final survivor needs no
+way back, and the predictor's table follows the physics beyond the payloads it was trained
+on."""
 
 from __future__ import annotations
 
@@ -24,9 +25,9 @@ SCENARIO = Scenario(name="guards", n_obstacles=1, n_targets=2, payloads_g=(25.0,
 PARAMS = SCENARIO.to_params()
 _reset = jax.jit(lambda key: reset(key, PARAMS))
 _step = jax.jit(lambda state, action: step(jax.random.PRNGKey(0), state, action, PARAMS))
-_flown = jax.jit(lambda llc, state, option, guard: flown_action(
-    llc, state, PARAMS, option, governor=True, turn_cap=False, stall_guard=guard),
-    static_argnums=3)
+_flown = jax.jit(lambda llc, state, option, guard, approach=False: flown_action(
+    llc, state, PARAMS, option, governor=True, turn_cap=False, stall_guard=guard,
+    approach=approach), static_argnums=(3, 4))
 _view = jax.jit(lambda state, cfg, energy: hlc_view(state, PARAMS, cfg, jnp.float32(0.15),
                                                     energy), static_argnums=1)
 PHYSICS = EAHRLConfig(energy_source="physics")
@@ -82,6 +83,29 @@ def test_the_guard_leaves_a_moving_command_and_a_landing_alone():
     to_station = option.replace(goal_xy=home.station, goal_index=jnp.int32(STATION))
     np.testing.assert_allclose(np.asarray(_flown(jnp.array([-1.0, 0.0]), home, to_station,
                                                  True)), [-1.0, 0.0])
+
+
+@pytest.mark.parametrize("approach, lands", [(False, False), (True, True)])
+def test_the_pad_approach_lands_a_drone_that_circles_the_station(approach, lands):
+    """A low level that circles 15 m from the pad at full turn never enters it; with the
+    approach the drone turns in and lands (and the simulator recharges it)."""
+    _, s = _reset(jax.random.PRNGKey(0))
+    s = s.replace(station=jnp.array([200.0, 200.0]),  # mid-area: the circle stays inside
+                  obstacle_mask=jnp.zeros(MAX_OBSTACLES, bool))
+    state = s.replace(position=s.station + jnp.array([15.0, 15.0]), heading=jnp.float32(0.0),
+                      speed=jnp.float32(6.0), at_station=jnp.array(False),
+                      battery_wh=jnp.float32(0.3 * PARAMS.battery_wh))
+    option = OptionState(goal_xy=state.station, goal_index=jnp.int32(STATION),
+                         budget_wh=jnp.float32(2.0), start_energy_wh=state.energy_wh,
+                         steps=jnp.int32(0))
+    circle = jnp.array([0.0, 1.0])
+    recharged = False
+    for _ in range(40):
+        _, state, _, terminated, _, info = _step(state, _flown(circle, state, option, False,
+                                                               approach))
+        assert not bool(terminated)
+        recharged |= bool(info["recharged"])
+    assert recharged == lands
 
 
 def _far_from_home(charge_wh: float, served=(False, False)):

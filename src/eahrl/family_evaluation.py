@@ -67,16 +67,22 @@ def bin_label(edges: list[float], i: int, integer: bool) -> str:
 def fly_family(policy: Policy, family: Family, episodes: int, seed: int,
                progress: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
     """Per-mission outcomes (:func:`eahrl.evaluation.mission_outcomes`) of ``episodes``
-    family missions from ``seed``, plus each mission's kind and its charge left at the end."""
+    family missions from ``seed``, plus each mission's kind, its charge left at the end and,
+    for a policy with a ``trace``, its upper level's decisions (:func:`decision_history`)."""
     check_mission_seeds(seed, episodes)
+    traced = policy.trace is not None
     parts = []
     for start in range(0, episodes, CHUNK):
         n = min(CHUNK, episodes - start)
         scenarios = [family.draw(seed + start + i) for i in range(n)]
         params = stack_params([s.to_params() for s in scenarios])
         final_states, infos = rollout(policy, params, mission_keys(seed + start, n),
-                                      per_mission=True)
+                                      per_mission=True, trace=traced)
         outcome = mission_outcomes(final_states, infos)
+        if traced:
+            histories = np.empty(n, dtype=object)  # one list per mission, never a 2-D array
+            histories[:] = decision_history(infos)
+            outcome["history"] = histories
         outcome.update(
             obstacles=np.array([s.n_obstacles for s in scenarios]),
             targets=np.array([s.n_targets for s in scenarios]),
@@ -91,8 +97,54 @@ def fly_family(policy: Policy, family: Family, episodes: int, seed: int,
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
+STATION_GOAL = 8  # the upper level's goal index of the station (after the 8 survivor slots)
+HISTORY_KEPT = 8  # decisions kept per failed mission, the last ones
+
+
+def decision_history(infos) -> list[list[dict]]:
+    """Per mission, each upper-level decision up to the mission's end: the step, the goal
+    (``station`` or a survivor's slot), whether B_est called it feasible, the charge, and what
+    B_est said the way home would cost (Wh)."""
+    goal = np.asarray(infos["trace/goal"])
+    decisions = np.asarray(infos["trace/decisions"])
+    feasible = np.asarray(infos["trace/feasible"])
+    battery = np.asarray(infos["trace/battery_wh"])
+    home = np.asarray(infos["trace/station_wh"])
+    ended = np.asarray(infos["terminated"]) | np.asarray(infos["truncated"])
+    histories = []
+    for m in range(goal.shape[1]):
+        last = int(ended[:, m].argmax()) if ended[:, m].any() else goal.shape[0] - 1
+        new = np.flatnonzero(np.diff(decisions[: last + 1, m], prepend=-1) != 0)
+        histories.append([{"step": int(t),
+                           "goal": "station" if goal[t, m] == STATION_GOAL else int(goal[t, m]),
+                           "feasible": bool(feasible[t, m]),
+                           "battery_wh": round(float(battery[t, m]), 3),
+                           "home_wh": round(float(home[t, m]), 3)} for t in new])
+    return histories
+
+
+def depletion_diagnosis(history: list[dict]) -> dict:
+    """For a depleted mission: did the upper level choose the station in time? The point of
+    no return is the last decision at which the charge still covered B_est's way home; in
+    time means a decision for the station at or before it (after the last recharge, when the
+    charge jumped up)."""
+    since = 0
+    for i in range(1, len(history)):
+        if history[i]["battery_wh"] > history[i - 1]["battery_wh"] + 0.5:  # a recharge
+            since = i
+    tail = history[since:]
+    covered = [d["step"] for d in tail if d["battery_wh"] >= d["home_wh"]]
+    chosen = [d["step"] for d in tail if d["goal"] == "station"]
+    no_return = covered[-1] if covered else None
+    first = chosen[0] if chosen else None
+    return {"station_chosen_at": first, "point_of_no_return": no_return,
+            "station_in_time": first is not None and no_return is not None
+            and first <= no_return,
+            "decisions": tail[-HISTORY_KEPT:]}
+
+
 def _select(outcomes: dict[str, np.ndarray], where: np.ndarray) -> dict[str, np.ndarray]:
-    return {k: v[where] for k, v in outcomes.items()}
+    return {k: v[where] for k, v in outcomes.items() if k != "history"}
 
 
 def _ratio(agent: float, planner: float) -> float:
@@ -128,7 +180,9 @@ def cells(family: Family, agent: dict, planner: dict | None) -> list[dict]:
 
 
 def mission_records(agent: dict, planner: dict | None, seed: int) -> list[dict]:
-    """One record per mission: its kind, and how the agent's (and the planner's) flight ended."""
+    """One record per mission: its kind, how the agent's (and the planner's) flight ended, and
+    for a traced policy whether its last pick was feasible by B_est, its infeasible picks,
+    and for a depletion :func:`depletion_diagnosis`."""
     records = []
     for i in range(len(agent["end"])):
         record = {"seed": seed + i, "obstacles": int(agent["obstacles"][i]),
@@ -144,8 +198,43 @@ def mission_records(agent: dict, planner: dict | None, seed: int) -> list[dict]:
         if planner is not None:
             record["planner_end"] = END_CAUSES[int(planner["end"][i])]
             record["planner_energy_wh"] = round(float(planner["energy_wh"][i]), 4)
+        if "history" in agent:
+            history = agent["history"][i]
+            record["decisions"] = len(history)
+            record["infeasible_picks"] = sum(not d["feasible"] for d in history)
+            record["last_pick_feasible"] = bool(history[-1]["feasible"]) if history else None
+            if record["end"] == "depletion":
+                record["depletion"] = depletion_diagnosis(history)
+            elif record["end"] != "success":
+                record["last_decisions"] = history[-HISTORY_KEPT:]
         records.append(record)
     return records
+
+
+def diagnosis(records: list[dict]) -> dict:
+    """Where and why the family's missions ended: per end cause, the missions, their mean
+    leg and charge left, and (traced policies) how many ended on a pick B_est called
+    infeasible; for the depletions, how many chose the station in time, too late or never."""
+    by_cause = {}
+    for cause in END_CAUSES:
+        mine = [r for r in records if r["end"] == cause]
+        if not mine:
+            continue
+        row = {"missions": len(mine),
+               "mean_leg": float(np.mean([r["leg"] for r in mine])),
+               "mean_charge_left": float(np.mean([r["charge_left"] for r in mine]))}
+        if "last_pick_feasible" in mine[0]:
+            row["last_pick_infeasible"] = sum(r["last_pick_feasible"] is False for r in mine)
+        by_cause[cause] = row
+    result = {"by_cause": by_cause}
+    depleted = [r["depletion"] for r in records if "depletion" in r]
+    if depleted:
+        result["depletions"] = {
+            "station_in_time": sum(d["station_in_time"] for d in depleted),
+            "station_too_late": sum(d["station_chosen_at"] is not None
+                                    and not d["station_in_time"] for d in depleted),
+            "station_never": sum(d["station_chosen_at"] is None for d in depleted)}
+    return result
 
 
 def evaluate_named(policy: Policy, name: str, episodes: int, seed: int = 0) -> dict:
@@ -181,4 +270,5 @@ def evaluate_family(policy: Policy, family: Family, episodes: int, seed: int = 0
                                         summary["energy_per_delivery_wh"])
     result["cells"] = cells(family, agent, theirs)
     result["missions"] = mission_records(agent, theirs, seed)
+    result["diagnosis"] = diagnosis(result["missions"])
     return result

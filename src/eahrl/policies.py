@@ -49,6 +49,9 @@ class Policy:
             for the missions of the [n] reset ``keys`` under ``params``.
         weights, pure: for a learned policy (:func:`learned_policy`), its weights and the
             ``(init, act)`` pair that takes them as first argument; ``None`` otherwise.
+        trace: ``(policy_state, state, params) -> dict`` of scalars: what a policy's upper
+            level decided at a step (pure JAX); a rollout asked to trace records it after
+            each ``act``, on the state the step started from.
     """
 
     name: str
@@ -58,6 +61,7 @@ class Policy:
     diagnostics: Callable[[Any, jax.Array], dict] | None = None
     weights: Any = field(default=None, compare=False)
     pure: tuple[Callable, Callable] | None = field(default=None, compare=False)
+    trace: Callable[..., dict] | None = field(default=None, compare=False)
 
 
 def learned_policy(name: str, init: Callable, act: Callable, weights: Any,

@@ -42,7 +42,7 @@ def stack_params(params: list[EnvParams]) -> EnvParams:
 
 
 @lru_cache(maxsize=32)
-def _scan_fn(act, n_steps: int, params_axis: int | None = None):
+def _scan_fn(act, n_steps: int, params_axis: int | None = None, trace=None):
     """The rollout's scan for ``act``: a learned policy's pure ``act(weights, ...)``, or a
     :class:`Policy` (whose ``act`` then ignores the ``weights`` argument, ``None``).
     ``params_axis``: 0 when every mission has its own params, None when they share one."""
@@ -52,9 +52,13 @@ def _scan_fn(act, n_steps: int, params_axis: int | None = None):
     def one_step(weights, policy_state, state, key, t, params):
         act_key = jax.random.fold_in(key, t)
         action, policy_state = act(weights, act_key, policy_state, state, params)
+        before = state
         _, state, reward, terminated, truncated, info = step(act_key, state, action, params)
         record = dict(info, reward=reward, terminated=terminated, truncated=truncated,
                       action=action, position=state.position, speed=state.speed)
+        if trace is not None:
+            record.update({f"trace/{k}": v for k, v in trace(policy_state, before,
+                                                             params).items()})
         return policy_state, state, record
 
     batched = jax.vmap(one_step, in_axes=(None, 0, 0, 0, None, params_axis))
@@ -110,7 +114,7 @@ def init_policy_states(policy: Policy, states: EnvState, params: EnvParams, keys
 
 
 def rollout(policy: Policy, params: EnvParams, keys: jax.Array, max_steps: int | None = None,
-            per_mission: bool = False):
+            per_mission: bool = False, trace: bool = False):
     """Fly ``len(keys)`` missions of ``policy`` under ``params``.
 
     Args:
@@ -121,6 +125,8 @@ def rollout(policy: Policy, params: EnvParams, keys: jax.Array, max_steps: int |
             has ended (recharges count toward the simulator's step limit).
         per_mission: ``params`` holds one mission's params per index (:func:`stack_params`,
             a family's missions); their step limit is the largest of them.
+        trace: also record ``policy.trace`` at each step (keys ``trace/...``), for a policy
+            that has one.
 
     Returns:
         ``(final_states, infos)``: the batched :class:`EnvState` after the last step, and a
@@ -139,7 +145,9 @@ def rollout(policy: Policy, params: EnvParams, keys: jax.Array, max_steps: int |
     states = _reset_batch(keys, params, params_axis=axis)
     policy_states = init_policy_states(policy, states, params, keys, axis)
     act_keys = jax.vmap(lambda k: jax.random.fold_in(k, _ACT_SALT))(keys)
+    tracer = policy.trace if trace else None
     if policy.pure is not None:
-        return _scan_fn(policy.pure[1], n_steps, axis)(policy.weights, states, policy_states,
-                                                       act_keys, params)
-    return _scan_fn(policy, n_steps, axis)(None, states, policy_states, act_keys, params)
+        return _scan_fn(policy.pure[1], n_steps, axis, tracer)(
+            policy.weights, states, policy_states, act_keys, params)
+    return _scan_fn(policy, n_steps, axis, tracer)(None, states, policy_states, act_keys,
+                                                   params)

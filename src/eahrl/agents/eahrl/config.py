@@ -63,6 +63,10 @@ class EAHRLConfig:
     """A command that would keep the drone at rest while its mission goes on is replaced by
     one that turns it to a free ray toward the goal and moves it again
     (:mod:`eahrl.agents.eahrl.stall_guard`; beyond the paper)."""
+    pad_approach: bool = False
+    """An option to the station below the recharge charge flies straight onto the pad once
+    within 30 m of it, in the obstacle-free disc the generator keeps around every station
+    (:func:`eahrl.agents.eahrl.options.pad_approach`; beyond the paper)."""
     last_resort: bool = False
     """The endgame of the charge: when B_est says the charge left is just enough to reach the
     station (with a margin and ``last_resort_reserve``), the station is the only choice, and
@@ -113,15 +117,16 @@ class EAHRLConfig:
     ADDED_SETTINGS: ClassVar[dict[str, object]] = {
         "path_estimate": "straight", "energy_price": "per_step", "governor": False,
         "turn_cap": False, "tour_lookahead": False, "tour_prune": 0.0,
-        "stall_guard": False, "last_resort": False, "last_resort_reserve": 0.1,
+        "stall_guard": False, "pad_approach": False, "last_resort": False,
+        "last_resort_reserve": 0.1,
     }
     """Settings added after the first saved configs of format 1 (agents ``eahrl-agent/1``
     and run ``config.json`` files; the shipped ``--pretrained eahrl`` lacks them): what a
     config without one did (straight-line B_est, λ per step, no governor, no turn cap, no
-    tour lookahead or pruning, no stall guard, no last-resort rule). Every other setting
-    missing is refused (:func:`eahrl.agents.settings.from_dict`). A run rebuilt this way
-    loads its policy; its training state does not resume (its switch and lane records have
-    another layout; the fingerprint refuses)."""
+    tour lookahead or pruning, no stall guard, no pad approach, no last-resort rule). Every
+    other setting missing is refused (:func:`eahrl.agents.settings.from_dict`). A run
+    rebuilt this way loads its policy; its training state does not resume (its switch and
+    lane records have another layout; the fingerprint refuses)."""
 
     def __post_init__(self):
         if self.switch_mode not in ("never", "always", "adaptive"):

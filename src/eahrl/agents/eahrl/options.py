@@ -75,8 +75,32 @@ def option_return(rewards, valid, gamma: float):
     return summed, gamma**k
 
 
+APPROACH_RADIUS_M = 30.0
+"""Within this distance of the station the pad approach flies straight at it. The generator
+keeps the start's grid cell and its eight neighbours free of obstacles (sim/mission.py), and a
+cell is at least 35 m wide in any scenario the family draws (5 m obstacles), so the disc is
+free of obstacles around any station."""
+APPROACH_SPEED_MPS = 3.0  # slow enough to turn onto the pad in a step or two
+APPROACH_TURN_FIRST_RAD = 0.5  # further off the bearing, turn before moving
+
+
+def pad_approach(state: EnvState, params: EnvParams):
+    """The command that flies straight onto the station: turn to its bearing, then close in
+    at :data:`APPROACH_SPEED_MPS` at most, slowing to arrive rather than overshoot."""
+    offset = state.station - state.position
+    distance = jnp.linalg.norm(offset)
+    bearing = jnp.arctan2(offset[1], offset[0]) - state.heading
+    bearing = jnp.arctan2(jnp.sin(bearing), jnp.cos(bearing))
+    turn = jnp.clip(bearing / (params.max_yaw_rate_rps * params.dt_s), -1.0, 1.0)
+    wanted = jnp.where(jnp.abs(bearing) > APPROACH_TURN_FIRST_RAD, 0.0,
+                       jnp.minimum(APPROACH_SPEED_MPS, distance / params.dt_s))
+    accel = jnp.clip((wanted - state.speed) / (params.max_accel_mps2 * params.dt_s), -1.0, 1.0)
+    return jnp.stack([accel, turn])
+
+
 def flown_action(action, state: EnvState, params: EnvParams, option: OptionState,
-                 governor: bool, turn_cap: bool = False, stall_guard: bool = False):
+                 governor: bool, turn_cap: bool = False, stall_guard: bool = False,
+                 approach: bool = False):
     """What the drone is commanded on this step of ``option``: the LLC's ``action``, through
     the lidar speed governor when the config has it, and a landing (full brake, no turn)
     when the option goes to the station and the drone is already in its zone below the charge
@@ -84,12 +108,20 @@ def flown_action(action, state: EnvState, params: EnvParams, option: OptionState
     to hover there drains the battery. With ``turn_cap`` the governor also keeps
     the speed at which the drone can still turn onto the option's goal. Replay keeps the
     LLC's own ``action``. With ``stall_guard``, a command that would keep the drone at rest
-    is replaced by :mod:`~eahrl.agents.eahrl.stall_guard`'s, which moves it again."""
+    is replaced by :mod:`~eahrl.agents.eahrl.stall_guard`'s, which moves it again. With
+    ``approach``, an option to the station below the recharge charge flies straight onto the
+    pad once within :data:`APPROACH_RADIUS_M` (:func:`pad_approach`), where a low level can
+    otherwise circle the pad a few metres out until the battery is empty."""
     goal = option.goal_xy if turn_cap else None
     flown = govern(state, action, params, goal) if governor else action
     if stall_guard:
         flown = guard(flown, state, params, option.goal_xy)
     on_pad = on_station(state.position, state.station, params.reach_radius_m)
     low = state.battery_wh < params.recharge_below_frac * params.battery_wh
-    land = (option.goal_index == STATION_GOAL) & on_pad & low
+    home = (option.goal_index == STATION_GOAL) & low
+    land = home & on_pad
+    if approach:
+        near = home & ~on_pad & (jnp.linalg.norm(state.station - state.position)
+                                 < APPROACH_RADIUS_M)
+        flown = jnp.where(near, pad_approach(state, params).astype(flown.dtype), flown)
     return jnp.where(land, jnp.array([-1.0, 0.0], flown.dtype), flown)

@@ -55,9 +55,9 @@ def hierarchical_policy(agents: Agents, cfg: EAHRLConfig, llc_actor, hlc_actor, 
                         switched, margin_frac, name: str = "eahrl") -> Policy:
     """Both levels as one :class:`Policy`: the HLC re-decides when the option ends (same
     :func:`option_end` causes as in training, checked on the state the step left)."""
-    init, act = _policy_fns(agents, cfg)
+    init, act, trace = _policy_fns(agents, cfg)
     weights = (llc_actor, hlc_actor, budget_actor, switched, margin_frac)
-    policy = learned_policy(name, init, act, weights,
+    policy = learned_policy(name, init, act, weights, trace=trace,
                             upper_goal=lambda ps: ps.decision.goal_xy,
                             diagnostics=lambda params, keys: hlc_pick_stats(policy, params, keys))
     return policy
@@ -97,14 +97,21 @@ def _policy_fns(agents: Agents, cfg: EAHRLConfig):
         inp = llc_compose(option_core(state, params, option), option.goal_xy / params.area_m)
         action = agents.llc.act(llc_actor, inp, key, deterministic=True)
         action = flown_action(action, state, params, option, cfg.governor,
-                             cfg.turn_cap, cfg.stall_guard)
+                             cfg.turn_cap, cfg.stall_guard,
+                             cfg.pad_approach)
         ps = PolicyState(option=option.replace(steps=option.steps + 1), decision=d,
                          prev_position=state.position, started=jnp.array(True),
                          decisions=ps.decisions + renew,
                          infeasible=ps.infeasible + (renew & ~d_new.feasible))
         return action, ps
 
-    return init, act
+    def trace(ps: PolicyState, state, params):
+        """The HLC's standing choice at a step, and what B_est says the way home costs."""
+        return {"goal": ps.option.goal_index, "feasible": ps.decision.feasible,
+                "decisions": ps.decisions, "battery_wh": state.battery_wh,
+                "station_wh": station_leg_wh(state, params, cfg, agents.energy)}
+
+    return init, act, trace
 
 
 def hlc_pick_stats(policy: Policy, params, keys) -> dict:

@@ -257,7 +257,8 @@ class HierarchicalTrainer(TwoLevelTrainer):
                            jax.random.uniform(k_rand, (2,), minval=-1.0, maxval=1.0),
                            self.agents.llc.act(llc_actor, inp, k_act))
         flown = flown_action(action, env, p, option, cfg.governor,
-                             cfg.turn_cap, cfg.stall_guard)
+                             cfg.turn_cap, cfg.stall_guard,
+                             cfg.pad_approach)
         _, env1, r_mission, terminated, truncated, info = step(k_step, env, flown, p)
         reached = goal_reached(option.goal_xy, env.position, env1.position, p.reach_radius_m)
         crash = info["collision"] | info["depleted"]
