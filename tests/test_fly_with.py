@@ -46,11 +46,13 @@ def test_reexport_keeps_the_parameters_and_records_the_settings(tmp_path):
 def test_a_flight_setting_changes_how_the_agent_flies_and_loading_equals_reexporting(tmp_path):
     scenario = load_scenario("E4")
     own = evaluate(load_pretrained("eahrl")[0], scenario, 3, 0)
-    # a 95 % margin leaves no survivor feasible from the start: the agent goes to recharge
+    # a 95 % margin leaves no survivor feasible once the drone is off the pad: it flies
+    # another mission, and serves fewer of them
     strict = evaluate(load_pretrained("eahrl", fly_with=("margin_floor=0.95",
                                                          "adaptive_margin=false"))[0],
                       scenario, 3, 0)
-    assert strict["recharge_count"] > own["recharge_count"]
+    assert strict["success_rate"] < own["success_rate"]
+    assert strict["mean_energy_wh"] != own["mean_energy_wh"]
     folder = reexport_agent("eahrl", "strict", ("margin_floor=0.95", "adaptive_margin=false"),
                             agents_dir=tmp_path)
     same = evaluate(load_pretrained(folder)[0], scenario, 3, 0)

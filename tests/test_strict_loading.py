@@ -73,20 +73,31 @@ def test_an_agent_config_with_a_field_missing_or_mistyped_is_refused_naming_both
     assert _one_line(exc).startswith(f"{folder / 'config.json'}: {message}")
 
 
-def test_the_shipped_agents_read_as_trained_with_the_old_values_of_later_settings():
+def test_an_agent_saved_before_the_later_settings_reads_with_their_old_values(tmp_path):
+    from dataclasses import fields
+
     from eahrl.agents.registry import get_algorithm
 
-    # the paper agent's config.json predates these settings; the governor agent has them all
-    configs = {}
+    # An agent of format 1 saved before the later settings lacks them in its config.json.
+    folder = tmp_path / "older"
+    shutil.copytree(loading.AGENTS_DIR / "eahrl", folder)
+    config = json.loads((folder / "config.json").read_text())
+    for name in EAHRLConfig.ADDED_SETTINGS:
+        config["build"]["config"].pop(name, None)
+    (folder / "config.json").write_text(json.dumps(config))
+    build = loading._read_agent_config(folder / "config.json")["build"]
+    older = get_algorithm("eahrl").config_from_dict(build["config"], "config.")
+    for name, value in EAHRLConfig.ADDED_SETTINGS.items():
+        assert getattr(older, name) == value, name
+    # and what a shipped agent lacks is only ever one of those later settings
+    known = {f.name for f in fields(EAHRLConfig)}
     for name in ("eahrl", "eahrl-governor"):
-        path = loading.AGENTS_DIR / name / "config.json"
-        build = loading._read_agent_config(path)["build"]
-        configs[name] = get_algorithm("eahrl").config_from_dict(build["config"], "config.")
-    paper = json.loads((loading.AGENTS_DIR / "eahrl" / "config.json").read_text())
-    assert not set(EAHRLConfig.ADDED_SETTINGS) & set(paper["build"]["config"])
-    assert not configs["eahrl"].governor and configs["eahrl"].path_estimate == "straight"
-    assert configs["eahrl-governor"].governor
-    assert configs["eahrl-governor"].path_estimate == "detour"
+        shipped = json.loads((loading.AGENTS_DIR / name / "config.json").read_text())
+        assert set(shipped["build"]["config"]) <= known, name
+        assert known - set(shipped["build"]["config"]) <= set(EAHRLConfig.ADDED_SETTINGS)
+    governor = json.loads((loading.AGENTS_DIR / "eahrl-governor" / "config.json").read_text())
+    assert governor["build"]["config"]["governor"]
+    loading.load_pretrained(folder)  # and it flies
 
 
 def test_a_hac_run_config_without_its_scenario_is_refused_naming_the_file(tmp_path):
