@@ -178,7 +178,7 @@ def register(app: typer.Typer) -> None:
         policy: PolicyOpt = "planner",
         scenario: Annotated[str | None, typer.Option(
             "--scenario", "-s", help="Preset ({presets}) or a TOML scenario file "
-                                     "[default: E1].")] = None,
+                                     "(default: E1).")] = None,
         family: FamilyOpt = None,
         figure: Annotated[Path | None, typer.Option(
             help="With --family: write the heat map of success per cell here (.png, .pdf, "
@@ -194,10 +194,9 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Fly a fixed set of seeded missions and report success, collision, depletion,
         reward, energy per delivery, path length and mission time, and why each mission ended
-        (success, obstacle, boundary, depletion, timeout), at which leg and what speed.
-
-        With --family, the missions are drawn from a family of missions (a scenario each),
-        the planner flies them too, and the report adds the energy against the planner's and
+        (success, obstacle, boundary, depletion, timeout), at which leg and what speed. With
+        --family, the missions are drawn from a family of missions (a scenario each), the
+        planner flies them too, and the report adds the energy against the planner's and
         every cell of a grid of obstacle count × survivor count × initial charge."""
         from eahrl.evaluation import evaluate as run_evaluation
         from eahrl.sim.scenarios import load_scenario
