@@ -105,3 +105,20 @@ def test_the_family_report_counts_every_mission_once_in_its_cell():
     assert len(edges["obstacles"]) == BINS + 1
     json.dumps(result)  # a plain JSON document (the CLI writes it with --json)
     assert np.isfinite(result["planner"]["energy_per_delivery_wh"])
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--family", "family", "--scenario", "E1"], "give --scenario or --family, not both"),
+    (["--figure", "x.png"], "--figure: only with --family"),
+    (["--family", "nowhere.toml"], "family 'nowhere.toml': neither a preset (family) nor an "
+                                   "existing file"),
+    (["--family", "family", "--episodes", "0"], "--episodes: must be between 1"),
+])
+def test_evaluate_family_refuses_bad_input_in_one_line(args, message):
+    from typer.testing import CliRunner
+
+    from eahrl.cli import app
+
+    result = CliRunner().invoke(app, ["evaluate", *args])
+    assert result.exit_code == 2
+    assert message in result.output and len(result.output.strip().splitlines()) == 1

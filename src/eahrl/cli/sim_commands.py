@@ -40,6 +40,11 @@ def family_lines(result: dict) -> str:
         lines.append(f"{c['obstacles']:>9} {c['targets']:>7} {c['initial_charge']:>10} "
                      f"{c['episodes']:8d} {pct(c['success_rate'])}   {pct(c['collision_rate'])}"
                      f"      {pct(c['depletion_rate'])}      {ratio:>6}")
+    depleted = result.get("diagnosis", {}).get("depletions")
+    if depleted:
+        lines.append(f"depletions: the station chosen in time in {depleted['station_in_time']}, "
+                     f"too late in {depleted['station_too_late']}, never in "
+                     f"{depleted['station_never']} (each with its decisions in --json)")
     return "\n".join(lines)
 
 
