@@ -64,12 +64,14 @@ def test_tables_cover_every_algorithm_and_environment(smoke):
     assert all(planner[("success_rate", env)] > 0.5 for env in TEST_ENVS)
     assert all(0 <= float(r["mean"]) <= 1 for r in t6 + t5
                if r["metric"].endswith("_rate") and r["mean"] != "nan")
-    # the recharge column: every algorithm and the planner flew it
+    # the recharge and family columns: every algorithm and the planner flew them
     for algo in ROWS:
-        assert (smoke / "eval" / algo / "seed0" / f"{RECHARGE_ENVS[0]}.json").exists()
+        for env in RECHARGE_ENVS:
+            assert (smoke / "eval" / algo / "seed0" / f"{env}.json").exists(), (algo, env)
     report = (smoke / "report.md").read_text()
-    section = report.split("## Missions that need a recharge", 1)[1].split("\n## ", 1)[0]
+    section = report.split("## Beyond the paper's tests", 1)[1].split("\n## ", 1)[0]
     assert "| recharge | Planner |" in section and "Proposed HRL" in section
+    assert "| family | Planner |" in section
     for name in ("table5.md", "table6.md"):
         rows = _md_rows(smoke / name)
         header, body = rows[0], rows[2:]
