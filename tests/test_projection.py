@@ -22,7 +22,7 @@ from eahrl.experiments.projection import (
     steps_for_episodes,
 )
 from eahrl.experiments.protocol import (
-    RECHARGE_ENVS,
+    BEYOND_PAPER_ENVS,
     TEST_ENVS,
     VARIANTS,
     Budget,
@@ -32,7 +32,7 @@ from eahrl.experiments.protocol import (
 from eahrl.experiments.reproduce import make_plan
 
 ALGOS = protocol_algos()
-EVAL_ENVS = TEST_ENVS + RECHARGE_ENVS  # what every plan's evaluation units fly
+EVAL_ENVS = TEST_ENVS + BEYOND_PAPER_ENVS  # what every plan's evaluation units fly
 
 runner = CliRunner()
 ROWS = [(10, 1000), (20, 2000), (30, 4000), (40, 6000), (50, 8000)]  # (episodes, global_step)

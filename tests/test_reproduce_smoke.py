@@ -24,7 +24,7 @@ import pytest
 from test_reproduce import FIGURES, ROWS, SMOKE_SEEDS, _csv, _md_rows, runner
 
 from eahrl.cli import app
-from eahrl.experiments.protocol import RECHARGE_ENVS, TEST_ENVS
+from eahrl.experiments.protocol import BEYOND_PAPER_ENVS, TEST_ENVS
 from eahrl.experiments.reproduce import protocol_algos, run_dir
 
 pytestmark = pytest.mark.learning
@@ -66,7 +66,7 @@ def test_tables_cover_every_algorithm_and_environment(smoke):
                if r["metric"].endswith("_rate") and r["mean"] != "nan")
     # the recharge and family columns: every algorithm and the planner flew them
     for algo in ROWS:
-        for env in RECHARGE_ENVS:
+        for env in BEYOND_PAPER_ENVS:
             assert (smoke / "eval" / algo / "seed0" / f"{env}.json").exists(), (algo, env)
     report = (smoke / "report.md").read_text()
     section = report.split("## Beyond the paper's tests", 1)[1].split("\n## ", 1)[0]

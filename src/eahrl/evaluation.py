@@ -191,12 +191,16 @@ MAX_EPISODES = 1_000_000
 """Largest evaluation suite (about an hour of the planner on this CPU)."""
 
 
+def check_episodes(episodes: int) -> None:
+    if not 1 <= episodes <= MAX_EPISODES:
+        raise ValueError(f"--episodes: must be between 1 and {MAX_EPISODES:,}, got {episodes}")
+
+
 def evaluate(policy: Policy, scenario: Scenario, episodes: int, seed: int = 0,
              progress: Callable[[int], None] | None = None) -> dict:
     """Fly ``episodes`` seeded missions and return :func:`summarise`'s figures, plus
     ``missions`` (:func:`mission_list`: why each mission ended, its leg and end speed)."""
-    if not 1 <= episodes <= MAX_EPISODES:
-        raise ValueError(f"--episodes: must be between 1 and {MAX_EPISODES:,}, got {episodes}")
+    check_episodes(episodes)
     check_mission_seeds(seed, episodes)
     params = scenario.to_params()
     parts = []

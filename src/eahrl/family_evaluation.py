@@ -22,6 +22,7 @@ import numpy as np
 from eahrl.evaluation import (
     CHUNK,
     END_CAUSES,
+    check_episodes,
     check_mission_seeds,
     mission_keys,
     mission_outcomes,
@@ -30,6 +31,7 @@ from eahrl.evaluation import (
 from eahrl.policies import Policy
 from eahrl.rollout import rollout, stack_params
 from eahrl.sim.family import Family
+from eahrl.sim.types import MAX_TARGETS
 
 BINS = 3
 GRID_AXES = ("obstacles", "targets", "initial_charge")
@@ -69,6 +71,7 @@ def fly_family(policy: Policy, family: Family, episodes: int, seed: int,
     """Per-mission outcomes (:func:`eahrl.evaluation.mission_outcomes`) of ``episodes``
     family missions from ``seed``, plus each mission's kind, its charge left at the end and,
     for a policy with a ``trace``, its upper level's decisions (:func:`decision_history`)."""
+    check_episodes(episodes)
     check_mission_seeds(seed, episodes)
     traced = policy.trace is not None
     parts = []
@@ -97,7 +100,7 @@ def fly_family(policy: Policy, family: Family, episodes: int, seed: int,
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
-STATION_GOAL = 8  # the upper level's goal index of the station (after the 8 survivor slots)
+STATION_GOAL = MAX_TARGETS  # the upper level's goal index of the station, after the slots
 HISTORY_KEPT = 8  # decisions kept per failed mission, the last ones
 
 
@@ -110,6 +113,7 @@ def decision_history(infos) -> list[list[dict]]:
     feasible = np.asarray(infos["trace/feasible"])
     battery = np.asarray(infos["trace/battery_wh"])
     home = np.asarray(infos["trace/station_wh"])
+    recharges = np.asarray(infos["trace/recharges"])
     ended = np.asarray(infos["terminated"]) | np.asarray(infos["truncated"])
     histories = []
     for m in range(goal.shape[1]):
@@ -119,20 +123,17 @@ def decision_history(infos) -> list[list[dict]]:
                            "goal": "station" if goal[t, m] == STATION_GOAL else int(goal[t, m]),
                            "feasible": bool(feasible[t, m]),
                            "battery_wh": round(float(battery[t, m]), 3),
-                           "home_wh": round(float(home[t, m]), 3)} for t in new])
+                           "home_wh": round(float(home[t, m]), 3),
+                           "recharges": int(recharges[t, m])} for t in new])
     return histories
 
 
 def depletion_diagnosis(history: list[dict]) -> dict:
     """For a depleted mission: did the upper level choose the station in time? The point of
     no return is the last decision at which the charge still covered B_est's way home; in
-    time means a decision for the station at or before it (after the last recharge, when the
-    charge jumped up)."""
-    since = 0
-    for i in range(1, len(history)):
-        if history[i]["battery_wh"] > history[i - 1]["battery_wh"] + 0.5:  # a recharge
-            since = i
-    tail = history[since:]
+    time means a decision for the station at or before it, after the last recharge."""
+    last = history[-1]["recharges"] if history else 0
+    tail = [d for d in history if d["recharges"] == last]
     covered = [d["step"] for d in tail if d["battery_wh"] >= d["home_wh"]]
     chosen = [d["step"] for d in tail if d["goal"] == "station"]
     no_return = covered[-1] if covered else None

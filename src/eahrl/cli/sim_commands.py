@@ -249,14 +249,13 @@ def register(app: typer.Typer) -> None:
     def _evaluate_family(name: str, figure: Path | None, episodes: int, seed: int,
                          as_json: bool, pol) -> None:
         from eahrl.cli.paths import check_figure
-        from eahrl.evaluation import MAX_EPISODES
+        from eahrl.evaluation import check_episodes
         from eahrl.family_evaluation import evaluate_family
         from eahrl.policies import get_policy
         from eahrl.sim.family import load_family
 
         fam = load_family(name)
-        if not 1 <= episodes <= MAX_EPISODES:
-            raise ValueError(f"--episodes: must be between 1 and {MAX_EPISODES:,}, got {episodes}")
+        check_episodes(episodes)  # before the figure's folder is checked and the planner loads
         if figure is not None:
             check_figure(figure, "--figure")
         planner = get_policy("planner")

@@ -57,7 +57,7 @@ row in every reproduction beside the four algorithms (on the same ``train`` scen
 EXTENSIONS = {**ABLATIONS, **VARIANTS}
 TEST_ENVS = ("E1", "E2", "E3", "E4")
 """The paper's test environments: a plan's own (``Plan.test_envs``) unless it names others."""
-RECHARGE_ENVS = ("recharge", "family")
+BEYOND_PAPER_ENVS = ("recharge", "family")
 """Evaluated beside E1-E4, which the paper's tests never do: missions that need a recharge
 (5 x 75 g, half charge), and the ``family`` of missions (:mod:`eahrl.sim.family`: 10-64
 obstacles, 1-8 survivors, 40-100 % charge). Their own table; no paper figures."""

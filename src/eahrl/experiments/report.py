@@ -27,8 +27,8 @@ import numpy as np
 from eahrl import io
 from eahrl.experiments.protocol import (
     ABLATIONS,
+    BEYOND_PAPER_ENVS,
     EXTENSIONS,
-    RECHARGE_ENVS,
     TEST_SEED,
     data_protocol,
     eval_dir,
@@ -171,7 +171,7 @@ def load_evals(out: Path, plan) -> dict:
         for seed in seeds:
             for env in plan.eval_envs:
                 path = eval_dir(out, algo, seed) / f"{env}.json"
-                if not path.exists() and env in RECHARGE_ENVS:
+                if not path.exists() and env in BEYOND_PAPER_ENVS:
                     continue  # evaluations older than the preset have none: its table says so
                 if not path.exists():
                     raise ValueError(f"{path}: missing (the evaluation did not finish)")
@@ -354,13 +354,13 @@ RECHARGE_METRICS = ("success_rate", "collision_rate", "depletion_rate", "recharg
                     "energy_vs_planner")
 
 
-def recharge_table(plan, evals: dict) -> str:
+def beyond_paper_table(plan, evals: dict) -> str:
     """The ``recharge`` and ``family`` columns: success, crashes, depletions, recharges per
     mission and energy against the planner, per algorithm (mean over seeds), planner last."""
     header = ["env", "algorithm", "success %", "collisions %", "depletions %",
               "recharges / mission", "energy / planner's"]
     rows, missing = [], []
-    for env in RECHARGE_ENVS:
+    for env in BEYOND_PAPER_ENVS:
         planner = evals["planner"][None].get(env)
         flown = all(env in result for algo in plan.algos for result in evals[algo].values())
         if planner is None or not flown:
@@ -679,7 +679,7 @@ def write_all(out: Path, plan, units: list[dict], command: str | None, backend: 
         f"half charge) and of the `family` of missions (10-64 obstacles of 5-8 m, 1-8 "
         f"survivors of 25-75 g, 40-100 % charge, `eahrl evaluate --family family`); neither "
         f"is in the paper.", "",
-        recharge_table(plan, evals),
+        beyond_paper_table(plan, evals),
     ] + ([] if ablations is None else ["## Ablations", "", ablations.split("\n", 2)[2]]) + [
         "## Why the missions ended (test environments)", "",
         end_cause_table(shares, end_notes),

@@ -30,8 +30,8 @@ from pathlib import Path
 from eahrl import io
 from eahrl.experiments.protocol import (
     ABLATIONS,
+    BEYOND_PAPER_ENVS,
     LOOP_SETTINGS,
-    RECHARGE_ENVS,
     TEST_ENVS,
     TEST_SEED,
     TRAIN_COST,
@@ -271,7 +271,7 @@ class Plan:
     @property
     def eval_envs(self) -> tuple[str, ...]:
         """Every environment each agent and the planner fly: the test ones and ``recharge``."""
-        return self.test_envs + RECHARGE_ENVS
+        return self.test_envs + BEYOND_PAPER_ENVS
 
     def train_command(self, algo: str, seed: int, out: Path) -> list[str]:
         return train_command(algo, seed, self.budget, out)

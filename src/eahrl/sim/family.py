@@ -41,7 +41,7 @@ from eahrl.sim.scenarios import (
     CORNER_INSET_M,
     Scenario,
     ScenarioError,
-    read_toml_table,
+    load_preset_or_file,
     refuse_unknown_keys,
 )
 
@@ -183,10 +183,5 @@ FAMILIES: dict[str, Family] = {
 
 def load_family(name_or_path: str) -> Family:
     """A family preset by name (``family``) or a TOML family file."""
-    key = str(name_or_path)
-    if key in FAMILIES:
-        return FAMILIES[key]
-    data, path = read_toml_table(key, what="family", presets=tuple(FAMILIES))
-    data.setdefault("name", path.stem)
-    return family_from_dict(data, source=str(path))
+    return load_preset_or_file(name_or_path, FAMILIES, family_from_dict, what="family")
 

@@ -17,6 +17,14 @@ def wrap_angle(angle):
     return (angle + jnp.pi) % (2.0 * jnp.pi) - jnp.pi
 
 
+def bearing_to(position, heading, point):
+    """The turn (rad, in (-pi, pi], counter-clockwise positive) from ``heading`` onto the
+    direction from ``position`` to ``point``."""
+    offset = point - position
+    bearing = jnp.arctan2(offset[1], offset[0]) - heading
+    return jnp.arctan2(jnp.sin(bearing), jnp.cos(bearing))
+
+
 def ray_circle_distance(origin, direction, centre, radius):
     """Distance along a unit ray to the first point of a disc (0 if inside, inf if missed).
 

@@ -378,12 +378,18 @@ TEST_ENVIRONMENTS = ("E1", "E2", "E3", "E4")
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """A preset by name (``train``, ``E1``..``E4``) or a TOML scenario file."""
+    return load_preset_or_file(name_or_path, PRESETS, from_dict, what="scenario")
+
+
+def load_preset_or_file(name_or_path, presets: dict, parse, *, what: str):
+    """``presets[name]``, or the TOML ``what`` file (a scenario, a family) read by
+    ``parse(table, source=path)``, named after the file unless it names itself."""
     key = str(name_or_path)
-    if key in PRESETS:
-        return PRESETS[key]
-    data, path = read_toml_table(key, what="scenario", presets=tuple(PRESETS))
+    if key in presets:
+        return presets[key]
+    data, path = read_toml_table(key, what=what, presets=tuple(presets))
     data.setdefault("name", path.stem)
-    return from_dict(data, source=str(path))
+    return parse(data, source=str(path))
 
 
 def read_toml_table(key: str, *, what: str, presets: tuple[str, ...]) -> tuple[dict, Path]:

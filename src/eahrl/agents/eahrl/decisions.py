@@ -106,8 +106,7 @@ def station_leg_wh(state: EnvState, params: EnvParams, cfg: EAHRLConfig,
 
 LAST_RESORT_MARGIN = 0.3
 """The least margin on B_est of the way back: a leg flown home from mid-option starts with a
-turn, often from cruise through a stop (on the family, legs home cost up to about 1.4 × B_est
-and a turn's hover)."""
+turn, often from cruise through a stop, which B_est's straight cruise does not price."""
 
 
 def must_return(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,

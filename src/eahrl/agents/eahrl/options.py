@@ -19,7 +19,7 @@ from flax import struct
 
 from eahrl.agents.eahrl.governor import govern
 from eahrl.agents.eahrl.stall_guard import guard
-from eahrl.sim.geometry import on_station
+from eahrl.sim.geometry import bearing_to, on_station
 from eahrl.sim.types import MAX_TARGETS, EnvParams, EnvState
 
 STATION_GOAL = MAX_TARGETS  # OptionState.goal_index of the station
@@ -87,10 +87,8 @@ APPROACH_TURN_FIRST_RAD = 0.5  # further off the bearing, turn before moving
 def pad_approach(state: EnvState, params: EnvParams):
     """The command that flies straight onto the station: turn to its bearing, then close in
     at :data:`APPROACH_SPEED_MPS` at most, slowing to arrive rather than overshoot."""
-    offset = state.station - state.position
-    distance = jnp.linalg.norm(offset)
-    bearing = jnp.arctan2(offset[1], offset[0]) - state.heading
-    bearing = jnp.arctan2(jnp.sin(bearing), jnp.cos(bearing))
+    distance = jnp.linalg.norm(state.station - state.position)
+    bearing = bearing_to(state.position, state.heading, state.station)
     turn = jnp.clip(bearing / (params.max_yaw_rate_rps * params.dt_s), -1.0, 1.0)
     wanted = jnp.where(jnp.abs(bearing) > APPROACH_TURN_FIRST_RAD, 0.0,
                        jnp.minimum(APPROACH_SPEED_MPS, distance / params.dt_s))

@@ -109,6 +109,7 @@ def _policy_fns(agents: Agents, cfg: EAHRLConfig):
         """The HLC's standing choice at a step, and what B_est says the way home costs."""
         return {"goal": ps.option.goal_index, "feasible": ps.decision.feasible,
                 "decisions": ps.decisions, "battery_wh": state.battery_wh,
+                "recharges": state.recharge_count,
                 "station_wh": station_leg_wh(state, params, cfg, agents.energy)}
 
     return init, act, trace

@@ -16,6 +16,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from eahrl.sim.geometry import bearing_to
 from eahrl.sim.observations import RAY_OFFSETS, lidar
 from eahrl.sim.types import EnvParams, EnvState
 
@@ -38,9 +39,7 @@ def at_rest(state: EnvState, action: jax.Array, params: EnvParams) -> jax.Array:
 def unstall(state: EnvState, params: EnvParams, goal_xy: jax.Array) -> jax.Array:
     """The guard's command for a drone at rest: turn to the free ray nearest the goal's
     bearing, accelerate when already on it."""
-    offset = goal_xy - state.position
-    bearing = jnp.arctan2(offset[1], offset[0]) - state.heading
-    bearing = jnp.arctan2(jnp.sin(bearing), jnp.cos(bearing))  # wrapped to (-pi, pi]
+    bearing = bearing_to(state.position, state.heading, goal_xy)
     free = lidar(state, params) >= jnp.minimum(FREE_AHEAD_M, params.lidar_range_m - 1e-3)
     score = jnp.where(free, jnp.abs(RAY_OFFSETS - bearing), jnp.inf)
     best = jnp.argmin(score)
