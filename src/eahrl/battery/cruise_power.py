@@ -55,14 +55,25 @@ class CruisePower:
         return ((1 - t) * (1 - u) * p[i, j] + t * (1 - u) * p[i + 1, j]
                 + (1 - t) * u * p[i, j + 1] + t * u * p[i + 1, j + 1])
 
-    def leg_energy_wh(self, start, end, payload_kg, speed_mps: float, length=None):
+    def leg_energy_wh(self, start, end, payload_kg, speed_mps: float, length=None,
+                      wind=None, gust_std_mps=0.0):
         """Energy (Wh) of flying from ``start`` to ``end`` at ``speed_mps``: straight, or along
-        ``length(start, end)`` metres when a length function is given."""
+        ``length(start, end)`` metres when a length function is given.
+
+        ``speed_mps`` is over the ground. With a ``wind`` ([2] m/s, the steady wind known at
+        the start) the leg is priced at the airspeed of its straight direction,
+        ``|v d - w|``, raised to its RMS under gusts of ``gust_std_mps`` per component
+        (``sqrt(a^2 + 2 sigma^2)``: power is convex in airspeed, so gusts cost on average).
+        """
         start, end = jnp.broadcast_arrays(jnp.asarray(start), jnp.asarray(end))
-        dist = (jnp.linalg.norm(end - start, axis=-1) if length is None
-                else length(start, end))
+        straight = jnp.linalg.norm(end - start, axis=-1)
+        dist = straight if length is None else length(start, end)
         v = jnp.float32(speed_mps)
-        return self(v, payload_kg) * dist / v * WH_PER_J
+        air = v
+        if wind is not None:
+            d = (end - start) / jnp.maximum(straight, 1e-6)[..., None]
+            air = jnp.sqrt(jnp.sum((v * d - wind) ** 2, axis=-1) + 2.0 * gust_std_mps**2)
+        return self(air, payload_kg) * dist / v * WH_PER_J
 
 
 def _cell(grid, x):

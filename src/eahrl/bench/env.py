@@ -4,6 +4,10 @@ Both run random actions on the same scenario. The batched figure is live environ
 per second (steps of missions still in flight; see ``sim.batch``) of a jitted ``lax.scan``
 over vmapped ``step`` calls with autoreset, timed after compilation; the Gymnasium figure is
 one env stepped in a Python loop, also after warm-up.
+
+With ``wind`` the same scenario is also flown in the ``windy`` preset's wind (steady 4-8 m/s
+with 1.5 m/s gusts, see :mod:`eahrl.sim.wind`), each batch size alternating still air and wind
+repeat by repeat so that both see the same machine, and the ratio is reported.
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from eahrl.sim.batch import autoreset_from_pool, batched_reset, batched_step, default_pool_size
-from eahrl.sim.scenarios import load_scenario
+from eahrl.sim.scenarios import PRESETS, load_scenario, with_overrides
 
 DEFAULT_BATCH_SIZES = (64, 256, 1024, 4096)
 
@@ -45,14 +49,29 @@ def make_batched_runner(params, batch_size: int, n_steps: int):
 
 
 def batched_steps_per_s(params, batch_size: int, n_steps: int, repeats: int = 3) -> float:
-    run = make_batched_runner(params, batch_size, n_steps)
-    run(jax.random.PRNGKey(0)).block_until_ready()  # compile
-    best = 0.0
+    return batched_rates([params], batch_size, n_steps, repeats)[0]
+
+
+def batched_rates(all_params: list, batch_size: int, n_steps: int,
+                  repeats: int = 3) -> list[float]:
+    """Best-of-``repeats`` live steps/s of each params, the params taking turns each repeat."""
+    runs = [make_batched_runner(params, batch_size, n_steps) for params in all_params]
+    for run in runs:
+        run(jax.random.PRNGKey(0)).block_until_ready()  # compile
+    best = [0.0] * len(runs)
     for i in range(repeats):
-        start = time.perf_counter()
-        live = int(run(jax.random.PRNGKey(i + 1)))
-        best = max(best, live / (time.perf_counter() - start))
+        for j, run in enumerate(runs):
+            start = time.perf_counter()
+            live = int(run(jax.random.PRNGKey(i + 1)))
+            best[j] = max(best[j], live / (time.perf_counter() - start))
     return best
+
+
+def in_wind(scenario):
+    """The scenario with the ``windy`` preset's wind."""
+    windy = PRESETS["windy"]
+    return with_overrides(scenario, wind_mps=windy.wind_mps, gust_mps=windy.gust_mps,
+                          gust_time_constant_s=windy.gust_time_constant_s)
 
 
 def gym_steps_per_s(scenario: str, n_steps: int) -> float:
@@ -75,16 +94,31 @@ def gym_steps_per_s(scenario: str, n_steps: int) -> float:
 
 
 def run_env_benchmark(scenario: str = "train", batch_sizes=DEFAULT_BATCH_SIZES,
-                      scan_steps: int = 200, gym_steps: int = 2000, progress=None) -> dict:
-    params = load_scenario(scenario).to_params()
-    sweep = {}
+                      scan_steps: int = 200, gym_steps: int = 2000, progress=None,
+                      wind: bool = False) -> dict:
+    loaded = load_scenario(scenario)
+    variants = [loaded.to_params()] + ([in_wind(loaded).to_params()] if wind else [])
+    sweep, windy = {}, {}
     for b in batch_sizes:
-        sweep[int(b)] = batched_steps_per_s(params, int(b), scan_steps)
+        rates = batched_rates(variants, int(b), scan_steps)
+        sweep[int(b)] = rates[0]
+        line = f"batch {b}: {rates[0]:,.0f} steps/s"
+        if wind:
+            windy[int(b)] = rates[1]
+            line += f"; in wind {rates[1]:,.0f} ({rates[1] / rates[0]:.2f} of still air)"
         if progress:
-            progress(f"batch {b}: {sweep[int(b)]:,.0f} steps/s")
+            progress(line)
     best = max(sweep, key=sweep.get)
     gym_rate = gym_steps_per_s(scenario, gym_steps)
-    return {
+    extra = {}
+    if wind:
+        extra["wind"] = {
+            "batched_steps_per_s": windy[best],
+            "ratio_to_still_air": windy[best] / sweep[best],
+            "sweep": {str(k): v for k, v in windy.items()},
+            "ratio_sweep": {str(k): windy[k] / sweep[k] for k in windy},
+        }
+    return extra | {
         "scenario": scenario,
         "backend": jax.default_backend(),
         "device": str(jax.devices()[0]),

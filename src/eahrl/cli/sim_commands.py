@@ -286,6 +286,9 @@ def register(app: typer.Typer) -> None:
             help=f"Steps per timed scan (1 to {MAX_SCAN_STEPS:,}).")] = 200,
         gym_steps: Annotated[int, typer.Option(
             help=f"Steps of the Gymnasium loop (1 to {MAX_GYM_STEPS:,}).")] = 2000,
+        wind: Annotated[bool, typer.Option(
+            "--wind", help="Also fly the scenario in the windy preset's wind, alternating with "
+                           "still air at each batch size, and report the ratio.")] = False,
         as_json: Annotated[bool, typer.Option("--json", help="Print the figures as JSON.")] = False,
     ) -> None:
         """Steps per second of the batched JAX core (vmapped, in a jitted scan, random actions)
@@ -304,10 +307,14 @@ def register(app: typer.Typer) -> None:
         check_between("--scan-steps", scan_steps, 1, MAX_SCAN_STEPS)
         check_between("--gym-steps", gym_steps, 1, MAX_GYM_STEPS)
         report = None if as_json else typer.echo
-        result = run_env_benchmark(scenario, sizes, scan_steps, gym_steps, progress=report)
+        result = run_env_benchmark(scenario, sizes, scan_steps, gym_steps, progress=report,
+                                   wind=wind)
         if as_json:
             echo_json(result)
         else:
             typer.echo(f"batched core: {result['batched_steps_per_s']:,.0f} steps/s at batch "
                        f"{result['batch_size']}; gym loop: {result['gym_steps_per_s']:,.0f} "
                        f"steps/s; speed-up {result['speedup']:.0f}x ({result['device']})")
+            if wind:
+                typer.echo(f"in wind: {result['wind']['batched_steps_per_s']:,.0f} steps/s, "
+                           f"{result['wind']['ratio_to_still_air']:.2f} of still air")

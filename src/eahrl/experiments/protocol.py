@@ -57,10 +57,12 @@ row in every reproduction beside the four algorithms (on the same ``train`` scen
 EXTENSIONS = {**ABLATIONS, **VARIANTS}
 TEST_ENVS = ("E1", "E2", "E3", "E4")
 """The paper's test environments: a plan's own (``Plan.test_envs``) unless it names others."""
-BEYOND_PAPER_ENVS = ("recharge", "family")
+BEYOND_PAPER_ENVS = ("recharge", "family", "windy", "gale")
 """Evaluated beside E1-E4, which the paper's tests never do: missions that need a recharge
-(5 x 75 g, half charge), and the ``family`` of missions (:mod:`eahrl.sim.family`: 10-64
-obstacles, 1-8 survivors, 40-100 % charge). Their own table; no paper figures."""
+(5 x 75 g, half charge), the ``family`` of missions (:mod:`eahrl.sim.family`: 10-64
+obstacles, 1-8 survivors, 40-100 % charge), and E3's missions in wind (:mod:`eahrl.sim.wind`:
+``windy``, 4-8 m/s, and ``gale``, 8-12 m/s on a 16 Wh pack). Their own table; no paper
+figures."""
 TEST_SEED = 0
 """Seed of the first test mission: every agent and the planner fly the same missions, and
 ``eahrl evaluate --scenario E1 --episodes N --seed 0`` flies them again."""

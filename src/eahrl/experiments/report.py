@@ -674,11 +674,12 @@ def write_all(out: Path, plan, units: list[dict], command: str | None, backend: 
         "## Data protocol", "", data_protocol_table(plan.budget, plan.algos),
         "## Table 5 (training)", "", t5["md"].split("\n", 2)[2],
         "## Table 6 (test environments)", "", t6["md"].split("\n", 2)[2],
-        "## Beyond the paper's tests: recharges and the family of missions", "",
+        "## Beyond the paper's tests: recharges, the family of missions, wind", "",
         f"{plan.budget.test_missions} seeded missions of the `recharge` preset (5 x 75 g, "
-        f"half charge) and of the `family` of missions (10-64 obstacles of 5-8 m, 1-8 "
-        f"survivors of 25-75 g, 40-100 % charge, `eahrl evaluate --family family`); neither "
-        f"is in the paper.", "",
+        f"half charge), of the `family` of missions (10-64 obstacles of 5-8 m, 1-8 "
+        f"survivors of 25-75 g, 40-100 % charge, `eahrl evaluate --family family`), and of "
+        f"E3's missions in wind (`windy`: 4-8 m/s with 1.5 m/s gusts; `gale`: 8-12 m/s with "
+        f"2 m/s gusts, 16 Wh); none is in the paper.", "",
         beyond_paper_table(plan, evals),
     ] + ([] if ablations is None else ["## Ablations", "", ablations.split("\n", 2)[2]]) + [
         "## Why the missions ended (test environments)", "",

@@ -34,6 +34,7 @@ class CruiseTable:
     joule_per_m: np.ndarray  # [M] energy per metre at that speed
     grid_speeds_mps: np.ndarray  # [V]
     power_w: np.ndarray  # [M, V] level, steady flight power (W)
+    airspeed_cap_mps: np.ndarray  # [M] fastest steady airspeed the motors hold (<= max speed)
 
     def power(self, mass_kg, speed_mps) -> np.ndarray:
         """Steady level-flight power (W), bilinear in the table (speeds clipped to it)."""
@@ -47,6 +48,9 @@ class CruiseTable:
         low = p[mi, vi] * (1 - fv) + p[mi, vi + 1] * fv
         high = p[mi + 1, vi] * (1 - fv) + p[mi + 1, vi + 1] * fv
         return low * (1 - fm) + high * fm
+
+    def airspeed_cap(self, mass_kg) -> np.ndarray:
+        return np.interp(mass_kg, self.masses_kg, self.airspeed_cap_mps)
 
     def speed(self, mass_kg) -> np.ndarray:
         return np.interp(mass_kg, self.masses_kg, self.speed_mps)
@@ -82,8 +86,9 @@ def _cached_table(key: tuple) -> CruiseTable:
         usable = (v[None, :] <= cap[:, None]) & (v[None, :] >= MIN_CRUISE_MPS)
         j_per_m = jnp.where(usable, p / jnp.maximum(v[None, :], 1e-6), jnp.inf)
         best = jnp.argmin(j_per_m, axis=1)
-        return v[best], jnp.take_along_axis(j_per_m, best[:, None], axis=1)[:, 0], p
+        return v[best], jnp.take_along_axis(j_per_m, best[:, None], axis=1)[:, 0], p, cap
 
-    v_best, e_best, p = table(jnp.asarray(masses, jnp.float32), jnp.asarray(speeds, jnp.float32))
+    v_best, e_best, p, cap = table(jnp.asarray(masses, jnp.float32),
+                                   jnp.asarray(speeds, jnp.float32))
     return CruiseTable(masses, np.asarray(v_best, np.float64), np.asarray(e_best, np.float64),
-                       speeds, np.asarray(p, np.float64))
+                       speeds, np.asarray(p, np.float64), np.asarray(cap, np.float64))

@@ -15,13 +15,17 @@ import numpy as np
 
 from eahrl.planner.cruise import CruiseTable
 from eahrl.planner.profile import PLAN_DECEL_MPS2, turn_angles
+from eahrl.planner.wind_pricing import PowerAlong
 
 
 def segment_costs(points: np.ndarray, speed_limit: np.ndarray, cruise: np.ndarray,
                   mass_kg: np.ndarray, start_speed: float, accel_mps2: float,
                   yaw_per_step_rad: float, dt_s: float,
-                  table: CruiseTable) -> tuple[np.ndarray, np.ndarray]:
+                  table: CruiseTable | PowerAlong) -> tuple[np.ndarray, np.ndarray]:
     """Time (s) and energy (J) of each segment (waypoint i -> i + 1): two [P - 1] arrays.
+
+    ``table`` prices power at a mass and a ground speed: the cruise table in still air, or
+    :class:`~eahrl.planner.wind_pricing.PowerAlong` in a known wind.
 
     mass_kg: [P - 1] total mass on each segment; cruise, speed_limit: [P] as in the plan.
     """

@@ -25,8 +25,9 @@ from eahrl.planner.follower import (
 )
 from eahrl.planner.profile import speed_profile
 from eahrl.planner.smoothing import round_hold_corners
-from eahrl.planner.tour import STATION, BatteryBudget, best_order
+from eahrl.planner.tour import STATION, BatteryBudget, best_order, subset_masses
 from eahrl.planner.visibility import build_graph
+from eahrl.planner.wind_pricing import PowerAlong, WindPricing, directions_of, rms_airspeed
 from eahrl.sim.geometry import on_station
 from eahrl.sim.types import EnvParams, EnvState
 
@@ -121,6 +122,7 @@ class _Mission:
     payloads: np.ndarray
     battery_wh: float
     in_station: bool
+    wind: np.ndarray | None = None  # [2] the steady wind the plan knows (None: still air)
     departure: np.ndarray | None = None  # where the path proper starts (outside every disc)
 
 
@@ -133,7 +135,8 @@ def _mission(state: EnvState, params: EnvParams) -> _Mission:
         station=station, target_ids=target_ids,
         payloads=_host(state.payloads_kg).astype(np.float64)[target_ids],
         battery_wh=float(state.battery_wh),
-        in_station=bool(on_station(position, station, float(params.reach_radius_m), xp=np)))
+        in_station=bool(on_station(position, station, float(params.reach_radius_m), xp=np)),
+        wind=_host(state.wind_steady).astype(np.float64) if params.wind.enabled else None)
 
 
 def plan_mission(state: EnvState, params: EnvParams) -> Plan:
@@ -163,6 +166,12 @@ def plan_mission(state: EnvState, params: EnvParams) -> Plan:
         # Refilling without leaving the zone is impossible: price the hop out and back.
         dist[0, -1] = dist[-1, 0] = 2 * HOP_M
     capacity = float(params.battery_wh)
+    pricing = leg_cost = None
+    if m.wind is not None:
+        masses = subset_masses(m.payloads, float(params.power.airframe_mass_kg))
+        pricing = WindPricing.build(table, m.wind, float(params.wind.gust_std_mps), masses,
+                                    float(params.max_speed_mps))
+        leg_cost = _windy_leg_costs(graph, pricing, m.in_station)
 
     margin = ENERGY_MARGIN_FRAC
     fallback = None  # the last plan whose order fitted, if a wider margin finds none
@@ -172,8 +181,8 @@ def plan_mission(state: EnvState, params: EnvParams) -> Plan:
             margin_wh=ENERGY_MARGIN_WH,
             recharge_below_wh=float(params.recharge_below_frac) * capacity)
         tour = best_order(dist, m.payloads, float(params.power.airframe_mass_kg),
-                          table.energy_per_m, budget)
-        plan = _path_plan(graph, tour, m, params, table, radius)
+                          table.energy_per_m, budget, leg_cost)
+        plan = _path_plan(graph, tour, m, params, table, radius, pricing)
         ideal, flown = _trip_energies(plan, tour)
         charges = np.r_[m.battery_wh, np.full(len(ideal) - 1, capacity)]
         fits = flown * (1 + FLOWN_MARGIN_FRAC) + FLOWN_MARGIN_WH <= charges
@@ -186,6 +195,22 @@ def plan_mission(state: EnvState, params: EnvParams) -> Plan:
         worst = float(np.max(flown / np.maximum(ideal, 1e-9)))
         margin = max(margin + 0.05, worst * (1 + FLOWN_MARGIN_FRAC) - 1)
     return plan
+
+
+def _windy_leg_costs(graph, pricing: WindPricing, in_station: bool) -> np.ndarray:
+    """[2^n, K, K] Wh of every leg between key points for every served set, priced along
+    its polyline in the steady wind (inf where unreachable)."""
+    k = len(graph.key_points)
+    cost = np.full((len(pricing.masses_kg), k, k), np.inf)
+    for a in range(k):
+        for b in range(k):
+            if a == b:
+                cost[:, a, b] = 0.0
+            elif np.isfinite(graph.distances[a, b]):
+                cost[:, a, b] = pricing.leg_energy_wh(graph.waypoints(a, b))
+    if in_station:  # the hop out of the zone and back, whichever way it points
+        cost[:, 0, -1] = cost[:, -1, 0] = 2 * HOP_M * pricing.mean_joule_per_m() / 3600.0
+    return cost
 
 
 def _trip_energies(plan: Plan, tour) -> tuple[np.ndarray, np.ndarray]:
@@ -203,8 +228,10 @@ def _trip_energies(plan: Plan, tour) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(ideal), np.asarray(flown)
 
 
-def _path_plan(graph, tour, m: _Mission, params: EnvParams, table, radius: float) -> Plan:
-    """Stitch the legs of ``tour`` into one waypoint path with holds, speeds and costs."""
+def _path_plan(graph, tour, m: _Mission, params: EnvParams, table, radius: float,
+               pricing: WindPricing | None = None) -> Plan:
+    """Stitch the legs of ``tour`` into one waypoint path with holds, speeds and costs
+    (in wind, ``pricing`` gives each segment its best ground speed and its cost)."""
     base_mass = float(params.power.airframe_mass_kg)
     station_key = len(graph.key_points) - 1
     points, hold, cruise = [m.position], [NO_HOLD], [0.0]
@@ -222,7 +249,7 @@ def _path_plan(graph, tour, m: _Mission, params: EnvParams, table, radius: float
         hop = visit == STATION and here == 0 and m.in_station
         hold.extend([POINT_HOLD if hop else NO_HOLD] * (len(leg) - 2))
         hold.append(STATION_HOLD if visit == STATION else int(m.target_ids[visit]))
-        cruise.extend([float(table.speed(mass))] * (len(leg) - 1))
+        cruise.extend(_leg_speeds(leg, mass, table, pricing))
         if visit != STATION:
             delivered[visit] = True
         here = to
@@ -244,18 +271,34 @@ def _path_plan(graph, tour, m: _Mission, params: EnvParams, table, radius: float
     aboard = {int(t): p for t, p in zip(m.target_ids, m.payloads, strict=True)}
     drop = np.array([aboard.get(int(h), 0.0) for h in hold_arr])
     mass = base_mass + float(np.sum(m.payloads)) - np.cumsum(drop)[:-1]
+    priced = table if m.wind is None else PowerAlong(table, directions_of(waypoints), m.wind,
+                                                         float(params.wind.gust_std_mps))
     seconds, joules = segment_costs(
         waypoints, limits, cruise_arr, mass, m.speed, float(params.max_accel_mps2),
-        float(params.max_yaw_rate_rps * params.dt_s), float(params.dt_s), table)
+        float(params.max_yaw_rate_rps * params.dt_s), float(params.dt_s), priced)
     # Turning on the spot toward the first segment, beyond the first step's yaw.
     first = waypoints[1] - waypoints[0]
     turn = abs((np.arctan2(first[1], first[0]) - m.heading + np.pi) % (2 * np.pi) - np.pi)
     turn_steps = max(0.0, turn / float(params.max_yaw_rate_rps) - 1.0)
-    start_turn_wh = float(table.power(mass[0], 0.0)) * turn_steps * float(params.dt_s) / 3600
+    hover_air = 0.0 if m.wind is None else float(rms_airspeed(
+        np.linalg.norm(m.wind), float(params.wind.gust_std_mps)))
+    start_turn_wh = (float(table.power(mass[0], hover_air)) * turn_steps * float(params.dt_s)
+                     / 3600)
     length = float(np.sum(np.linalg.norm(np.diff(waypoints, axis=0), axis=-1)))
     return Plan(waypoints, hold_arr, limits, cruise_arr, order, tour.energy_wh,
                 tour.leg_energy_wh, length, tour.feasible, radius, seconds, joules / 3600,
                 start_turn_wh)
+
+
+def _leg_speeds(leg: np.ndarray, mass: float, table, pricing: WindPricing | None) -> list:
+    """Cruise speed of each segment of a leg: the best-range speed, or in wind the best
+    ground speed along each segment's direction (the still-air one where none is flyable)."""
+    still = float(table.speed(mass))
+    if pricing is None:
+        return [still] * (len(leg) - 1)
+    row = int(np.argmin(np.abs(pricing.masses_kg - mass)))
+    speeds = pricing.speed(directions_of(leg))[row]
+    return [float(v) if np.isfinite(v) else still for v in speeds]
 
 
 def _first_leg_target(graph, tour, station_key: int) -> np.ndarray:

@@ -67,17 +67,23 @@ def _leg_costs(dist: np.ndarray, n: int, joule_per_m: np.ndarray):
 
 def best_order(dist: np.ndarray, payloads_kg: np.ndarray, base_mass_kg: float,
                energy_per_m: Callable[[np.ndarray], np.ndarray],
-               budget: BatteryBudget | None = None) -> Tour:
+               budget: BatteryBudget | None = None,
+               leg_cost_wh: np.ndarray | None = None) -> Tour:
     """The minimum-energy order over all targets, inserting station visits if ``budget`` asks.
 
     dist: [n + 2, n + 2] shortest path lengths between the key points (see module doc);
-    payloads_kg: [n]; energy_per_m maps total mass (kg) to J/m.
+    payloads_kg: [n]; energy_per_m maps total mass (kg) to J/m. ``leg_cost_wh``
+    [2^n, n + 2, n + 2], when given, replaces ``length * e(m)`` as every leg's energy for
+    every served set (the planner's prices in wind, which depend on each leg's direction).
     """
     n = len(payloads_kg)
     if n == 0:
         return Tour([], 0.0, [], True)
-    joule_per_m = np.asarray(energy_per_m(subset_masses(payloads_kg, base_mass_kg)), float)
-    cost = _leg_costs(np.asarray(dist, float), n, joule_per_m)
+    if leg_cost_wh is None:
+        joule_per_m = np.asarray(energy_per_m(subset_masses(payloads_kg, base_mass_kg)), float)
+        cost = _leg_costs(np.asarray(dist, float), n, joule_per_m)
+    else:
+        cost = np.asarray(leg_cost_wh, float)
     tour = _held_karp(cost, n)
     if budget is None:
         return tour

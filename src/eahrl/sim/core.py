@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 
 from eahrl.energy.power_model import electrical_power, max_feasible_speed, within_motor_limits
-from eahrl.sim import geometry, mission
+from eahrl.sim import geometry, mission, wind
 from eahrl.sim.mission_reward import mission_reward
 from eahrl.sim.observations import flat_observation
 from eahrl.sim.types import MAX_TARGETS, EnvParams, EnvState
@@ -54,6 +54,8 @@ def reset(key: jax.Array, params: EnvParams):
     centre = jnp.full(2, params.area_m / 2)
     heading = jnp.arctan2(centre[1] - start[1], centre[0] - start[0])
     payloads = jnp.where(target_mask, params.payloads_kg, 0.0)
+    wind_steady, wind_gust, wind_key = (wind.draw(key, params.wind) if params.wind.enabled
+                                        else wind.still_air_state())
     state = EnvState(
         position=start.astype(jnp.float32),
         speed=jnp.float32(0.0),
@@ -75,6 +77,9 @@ def reset(key: jax.Array, params: EnvParams):
         obstacle_mask=obstacle_mask,
         station=start.astype(jnp.float32),
         layout_ok=layout_ok,
+        wind_steady=wind_steady,
+        wind_gust=wind_gust,
+        wind_key=wind_key,
     )
     state = state.replace(goal_index=nearest_unserved(state, state.served))
     return flat_observation(state, params), state
@@ -99,9 +104,13 @@ def _distance_to_nearest_unserved(position, state: EnvState):
 def commanded_motion(state: EnvState, action, params: EnvParams):
     """New speed, heading change and the flight condition of the step, within motor limits.
 
-    A command the motors cannot deliver (paper Table 3: 160 W, 0.8 N m per motor) is not
+    Speeds are ground speeds: the autopilot holds the commanded velocity over the ground. A
+    command the motors cannot deliver (paper Table 3: 160 W, 0.8 N m per motor) is not
     flown: the speed is capped at the fastest the motors sustain at the current mass, and the
-    acceleration and turn rate are scaled down together until the step is feasible.
+    acceleration and turn rate are scaled down together until the step is feasible. In wind
+    (:mod:`eahrl.sim.wind`) the motors and the power model see the airspeed along the new
+    heading, ``|v d - w|``, with the wind at the step's start; the turn's centripetal force
+    stays the ground path's (``m v_ground r``).
     """
     action = jnp.clip(action, -1.0, 1.0)
     mass = state.total_mass_kg(params)
@@ -109,6 +118,8 @@ def commanded_motion(state: EnvState, action, params: EnvParams):
     v_cmd = jnp.clip(v0 + action[0] * params.max_accel_mps2 * params.dt_s, 0.0,
                      params.max_speed_mps)
     dpsi = action[1] * params.max_yaw_rate_rps * params.dt_s
+    if params.wind.enabled:
+        return _commanded_motion_in_wind(state, params, mass, v0, v_cmd, dpsi)
     v1, dpsi = _within_motor_limits(params, mass, v0, v_cmd, dpsi)
     v_mean = 0.5 * (v0 + v1)
     accel = (v1 - v0) / params.dt_s
@@ -123,6 +134,20 @@ def swept_clearance(p0, p1, state: EnvState, params: EnvParams):
     return jnp.min(jnp.where(state.obstacle_mask, d, jnp.inf)) - params.obstacle_radius_m
 
 
+def _shrink_to_feasible(feasible):
+    """The largest k in [0, 1] with ``feasible(k)`` (1 if feasible at full command): the
+    acceleration and turn are scaled by k together."""
+
+    def shrink(_, bounds):
+        lo, hi = bounds
+        mid = 0.5 * (lo + hi)
+        ok = feasible(mid)
+        return jnp.where(ok, mid, lo), jnp.where(ok, hi, mid)
+
+    k_lo, _ = jax.lax.fori_loop(0, 12, shrink, (jnp.float32(0.0), jnp.float32(1.0)))
+    return jnp.where(feasible(1.0), 1.0, k_lo)
+
+
 def _within_motor_limits(params: EnvParams, mass, v0, v_cmd, dpsi):
     v_cap = max_feasible_speed(params.power, mass, jnp.float32(params.max_speed_mps))
     v1 = jnp.minimum(v_cmd, v_cap)
@@ -133,15 +158,37 @@ def _within_motor_limits(params: EnvParams, mass, v0, v_cmd, dpsi):
             params.power, v_mean, mass, k * (v1 - v0) / params.dt_s, k * dpsi / params.dt_s
         )
 
-    def shrink(_, bounds):
-        lo, hi = bounds
-        mid = 0.5 * (lo + hi)
-        ok = feasible(mid)
-        return jnp.where(ok, mid, lo), jnp.where(ok, hi, mid)
-
-    k_lo, _ = jax.lax.fori_loop(0, 12, shrink, (jnp.float32(0.0), jnp.float32(1.0)))
-    k = jnp.where(feasible(1.0), 1.0, k_lo)
+    k = _shrink_to_feasible(feasible)
     return v0 + k * (v1 - v0), k * dpsi
+
+
+AIRSPEED_SEARCH_CAP_MPS = 40.0  # above any airspeed the motors reach: the search's ceiling
+
+
+def _commanded_motion_in_wind(state: EnvState, params: EnvParams, mass, v0, v_cmd, dpsi):
+    """:func:`commanded_motion` with the wind at the drone: the motors' airspeed limit caps
+    the ground speed along the new heading, and power is priced at the airspeed."""
+    w = state.wind()
+    air_cap = max_feasible_speed(params.power, mass, jnp.float32(AIRSPEED_SEARCH_CAP_MPS))
+
+    def condition(k):
+        """(airspeed, accel, turn rate as the power model takes it) at command fraction k."""
+        heading = state.heading + k * dpsi
+        d = jnp.stack([jnp.cos(heading), jnp.sin(heading)])
+        v1 = jnp.minimum(v_cmd, wind.ground_speed_cap(air_cap, d, w))
+        v1 = v0 + k * (v1 - v0)
+        v_mean = 0.5 * (v0 + v1)
+        air = wind.airspeed(v_mean, d, w)
+        turn = k * dpsi / params.dt_s * v_mean / jnp.maximum(air, 1e-3)
+        return v1, v_mean, air, (v1 - v0) / params.dt_s, turn
+
+    def feasible(k):
+        _, _, air, accel, turn = condition(k)
+        return within_motor_limits(params.power, air, mass, accel, turn)
+
+    k = _shrink_to_feasible(feasible)
+    v1, v_mean, air, accel, turn = condition(k)
+    return v1, k * dpsi, v_mean, electrical_power(params.power, air, mass, accel, turn)
 
 
 class _Flight(NamedTuple):
@@ -282,6 +329,9 @@ def _next_state(state: EnvState, flight: _Flight, out: _Outcome, step_count, don
         recharge_count=state.recharge_count + out.recharged,
         done=done,
     )
+    if params.wind.enabled:
+        gust, key = wind.advance_gust(state.wind_key, state.wind_gust, params.wind, elapsed)
+        new_state = new_state.replace(wind_gust=gust, wind_key=key)
     return new_state.replace(goal_index=jnp.where(
         out.served[state.goal_index], nearest_unserved(new_state, out.served), state.goal_index))
 

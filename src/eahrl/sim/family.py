@@ -23,7 +23,9 @@ every mission shares::
     initial_charge = [0.4, 1.0]   # fraction of the pack
     station = "corner"            # corner | edge | anywhere: where the drone starts and recharges
     # shared by every mission (Scenario's keys and defaults): area_m, battery_wh,
-    # reach_radius_m, safety_margin, max_steps, recharge_steps
+    # reach_radius_m, safety_margin, max_steps, recharge_steps, and the wind: wind_mps,
+    # wind_toward_deg, gust_mps, gust_time_constant_s (each mission draws its own wind
+    # from these ranges, in the simulator)
 
 It is validated like a scenario: the two extreme missions (fewest and most of everything)
 are built as scenarios, so a family whose densest, heaviest mission does not fit the area or
@@ -44,13 +46,15 @@ from eahrl.sim.scenarios import (
     load_preset_or_file,
     refuse_unknown_keys,
 )
+from eahrl.sim.wind import DEFAULT_GUST_TIME_CONSTANT_S
 
 FAMILY_STREAM = 0x5EED_FA  # first word of a family draw's SeedSequence: apart from other draws
 STATIONS = ("corner", "edge", "anywhere")
 RANGE_KEYS = ("obstacles", "obstacle_radius_m", "targets", "payload_g", "initial_charge")
 INTEGER_RANGES = ("obstacles", "targets")
 SHARED_KEYS = ("area_m", "battery_wh", "reach_radius_m", "safety_margin", "max_steps",
-               "recharge_steps")
+               "recharge_steps", "wind_mps", "wind_toward_deg", "gust_mps",
+               "gust_time_constant_s")
 """Scenario settings a family keeps the same for every mission it draws."""
 
 
@@ -71,6 +75,10 @@ class Family:
     safety_margin: float = 0.5
     max_steps: int = 500
     recharge_steps: int = 30
+    wind_mps: float | tuple[float, float] = 0.0
+    wind_toward_deg: float | tuple[float, float] = (0.0, 360.0)
+    gust_mps: float = 0.0
+    gust_time_constant_s: float = DEFAULT_GUST_TIME_CONSTANT_S
     description: str = field(default="", compare=False)
 
     def __post_init__(self):

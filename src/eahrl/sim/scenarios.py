@@ -27,6 +27,7 @@ from eahrl.energy.power_model import PowerParams, within_motor_limits
 from eahrl.sim.mission import cell_capacity
 from eahrl.sim.mission_reward import MissionReward
 from eahrl.sim.types import MAX_OBSTACLES, MAX_TARGETS, EnvParams
+from eahrl.sim.wind import DEFAULT_GUST_TIME_CONSTANT_S, WindParams
 
 DEFAULT_BATTERY_WH = 8.0
 
@@ -99,10 +100,31 @@ class Scenario:
     recharge_steps: int = 30
     min_targets: int | None = None
     min_obstacles: int | None = None
+    # Wind (sim/wind.py): the steady speed (m/s) and the direction it blows toward (degrees,
+    # 0 = +x, counter-clockwise), each a value or a [low, high] range drawn per mission, and
+    # the gusts' standard deviation (m/s, per horizontal component) and time constant (s).
+    wind_mps: float | tuple[float, float] = 0.0
+    wind_toward_deg: float | tuple[float, float] = (0.0, 360.0)
+    gust_mps: float = 0.0
+    gust_time_constant_s: float = DEFAULT_GUST_TIME_CONSTANT_S
     description: str = field(default="", compare=False)
 
     def __post_init__(self):
         validate(self)
+
+    @property
+    def windy(self) -> bool:
+        return _as_range(self.wind_mps)[1] > 0 or self.gust_mps > 0
+
+    def wind_params(self) -> WindParams:
+        low, high = _as_range(self.wind_mps)
+        toward_low, toward_high = _as_range(self.wind_toward_deg)
+        return WindParams(speed_low_mps=float(low), speed_high_mps=float(high),
+                          toward_low_rad=math.radians(toward_low),
+                          toward_high_rad=math.radians(toward_high),
+                          gust_std_mps=float(self.gust_mps),
+                          gust_time_constant_s=float(self.gust_time_constant_s),
+                          enabled=self.windy)
 
     @property
     def charge_range(self) -> tuple[float, float]:
@@ -136,13 +158,13 @@ class Scenario:
                               else self.min_obstacles),
             recharge_steps=int(self.recharge_steps), recharge_below_frac=RECHARGE_BELOW_FRAC,
             obstacle_gap_m=OBSTACLE_GAP_M, target_clearance_m=TARGET_CLEARANCE_M,
-            power=power, reward=MissionReward(),
+            power=power, reward=MissionReward(), wind=self.wind_params(),
         )
 
     def to_dict(self) -> dict:
         data = asdict(self)
         data["payloads_g"] = list(self.payloads_g)
-        for key in ("start", "initial_charge"):
+        for key in ("start", "initial_charge", "wind_mps", "wind_toward_deg"):
             if isinstance(data[key], tuple):
                 data[key] = list(data[key])
         return data
@@ -258,6 +280,7 @@ def validate(s: Scenario) -> None:
     _check_counts(s)
     _check_room(s)
     _check_lift(s)
+    _check_wind(s)
 
 
 def _check_counts(s: Scenario) -> None:
@@ -317,6 +340,63 @@ def _check_lift(s: Scenario) -> None:
             f"(160 W, 0.8 N m per motor)")
 
 
+def _as_range(value) -> tuple[float, float]:
+    return (value[0], value[1]) if isinstance(value, tuple | list) else (value, value)
+
+
+def _wind_range(name: str, value, unit: str, low: float, high: float) -> tuple[float, float]:
+    if isinstance(value, tuple | list):
+        if len(value) != 2:
+            raise ScenarioError(f"{name}: expected a value or a [low, high] list of two "
+                                f"numbers ({unit}), got {_shown(value)}")
+    elif isinstance(value, bool) or not isinstance(value, int | float):
+        raise ScenarioError(f"{name}: expected a value or a [low, high] list of two numbers "
+                            f"({unit}), got {_shown(value)}")
+    lo, hi = _as_range(value)
+    for v in (lo, hi):
+        if not low <= _number(name, v) <= high:
+            raise ScenarioError(f"{name}: must be between {low:g} and {high:g} {unit}, "
+                                f"got {v}")
+    if lo > hi:
+        raise ScenarioError(f"{name}: range [{lo}, {hi}] has low above high")
+    return lo, hi
+
+
+GUST_TIME_CONSTANT_RANGE_S = (0.5, 600.0)
+WIND_HEADWAY_MPS = 2.0  # the least ground speed the drone must keep into the strongest wind
+GUST_PEAK_STDS = 3.0  # a gust this many standard deviations strong counts as the strongest
+
+
+def _check_wind(s: Scenario) -> None:
+    """Wind speeds are non-negative, directions within two turns, and the strongest wind
+    (the steady maximum plus a 3-sigma gust) leaves the fully loaded drone 2 m/s of headway
+    within its motors' airspeed limit."""
+    from eahrl.energy.defaults import default_power_params
+    from eahrl.energy.power_model import max_feasible_speed
+
+    _, high = _wind_range("wind_mps", s.wind_mps, "m/s", 0.0, 60.0)
+    _wind_range("wind_toward_deg", s.wind_toward_deg, "degrees", -360.0, 720.0)
+    if not 0 <= _number("gust_mps", s.gust_mps) <= 30.0:
+        raise ScenarioError(f"gust_mps: must be between 0 and 30 m/s, got {s.gust_mps}")
+    tau_low, tau_high = GUST_TIME_CONSTANT_RANGE_S
+    if not tau_low <= _number("gust_time_constant_s", s.gust_time_constant_s) <= tau_high:
+        raise ScenarioError(f"gust_time_constant_s: must be between {tau_low:g} and "
+                            f"{tau_high:g} s, got {s.gust_time_constant_s}")
+    if not s.windy:
+        return
+    power = default_power_params()
+    mass = power.airframe_mass_kg + sum(s.payloads_g) / 1000.0
+    cap = float(max_feasible_speed(power, mass, jnp.float32(60.0)))
+    strongest = high + GUST_PEAK_STDS * s.gust_mps
+    if strongest + WIND_HEADWAY_MPS > cap:
+        raise ScenarioError(
+            f"wind_mps: a steady {high:g} m/s plus a {GUST_PEAK_STDS:g}-sigma gust "
+            f"({GUST_PEAK_STDS:g} x gust_mps {s.gust_mps:g}) is {strongest:.3g} m/s; the "
+            f"loaded drone flies at most {cap:.3g} m/s of airspeed and needs "
+            f"{WIND_HEADWAY_MPS:g} m/s of headway (keep it at most "
+            f"{cap - WIND_HEADWAY_MPS:.3g} m/s)")
+
+
 SCENARIO_KEYS = {f.name for f in fields(Scenario)}
 
 
@@ -330,7 +410,7 @@ def refuse_unknown_keys(data: dict, known: set[str], source: str) -> None:
 def from_dict(data: dict, *, source: str = "scenario") -> Scenario:
     refuse_unknown_keys(data, SCENARIO_KEYS, source)
     data = dict(data)
-    for key in ("payloads_g", "start", "initial_charge"):
+    for key in ("payloads_g", "start", "initial_charge", "wind_mps", "wind_toward_deg"):
         if isinstance(data.get(key), list):
             data[key] = tuple(data[key])
     try:
@@ -372,6 +452,19 @@ PRESETS: dict[str, Scenario] = {
                              initial_charge=(0.4, 1.0),
                              description="training for the family: 1-8 targets of 25-75 g, "
                                          "10-64 obstacles, 40-100 % charge"),
+    # E3's missions in wind from any direction (sim/wind.py): a fresh breeze to a near gale
+    # (Beaufort 4-5), and a near gale to a gale (Beaufort 7-8), each with 5 s gusts.
+    "windy": Scenario(name="windy", n_obstacles=30, n_targets=5, payloads_g=(25.0,) * 5,
+                      start=(10.0, 10.0), initial_charge=1.0, wind_mps=(4.0, 8.0),
+                      gust_mps=1.5, description="E3's missions in a steady 4-8 m/s wind "
+                                                "with 1.5 m/s gusts"),
+    # A survivor 400 m upwind in a 12 m/s gale costs more than the 8 Wh pack holds (about
+    # 60 J per metre at the best ground speed), so the gale preset carries twice the pack.
+    "gale": Scenario(name="gale", n_obstacles=30, n_targets=5, payloads_g=(25.0,) * 5,
+                     start=(10.0, 10.0), initial_charge=1.0, battery_wh=16.0,
+                     wind_mps=(8.0, 12.0), gust_mps=2.0,
+                     description="E3's missions in a steady 8-12 m/s wind with 2 m/s gusts, "
+                                 "on a 16 Wh pack"),
 }
 TEST_ENVIRONMENTS = ("E1", "E2", "E3", "E4")
 

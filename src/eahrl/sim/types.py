@@ -14,6 +14,7 @@ from flax import struct
 
 from eahrl.energy.power_model import PowerParams
 from eahrl.sim.mission_reward import MissionReward
+from eahrl.sim.wind import WindParams
 
 MAX_TARGETS = 8
 MAX_OBSTACLES = 80
@@ -61,6 +62,7 @@ class EnvParams:
     target_clearance_m: float  # minimum gap from a target or the start to any obstacle
     power: PowerParams
     reward: MissionReward
+    wind: WindParams = WindParams()  # still air unless the scenario sets a wind
 
     @property
     def safety_distance_m(self):
@@ -92,6 +94,15 @@ class EnvState:
     obstacle_mask: jax.Array  # [MAX_OBSTACLES] bool
     station: jax.Array  # [2]
     layout_ok: jax.Array  # bool: the generator placed every requested obstacle
+    # The wind (sim/wind.py): zeros in still air. The steady part is what a forecast knows;
+    # the gust is its Ornstein-Uhlenbeck part, advanced with the key carried here.
+    wind_steady: jax.Array  # [2] m/s, the direction it blows toward
+    wind_gust: jax.Array  # [2] m/s
+    wind_key: jax.Array  # [2] uint32
+
+    def wind(self):
+        """The wind at the drone now (m/s, [2])."""
+        return self.wind_steady + self.wind_gust
 
     def total_mass_kg(self, params: EnvParams):
         remaining = jnp.sum(jnp.where(self.served, 0.0, self.payloads_kg))

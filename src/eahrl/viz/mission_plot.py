@@ -49,6 +49,9 @@ def draw_map(ax, state, params, path_xy=None, battery_frac=None, waypoints=None,
     station = np.asarray(state.station)
     ax.plot(*station, marker="s", ms=11, color="tab:blue", mec="k", zorder=5)
     ax.annotate("station", station, textcoords="offset points", xytext=(6, -12), fontsize=8)
+    windy = bool(params.wind.enabled)
+    if windy:
+        _draw_wind(ax, np.asarray(state.wind_steady), float(params.wind.gust_std_mps), area)
     has_waypoints = waypoints is not None and len(waypoints) > 0
     if has_waypoints:
         wp = np.asarray(waypoints)
@@ -72,12 +75,34 @@ def draw_map(ax, state, params, path_xy=None, battery_frac=None, waypoints=None,
         ax.set_title(title, fontsize=10)
     if legend:
         handles = _legend_handles(has_path, has_waypoints, waypoints_label, len(obstacles) > 0,
-                                  bool(served.any()), bool((~served).any()))
+                                  bool(served.any()), bool((~served).any()), windy)
         ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3,
                   fontsize=8, frameon=False, handlelength=2.2, columnspacing=1.2)
 
 
-def _legend_handles(path, waypoints, waypoints_label, obstacles, served, unserved) -> list:
+WIND_ARROWS = 6  # per side of the map
+WIND_COLOUR = "tab:cyan"
+
+
+def _draw_wind(ax, steady, gust_std: float, area: float) -> None:
+    """The steady wind as a grid of arrows (length in proportion to the speed) and its
+    figures in the corner: the field is uniform, so the arrows all agree."""
+    speed = float(np.linalg.norm(steady))
+    spacing = area / WIND_ARROWS
+    grid = (np.arange(WIND_ARROWS) + 0.5) * spacing
+    x, y = np.meshgrid(grid, grid)
+    scale = 0.6 * spacing / max(speed, 1.0)  # metres of arrow per m/s
+    u, v = steady * scale
+    ax.quiver(x, y, np.full_like(x, u), np.full_like(y, v), angles="xy", scale_units="xy",
+              scale=1.0, color=WIND_COLOUR, alpha=0.45, width=0.004, zorder=1)
+    toward = np.degrees(np.arctan2(steady[1], steady[0])) % 360
+    ax.text(0.01, 0.99, f"wind {speed:.1f} m/s toward {toward:.0f}°, gusts σ {gust_std:g} m/s",
+            transform=ax.transAxes, va="top", fontsize=8, color="k",
+            bbox=dict(boxstyle="round", fc="w", ec=WIND_COLOUR, alpha=0.8))
+
+
+def _legend_handles(path, waypoints, waypoints_label, obstacles, served, unserved,
+                    wind=False) -> list:
     """Stand-ins for what :func:`draw_map` drew, in the legend's order."""
 
     def marker(symbol, colour, label, size=10, edge="k"):
@@ -95,6 +120,9 @@ def _legend_handles(path, waypoints, waypoints_label, obstacles, served, unserve
         handles.append(marker("*", "tab:green", "survivor served", size=12))
     if unserved:
         handles.append(marker("*", "tab:red", "survivor not served", size=12))
+    if wind:
+        handles.append(Line2D([], [], color=WIND_COLOUR, lw=1.5, marker=">", ms=6,
+                              label="steady wind"))
     if obstacles:
         handles.append(marker("o", "dimgray", "obstacle", size=9, edge="dimgray"))
         handles.append(Patch(color="tab:orange", alpha=0.2, lw=0, label="safety zone"))

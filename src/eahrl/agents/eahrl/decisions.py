@@ -50,9 +50,9 @@ def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,
     payload_now = jnp.sum(jnp.where(state.served, 0.0, state.payloads_kg))
     after = jnp.concatenate([payload_now - state.payloads_kg, payload_now[None]])
     leg = energy.leg_energy_wh(state.position, points, payload_now, cfg.cruise_speed_mps,
-                               _length_fn(state, params, cfg))
+                               _length_fn(state, params, cfg), **_known_wind(state, params))
     back = energy.leg_energy_wh(points, state.station, after, cfg.cruise_speed_mps,
-                                _length_fn(state, params, cfg))
+                                _length_fn(state, params, cfg), **_known_wind(state, params))
     is_station = jnp.arange(N_CANDIDATES) == STATION
     returns = ~is_station
     if cfg.last_resort:  # the final delivery ends the mission: no leg back is needed after it
@@ -101,7 +101,8 @@ def station_leg_wh(state: EnvState, params: EnvParams, cfg: EAHRLConfig,
     """B_est of flying from here to the station with the payload still on board."""
     payload_now = jnp.sum(jnp.where(state.served, 0.0, state.payloads_kg))
     return energy.leg_energy_wh(state.position, state.station[None], payload_now,
-                                cfg.cruise_speed_mps, _length_fn(state, params, cfg))[0]
+                                cfg.cruise_speed_mps, _length_fn(state, params, cfg),
+                                **_known_wind(state, params))[0]
 
 
 LAST_RESORT_MARGIN = 0.3
@@ -128,6 +129,15 @@ def _off_tour(to_go_wh, targets, tolerance):
     ``tolerance`` of it; the best one is never off, so a choosable target stays choosable."""
     best = jnp.min(jnp.where(targets, to_go_wh, jnp.inf))
     return targets & (to_go_wh > best * (1.0 + tolerance))
+
+
+def _known_wind(state: EnvState, params: EnvParams) -> dict:
+    """What B_est knows of the wind: the steady part and the gusts' strength, as a forecast
+    or the anemometer at take-off gives them (nothing in still air). The networks observe
+    no wind."""
+    if not params.wind.enabled:
+        return {}
+    return {"wind": state.wind_steady, "gust_std_mps": params.wind.gust_std_mps}
 
 
 def _length_fn(state: EnvState, params: EnvParams, cfg: EAHRLConfig):
