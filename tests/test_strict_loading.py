@@ -119,7 +119,12 @@ def test_a_hac_run_config_without_its_scenario_is_refused_naming_the_file(tmp_pa
 def test_power_params_without_a_coefficient_are_refused_and_the_shipped_ones_load(tmp_path):
     from eahrl.energy import PowerParams
 
-    assert len(POWER_FILES) == 2
+    assert [p.name for p in POWER_FILES] == [
+        "power_params.json",
+        "power_params_airspeed.json",
+        "power_params_m100.json",
+        "power_params_m100_airspeed.json",
+    ]
     for path in POWER_FILES:
         PowerParams.load(path)
     doc = json.loads(POWER_FILES[0].read_text())

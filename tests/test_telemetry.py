@@ -285,3 +285,154 @@ def test_flight_rejects_bad_shapes() -> None:
             np.zeros(3),
             "amps",
         )
+
+
+# --- the airflow (an anemometer's speed and angle) --------------------------------------------
+
+AIRFLOW_HEADER = M100_HEADER.replace("time,wind_speed,", "time,wind_speed,wind_angle,")
+
+
+def _with_angle(rows: list[str], angle: str = "350") -> list[str]:
+    """The rows with a wind_angle cell after their wind_speed cell."""
+    return [",".join([*r.split(",")[:2], angle, *r.split(",")[2:]]) for r in rows]
+
+
+def _airflow_dir(root: Path) -> Path:
+    root.mkdir(parents=True, exist_ok=True)
+    for name, rows in (("takeoff", _m100_rows(1, 0.0, 5)), ("cruise", _m100_rows(1, 1.0, 30))):
+        _write(root / f"telemetry_{name}.csv", AIRFLOW_HEADER, _with_angle(rows))
+    return root
+
+
+def test_m100_airflow_is_carried_when_present(m100_dir: Path, tmp_path: Path) -> None:
+    # the fixture has wind_speed but no wind_angle: the airspeed without a direction
+    f = load_m100(m100_dir)[0]
+    assert f.has_airflow and f.airflow_angle is None and f.airspeed_vector is None
+    np.testing.assert_allclose(f.airflow_speed, 3.0)
+    g = load_m100(_airflow_dir(tmp_path / "air"))[0]
+    np.testing.assert_allclose(g.airflow_angle, 350.0)
+    # the air comes from 350 deg: the airspeed vector points there (slightly west of north)
+    a = np.radians(350.0)
+    np.testing.assert_allclose(g.airspeed_vector[0], [3.0 * np.sin(a), 3.0 * np.cos(a)])
+    assert g.select(np.arange(len(g)) < 4).airflow_angle.shape == (4,)
+    real = load_m100(Path(__file__).resolve().parents[1] / "data" / "m100")
+    assert all(f.airflow_speed is not None and f.airflow_angle is not None for f in real)
+    # no airflow columns at all: no airflow
+    path = tmp_path / "plain" / "telemetry_cruise.csv"
+    path.parent.mkdir()
+    _write(path, M100_HEADER.replace("wind_speed,", ""),
+           [",".join(r.split(",")[:1] + r.split(",")[2:]) for r in _m100_rows(1, 0.0, 10)])
+    assert load_m100(path.parent)[0].airflow_speed is None
+
+
+@pytest.mark.parametrize(
+    ("column", "value", "message"),
+    [
+        ("wind_speed", "75", "row 4: airflow speed (column 'wind_speed') value 75 is outside "
+         "[0, 60] m/s"),
+        ("wind_speed", "-1", "row 4: airflow speed (column 'wind_speed') value -1 is outside"),
+        ("wind_angle", "400", "row 4: airflow angle (column 'wind_angle') value 400 is outside "
+         "[-180, 360] deg"),
+        ("wind_angle", "x", "row 4: column 'wind_angle' has non-numeric value 'x'"),
+    ],
+)
+def test_m100_airflow_bounds(tmp_path: Path, column: str, value: str, message: str) -> None:
+    root = _airflow_dir(tmp_path)
+    path = root / "telemetry_cruise.csv"
+    lines = path.read_text().splitlines()
+    j = lines[0].split(",").index(column)
+    _write(path, lines[0], _set_cell(lines[1:], 2, j, value))
+    with pytest.raises(TelemetryError) as err:
+        load_m100(root)
+    text = str(err.value)
+    assert "\n" not in text and text.startswith(str(path)) and message in text, text
+
+
+def test_m100_airflow_must_be_whole(tmp_path: Path) -> None:
+    root = _airflow_dir(tmp_path)
+    takeoff = root / "telemetry_takeoff.csv"
+    lines = takeoff.read_text().splitlines()
+    header = lines[0].split(",")
+    drop = header.index("wind_angle")
+    _write(takeoff, ",".join(header[:drop] + header[drop + 1:]),
+           [",".join(c for k, c in enumerate(r.split(",")) if k != drop) for r in lines[1:]])
+    with pytest.raises(TelemetryError, match=r"telemetry_takeoff.csv: flight 1 has no "
+                       r"'wind_angle' column, which its samples in telemetry_cruise.csv have"):
+        load_m100(root)
+    speed_col = header.index("wind_speed")
+    cruise = root / "telemetry_cruise.csv"
+    lines = cruise.read_text().splitlines()
+    _write(cruise, ",".join(h for k, h in enumerate(header) if k != speed_col),
+           [",".join(c for k, c in enumerate(r.split(",")) if k != speed_col) for r in lines[1:]])
+    with pytest.raises(TelemetryError, match=r"column 'wind_angle' \(airflow angle\) needs "
+                       r"column 'wind_speed'"):
+        load_m100(cruise)
+
+
+def test_csv_airflow_fields_units_and_errors(tmp_path: Path) -> None:
+    rows = [f"{i},{2.0 * i},0,{36.0 + i},{-90 + i},{200 + i}" for i in range(20)]
+    path = _write(tmp_path / "log.csv", "t,px,py,air_kmh,air_deg,watts", rows)
+    spec = "time=t,x=px,y=py,power=watts,airflow_speed=air_kmh:km/h,airflow_angle=air_deg"
+    f = load_csv(path, parse_mapping(spec))[0]
+    np.testing.assert_allclose(f.airflow_speed[:2], [10.0, 37.0 / 3.6])
+    np.testing.assert_allclose(f.airflow_angle[:2], [-90.0, -89.0])
+    with pytest.raises(TelemetryError, match="field 'airflow_angle' needs 'airflow_speed'"):
+        load_csv(path, parse_mapping("time=t,x=px,y=py,power=watts,airflow_angle=air_deg"))
+    with pytest.raises(TelemetryError, match="takes no unit"):
+        load_csv(path, parse_mapping(spec.replace("air_deg", "air_deg:rad")))
+    # 36 km/h declared as m/s: 36-55 m/s passes, and 75 m/s does not
+    _write(path, "t,px,py,air_kmh,air_deg,watts", _set_cell(rows, 5, 3, "75"))
+    with pytest.raises(TelemetryError, match=r"log.csv: row 7: airflow speed \(column "
+                       r"'air_kmh'\) value 75 is outside \[0, 60\] m/s"):
+        load_csv(path, parse_mapping(spec.replace(":km/h", "")))
+
+
+def _airflow_flight(speed: np.ndarray, angle: np.ndarray | None, dt: float = 0.1) -> Flight:
+    n = len(speed)
+    t = dt * np.arange(n)
+    return Flight("a", t, np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n), np.full(n, 300.0),
+                  "power", airflow_speed=speed, airflow_angle=angle)
+
+
+def test_resample_averages_the_airflow_as_a_vector() -> None:
+    n = 40  # 4 s of 0.1 s rows
+    angle = np.where(np.arange(n) % 2 == 0, 350.0, 10.0)
+    r = resample(_airflow_flight(np.full(n, 5.0), angle), 1.0)
+    # 350 and 10 degrees average to 0 (north), not 180; the magnitude is the vector mean's
+    np.testing.assert_allclose(np.minimum(r.airflow_angle, 360 - r.airflow_angle), 0, atol=1e-9)
+    np.testing.assert_allclose(r.airflow_speed, 5.0 * np.cos(np.radians(10.0)), rtol=1e-12)
+    # opposite halves of a bin: 4 m/s east, then 2 m/s west -> 1 m/s east
+    speed = np.where(np.arange(n) % 10 < 5, 4.0, 2.0)
+    angle = np.where(np.arange(n) % 10 < 5, 90.0, -90.0)
+    r = resample(_airflow_flight(speed, angle), 1.0)
+    np.testing.assert_allclose(r.airflow_speed, 1.0, rtol=1e-9)
+    np.testing.assert_allclose(r.airflow_angle, 90.0, rtol=1e-9)
+    assert np.all((r.airflow_angle >= 0) & (r.airflow_angle < 360))
+    # a speed without an angle is averaged as a number
+    r = resample(_airflow_flight(speed, None), 1.0)
+    np.testing.assert_allclose(r.airflow_speed, 3.0)
+    assert r.airflow_angle is None
+    # no airflow: none after resampling either
+    plain = replace(_airflow_flight(speed, None), airflow_speed=None)
+    assert resample(plain, 1.0).airflow_speed is None
+
+
+def test_airflow_round_trips_the_schema_csv_and_is_checked(tmp_path: Path) -> None:
+    n = 30
+    f = _airflow_flight(np.linspace(1, 8, n), np.linspace(0, 359, n))
+    path = tmp_path / "sim.csv"
+    write_csv([f, replace(f, flight_id="b")], path)
+    back = load_sim(path)[1]
+    np.testing.assert_allclose(back.airflow_speed, f.airflow_speed, rtol=1e-5)
+    np.testing.assert_allclose(back.airflow_angle, f.airflow_angle, rtol=1e-5)
+    plain = replace(f, flight_id="c", airflow_speed=None, airflow_angle=None)
+    with pytest.raises(TelemetryError, match="some flights have airflow_speed and some do not"):
+        write_csv([f, plain], path)
+    write_csv([plain], path)
+    assert load_sim(path)[0].airflow_speed is None
+    with pytest.raises(TelemetryError, match="airflow angle without an airflow speed"):
+        replace(f, airflow_speed=None)
+    with pytest.raises(TelemetryError, match=r"airflow_speed has shape \(3,\), expected \(30,\)"):
+        replace(f, airflow_speed=np.ones(3))
+    with pytest.raises(TelemetryError, match="airflow_angle has non-finite values"):
+        replace(f, airflow_angle=np.full(n, np.nan))

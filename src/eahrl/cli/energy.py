@@ -1,4 +1,5 @@
-"""`eahrl energy ...` commands: calibrate the power model on flight logs and check it."""
+"""`eahrl energy ...` commands: calibrate the power model on flight logs, check it, and report
+the wind the flights flew in."""
 
 from __future__ import annotations
 
@@ -44,6 +45,14 @@ MassOpt = Annotated[
 RadiusOpt = Annotated[
     float,
     typer.Option("--rotor-radius", help="Rotor radius of the logged vehicle (m, finite, > 0)."),
+]
+SpeedOpt = Annotated[
+    str,
+    typer.Option(
+        "--speed",
+        help="Speed the model is fitted on: air (the logged airflow's speed), ground, or auto "
+        "(air where every flight has the airflow, else ground).",
+    ),
 ]
 
 
@@ -106,6 +115,13 @@ def check_airframe(vehicle_mass: float, rotor_radius: float) -> None:
     require("--rotor-radius", rotor_radius, above=0)
 
 
+def check_speed(speed: str) -> None:
+    from eahrl.energy.calibration import SPEED_CHOICES
+
+    if speed not in SPEED_CHOICES:
+        fail(f"--speed {speed!r}: must be one of {', '.join(SPEED_CHOICES)}")
+
+
 def command_line() -> str:
     """The command as typed, for provenance in written files."""
     return shlex.join(["eahrl", *sys.argv[1:]])
@@ -145,23 +161,34 @@ def calibrate(
     ] = True,
     plot: Annotated[
         Path | None, typer.Option(
-            "--plot", help=f"Write the power-vs-speed figure here {PLOT_HELP}."
+            "--plot",
+            help=f"Write the power-vs-speed figure here {PLOT_HELP}; fitted on the airspeed, "
+            "it has a second panel: power against ground speed with the ground-speed fit.",
         )
     ] = None,
+    speed: SpeedOpt = "auto",
     as_json: JsonOpt = False,
 ) -> None:
     """Fit the physical power model to the cruise segments of real flights (M100 by default).
 
-    Writes the fitted coefficients with their uncertainty (jackknife over flights) to --out.
+    Writes the fitted coefficients with their uncertainty (jackknife over flights) and the
+    speed they were fitted on (speed_source) to --out.
     """
     from eahrl.energy import calibration as cal
     from eahrl.energy.power_model import PowerParams
 
     check_airframe(vehicle_mass, rotor_radius)
+    check_speed(speed)
     check_outputs({"--out": out, "--scaled-out": scaled_out, "--plot": plot})
     flights, _ = load_flights(data, fmt, columns)
     try:
-        result = cal.calibrate(flights, vehicle_mass, rotor_radius, hover=hover)
+        result = cal.calibrate(flights, vehicle_mass, rotor_radius, hover=hover, speed=speed)
+        fitted = PowerParams.from_dict(result["coefficients"])
+        ground = (
+            cal.fit_params(flights, vehicle_mass, rotor_radius, hover=hover, speed="ground")
+            if plot is not None and result["speed_source"] == "airspeed"
+            else None
+        )
     except ValueError as exc:
         fail(str(exc))
     result["command"] = command_line()
@@ -169,14 +196,17 @@ def calibrate(
     if scaled_out is not None:
         cal.write_json(cal.scaled_document(result, command_line()), scaled_out)
     if plot is not None:
-        cal.plot_power(flights, PowerParams.from_dict(result["coefficients"]), plot, vehicle_mass)
+        if ground is not None:
+            cal.plot_power_comparison(flights, ground, fitted, plot, vehicle_mass)
+        else:
+            cal.plot_power(flights, fitted, plot, vehicle_mass)
     if as_json:
         echo_json(result)
         return
     unc = result["uncertainty"]
     typer.echo(
-        f"fitted {unc['n_bins']} bins from {unc['n_flights']} flights, "
-        f"rmse {unc['fit_rmse_w']:.1f} W"
+        f"fitted on the {result['speed_source']}: {unc['n_bins']} bins from "
+        f"{unc['n_flights']} flights, rmse {unc['fit_rmse_w']:.1f} W"
     )
     for key, std in unc["jackknife_std"].items():
         typer.echo(f"  {key:20s} {result['coefficients'][key]:.4g}  ± {std:.2g} (jackknife)")
@@ -186,6 +216,11 @@ def calibrate(
         + (f" and {scaled_out}" if scaled_out else "")
         + (f", figure {plot}" if plot else "")
     )
+
+
+OutOpt = Annotated[
+    Path | None, typer.Option("--out", help="Also write the JSON report to this file.")
+]
 
 
 @app.command()
@@ -209,34 +244,64 @@ def evaluate(
             "--plot", help=f"Write the power-vs-speed figure here {PLOT_HELP}."
         )
     ] = None,
+    speed: Annotated[
+        str,
+        typer.Option(
+            "--speed",
+            help="air, ground, or auto: with --params, the speed the file was fitted on; "
+            "without, both fits side by side where every flight has the airflow, else ground.",
+        ),
+    ] = "auto",
+    out: OutOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Measured against predicted cruise energy and mean power per flight, and the mean
-    absolute relative error of cruise energy over flights."""
+    absolute relative error of cruise energy over flights. Where every flight has the airflow
+    (and --speed is auto), the airspeed and ground-speed fits side by side, each under
+    leave-one-flight-out."""
     from eahrl.energy import calibration as cal
     from eahrl.energy.power_model import PowerParams
 
     check_airframe(vehicle_mass, rotor_radius)
-    check_outputs({"--plot": plot})
+    check_speed(speed)
+    check_outputs({"--plot": plot, "--out": out})
     flights, _ = load_flights(data, fmt, columns)
+    both = False
     try:
         p = PowerParams.load(params) if params is not None else None
-        result = cal.evaluate(flights, p, vehicle_mass, rotor_radius, hover=hover)
+        if p is not None and speed == "auto":
+            speed = cal.recorded_speed(params) or "auto"
+        both = p is None and speed == "auto" and cal.resolve_speed(flights, "auto") == "air"
+        if both:
+            result = cal.compare(flights, vehicle_mass, rotor_radius, hover=hover)
+        else:
+            result = cal.evaluate(flights, p, vehicle_mass, rotor_radius, hover=hover, speed=speed)
+        if plot is not None:
+            fits = {
+                s: p or cal.fit_params(flights, vehicle_mass, rotor_radius, hover=hover, speed=s)
+                for s in (("ground", "air") if both else (cal.speed_of(result["speed_source"]),))
+            }
     except ValueError as exc:
         fail(str(exc))
     result["command"] = command_line()
     if plot is not None:
-        fitted = p or PowerParams.from_dict(
-            cal.calibrate(flights, vehicle_mass, rotor_radius, hover=hover)["coefficients"]
-        )
-        cal.plot_power(flights, fitted, plot, vehicle_mass)
+        if both:
+            cal.plot_power_comparison(flights, fits["ground"], fits["air"], plot, vehicle_mass)
+        else:
+            [(s, fitted)] = fits.items()
+            cal.plot_power(flights, fitted, plot, vehicle_mass, speed=s)
+    if out is not None:
+        cal.write_json(result, out)
     if as_json:
         echo_json(result)
+        return
+    if both:
+        print_comparison(result)
         return
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"cruise energy, {result['mode']}")
+    table = Table(title=f"cruise energy, {result['mode']}, fitted on {result['speed_source']}")
     for col in (
         "flight",
         "payload g",
@@ -265,3 +330,103 @@ def evaluate(
         f"(max {100 * result['max_abs_rel_error']:.2f}%), cruise power rmse "
         f"{result['cruise_power_rmse_w']:.1f} W"
     )
+
+
+def print_comparison(result: dict) -> None:
+    """The two fits side by side (:func:`eahrl.energy.calibration.compare`), as text."""
+    from rich.console import Console
+    from rich.table import Table
+
+    air, ground = "airspeed", "ground speed"
+    table = Table(title="cruise, leave-one-flight-out: airspeed fit | ground-speed fit")
+    for col in (
+        "flight",
+        "payload g",
+        "ground m/s",
+        "air m/s",
+        "P rmse W air",
+        "P rmse W ground",
+        "E error air",
+        "E error ground",
+    ):
+        table.add_column(col, justify="right")
+    for r in result["flights"]:
+        table.add_row(
+            r["flight"],
+            f"{r['payload_kg'] * 1e3:.0f}",
+            f"{r['mean_ground_speed_mps']:.2f}",
+            f"{r['mean_airspeed_mps']:.2f}",
+            f"{r['power_rmse_w'][air]:.1f}",
+            f"{r['power_rmse_w'][ground]:.1f}",
+            f"{100 * r['energy_rel_error'][air]:+.2f}%",
+            f"{100 * r['energy_rel_error'][ground]:+.2f}%",
+        )
+    Console().print(table)
+    for name, summary in result["summary"].items():
+        typer.echo(
+            f"{name:12s}: cruise power rmse {summary['cruise_power_rmse_w']:.1f} W, "
+            f"mean_abs_rel_error {100 * summary['mean_abs_rel_error']:.2f}% "
+            f"(max {100 * summary['max_abs_rel_error']:.2f}%)"
+        )
+
+
+@app.command()
+def wind(
+    data: DataOpt,
+    fmt: FormatOpt = None,
+    columns: ColumnsOpt = None,
+    out: OutOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """The wind each flight flew in, from its airflow and ground velocity: over the cruise, the
+    mean wind (speed, the direction it comes from) and the mean, std and 95th percentile of
+    the 1 s wind speed; over the steady hover of take-off and landing, the airflow itself."""
+    from eahrl.telemetry import TelemetryError
+    from eahrl.telemetry.airflow import wind_report
+
+    check_outputs({"--out": out})
+    flights, _ = load_flights(data, fmt, columns)
+    if not any(f.has_airflow for f in flights):
+        fail(f"{data}: no flight has the airflow (an anemometer's speed and angle)")
+    try:
+        result = wind_report(flights)
+    except TelemetryError as exc:
+        fail(str(exc))
+    result["command"] = command_line()
+    if out is not None:
+        from eahrl import io as eahrl_io
+
+        eahrl_io.write_json(out, result)
+    if as_json:
+        echo_json(result)
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="wind: cruise (ground velocity less airspeed) | steady hover (airflow)")
+    for col in (
+        "flight",
+        "cruise mean m/s",
+        "from deg",
+        "speed mean m/s",
+        "std m/s",
+        "p95 m/s",
+        "hover mean m/s",
+        "from deg",
+        "note",
+    ):
+        table.add_column(col, justify="right")
+    for r in result["flights"]:
+        c, h = r["cruise"], r["hover"]
+        table.add_row(
+            r["flight"],
+            *(
+                (f"{c['mean_vector_speed_mps']:.2f}", f"{c['from_deg']:.0f}",
+                 f"{c['mean_speed_mps']:.2f}", f"{c['std_speed_mps']:.2f}",
+                 f"{c['p95_speed_mps']:.2f}")
+                if c else ("-",) * 5
+            ),
+            *((f"{h['mean_vector_speed_mps']:.2f}", f"{h['from_deg']:.0f}") if h else ("-",) * 2),
+            r["note"],
+        )
+    Console().print(table)

@@ -18,6 +18,11 @@ Sources:
 * ``sim``: the simulator's telemetry logs, which are CSVs in the schema's own column names
   (written by :func:`write_csv`).
 
+Where a source logs the airflow past the vehicle (the M100's ``wind_speed`` and ``wind_angle``;
+the ``csv`` fields ``airflow_speed`` and ``airflow_angle``; the same names in the schema's own
+CSV), the flight carries it (``Flight.airflow_speed``, ``Flight.airflow_angle``; convention in
+:mod:`eahrl.telemetry.schema`); otherwise both are None.
+
 Every adapter checks every flight it reads against the same physical bounds
 (:func:`eahrl.telemetry.schema.check_physical`; the bounds are in that module's docstring), so
 a corrupt value (a velocity of 1e6 m/s, a power in mW) is refused with its file and row before
@@ -75,7 +80,13 @@ CSV_FIELDS: dict[str, str] = {
     "soc": "soc",
     "flight": "id",
     "phase": "id",
+    "airflow_speed": "speed",
+    "airflow_angle": "deg",
 }
+
+#: The optional airflow fields (schema convention: :mod:`eahrl.telemetry.schema`) and the
+#: quantity each is bounded as.
+AIRFLOW_FIELDS = {"airflow_speed": "airflow speed", "airflow_angle": "airflow angle"}
 
 #: Column names of the schema's own CSV (the simulator's log format).
 SCHEMA_COLUMNS = {
@@ -195,6 +206,10 @@ def _velocity_from_position(time: np.ndarray, position: np.ndarray, where: str,
 M100_PHASE_FILES = (("takeoff", 1), ("cruise", 2), ("landing", 3))
 #: The M100's accelerometer (m/s^2, z includes gravity): checked against the bounds when present.
 M100_IMU_COLUMNS = ("acceleration_x", "acceleration_y", "acceleration_z")
+#: The M100's ultrasonic anemometer (FT205, 10 Hz): the airflow past the vehicle, speed (m/s)
+#: and the compass direction it comes from (deg), the schema's convention as they are; read
+#: when present.
+M100_AIRFLOW_COLUMNS = {"airflow_speed": "wind_speed", "airflow_angle": "wind_angle"}
 M100_COLUMNS = (
     "time",
     "position_x",
@@ -238,8 +253,11 @@ def load_m100(directory: str | Path) -> list[Flight]:
         )
     pieces: dict[str, list[tuple[dict[str, np.ndarray], int, Path, np.ndarray]]] = {}
     for path, code in present:
-        table = read_table(path, M100_COLUMNS, optional=M100_IMU_COLUMNS)
+        table = read_table(
+            path, M100_COLUMNS, optional=(*M100_IMU_COLUMNS, *M100_AIRFLOW_COLUMNS.values())
+        )
         has_imu = all(c in table for c in M100_IMU_COLUMNS)
+        airflow = _airflow_columns(table, M100_AIRFLOW_COLUMNS, path)
         flights = table["flight"]
         for fid in dict.fromkeys(flights.tolist()):
             rows = np.nonzero(flights == fid)[0]
@@ -256,6 +274,7 @@ def load_m100(directory: str | Path) -> list[Flight]:
                 imu_acceleration=(
                     np.stack([part[c] for c in M100_IMU_COLUMNS], axis=1) if has_imu else None
                 ),
+                airflow={AIRFLOW_FIELDS[k]: (c, part[c]) for k, c in airflow.items()},
             )
             pieces.setdefault(f"{fid:g}", []).append((part, code, path, rows + 2))
     out = []
@@ -267,7 +286,20 @@ def load_m100(directory: str | Path) -> list[Flight]:
                     f"{cpath}: row {int(crows[0])}: flight {fid} starts at {cur['time'][0]:g} s, "
                     f"overlapping its samples in {ppath.name} (up to {prev['time'][-1]:g} s)"
                 )
-        cat = {k: np.concatenate([p[0][k] for p in parts]) for k in M100_COLUMNS}
+        flows = [
+            tuple(c for c in M100_AIRFLOW_COLUMNS.values() if c in p[0]) for p in parts
+        ]
+        if len(set(flows)) > 1:
+            with_most = max(range(len(parts)), key=lambda k: len(flows[k]))
+            short = next(k for k in range(len(parts)) if flows[k] != flows[with_most])
+            lacks = sorted(set(flows[with_most]) - set(flows[short]))
+            raise TelemetryError(
+                f"{parts[short][2]}: flight {fid} has no {' or '.join(map(repr, lacks))} column, "
+                f"which its samples in {parts[with_most][2].name} have: the airflow must be in "
+                "every phase file of a flight or in none"
+            )
+        columns = (*M100_COLUMNS, *flows[0])
+        cat = {k: np.concatenate([p[0][k] for p in parts]) for k in columns}
         phase = np.concatenate([np.full(len(p[0]["time"]), p[1]) for p in parts])
         # A flight joins several files: each sample keeps its file for messages about rows.
         names = tuple(str(p[2]) if p[2] == directory else p[2].name for p in parts)
@@ -291,9 +323,25 @@ def load_m100(directory: str | Path) -> list[Flight]:
                 phase=phase,
                 source=str(directory),
                 rows=origin,
+                airflow_speed=cat.get(M100_AIRFLOW_COLUMNS["airflow_speed"]),
+                airflow_angle=cat.get(M100_AIRFLOW_COLUMNS["airflow_angle"]),
             )
         )
     return out
+
+
+def _airflow_columns(
+    table: dict[str, np.ndarray], columns: dict[str, str], path: Path | str
+) -> dict[str, str]:
+    """The airflow fields present in ``table`` (field -> column); an angle without a speed is
+    refused in one line (the angle alone gives neither the airspeed nor the wind)."""
+    present = {k: c for k, c in columns.items() if c in table}
+    if "airflow_angle" in present and "airflow_speed" not in present:
+        raise TelemetryError(
+            f"{path}: column {present['airflow_angle']!r} (airflow angle) needs column "
+            f"{columns['airflow_speed']!r} (airflow speed) beside it"
+        )
+    return present
 
 
 # --------------------------------------------------------------------------------------------
@@ -421,14 +469,21 @@ def _split_unit(field: str, value: str) -> tuple[str, float]:
     return column, table[unit]
 
 
-def load_csv(path: str | Path, mapping: dict[str, str]) -> list[Flight]:
+def load_csv(
+    path: str | Path, mapping: dict[str, str], optional: dict[str, str] | None = None
+) -> list[Flight]:
     """Flights from a CSV file, or from every ``*.csv`` in a directory (one flight per file
     unless a ``flight`` column is mapped).
 
     ``mapping`` sends schema fields to ``column[:unit]``. Required: ``time``, either ``x``/``y``
     or ``lat``/``lon``, and exactly one battery signal (``power``, ``voltage`` or ``soc``).
     Optional: ``z``, ``vx``/``vy``/``vz`` (otherwise differentiated from position), ``payload``
-    (otherwise 0), ``flight``, ``phase`` (names in ``PHASES`` or their indices).
+    (otherwise 0), ``flight``, ``phase`` (names in ``PHASES`` or their indices),
+    ``airflow_speed`` (the airspeed, in a speed unit) and ``airflow_angle`` (degrees, the compass
+    direction the relative air comes from: :mod:`eahrl.telemetry.schema`).
+
+    ``optional`` maps fields to columns read only when a file's header has them (the schema
+    CSV's airflow columns); a mapped field's column must be there.
     """
     path = Path(path)
     if path.is_dir():
@@ -447,6 +502,10 @@ def load_csv(path: str | Path, mapping: dict[str, str]) -> list[Flight]:
         )
     if "time" not in mapping:
         raise TelemetryError("column mapping: the time field is required")
+    if "airflow_angle" in mapping and "airflow_speed" not in mapping:
+        raise TelemetryError(
+            "column mapping: field 'airflow_angle' needs 'airflow_speed' (the airflow's speed)"
+        )
     geo = "lat" in mapping or "lon" in mapping
     need_pos = ("lat", "lon") if geo else ("x", "y")
     for key in need_pos:
@@ -456,14 +515,24 @@ def load_csv(path: str | Path, mapping: dict[str, str]) -> list[Flight]:
     numeric_fields = [k for k in parsed if CSV_FIELDS[k] not in ("id",)]
     text_fields = [k for k in parsed if CSV_FIELDS[k] == "id"]
     signal_kind = signals[0]
+    extra = {k: _split_unit(k, v) for k, v in (optional or {}).items() if k not in parsed}
     out: list[Flight] = []
     for file in files:
         table = read_table(
             file,
             dict.fromkeys(parsed[k][0] for k in numeric_fields),
             dict.fromkeys(parsed[k][0] for k in text_fields),
+            optional=[c for c, _ in extra.values()],
         )
-        cols = {k: table[parsed[k][0]] * parsed[k][1] for k in numeric_fields}
+        here = {**parsed, **{k: v for k, v in extra.items() if v[0] in table}}
+        _airflow_columns(
+            {here[k][0]: None for k in AIRFLOW_FIELDS if k in here},
+            {k: v[0] for k, v in {**parsed, **extra}.items() if k in AIRFLOW_FIELDS},
+            file,
+        )
+        cols = {
+            k: table[here[k][0]] * here[k][1] for k in here if CSV_FIELDS[k] not in ("id",)
+        }
         cols.update({k: table[parsed[k][0]] for k in text_fields})
         n = len(cols["time"])
         groups = (
@@ -495,6 +564,11 @@ def load_csv(path: str | Path, mapping: dict[str, str]) -> list[Flight]:
                 payload_kg=part.get("payload"),
                 rows=rows + 2,
                 velocity_from_position=not measured,
+                airflow={
+                    quantity: (here[k][0], part[k])
+                    for k, quantity in AIRFLOW_FIELDS.items()
+                    if k in part
+                },
             )
             phase = None
             if "phase" in part:
@@ -511,6 +585,8 @@ def load_csv(path: str | Path, mapping: dict[str, str]) -> list[Flight]:
                     phase=phase,
                     source=where,
                     rows=Rows.of_file(where, rows + 2),
+                    airflow_speed=part.get("airflow_speed"),
+                    airflow_angle=part.get("airflow_angle"),
                 )
             )
     return out
@@ -537,12 +613,15 @@ def sim_mapping(signal_kind: str = "power") -> dict[str, str]:
 
 
 def load_sim(path: str | Path) -> list[Flight]:
-    """Flights from the simulator's telemetry logs (schema CSVs, power signal)."""
-    return load_csv(path, sim_mapping("power"))
+    """Flights from the simulator's telemetry logs (schema CSVs, power signal), with the airflow
+    where a file has its columns."""
+    return load_csv(path, sim_mapping("power"), optional={k: k for k in AIRFLOW_FIELDS})
 
 
 def write_csv(flights: list[Flight], path: str | Path) -> None:
-    """Write flights to one schema CSV, atomically (:func:`eahrl.io.atomic_path`)."""
+    """Write flights to one schema CSV, atomically (:func:`eahrl.io.atomic_path`); the airflow
+    columns are written where every flight has them (flights that mix are refused: a CSV cell
+    cannot be left empty)."""
     path = Path(path)
     if not flights:
         raise TelemetryError(f"{path}: no flights to write")
@@ -554,12 +633,22 @@ def write_csv(flights: list[Flight], path: str | Path) -> None:
         column[k]
         for k in ("time", "x", "y", "z", "vx", "vy", "vz", "payload", flights[0].signal_kind)
     ]
-    names += ["phase", "flight"]
+    airflow = []
+    for field in AIRFLOW_FIELDS:
+        has = {getattr(f, field) is not None for f in flights}
+        if len(has) != 1:
+            raise TelemetryError(f"{path}: some flights have {field} and some do not")
+        if has.pop():
+            airflow.append(field)
+    names += [*airflow, "phase", "flight"]
     with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(names)
         for f in flights:
-            block = np.column_stack([f.time, f.position, f.velocity, f.payload_kg, f.signal])
+            block = np.column_stack(
+                [f.time, f.position, f.velocity, f.payload_kg, f.signal]
+                + [getattr(f, field) for field in airflow]
+            )
             for row, ph in zip(block, f.phase, strict=True):
                 writer.writerow([f"{v:.6g}" for v in row] + [PHASES[int(ph)], f.flight_id])
 

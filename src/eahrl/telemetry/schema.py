@@ -26,6 +26,8 @@ speed              0 .. 150 m/s          M100 12.7; Crazyflie 51.5 (differentiat
                                          glitches); simulator 20.0 m/s
 acceleration       0 .. 100 m/s^2        M100 4.8; Crazyflie 2.7; simulator 17.4 m/s^2
 IMU acceleration   0 .. 100 m/s^2        M100 15.2 m/s^2 (includes gravity)
+airflow speed      0 .. 60 m/s           M100 0.6 .. 14.7 m/s (optional)
+airflow angle      -180 .. 360 deg       M100 0 .. 359 deg (optional)
 =================  ====================  =================================================
 
 Speed is the magnitude of the 3-D velocity of each row (measured, or differentiated from
@@ -35,6 +37,18 @@ position would be dominated by sampling noise: up to 10^4 m/s^2 on the Crazyflie
 named is the first row of the later second. The IMU acceleration is the magnitude of a logged
 accelerometer reading where a source has one (the M100's ``acceleration_x/y/z``). No source
 logs current, so there is no bound on it.
+
+The airflow (optional: ``airflow_speed`` and ``airflow_angle`` of a :class:`Flight`, None where
+a source has none) is what an on-board anemometer measures: the air flowing past the vehicle.
+Its speed is the **airspeed** (m/s). Its angle is the compass direction the air comes **from**
+(degrees clockwise from north), which is the direction of the airspeed vector: the vehicle's
+velocity through the air is ``speed * (sin angle, cos angle)`` in (east, north). So the ambient
+wind is the ground velocity less that vector (:mod:`eahrl.telemetry.airflow`). The M100's
+``wind_speed`` and ``wind_angle`` are in this convention (``docs/battery_and_energy.md``, "The
+airflow sensor", says how it was established). A source may give the speed alone (a pitot
+tube): the airspeed is then known, the wind's direction is not. Angles are accepted in
+[-180, 360] (both usual ranges); an angle without a speed is refused. The speed's bound is
+about twice the top speed of a delivery multirotor in a strong wind.
 
 Resampling to a fixed step (:func:`resample`) is bounded: a flight becomes at most
 :data:`MAX_RESAMPLED_STEPS` steps. The count is known from the span and the step before anything
@@ -63,6 +77,8 @@ PLAUSIBLE: dict[str, tuple[float, float]] = {
     "payload": (0.0, 50.0),
     "speed": (0.0, 150.0),
     "acceleration": (0.0, 100.0),
+    "airflow speed": (0.0, 60.0),
+    "airflow angle": (-180.0, 360.0),
 }
 PHYSICAL_BOUNDS = PLAUSIBLE
 
@@ -72,6 +88,8 @@ BOUND_UNITS: dict[str, str] = {
     "payload": "kg",
     "speed": "m/s",
     "acceleration": "m/s^2",
+    "airflow speed": "m/s",
+    "airflow angle": "deg",
 }
 
 #: Time base (s) of the acceleration bound: the change of the mean velocity between seconds.
@@ -82,7 +100,8 @@ PHASES = ("unknown", "takeoff", "cruise", "landing")
 
 #: Most steps :func:`resample` makes of one flight. A resampled step holds nine float64 channels
 #: and a phase (76 bytes), and resampling peaks at about 115 bytes a step with its work arrays
-#: (measured), so one flight stays under about 1.2 GB. Ten million steps are 116 days at the
+#: (measured), so one flight stays under about 1.2 GB (the airflow, where a flight has one, adds
+#: two channels and their work arrays: about 1.5 GB). Ten million steps are 116 days at the
 #: models' 1 s step or 28 hours at the Crazyflie's 10 ms rows, far beyond any flight a battery
 #: lasts: a larger count means the timestamps jump or the step is much finer than the data.
 MAX_RESAMPLED_STEPS = 10_000_000
@@ -136,6 +155,8 @@ class Flight:
     phase: np.ndarray = field(default=None)  # (T,) int index into PHASES, or None
     source: str = ""
     rows: Rows | None = None  # file lines of the samples, where they were read from files
+    airflow_speed: np.ndarray | None = None  # (T,) m/s: the airspeed (module docstring)
+    airflow_angle: np.ndarray | None = None  # (T,) deg: where the relative air comes from
 
     def __post_init__(self) -> None:
         t = np.asarray(self.time, dtype=np.float64)
@@ -155,6 +176,19 @@ class Flight:
             arr = np.asarray(getattr(self, name), dtype=np.float64)
             if arr.shape != shape:
                 raise TelemetryError(f"{where}: {name} has shape {arr.shape}, expected {shape}")
+            if not np.all(np.isfinite(arr)):
+                raise TelemetryError(f"{where}: {name} has non-finite values")
+            object.__setattr__(self, name, arr)
+        if self.airflow_angle is not None and self.airflow_speed is None:
+            raise TelemetryError(
+                f"{where}: flight {self.flight_id} has an airflow angle without an airflow speed"
+            )
+        for name in ("airflow_speed", "airflow_angle"):
+            if getattr(self, name) is None:
+                continue
+            arr = np.asarray(getattr(self, name), dtype=np.float64)
+            if arr.shape != (n,):
+                raise TelemetryError(f"{where}: {name} has shape {arr.shape}, expected {(n,)}")
             if not np.all(np.isfinite(arr)):
                 raise TelemetryError(f"{where}: {name} has non-finite values")
             object.__setattr__(self, name, arr)
@@ -178,6 +212,20 @@ class Flight:
         """Horizontal speed (m/s): the paper flies at constant altitude."""
         return np.hypot(self.velocity[:, 0], self.velocity[:, 1])
 
+    @property
+    def has_airflow(self) -> bool:
+        """Whether the flight has an airspeed (the airflow's speed; its angle may be absent)."""
+        return self.airflow_speed is not None
+
+    @property
+    def airspeed_vector(self) -> np.ndarray | None:
+        """(T, 2) velocity through the air, (east, north) m/s, from the airflow's speed and
+        angle (module docstring); None without an airflow angle."""
+        if self.airflow_speed is None or self.airflow_angle is None:
+            return None
+        a = np.radians(self.airflow_angle)
+        return self.airflow_speed[:, None] * np.stack([np.sin(a), np.cos(a)], axis=1)
+
     def __len__(self) -> int:
         return int(self.time.shape[0])
 
@@ -194,6 +242,8 @@ class Flight:
             phase=self.phase[mask],
             source=self.source,
             rows=self.rows.take(mask) if self.rows is not None else None,
+            airflow_speed=None if self.airflow_speed is None else self.airflow_speed[mask],
+            airflow_angle=None if self.airflow_angle is None else self.airflow_angle[mask],
         )
 
     def largest_gap(self) -> tuple[float, str]:
@@ -290,12 +340,17 @@ def check_physical(
     rows: np.ndarray | None = None,
     imu_acceleration: np.ndarray | None = None,
     velocity_from_position: bool = False,
+    airflow: dict[str, tuple[str, np.ndarray]] | None = None,
 ) -> None:
     """The one physical-bounds rule every adapter applies to each flight it reads (schema units,
     ``time`` already checked increasing). Raises a one-line :class:`TelemetryError` naming the
     file (``where``) and the line (``rows``, default: sample ``i`` on line ``i + 2``) of the
-    first offending value: payload, battery signal, speed, IMU acceleration (if given), then the
-    acceleration between seconds. Bounds: :data:`PLAUSIBLE` (module docstring).
+    first offending value: payload, battery signal, speed, IMU acceleration (if given), the
+    airflow (if given), then the acceleration between seconds. Bounds: :data:`PLAUSIBLE`
+    (module docstring).
+
+    ``airflow`` maps ``"airflow speed"`` and/or ``"airflow angle"`` to ``(column, values)``:
+    the column the values were read from, named in the message.
     """
     rows = np.arange(len(time)) + 2 if rows is None else np.asarray(rows)
     if payload_kg is not None:
@@ -308,6 +363,8 @@ def check_physical(
     if imu_acceleration is not None:
         imu = np.linalg.norm(np.asarray(imu_acceleration, dtype=np.float64), axis=1)
         check_range(imu, "acceleration", where, rows, "IMU acceleration")
+    for quantity, (column, values) in (airflow or {}).items():
+        check_range(values, quantity, where, rows, f"{quantity} (column {column!r})")
     accel, at = second_accelerations(time, velocity)
     check_range(
         accel,
@@ -440,9 +497,12 @@ def resample(flight: Flight, dt: float) -> Flight:
     0.12 s with gaps) is best summarised per step by its mean, which keeps the step's energy
     (mean power x dt) right; a point sample would alias the large sample-to-sample noise.
     Velocity is bin-averaged for the same reason (velocity differentiated from 10 ms positions
-    is noisy). Position and payload are interpolated at the bin centres. Empty bins (logging
-    gaps) take the interpolated signal. The phase is the one at the bin centre. A flight already
-    sampled every ``dt`` is returned unchanged.
+    is noisy). The airflow is averaged as a vector: the bin means of its east and north
+    components give the step's airspeed (their magnitude) and angle (their direction, in
+    [0, 360)), so that 350 and 10 degrees average to 0, not 180; an airflow speed without an
+    angle is averaged as a number. Position and payload are interpolated at the bin centres.
+    Empty bins (logging gaps) take the interpolated signal. The phase is the one at the bin
+    centre. A flight already sampled every ``dt`` is returned unchanged.
 
     At most :data:`MAX_RESAMPLED_STEPS` steps: the count is checked before any allocation
     (:func:`resampled_steps`), and a flight that needs more is refused with one line naming
@@ -476,6 +536,15 @@ def resample(flight: Flight, dt: float) -> Flight:
     def interp(a: np.ndarray) -> np.ndarray:
         return np.stack([np.interp(centres, flight.time, a[:, k]) for k in range(a.shape[1])], 1)
 
+    airflow_speed = airflow_angle = None
+    vector = flight.airspeed_vector
+    if vector is not None:
+        east, north = bin_mean(vector[:, 0]), bin_mean(vector[:, 1])
+        airflow_speed = np.hypot(east, north)
+        airflow_angle = np.degrees(np.arctan2(east, north)) % 360.0
+        airflow_angle[airflow_angle >= 360.0] = 0.0  # -1e-17 % 360 rounds to 360
+    elif flight.airflow_speed is not None:
+        airflow_speed = bin_mean(flight.airflow_speed)
     nearest = np.clip(np.searchsorted(flight.time, centres), 0, len(flight) - 1)
     return Flight(
         flight_id=flight.flight_id,
@@ -487,4 +556,6 @@ def resample(flight: Flight, dt: float) -> Flight:
         signal_kind=flight.signal_kind,
         phase=flight.phase[nearest],
         source=flight.source,
+        airflow_speed=airflow_speed,
+        airflow_angle=airflow_angle,
     )
