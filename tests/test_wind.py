@@ -187,3 +187,19 @@ def test_the_windy_presets_are_flown_by_the_planner():
     for name in ("windy", "gale"):
         result = evaluate(PLANNER, PRESETS[name], episodes=6, seed=0)
         assert result["success_rate"] >= 5 / 6, (name, result["end_counts"])
+
+
+def test_at_the_motor_limit_into_the_wind_the_autopilot_keeps_the_turn():
+    """Flying at the airspeed limit into a gale, a full turn is kept and speed is given up
+    (without that priority the drone could not turn away from an obstacle)."""
+    gale = Scenario(**OPEN, wind_mps=12.0, wind_toward_deg=180.0)
+    params = gale.to_params()
+    _, _, state = _fly_straight(gale, steps=30)
+    heading = float(state.heading)
+    _, turned, *_ = core.step(jax.random.PRNGKey(0), state, jnp.array([1.0, 1.0]), params)
+    turn = float(turned.heading) - heading
+    assert turn == pytest.approx(float(params.max_yaw_rate_rps * params.dt_s), rel=1e-4)
+    d = jnp.array([jnp.cos(turned.heading), jnp.sin(turned.heading)])
+    air = float(wind.airspeed(turned.speed, d, state.wind()))
+    cap = float(max_feasible_speed(params.power, state.total_mass_kg(params), 40.0))
+    assert air <= cap + 1e-3

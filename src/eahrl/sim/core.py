@@ -167,28 +167,42 @@ AIRSPEED_SEARCH_CAP_MPS = 40.0  # above any airspeed the motors reach: the searc
 
 def _commanded_motion_in_wind(state: EnvState, params: EnvParams, mass, v0, v_cmd, dpsi):
     """:func:`commanded_motion` with the wind at the drone: the motors' airspeed limit caps
-    the ground speed along the new heading, and power is priced at the airspeed."""
+    the ground speed along the new heading, and power is priced at the airspeed.
+
+    Near that limit (a strong headwind) a turn needs thrust the motors may not have. The
+    autopilot then keeps the turn and gives up speed, braking at most at the full
+    deceleration; only a turn that no speed allows is scaled down (with the braking, as in
+    still air). Without that priority a drone flying at the limit into the wind could not
+    turn away from an obstacle.
+    """
     w = state.wind()
     air_cap = max_feasible_speed(params.power, mass, jnp.float32(AIRSPEED_SEARCH_CAP_MPS))
+    v_brake = jnp.maximum(v0 - params.max_accel_mps2 * params.dt_s, 0.0)
 
-    def condition(k):
-        """(airspeed, accel, turn rate as the power model takes it) at command fraction k."""
-        heading = state.heading + k * dpsi
+    def condition(k_speed, k_turn):
+        """(end speed, mean speed, airspeed, accel, turn rate as the power model takes it)
+        with the speed change toward the command at fraction ``k_speed`` from full braking
+        and the turn at fraction ``k_turn``."""
+        heading = state.heading + k_turn * dpsi
         d = jnp.stack([jnp.cos(heading), jnp.sin(heading)])
-        v1 = jnp.minimum(v_cmd, wind.ground_speed_cap(air_cap, d, w))
-        v1 = v0 + k * (v1 - v0)
+        target = jnp.minimum(v_cmd, wind.ground_speed_cap(air_cap, d, w))
+        v1 = v_brake + k_speed * (jnp.maximum(target, v_brake) - v_brake)
+        v1 = jnp.where(k_speed >= 1.0, target, v1)
         v_mean = 0.5 * (v0 + v1)
         air = wind.airspeed(v_mean, d, w)
-        turn = k * dpsi / params.dt_s * v_mean / jnp.maximum(air, 1e-3)
+        turn = k_turn * dpsi / params.dt_s * v_mean / jnp.maximum(air, 1e-3)
         return v1, v_mean, air, (v1 - v0) / params.dt_s, turn
 
-    def feasible(k):
-        _, _, air, accel, turn = condition(k)
+    def feasible(k_speed, k_turn):
+        _, _, air, accel, turn = condition(k_speed, k_turn)
         return within_motor_limits(params.power, air, mass, accel, turn)
 
-    k = _shrink_to_feasible(feasible)
-    v1, v_mean, air, accel, turn = condition(k)
-    return v1, k * dpsi, v_mean, electrical_power(params.power, air, mass, accel, turn)
+    k_speed = _shrink_to_feasible(lambda k: feasible(k, 1.0))
+    turn_ok = feasible(0.0, 1.0) | feasible(1.0, 1.0)
+    k_turn = jnp.where(turn_ok, 1.0, _shrink_to_feasible(lambda k: feasible(0.0, k)))
+    k_speed = jnp.where(turn_ok, k_speed, 0.0)
+    v1, v_mean, air, accel, turn = condition(k_speed, k_turn)
+    return v1, k_turn * dpsi, v_mean, electrical_power(params.power, air, mass, accel, turn)
 
 
 class _Flight(NamedTuple):

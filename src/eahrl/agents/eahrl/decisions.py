@@ -62,7 +62,7 @@ def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,
                                                is_station)
     extra = jnp.stack([need / params.battery_wh, feasible.astype(jnp.float32)], axis=-1)
     extra = jnp.where(obs.valid[:, None] & cfg.use_predictor, extra, 0.0)
-    to_go = (energy_to_go_wh(state, energy, cfg.cruise_speed_mps)
+    to_go = (energy_to_go_wh(state, energy, cfg.cruise_speed_mps, **_known_wind(state, params))
              if cfg.tour_lookahead or cfg.tour_prune > 0 else None)
     if cfg.tour_lookahead:
         excess = to_go - jnp.min(jnp.where(obs.valid, to_go, jnp.inf))

@@ -31,27 +31,39 @@ def energy_per_metre_wh(energy: CruisePower, speed_mps: float, payload_kg):
     return energy(jnp.float32(speed_mps), payload_kg) / speed_mps / 3600.0
 
 
-def energy_to_go_wh(state: EnvState, energy: CruisePower, speed_mps: float) -> jax.Array:
+def energy_to_go_wh(state: EnvState, energy: CruisePower, speed_mps: float,
+                    wind=None, gust_std_mps=0.0) -> jax.Array:
     """[MAX_TARGETS + 1] Wh: serving every unserved survivor with each candidate next (each
-    target slot, then the station); 0 for a slot that is served or empty."""
+    target slot, then the station); 0 for a slot that is served or empty. With a ``wind``
+    (the steady wind B_est knows) each leg is priced by
+    :meth:`~eahrl.battery.cruise_power.CruisePower.leg_energy_wh` along its direction."""
     open_ = state.target_mask & ~state.served
     nodes = jnp.concatenate([state.targets, state.station[None]], axis=0)  # [T + 1, 2]
     dist = jnp.linalg.norm(nodes[:, None, :] - state.targets[None, :, :], axis=-1)  # [T+1, T]
     aboard = _BITS.astype(jnp.float32) @ state.payloads_kg  # [S] payload while S is left
-    per_metre = energy_per_metre_wh(energy, speed_mps, aboard)  # [S]
+    if wind is None:
+        per_metre = energy_per_metre_wh(energy, speed_mps, aboard)  # [S]
+        legs_wh = dist[None, :, :] * per_metre[:, None, None]  # [S, j, i]
+    else:  # a leg's price depends on its direction: [S, j, i] from the table directly
+        legs_wh = jax.vmap(lambda kg: energy.leg_energy_wh(
+            nodes[:, None, :], state.targets[None, :, :], kg, speed_mps, None, wind,
+            gust_std_mps))(aboard)
 
     # h[S, j]: least energy to serve the targets of S starting at node j; each sweep makes it
     # exact for one more target, so MAX_TARGETS sweeps give every subset.
     def sweep(_, h):
         after = h[_WITHOUT, jnp.arange(MAX_TARGETS)[None, :]]  # [S, i]: h[S - {i}, i]
-        legs = dist[None, :, :] * per_metre[:, None, None] + after[:, None, :]  # [S, j, i]
+        legs = legs_wh + after[:, None, :]  # [S, j, i]
         best = jnp.min(jnp.where(_BITS[:, None, :], legs, jnp.inf), axis=-1)
         return jnp.where(jnp.arange(N_SUBSETS)[:, None] == 0, 0.0, best)
 
     h = jax.lax.fori_loop(0, MAX_TARGETS, sweep, jnp.zeros((N_SUBSETS, MAX_TARGETS + 1)))
     left = jnp.sum(jnp.where(open_, 1 << jnp.arange(MAX_TARGETS), 0))
-    here = jnp.linalg.norm(nodes - state.position, axis=-1)  # [T + 1]
-    first = here * per_metre[left]
+    if wind is None:
+        first = jnp.linalg.norm(nodes - state.position, axis=-1) * per_metre[left]  # [T + 1]
+    else:
+        first = energy.leg_energy_wh(state.position, nodes, aboard[left], speed_mps, None,
+                                     wind, gust_std_mps)
     targets = first[:MAX_TARGETS] + h[left ^ (1 << jnp.arange(MAX_TARGETS)),
                                       jnp.arange(MAX_TARGETS)]
     station = first[MAX_TARGETS] + h[left, MAX_TARGETS]
