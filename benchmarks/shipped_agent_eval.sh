@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Fly a shipped (or exported) agent and the planner on the shipped agents' evaluation missions:
-# E1-E4 and recharge (500 seeded missions each, seeds 0-499), and the two checks beyond the
-# presets, dense and many_targets (200 each), then print the table of OUT with ratios
+# E1-E4, recharge, windy and gale (500 seeded missions each, seeds 0-499), and the two checks
+# beyond the presets, dense and many_targets (200 each), then print the table of OUT with ratios
 # (benchmarks/agent_table.py). The planner's files in OUT/planner are kept when present.
 #   benchmarks/shipped_agent_eval.sh eahrl results/shipped_eahrl
 #   benchmarks/shipped_agent_eval.sh eahrl-governor results/shipped_eahrl_governor
@@ -18,7 +18,7 @@ fly() {  # scenario label missions
     mv "$OUT/planner/$2.json.tmp" "$OUT/planner/$2.json"
   fi
 }
-for env in E1 E2 E3 E4 recharge; do fly "$env" "$env" 500; done
+for env in E1 E2 E3 E4 recharge windy gale; do fly "$env" "$env" 500; done
 fly "$S/dense.toml" dense 200
 fly "$S/many_targets.toml" many_targets 200
 python3 "$(dirname "$0")/agent_table.py" "$OUT"

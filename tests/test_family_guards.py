@@ -160,3 +160,24 @@ def test_the_predictor_table_follows_the_physics_beyond_its_training_payloads():
         assert float(lstm(speed, 0.6)) == pytest.approx(float(lstm(speed, edge)) * growth,
                                                         rel=0.03)
         assert float(lstm(speed, 0.6)) < 1.25 * float(physics(speed, 0.6))
+
+
+TOUR_FINISH = EAHRLConfig(energy_source="physics", last_resort=True, tour_finish=True)
+
+
+def test_a_survivor_from_which_the_rest_of_the_mission_fits_needs_no_way_back():
+    """tour_finish: two survivors beyond the drone, far from home. Serving them both costs
+    less than one and the way back, so a charge that covers the rest of the mission keeps them
+    choosable, even where the last-resort rule alone would send the drone home."""
+    s = _far_from_home(8.0)
+    s = s.replace(targets=s.targets.at[0].set(jnp.array([330.0, 330.0]))
+                  .at[1].set(jnp.array([360.0, 360.0])))
+    paper = _view(s, LAST_RESORT, ENERGY)
+    ours = _view(s, TOUR_FINISH, ENERGY)
+    assert float(ours.need_wh[0]) < float(paper.need_wh[0]) - 0.5
+    assert float(ours.need_wh[0]) >= float(ours.leg_wh[0])  # the rest of the tour is in it
+    home_wh = float(station_leg_wh(s, PARAMS, LAST_RESORT, ENERGY))
+    tight = s.replace(battery_wh=jnp.float32(min(home_wh * 1.2, float(ours.need_wh[0]) * 1.3)))
+    assert float(tight.battery_wh) >= float(ours.need_wh[0]) * 1.15
+    assert not bool(jnp.any(_view(tight, LAST_RESORT, ENERGY).mask[:STATION]))
+    assert bool(_view(tight, TOUR_FINISH, ENERGY).mask[0])

@@ -175,7 +175,7 @@ def test_the_report_takes_any_number_of_test_environments(tmp_path):
 
     plan = make_plan("smoke", 1, False, only=("eahrl", "sac", "eahrl_no_her"))
     plan = replace(plan, test_envs=(*TEST_ENVS, "E5"))
-    assert plan.eval_envs == ("E1", "E2", "E3", "E4", "E5", "recharge", "family")
+    assert plan.eval_envs == ("E1", "E2", "E3", "E4", "E5", "recharge", "family", "windy", "gale")
     metrics = {"episodes": 10, "success_rate": 0.5, "collision_rate": 0.5,
                "depletion_rate": 0.0, "avg_reward": 1.0, "energy_per_delivery_wh": 1.0}
     for algo in plan.algos:

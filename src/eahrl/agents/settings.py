@@ -26,7 +26,7 @@ from typing import Any
 TRUE, FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
 FLIGHT_SETTINGS = {"eahrl": ("adaptive_margin", "margin_floor", "tour_prune", "turn_cap",
                              "mask_infeasible", "stall_guard", "pad_approach",
-                             "last_resort", "last_resort_reserve")}
+                             "last_resort", "last_resort_reserve", "tour_finish")}
 """Settings an agent may fly with other than those it was trained with (``--fly-with``): they
 change which choices the high level is offered, or how the governor caps the speed, not the
 networks' shapes. Here, with no JAX import, so that the CLI's help can list them."""

@@ -134,9 +134,9 @@ def swept_clearance(p0, p1, state: EnvState, params: EnvParams):
     return jnp.min(jnp.where(state.obstacle_mask, d, jnp.inf)) - params.obstacle_radius_m
 
 
-def _shrink_to_feasible(feasible):
-    """The largest k in [0, 1] with ``feasible(k)`` (1 if feasible at full command): the
-    acceleration and turn are scaled by k together."""
+def _shrink_to_feasible(feasible, iterations: int = 12):
+    """The largest k in [0, 1] with ``feasible(k)`` (1 if feasible at full command), to
+    2^-iterations: the acceleration and turn are scaled by k together."""
 
     def shrink(_, bounds):
         lo, hi = bounds
@@ -144,7 +144,7 @@ def _shrink_to_feasible(feasible):
         ok = feasible(mid)
         return jnp.where(ok, mid, lo), jnp.where(ok, hi, mid)
 
-    k_lo, _ = jax.lax.fori_loop(0, 12, shrink, (jnp.float32(0.0), jnp.float32(1.0)))
+    k_lo, _ = jax.lax.fori_loop(0, iterations, shrink, (jnp.float32(0.0), jnp.float32(1.0)))
     return jnp.where(feasible(1.0), 1.0, k_lo)
 
 
@@ -163,6 +163,8 @@ def _within_motor_limits(params: EnvParams, mass, v0, v_cmd, dpsi):
 
 
 AIRSPEED_SEARCH_CAP_MPS = 40.0  # above any airspeed the motors reach: the search's ceiling
+WIND_SHRINK_ITERATIONS = 8  # each of the two searches in wind: to 1/256 of the command
+AIRSPEED_SEARCH_ITERATIONS = 16  # the airspeed limit to 40 / 2^16, under 1 mm/s
 
 
 def _commanded_motion_in_wind(state: EnvState, params: EnvParams, mass, v0, v_cmd, dpsi):
@@ -176,16 +178,21 @@ def _commanded_motion_in_wind(state: EnvState, params: EnvParams, mass, v0, v_cm
     turn away from an obstacle.
     """
     w = state.wind()
-    air_cap = max_feasible_speed(params.power, mass, jnp.float32(AIRSPEED_SEARCH_CAP_MPS))
+    air_cap = max_feasible_speed(params.power, mass, jnp.float32(AIRSPEED_SEARCH_CAP_MPS),
+                                 AIRSPEED_SEARCH_ITERATIONS)
     v_brake = jnp.maximum(v0 - params.max_accel_mps2 * params.dt_s, 0.0)
 
-    def condition(k_speed, k_turn):
-        """(end speed, mean speed, airspeed, accel, turn rate as the power model takes it)
-        with the speed change toward the command at fraction ``k_speed`` from full braking
-        and the turn at fraction ``k_turn``."""
+    def along(k_turn):
+        """(unit direction, the command's end speed within the ground-speed cap) of the
+        heading after the turn at fraction ``k_turn``."""
         heading = state.heading + k_turn * dpsi
         d = jnp.stack([jnp.cos(heading), jnp.sin(heading)])
-        target = jnp.minimum(v_cmd, wind.ground_speed_cap(air_cap, d, w))
+        return d, jnp.minimum(v_cmd, wind.ground_speed_cap(air_cap, d, w))
+
+    def condition(k_speed, k_turn, d, target):
+        """(end speed, mean speed, airspeed, accel, turn rate as the power model takes it)
+        with the speed change toward ``target`` at fraction ``k_speed`` from full braking and
+        the turn at fraction ``k_turn``."""
         v1 = v_brake + k_speed * (jnp.maximum(target, v_brake) - v_brake)
         v1 = jnp.where(k_speed >= 1.0, target, v1)
         v_mean = 0.5 * (v0 + v1)
@@ -193,15 +200,19 @@ def _commanded_motion_in_wind(state: EnvState, params: EnvParams, mass, v0, v_cm
         turn = k_turn * dpsi / params.dt_s * v_mean / jnp.maximum(air, 1e-3)
         return v1, v_mean, air, (v1 - v0) / params.dt_s, turn
 
-    def feasible(k_speed, k_turn):
-        _, _, air, accel, turn = condition(k_speed, k_turn)
+    def feasible(k_speed, k_turn, d, target):
+        _, _, air, accel, turn = condition(k_speed, k_turn, d, target)
         return within_motor_limits(params.power, air, mass, accel, turn)
 
-    k_speed = _shrink_to_feasible(lambda k: feasible(k, 1.0))
-    turn_ok = feasible(0.0, 1.0) | feasible(1.0, 1.0)
-    k_turn = jnp.where(turn_ok, 1.0, _shrink_to_feasible(lambda k: feasible(0.0, k)))
+    d_full, target_full = along(1.0)
+    k_speed = _shrink_to_feasible(lambda k: feasible(k, 1.0, d_full, target_full),
+                                  WIND_SHRINK_ITERATIONS)
+    turn_ok = (feasible(0.0, 1.0, d_full, target_full)
+               | feasible(1.0, 1.0, d_full, target_full))
+    k_turn = jnp.where(turn_ok, 1.0, _shrink_to_feasible(
+        lambda k: feasible(0.0, k, *along(k)), WIND_SHRINK_ITERATIONS))
     k_speed = jnp.where(turn_ok, k_speed, 0.0)
-    v1, v_mean, air, accel, turn = condition(k_speed, k_turn)
+    v1, v_mean, air, accel, turn = condition(k_speed, k_turn, *along(k_turn))
     return v1, k_turn * dpsi, v_mean, electrical_power(params.power, air, mass, accel, turn)
 
 

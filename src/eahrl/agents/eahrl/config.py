@@ -75,6 +75,13 @@ class EAHRLConfig:
     (beyond the paper, whose test asks every target for the way back)."""
     last_resort_reserve: float = 0.1
     """The last-resort rule's reserve, a fraction of the pack kept beyond the margin."""
+    tour_finish: bool = False
+    """A survivor needs no way back when B_est of the rest of the mission from it (serving
+    every survivor left, the best order, :mod:`eahrl.agents.eahrl.tour`) is cheaper than the
+    way home and fits the charge with the margin: the last survivor's rule of
+    ``last_resort`` for every survivor. In wind the way home upwind can cost several times
+    the way out, and asking for it at every choice sends the drone to recharge missions that
+    fit one charge (beyond the paper)."""
     use_predictor: bool = True
     """False: the --no-predictor ablation (no B_est, no feasibility mask, no λ term)."""
     use_her: bool = True
@@ -118,7 +125,7 @@ class EAHRLConfig:
         "path_estimate": "straight", "energy_price": "per_step", "governor": False,
         "turn_cap": False, "tour_lookahead": False, "tour_prune": 0.0,
         "stall_guard": False, "pad_approach": False, "last_resort": False,
-        "last_resort_reserve": 0.1,
+        "last_resort_reserve": 0.1, "tour_finish": False,
     }
     """Settings added after the first saved configs of format 1 (agents ``eahrl-agent/1``
     and run ``config.json`` files; the shipped ``--pretrained eahrl`` lacks them): what a

@@ -58,12 +58,20 @@ def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,
     if cfg.last_resort:  # the final delivery ends the mission: no leg back is needed after it
         returns &= jnp.sum(state.target_mask & ~state.served) > 1
     need = leg + jnp.where(returns, back, 0.0)
+    to_go = (energy_to_go_wh(state, energy, cfg.cruise_speed_mps, **_known_wind(state, params))
+             if cfg.tour_lookahead or cfg.tour_prune > 0 or cfg.tour_finish else None)
+    finishes = jnp.zeros_like(is_station)  # the mission can end from these, with the margin
+    if cfg.tour_finish:  # the rest of the mission from a survivor, instead of the way home
+        straight = energy.leg_energy_wh(state.position, points, payload_now,
+                                        cfg.cruise_speed_mps, None, **_known_wind(state, params))
+        finish = leg + jnp.maximum(to_go - straight, 0.0)
+        finishes = (returns & obs.valid & (finish < need)
+                    & (finish * (1.0 + margin_frac) <= state.battery_wh))
+        need = jnp.where(finishes, finish, need)
     feasible = feasibility.feasible_candidates(need, state.battery_wh, obs.valid, margin_frac,
                                                is_station)
     extra = jnp.stack([need / params.battery_wh, feasible.astype(jnp.float32)], axis=-1)
     extra = jnp.where(obs.valid[:, None] & cfg.use_predictor, extra, 0.0)
-    to_go = (energy_to_go_wh(state, energy, cfg.cruise_speed_mps, **_known_wind(state, params))
-             if cfg.tour_lookahead or cfg.tour_prune > 0 else None)
     if cfg.tour_lookahead:
         excess = to_go - jnp.min(jnp.where(obs.valid, to_go, jnp.inf))
         tour = jnp.stack([to_go, excess], axis=-1) / params.battery_wh
@@ -90,7 +98,9 @@ def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,
     mask = jnp.where(jnp.any(without), without,
                      jnp.where(jnp.any(targets_anyway), targets_anyway, mask))
     if cfg.last_resort:
-        final_in_reach = ~jnp.any(returns) & jnp.any(feasible & ~is_station)
+        # The mission can end from here: the last survivor, or (tour_finish) a survivor from
+        # which the rest of the mission fits the charge.
+        final_in_reach = (~jnp.any(returns) & jnp.any(feasible & ~is_station)) | jnp.any(finishes)
         mask = jnp.where(must_return(state, params, cfg, margin_frac, leg[STATION])
                          & ~final_in_reach, is_station, mask)
     return HLCView(obs=flat, mask=mask, leg_wh=leg, need_wh=need, feasible=feasible)
