@@ -1,5 +1,5 @@
 """The table of an agent's evaluations beside the planner's, with ratios: E1-E4, recharge,
-dense and many_targets, as ``benchmarks/shipped_agent_eval.sh`` flies them.
+windy, gale, dense and many_targets, as ``benchmarks/shipped_agent_eval.sh`` flies them.
 
     python benchmarks/agent_table.py results/shipped_eahrl_governor
     python benchmarks/agent_table.py runs/my_eval results/shipped_eahrl/planner
@@ -14,7 +14,7 @@ import json
 import sys
 from pathlib import Path
 
-ENVS = ("E1", "E2", "E3", "E4", "recharge", "dense", "many_targets")
+ENVS = ("E1", "E2", "E3", "E4", "recharge", "windy", "gale", "dense", "many_targets")
 
 
 def table(out: Path, planner: Path) -> str:
