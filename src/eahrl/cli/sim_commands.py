@@ -175,7 +175,11 @@ def register(app: typer.Typer) -> None:
         if as_json:
             echo_json(summary)
         else:
-            typer.echo(f"{summary['outcome']}; wrote {out}")
+            infeasible = summary.get("plan_fits_battery") is False
+            typer.echo(f"{summary['outcome']}; wrote {out}" + (
+                "; the plan does not fit the battery (no order with recharges does): the "
+                "mission is infeasible, and the planner flies its best order anyway"
+                if infeasible else ""))
 
     @app.command(cls=RegistryHelp)
     @fail_cleanly

@@ -88,11 +88,12 @@ def fly_and_draw(scenario_name, seed: int, policy_name: str, out: Path,
     path = np.vstack([np.asarray(first.position)[None], np.asarray(infos["position"])[alive, 0]])
     battery = np.concatenate([[float(first.battery_wh)], np.asarray(infos["battery_wh"])[alive, 0]])
     times = np.concatenate([[0.0], np.asarray(infos["time_s"])[alive, 0]])
-    waypoints, waypoints_label = None, "planned path"
+    waypoints, waypoints_label, plan_fits = None, "planned path", None
     if policy_name == "planner":
         from eahrl.planner import plan_mission
 
-        waypoints = plan_mission(first, params).waypoints
+        plan = plan_mission(first, params)
+        waypoints, plan_fits = plan.waypoints, bool(plan.feasible)
     elif policy.upper_goal is not None:
         waypoints = upper_choices(policy, params, keys[0])
         waypoints_label = "upper level's goals, in order"
@@ -106,4 +107,6 @@ def fly_and_draw(scenario_name, seed: int, policy_name: str, out: Path,
                                waypoints_label=waypoints_label), out)
     summary.update(scenario=scenario.name, seed=seed, policy=policy_name, outcome=outcome,
                    figure=str(out))
+    if plan_fits is not None:  # the planner says whether its plan fits the battery
+        summary["plan_fits_battery"] = plan_fits
     return summary
