@@ -304,13 +304,9 @@ def calibrate(
     to ``dt`` within :data:`eahrl.telemetry.MAX_RESAMPLED_STEPS` steps, checked for all of
     them before any work (:func:`eahrl.telemetry.schema.check_resampling`).
     """
-    check_airframe(vehicle_mass, rotor_radius)
     if len(flights) < 2:
         raise ValueError("calibration needs at least two flights (the uncertainty is a jackknife)")
-    speed = resolve_speed(flights, speed)
-    check_resampling(flights, dt)
-    bins = [flight_bins(f, vehicle_mass, dt, hover, speed) for f in flights]
-    avionics = ground_avionics(flights)
+    speed, bins, avionics = _prepared(flights, vehicle_mass, rotor_radius, dt, hover, speed)
     base = _base(vehicle_mass, rotor_radius, avionics)
     full = fit(bins, base)
     loo = [fit(bins[:i] + bins[i + 1 :], base).params for i in range(len(bins))]
@@ -343,11 +339,18 @@ def fit_params(
     speed: str = "auto",
 ) -> PowerParams:
     """The coefficients :func:`calibrate` fits, without its jackknife (for figures)."""
+    _, bins, avionics = _prepared(flights, vehicle_mass, rotor_radius, dt, hover, speed)
+    return fit(bins, _base(vehicle_mass, rotor_radius, avionics)).params
+
+
+def _prepared(flights, vehicle_mass, rotor_radius, dt, hover, speed):
+    """(the speed resolved, every flight's bins, the avionics draw on the ground), after the
+    airframe and the resampling are checked for every flight before any work."""
     check_airframe(vehicle_mass, rotor_radius)
     speed = resolve_speed(flights, speed)
     check_resampling(flights, dt)
     bins = [flight_bins(f, vehicle_mass, dt, hover, speed) for f in flights]
-    return fit(bins, _base(vehicle_mass, rotor_radius, ground_avionics(flights))).params
+    return speed, bins, ground_avionics(flights)
 
 
 def evaluate(
