@@ -131,3 +131,17 @@ def test_evaluation_sizes_and_seeds_are_bounded_before_any_flight():
         assert result.exit_code == 2 and result.output.startswith(message), result.output
     result = runner.invoke(app, ["render", "--policy", "random", "--seed", str(2**32)])
     assert result.exit_code == 2 and "error: --seed: missions" in result.output
+
+
+def test_version_prints_the_packages_version():
+    import tomllib
+    from pathlib import Path
+
+    import eahrl
+
+    result = runner.invoke(app, ["--version"])
+    assert result.exit_code == 0
+    assert result.output.strip() == f"eahrl {eahrl.__version__}"
+    project = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
+    assert project["project"]["version"] == eahrl.__version__
+    assert (Path(eahrl.__file__).parent / "py.typed").exists()

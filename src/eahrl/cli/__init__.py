@@ -89,6 +89,24 @@ app = typer.Typer(
     add_completion=False,
     cls=OneLineErrors,
 )
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from eahrl import __version__
+
+        typer.echo(f"eahrl {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _options(
+    version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
+                                 help="Print the version and exit."),
+) -> None:
+    """Energy-aware hierarchical RL for search-and-rescue delivery drones."""
+
+
 sim_commands.register(app)
 train.register(app)
 reproduce.register(app)
