@@ -100,3 +100,29 @@ def test_a_seed_outside_32_bits_is_refused_not_aliased(make):
     for seed in (2**32, 2**32 + 5, -1):
         with pytest.raises(ValueError, match=rf"^seed {seed}: seeds must be in \[0, 2\^32\)"):
             env.reset(seed=seed)
+
+
+def test_every_env_pickles_into_one_that_steps_like_the_original():
+    """pickle.loads(pickle.dumps(env)) mid-mission: the twin flies the same steps (the compiled
+    programs are rebuilt, the mission in flight is restored)."""
+    import pickle
+
+    import gymnasium as gym
+
+    from eahrl.envs.gym_env import SarDeliveryGoalVectorEnv, SarDeliveryVectorEnv
+
+    def same(a, b):
+        if isinstance(a, dict):
+            return all(same(a[k], b[k]) for k in a)
+        return np.array_equal(np.asarray(a), np.asarray(b))
+
+    for env in (gym.make("eahrl/SarDelivery-v0"), gym.make("eahrl/SarDeliveryGoal-v0"),
+                SarDeliveryVectorEnv(2), SarDeliveryGoalVectorEnv(2)):
+        env.reset(seed=3)
+        action = np.full(env.action_space.shape, 0.5, np.float32)
+        for _ in range(3):
+            env.step(action)
+        twin = pickle.loads(pickle.dumps(env))
+        for _ in range(4):
+            mine, theirs = env.step(action), twin.step(action)
+            assert same(mine[0], theirs[0]) and same(mine[1], theirs[1])

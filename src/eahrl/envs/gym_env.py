@@ -36,6 +36,8 @@ from __future__ import annotations
 
 import copy
 import functools
+import inspect
+import pickle
 
 import gymnasium as gym
 import jax
@@ -140,7 +142,29 @@ def check_seed(seed: int | None) -> None:
         raise ValueError(f"seed {seed}: seeds must be in [0, 2^32) (mission seeds are 32-bit)")
 
 
-class SarDeliveryEnv(gym.Env):
+class _Picklable:
+    """Pickles as what its constructor needs and the mission in flight. The compiled programs
+    do not pickle; unpickling runs the constructor again, which rebuilds them (they compile on
+    first use), and then restores every other attribute: the state, the keys, the random
+    generator, the end flags."""
+
+    def __getstate__(self) -> dict:
+        kept = {}
+        for name, value in self.__dict__.items():
+            try:
+                pickle.dumps(value)
+            except Exception:  # a jitted program, or an object holding one: rebuilt
+                continue
+            kept[name] = value
+        return kept
+
+    def __setstate__(self, kept: dict) -> None:
+        wanted = [p for p in inspect.signature(type(self).__init__).parameters if p != "self"]
+        type(self).__init__(self, **{name: kept[name] for name in wanted if name in kept})
+        self.__dict__.update(kept)
+
+
+class SarDeliveryEnv(_Picklable, gym.Env):
     """One search-and-rescue delivery mission per episode; the reward is the mission reward.
 
     Not a goal environment: the ``Dict`` observation names the current goal
@@ -232,7 +256,7 @@ def _vector_step(keys, states, actions, reset_keys, params):
     return next_obs, next_states, reward, terminated, truncated, info, obs, done
 
 
-class SarDeliveryVectorEnv(gym.vector.VectorEnv):
+class SarDeliveryVectorEnv(_Picklable, gym.vector.VectorEnv):
     """N missions through the JAX core in one jitted, vmapped call, with same-step autoreset.
 
     ``step(actions)`` takes an array of shape (num_envs, 2); a wrong shape or a NaN or
@@ -494,7 +518,7 @@ class GoalRewardMixin:
         return reward[()] if reward.ndim == 0 else reward
 
 
-class SarDeliveryGoalEnv(GoalRewardMixin, gym.Env):
+class SarDeliveryGoalEnv(_Picklable, GoalRewardMixin, gym.Env):
     """The goal task, one leg of a mission per episode (``eahrl/SarDeliveryGoal-v0``).
 
     ``reset(seed=s)`` starts mission ``s`` (:func:`eahrl.sim.mission_key`, as
@@ -610,7 +634,7 @@ class SarDeliveryGoalEnv(GoalRewardMixin, gym.Env):
         return state_image(self._state, self.params)
 
 
-class SarDeliveryGoalVectorEnv(GoalRewardMixin, gym.vector.VectorEnv):
+class SarDeliveryGoalVectorEnv(_Picklable, GoalRewardMixin, gym.vector.VectorEnv):
     """N legs of the goal task (:class:`SarDeliveryGoalEnv`) in one jitted, vmapped call, with
     same-step autoreset.
 
