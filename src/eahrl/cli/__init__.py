@@ -92,10 +92,10 @@ app = typer.Typer(
 
 
 def _print_version(value: bool) -> None:
-    if value:
-        from eahrl import __version__
+    if value:  # the installed distribution's, which pyproject.toml and eahrl.__version__ share
+        from importlib.metadata import version
 
-        typer.echo(f"eahrl {__version__}")
+        typer.echo(f"eahrl {version('eahrl')}")
         raise typer.Exit()
 
 
