@@ -135,8 +135,9 @@ def swept_clearance(p0, p1, state: EnvState, params: EnvParams):
 
 
 def _shrink_to_feasible(feasible, iterations: int = 12):
-    """The largest k in [0, 1] with ``feasible(k)`` (1 if feasible at full command), to
-    2^-iterations: the acceleration and turn are scaled by k together."""
+    """The largest k in [0, 1] with ``feasible(k)`` (1 if feasible at full command), found by
+    bisection to 2^-iterations; what k scales is the caller's (in still air the acceleration
+    and the turn together, in wind the speed change or the turn)."""
 
     def shrink(_, bounds):
         lo, hi = bounds

@@ -49,21 +49,22 @@ def hlc_view(state: EnvState, params: EnvParams, cfg: EAHRLConfig, margin_frac,
     points = jnp.concatenate([state.targets, state.station[None]], axis=0)
     payload_now = jnp.sum(jnp.where(state.served, 0.0, state.payloads_kg))
     after = jnp.concatenate([payload_now - state.payloads_kg, payload_now[None]])
+    wind = _known_wind(state, params)
     leg = energy.leg_energy_wh(state.position, points, payload_now, cfg.cruise_speed_mps,
-                               _length_fn(state, params, cfg), **_known_wind(state, params))
+                               _length_fn(state, params, cfg), **wind)
     back = energy.leg_energy_wh(points, state.station, after, cfg.cruise_speed_mps,
-                                _length_fn(state, params, cfg), **_known_wind(state, params))
+                                _length_fn(state, params, cfg), **wind)
     is_station = jnp.arange(N_CANDIDATES) == STATION
     returns = ~is_station
     if cfg.last_resort:  # the final delivery ends the mission: no leg back is needed after it
         returns &= jnp.sum(state.target_mask & ~state.served) > 1
     need = leg + jnp.where(returns, back, 0.0)
-    to_go = (energy_to_go_wh(state, energy, cfg.cruise_speed_mps, **_known_wind(state, params))
+    to_go = (energy_to_go_wh(state, energy, cfg.cruise_speed_mps, **wind)
              if cfg.tour_lookahead or cfg.tour_prune > 0 or cfg.tour_finish else None)
     finishes = jnp.zeros_like(is_station)  # the mission can end from these, with the margin
     if cfg.tour_finish:  # the rest of the mission from a survivor, instead of the way home
         straight = energy.leg_energy_wh(state.position, points, payload_now,
-                                        cfg.cruise_speed_mps, None, **_known_wind(state, params))
+                                        cfg.cruise_speed_mps, None, **wind)
         finish = leg + jnp.maximum(to_go - straight, 0.0)
         finishes = (returns & obs.valid & (finish < need)
                     & (finish * (1.0 + margin_frac) <= state.battery_wh))
