@@ -37,6 +37,9 @@ from eahrl.telemetry import (
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED_M100 = ROOT / "data" / "m100"
 JUMP_S = 1e9
+#: A jump the adapters load (a flight of under a day: schema.check_flight_extent refuses
+#: longer ones at load), which resampling at a millisecond step still refuses.
+LOADED_JUMP_S = 2e4
 
 
 def m100_logs(root: Path, landing_shift: float = 0.0) -> Path:
@@ -177,11 +180,11 @@ def refusal_line(result: dict) -> str:
 def test_a_jump_of_1e9_s_is_refused_naming_the_gap(refusals, command) -> None:
     results, jumped = refusals
     line = refusal_line(results[command])
+    # Refused at load (the flight lasts over a day), before any resampling could allocate.
     assert line == (
-        f"error: {jumped}: flight 1: resampling its 1e+09 s at a 1 s step needs 1e+09 steps, "
-        "over the limit of 10,000,000 a flight: a time gap of 1e+09 s between row 101 of "
-        "telemetry_cruise.csv and row 2 of telemetry_landing.csv (t = 10.9 s and 1e+09 s): "
-        "the timestamps jump"
+        f"error: {jumped}: flight 1 lasts 277777.8 h, more than 24 h: a time gap of 1e+09 s "
+        "between row 101 of telemetry_cruise.csv and row 2 of telemetry_landing.csv "
+        "(t = 10.9 s and 1e+09 s): the timestamps jump"
     )
 
 
@@ -210,24 +213,24 @@ def test_windows_over_their_budget_are_refused_before_resampling(refusals) -> No
 
 def test_resampled_steps_names_the_rows_of_the_jump(tmp_path: Path) -> None:
     path = tmp_path / "log.csv"
-    times = [f"{t:.1f}" for t in np.arange(60.0) + JUMP_S * (np.arange(60) >= 30)]
+    times = [f"{t:.1f}" for t in np.arange(60.0) + LOADED_JUMP_S * (np.arange(60) >= 30)]
     write(path, "t,x,y,vx,vy,P", [f"{t},{i},0,1,0,300" for i, t in enumerate(times)])
     (flight,) = load_csv(path, parse_mapping("time=t,x=x,y=y,vx=vx,vy=vy,power=P"))
     with pytest.raises(TelemetryError) as err:
-        resampled_steps(flight, 1.0)
+        resampled_steps(flight, 1e-3)
     assert str(err.value) == (
-        f"{path}: flight log: resampling its 1e+09 s at a 1 s step needs 1e+09 steps, over the "
-        "limit of 10,000,000 a flight: a time gap of 1e+09 s between rows 31 and 32 "
-        "(t = 29 s and 1e+09 s): the timestamps jump"
+        f"{path}: flight log: resampling its 20059 s at a 0.001 s step needs 2.01e+07 steps, "
+        "over the limit of 10,000,000 a flight: a time gap of 20001 s between rows 31 and 32 "
+        "(t = 29 s and 20030 s): the timestamps jump"
     )
     # Selecting samples keeps where they were read.
     assert flight.select(np.arange(60) >= 29).largest_gap()[1].startswith("rows 31 and 32 ")
 
 
 def test_m100_rows_name_their_files(tmp_path: Path) -> None:
-    flights = load_m100(m100_logs(tmp_path, landing_shift=JUMP_S))
+    flights = load_m100(m100_logs(tmp_path, landing_shift=LOADED_JUMP_S))
     gap, at = flights[0].largest_gap()
-    assert gap == pytest.approx(JUMP_S, rel=1e-6)
+    assert gap == pytest.approx(LOADED_JUMP_S, abs=1.0)
     assert at.startswith("row 101 of telemetry_cruise.csv and row 2 of telemetry_landing.csv")
     gap, at = flights[1].largest_gap()  # between take-off and cruise: not a jump
     assert gap == pytest.approx(0.6) and "telemetry_takeoff.csv" in at

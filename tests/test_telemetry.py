@@ -436,3 +436,63 @@ def test_airflow_round_trips_the_schema_csv_and_is_checked(tmp_path: Path) -> No
         replace(f, airflow_speed=np.ones(3))
     with pytest.raises(TelemetryError, match="airflow_angle has non-finite values"):
         replace(f, airflow_angle=np.full(n, np.nan))
+
+
+@pytest.mark.parametrize(("unit", "scale"), [("us", 1e6), ("µs", 1e6), ("μs", 1e6), ("ns", 1e9)])
+def test_csv_time_in_microseconds_and_nanoseconds(tmp_path: Path, unit: str, scale: float) -> None:
+    # Timestamps since the epoch, as loggers write them: large, and still exact enough.
+    rows = [f"{(1.7e9 + 0.1 * i) * scale:.0f},{2.0 * i},0,{300 + i}" for i in range(30)]
+    path = _write(tmp_path / "log.csv", "stamp,px,py,watts", rows)
+    [flight] = load_csv(path, parse_mapping(f"time=stamp:{unit},x=px,y=py,power=watts"))
+    np.testing.assert_allclose(np.diff(flight.time), 0.1, rtol=1e-5)
+    np.testing.assert_allclose(flight.velocity[5, 0], 20.0, rtol=1e-5)
+
+
+def test_csv_power_is_voltage_times_current(tmp_path: Path) -> None:
+    rows = [f"{i},{2.0 * i},0,{16.0 - 0.01 * i},{20000 + 100 * i}" for i in range(30)]
+    path = _write(tmp_path / "log.csv", "t,px,py,volts,milliamps", rows)
+    [flight] = load_csv(path, parse_mapping("time=t,x=px,y=py,voltage=volts,current=milliamps:mA"))
+    assert flight.signal_kind == "power"
+    i = np.arange(30)
+    np.testing.assert_allclose(flight.signal, (16.0 - 0.01 * i) * (20.0 + 0.1 * i))
+    with pytest.raises(TelemetryError, match="'current' needs 'voltage'"):
+        load_csv(path, parse_mapping("time=t,x=px,y=py,current=milliamps:mA"))
+    with pytest.raises(TelemetryError, match="give power, or voltage and current"):
+        load_csv(path, parse_mapping("time=t,x=px,y=py,power=volts,voltage=volts,current=volts"))
+    # Current in mA declared as A makes a power a thousand times too large: refused.
+    with pytest.raises(TelemetryError, match=r"row 2: power value 320000 is outside"):
+        load_csv(path, parse_mapping("time=t,x=px,y=py,voltage=volts,current=milliamps"))
+
+
+@pytest.mark.parametrize(
+    ("mapping", "message"),
+    [
+        # milliseconds declared as seconds: 20 rows over 95 000 s
+        ("time=t_ms:s,x=px,y=py,vx=vx,vy=vy,power=watts",
+         r"log.csv: flight log lasts 26\.4 h, more than 24 h: are the timestamps in a finer "
+         r"unit \(ms, µs or ns\) than the one given\? Set the units in the column mapping, e\.g\. "
+         r"time=t_ms:ms, x=px:cm$"),
+        # centimetres declared as metres with a measured velocity: only the path shows it
+        ("time=t_ms:ms,x=px,y=py,vx=vx,vy=vy,power=watts",
+         r"log.csv: flight log averages 200 m/s along its path \(1\.9e\+04 m in 95 s\), more than "
+         r"100 m/s: is the position in a finer unit \(cm, mm\)"),
+    ],
+)
+def test_flights_too_long_or_too_fast_name_the_unit(
+    tmp_path: Path, mapping: str, message: str
+) -> None:
+    rows = [f"{5000 * i},{1000.0 * i},0,5.0,0,300" for i in range(20)]
+    path = _write(tmp_path / "log.csv", "t_ms,px,py,vx,vy,watts", rows)
+    with pytest.raises(TelemetryError, match=message):
+        load_csv(path, parse_mapping(mapping))
+
+
+def test_shipped_m100_flights_are_far_inside_the_extent_bounds() -> None:
+    # (The Crazyflie flights load through the same check in test_input_checks.py.)
+    from eahrl.telemetry.schema import MAX_FLIGHT_DURATION_S, MAX_MEAN_SPEED_MPS
+
+    for f in load_m100(Path(__file__).resolve().parents[1] / "data" / "m100"):
+        duration = f.time[-1] - f.time[0]
+        path = np.sum(np.linalg.norm(np.diff(f.position, axis=0), axis=1))
+        assert duration < MAX_FLIGHT_DURATION_S / 100
+        assert path / duration < MAX_MEAN_SPEED_MPS / 10

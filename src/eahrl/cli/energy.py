@@ -17,13 +17,17 @@ from eahrl.cli.paths import FIGURE_FORMATS, check_distinct, check_figure, check_
 app = typer.Typer(no_args_is_help=True)
 
 DataOpt = Annotated[
-    Path, typer.Option("--data", help="Directory (or CSV file) of flight logs.", show_default=False)
+    Path,
+    typer.Option(
+        "--data", help="Directory (or CSV or PX4 .ulg file) of flight logs.", show_default=False
+    ),
 ]
 FormatOpt = Annotated[
     str | None,
     typer.Option(
         "--format",
-        help="m100 | crazyflie | csv | sim (default: guessed from the file names).",
+        help="m100 | crazyflie | csv | sim | ulog (PX4 logs) (default: guessed from the file "
+        "names).",
     ),
 ]
 ColumnsOpt = Annotated[
@@ -32,7 +36,9 @@ ColumnsOpt = Annotated[
         "--columns",
         help="For --format csv: field=column[:unit],... e.g. "
         "'time=t:ms,x=px,y=py,payload=pl:g,power=P,flight=id'. Fields: time, x, y, z, lat, "
-        "lon, vx, vy, vz, payload, power | voltage | soc, flight, phase.",
+        "lon, vx, vy, vz, payload, power | voltage | soc | voltage and current (power = V x I), "
+        "flight, phase. For --format ulog: payload=MASS[:kg|g], the payload of every flight "
+        "(default 0).",
     ),
 ]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print machine-readable JSON only.")]

@@ -20,6 +20,7 @@ from eahrl.telemetry.schema import (
     resample,
     resampled_steps,
 )
+from eahrl.telemetry.ulog import load_ulog
 
 __all__ = [
     "FORMATS",
@@ -34,6 +35,7 @@ __all__ = [
     "load_csv",
     "load_m100",
     "load_sim",
+    "load_ulog",
     "parse_mapping",
     "resample",
     "resampled_steps",

@@ -15,6 +15,11 @@ Sources:
   ``flights.tar.xz`` archive of them, which is how ``data/crazyflie`` ships: it is read in
   memory, never unpacked to disk).
 * ``csv``: any CSV (one file per flight, or a ``flight`` column) with a column mapping and units.
+  Where the mapping gives a ``voltage`` and a ``current`` column (and no ``power``), the battery
+  signal is their product, power = V x I (W), row by row.
+* ``ulog``: PX4 flight logs (``.ulg``; one file is one flight, a folder of them many), read with
+  pyulog (:mod:`eahrl.telemetry.ulog`): the local position and velocity, and power as the
+  battery's voltage x current.
 * ``sim``: the simulator's telemetry logs, which are CSVs in the schema's own column names
   (written by :func:`write_csv`).
 
@@ -26,7 +31,10 @@ CSV), the flight carries it (``Flight.airflow_speed``, ``Flight.airflow_angle``;
 Every adapter checks every flight it reads against the same physical bounds
 (:func:`eahrl.telemetry.schema.check_physical`; the bounds are in that module's docstring), so
 a corrupt value (a velocity of 1e6 m/s, a power in mW) is refused with its file and row before
-any model sees it.
+any model sees it; and each whole flight against the same extent
+(:func:`eahrl.telemetry.schema.check_flight_extent`: at most a day, at most 100 m/s on average
+along its path), so that timestamps in ms or µs read as seconds, or positions in cm read as
+metres, are refused in one line that names the likely unit error.
 """
 
 from __future__ import annotations
@@ -42,24 +50,29 @@ import numpy as np
 from eahrl.io import atomic_path
 from eahrl.telemetry.schema import (
     PHASES,
+    PLAUSIBLE,
     SIGNAL_UNITS,
     Flight,
     Rows,
     TelemetryError,
+    check_flight_extent,
     check_increasing,
     check_physical,
 )
+from eahrl.telemetry.ulog import ULOG_SUFFIX, load_ulog
 
 EARTH_RADIUS_M = 6_371_008.8  # IUGG mean Earth radius; local tangent-plane approximation
 
 #: Unit name -> factor to schema units, per quantity.
 UNITS: dict[str, dict[str, float]] = {
-    "time": {"s": 1.0, "ms": 1e-3},
+    # "µs" is the micro sign; the Greek mu that some keyboards type is read as the same unit.
+    "time": {"s": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6, "ns": 1e-9},
     "length": {"m": 1.0, "km": 1e3, "cm": 1e-2},
     "speed": {"m/s": 1.0, "km/h": 1 / 3.6},
     "payload": {"kg": 1.0, "g": 1e-3},
     "power": {"W": 1.0, "kW": 1e3},
     "voltage": {"V": 1.0, "mV": 1e-3},
+    "current": {"A": 1.0, "mA": 1e-3},
     "soc": {"fraction": 1.0, "%": 1e-2},
 }
 
@@ -77,6 +90,7 @@ CSV_FIELDS: dict[str, str] = {
     "payload": "payload",
     "power": "power",
     "voltage": "voltage",
+    "current": "current",
     "soc": "soc",
     "flight": "id",
     "phase": "id",
@@ -309,24 +323,25 @@ def load_m100(directory: str | Path) -> list[Flight]:
             np.concatenate([p[3] for p in parts]).astype(np.int64),
         )
         east, north = _lonlat_to_local(cat["position_x"], cat["position_y"], str(parts[0][2]))
-        out.append(
-            Flight(
-                flight_id=fid,
-                time=cat["time"],
-                position=np.stack([east, north, cat["position_z"]], axis=1),
-                velocity=np.stack(
-                    [cat["twist_linear_x"], cat["twist_linear_y"], cat["twist_linear_z"]], axis=1
-                ),
-                payload_kg=cat["payload"] * 1e-3,
-                signal=cat["y"],
-                signal_kind="power",
-                phase=phase,
-                source=str(directory),
-                rows=origin,
-                airflow_speed=cat.get(M100_AIRFLOW_COLUMNS["airflow_speed"]),
-                airflow_angle=cat.get(M100_AIRFLOW_COLUMNS["airflow_angle"]),
-            )
+        flight = Flight(
+            flight_id=fid,
+            time=cat["time"],
+            position=np.stack([east, north, cat["position_z"]], axis=1),
+            velocity=np.stack(
+                [cat["twist_linear_x"], cat["twist_linear_y"], cat["twist_linear_z"]], axis=1
+            ),
+            payload_kg=cat["payload"] * 1e-3,
+            signal=cat["y"],
+            signal_kind="power",
+            phase=phase,
+            source=str(directory),
+            rows=origin,
+            airflow_speed=cat.get(M100_AIRFLOW_COLUMNS["airflow_speed"]),
+            airflow_angle=cat.get(M100_AIRFLOW_COLUMNS["airflow_angle"]),
         )
+        # On the joined phases: a jump between two phase files is named by its rows.
+        check_flight_extent(flight)
+        out.append(flight)
     return out
 
 
@@ -404,6 +419,17 @@ def load_crazyflie(directory: str | Path) -> list[Flight]:
         pos = np.stack([table["x_estimate"], table["y_estimate"], table["z_estimate"]], axis=1)
         pos = pos - pos[0]
         velocity = _velocity_from_position(time, pos, name, path.stem)
+        flight = Flight(
+            flight_id=path.stem.removeprefix("flight_").removesuffix("_real"),
+            time=time,
+            position=pos,
+            velocity=velocity,
+            payload_kg=np.zeros(n),
+            signal=table["battery_voltage"],
+            signal_kind="voltage",
+            source=name,
+        )
+        check_flight_extent(flight)
         check_physical(
             name,
             time,
@@ -412,18 +438,7 @@ def load_crazyflie(directory: str | Path) -> list[Flight]:
             "voltage",
             velocity_from_position=True,
         )
-        out.append(
-            Flight(
-                flight_id=path.stem.removeprefix("flight_").removesuffix("_real"),
-                time=time,
-                position=pos,
-                velocity=velocity,
-                payload_kg=np.zeros(n),
-                signal=table["battery_voltage"],
-                signal_kind="voltage",
-                source=name,
-            )
-        )
+        out.append(flight)
     return out
 
 
@@ -454,6 +469,7 @@ def parse_mapping(spec: str | None) -> dict[str, str]:
 
 def _split_unit(field: str, value: str) -> tuple[str, float]:
     column, _, unit = value.partition(":")
+    unit = unit.replace("\u03bc", "\u00b5")  # Greek mu -> micro sign (UNITS["time"])
     quantity = CSV_FIELDS[field]
     if quantity in ("id", "deg"):
         if unit and not (quantity == "deg" and unit == "deg"):
@@ -476,11 +492,14 @@ def load_csv(
     unless a ``flight`` column is mapped).
 
     ``mapping`` sends schema fields to ``column[:unit]``. Required: ``time``, either ``x``/``y``
-    or ``lat``/``lon``, and exactly one battery signal (``power``, ``voltage`` or ``soc``).
-    Optional: ``z``, ``vx``/``vy``/``vz`` (otherwise differentiated from position), ``payload``
-    (otherwise 0), ``flight``, ``phase`` (names in ``PHASES`` or their indices),
-    ``airflow_speed`` (the airspeed, in a speed unit) and ``airflow_angle`` (degrees, the compass
-    direction the relative air comes from: :mod:`eahrl.telemetry.schema`).
+    or ``lat``/``lon``, and exactly one battery signal: ``power``, ``voltage``, ``soc``, or
+    ``voltage`` with ``current`` (A or mA), which makes the signal power = voltage x current,
+    row by row (a log with both measures the power that way; a power column beside them is
+    refused as ambiguous). Optional: ``z``, ``vx``/``vy``/``vz`` (otherwise differentiated
+    from position), ``payload`` (otherwise 0), ``flight``, ``phase`` (names in ``PHASES`` or
+    their indices), ``airflow_speed`` (the airspeed, in a speed unit) and ``airflow_angle``
+    (degrees, the compass direction the relative air comes from: :mod:`eahrl.telemetry.schema`).
+    Time units: s, ms, us (or µs), ns.
 
     ``optional`` maps fields to columns read only when a file's header has them (the schema
     CSV's airflow columns); a mapped field's column must be there.
@@ -495,10 +514,23 @@ def load_csv(
     else:
         raise TelemetryError(f"{path}: no such file or directory")
     signals = [k for k in SIGNAL_UNITS if k in mapping]
+    power_from_current = "current" in mapping
+    if power_from_current:
+        if "voltage" not in mapping:
+            raise TelemetryError(
+                "column mapping: field 'current' needs 'voltage' beside it (power = voltage x "
+                "current)"
+            )
+        if "power" in mapping:
+            raise TelemetryError(
+                "column mapping: give power, or voltage and current (power = voltage x current), "
+                "not both"
+            )
+        signals = ["power" if k == "voltage" else k for k in signals]
     if len(signals) != 1:
         raise TelemetryError(
-            "column mapping: give exactly one battery signal among power, voltage, soc "
-            f"(got {', '.join(signals) or 'none'})"
+            "column mapping: give exactly one battery signal among power, voltage, soc, "
+            f"voltage with current (got {', '.join(signals) or 'none'})"
         )
     if "time" not in mapping:
         raise TelemetryError("column mapping: the time field is required")
@@ -516,6 +548,10 @@ def load_csv(
     text_fields = [k for k in parsed if CSV_FIELDS[k] == "id"]
     signal_kind = signals[0]
     extra = {k: _split_unit(k, v) for k, v in (optional or {}).items() if k not in parsed}
+    # How to fix a unit error that check_flight_extent finds, in this mapping's own columns.
+    extent_hint = f" Set the units in the column mapping, e.g. time={parsed['time'][0]}:ms" + (
+        "" if geo else f", x={parsed['x'][0]}:cm"
+    )
     out: list[Flight] = []
     for file in files:
         table = read_table(
@@ -542,6 +578,8 @@ def load_csv(
         )
         for fid, rows in groups.items():
             part = {k: v[rows] for k, v in cols.items()}
+            if power_from_current:
+                part["power"] = part["voltage"] * part["current"]
             where = str(file)
             check_increasing(part["time"], where, lines=rows + 2)
             if geo:
@@ -555,6 +593,26 @@ def load_csv(
                 vel = np.stack([part["vx"], part["vy"], part.get("vz", np.zeros(len(rows)))], 1)
             else:
                 vel = _velocity_from_position(part["time"], pos, where, str(fid))
+            phase = None
+            if "phase" in part:
+                phase = _parse_phase(part["phase"], where, rows)
+            flight = Flight(
+                flight_id=str(fid),
+                time=part["time"],
+                position=pos,
+                velocity=vel,
+                payload_kg=part.get("payload", np.zeros(len(rows))),
+                signal=part[signal_kind],
+                signal_kind=signal_kind,
+                phase=phase,
+                source=where,
+                rows=Rows.of_file(where, rows + 2),
+                airflow_speed=part.get("airflow_speed"),
+                airflow_angle=part.get("airflow_angle"),
+            )
+            # Before the row bounds: a unit error in the time or the position shows first in
+            # the flight's extent, whose message names it.
+            check_flight_extent(flight, hint=extent_hint)
             check_physical(
                 where,
                 part["time"],
@@ -570,25 +628,7 @@ def load_csv(
                     if k in part
                 },
             )
-            phase = None
-            if "phase" in part:
-                phase = _parse_phase(part["phase"], where, rows)
-            out.append(
-                Flight(
-                    flight_id=str(fid),
-                    time=part["time"],
-                    position=pos,
-                    velocity=vel,
-                    payload_kg=part.get("payload", np.zeros(len(rows))),
-                    signal=part[signal_kind],
-                    signal_kind=signal_kind,
-                    phase=phase,
-                    source=where,
-                    rows=Rows.of_file(where, rows + 2),
-                    airflow_speed=part.get("airflow_speed"),
-                    airflow_angle=part.get("airflow_angle"),
-                )
-            )
+            out.append(flight)
     return out
 
 
@@ -653,11 +693,41 @@ def write_csv(flights: list[Flight], path: str | Path) -> None:
                 writer.writerow([f"{v:.6g}" for v in row] + [PHASES[int(ph)], f.flight_id])
 
 
-FORMATS = ("m100", "crazyflie", "csv", "sim")
+FORMATS = ("m100", "crazyflie", "csv", "sim", "ulog")
+
+
+def ulog_payload(mapping: str | None) -> float:
+    """The payload (kg) of ``--format ulog`` flights from its mapping, ``payload=MASS[:unit]``
+    (a constant: a PX4 log does not record what the vehicle carries; unit kg or g, default kg);
+    0 without one."""
+    parsed = parse_mapping(mapping)
+    other = sorted(set(parsed) - {"payload"})
+    if other:
+        raise TelemetryError(
+            f"--format ulog takes only payload=MASS[:kg|g] in --columns (got {', '.join(other)}):"
+            " the other fields come from the log's topics"
+        )
+    if "payload" not in parsed:
+        return 0.0
+    mass, factor = _split_unit("payload", parsed["payload"])
+    try:
+        value = float(mass) * factor
+    except ValueError:
+        value = float("nan")
+    lo, hi = PLAUSIBLE["payload"]
+    if not lo <= value <= hi:  # also refuses nan
+        raise TelemetryError(
+            f"--columns payload={parsed['payload']}: for --format ulog the payload is a mass "
+            f"(e.g. payload=0.5:kg or payload=500:g), from {lo:g} to {hi:g} kg"
+        )
+    return value
 
 
 def load(path: str | Path, fmt: str, mapping: str | None = None) -> list[Flight]:
-    """Dispatch on ``fmt`` (one of :data:`FORMATS`); ``mapping`` is for ``csv`` only."""
+    """Dispatch on ``fmt`` (one of :data:`FORMATS`); ``mapping`` is for ``csv`` (the column
+    mapping) and ``ulog`` (the payload, :func:`ulog_payload`) only."""
+    if fmt == "ulog":
+        return load_ulog(path, payload_kg=ulog_payload(mapping))
     if fmt == "m100":
         return load_m100(path)
     if fmt == "crazyflie":
@@ -684,7 +754,8 @@ def _header(path: Path) -> set[str]:
 
 def detect_format(path: str | Path) -> str:
     """Guess the format (for commands without --format): of a directory from its file names, of
-    a single file from its name or, failing that, its header. Anything else is ``sim``."""
+    a single file from its name (``.ulg``: ``ulog``) or, failing that, its header. Anything else
+    is ``sim``."""
     path = Path(path)
     if path.is_dir():
         if any((path / f"telemetry_{n}.csv").exists() for n, _ in M100_PHASE_FILES):
@@ -692,7 +763,11 @@ def detect_format(path: str | Path) -> str:
         if (list(path.glob("flight_*_real.csv")) or list(path.glob("flights/flight_*_real.csv"))
                 or (path / CRAZYFLIE_ARCHIVE).is_file()):
             return "crazyflie"
+        if any(path.glob(f"*{ULOG_SUFFIX}")):
+            return "ulog"
     elif path.is_file():
+        if path.suffix.lower() == ULOG_SUFFIX:
+            return "ulog"
         if path.name.endswith((".tar.xz", ".tar.gz", ".tar")):
             return "crazyflie"
         if m100_phase_of(path):

@@ -35,8 +35,24 @@ position where the source logs none). Acceleration is the change of the mean vel
 second of the log to the next (the models' 1 s step; a per-row derivative of a differentiated
 position would be dominated by sampling noise: up to 10^4 m/s^2 on the Crazyflie rows); the row
 named is the first row of the later second. The IMU acceleration is the magnitude of a logged
-accelerometer reading where a source has one (the M100's ``acceleration_x/y/z``). No source
-logs current, so there is no bound on it.
+accelerometer reading where a source has one (the M100's ``acceleration_x/y/z``). A battery
+current (a CSV ``current`` column, a PX4 log's ``battery_status``) is read only to make power as
+voltage x current, and that power is what is bounded.
+
+Each whole flight is checked as well (:func:`check_flight_extent`), for the two symptoms of a
+time or length unit that does not fit the numbers (milliseconds read as seconds make a 20-minute
+flight last 333 hours; centimetres read as metres make it fly a hundred times as far):
+
+=================  ====================  =================================================
+quantity           bounds                shipped data
+=================  ====================  =================================================
+duration           at most 24 h          M100 99 .. 335 s; Crazyflie 17 .. 132 s
+mean speed         at most 100 m/s       M100 6.3; Crazyflie 1.1 m/s
+=================  ====================  =================================================
+
+The mean speed is the length of the path (the sum of the distances between consecutive
+positions) over the duration, so it checks the positions and the timestamps together even where
+the velocity is measured; no battery-powered multirotor averages 100 m/s.
 
 The airflow (optional: ``airflow_speed`` and ``airflow_angle`` of a :class:`Flight`, None where
 a source has none) is what an on-board anemometer measures: the air flowing past the vehicle.
@@ -94,6 +110,12 @@ BOUND_UNITS: dict[str, str] = {
 
 #: Time base (s) of the acceleration bound: the change of the mean velocity between seconds.
 ACCELERATION_BASE_S = 1.0
+
+#: Longest flight (s) a log may hold (module docstring): a battery lasts well under an hour, so a
+#: longer span means timestamps in a finer unit than the one given.
+MAX_FLIGHT_DURATION_S = 86_400.0
+#: Highest mean speed (m/s) along a flight's path (module docstring).
+MAX_MEAN_SPEED_MPS = 100.0
 
 PHASES = ("unknown", "takeoff", "cruise", "landing")
 
@@ -374,6 +396,32 @@ def check_physical(
         note=" (change of the mean velocity from the previous second"
         + (f"; {derived})" if derived else ")"),
     )
+
+
+def check_flight_extent(flight: Flight, hint: str = "") -> None:
+    """Refuse a whole flight that lasts more than :data:`MAX_FLIGHT_DURATION_S` or averages
+    more than :data:`MAX_MEAN_SPEED_MPS` along its path (module docstring), in one line that
+    names the file, the flight and the likely cause: a jump in the timestamps where one gap
+    spans half the flight (:func:`jump`, naming its rows), else a unit that does not fit, with
+    ``hint`` (appended) saying how to give the right unit in this source."""
+    where = flight.source or flight.flight_id
+    duration = float(flight.time[-1] - flight.time[0])
+    if duration > MAX_FLIGHT_DURATION_S:
+        cause = jump(flight)
+        raise TelemetryError(
+            f"{where}: flight {flight.flight_id} lasts {duration / 3600:.1f} h, more than "
+            f"{MAX_FLIGHT_DURATION_S / 3600:g} h: "
+            + (cause or "are the timestamps in a finer unit (ms, µs or ns) than the one given?"
+               + hint)
+        )
+    length = float(np.sum(np.linalg.norm(np.diff(flight.position, axis=0), axis=1)))
+    if length / duration > MAX_MEAN_SPEED_MPS:
+        raise TelemetryError(
+            f"{where}: flight {flight.flight_id} averages {length / duration:.3g} m/s along its "
+            f"path ({length:.3g} m in {duration:.3g} s), more than {MAX_MEAN_SPEED_MPS:g} m/s: "
+            "is the position in a finer unit (cm, mm) or the time in a coarser one (s for ms) "
+            f"than the one given?{hint}"
+        )
 
 
 def _check_step(dt: float) -> None:
