@@ -42,7 +42,16 @@ def mission_key(seed) -> tuple[jax.Array, jax.Array]:
     return step_key, reset_key
 
 
-def reset(key: jax.Array, params: EnvParams):
+def reset(key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
+    """A new mission of the scenario ``params``, drawn from ``key`` (vmap it for many).
+
+    The start (a random corner, or the scenario's fixed point), which is also the station; the
+    obstacles and survivors; the charge, uniform in the scenario's range of the battery; the
+    wind, when the scenario has one. The drone is at rest on the station, facing the middle
+    of the area, its goal the nearest survivor. Returns ``(obs, state)``: the flat
+    observation (:func:`eahrl.sim.observations.flat_observation`) and the
+    :class:`EnvState` at step 0.
+    """
     k_start, k_layout, k_charge = jax.random.split(key, 3)
     start = mission.sample_start(k_start, params)
     targets, target_mask, obstacles, obstacle_mask, layout_ok = mission.sample_layout(
@@ -390,7 +399,8 @@ def _step_info(new_state: EnvState, flight: _Flight, out: _Outcome, frozen, para
     }
 
 
-def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
+def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams
+         ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict[str, jax.Array]]:
     """One control step of one mission (vmap it for many).
 
     Args:
