@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-learning coverage bench docs clean
+.PHONY: demo test test-learning coverage bench docs test-lowest-pins clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -45,6 +45,11 @@ $(DOCS_STAMP): $(STAMP)
 
 docs: $(DOCS_STAMP)
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir site
+
+# The lowest versions pyproject.toml allows, in a fresh venv under /tmp (downloads packages;
+# not part of `make test`).
+test-lowest-pins:
+	bash .ci/lowest_pins.sh
 
 clean:
 	rm -rf $(VENV) demo_out site
