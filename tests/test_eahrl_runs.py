@@ -1,4 +1,4 @@
-"""An ``eahrl`` run directory round-trips: the agent ``load_agent`` rebuilds from it scores the
+"""An ``eahrl`` run directory round-trips: the agent ``load_run_policy`` rebuilds from it scores the
 same missions exactly as the run's own final evaluation (slow: ``pytest -m slow``); an
 interrupted hierarchical run resumes to the same summary (in CI)."""
 
@@ -10,7 +10,7 @@ import pytest
 
 from eahrl.agents.eahrl.config import EAHRLConfig
 from eahrl.agents.eahrl.trainer import HierarchicalTrainer
-from eahrl.agents.loading import load_agent
+from eahrl.agents.loading import load_run_policy
 from eahrl.evaluation import evaluate
 from eahrl.rl.driver import LoopConfig, RunSpec, run_training
 from eahrl.rl.sac import SACConfig
@@ -34,7 +34,7 @@ def test_run_directory_round_trips_through_load_agent(tmp_path):
     final = summary["per_seed"]["0"]["final"]
     rows = (tmp_path / "metrics.csv").read_text().splitlines()
     assert len(rows) == 3 and "charts/switch_episode" in rows[0]
-    policy, info = load_agent(tmp_path)
+    policy, info = load_run_policy(tmp_path)
     assert info["algo"] == "eahrl"
     again = evaluate(policy, SHORT, episodes=3, seed=0)
     for key in ("success_rate", "collision_rate", "depletion_rate", "avg_reward",

@@ -127,7 +127,7 @@ def test_export_round_trip_same_actions(smoke, tmp_path, algo):
     """The shipped format (actor parameters only) flies exactly as the training checkpoint."""
     import jax
 
-    from eahrl.agents.loading import export_agent, load_agent, load_pretrained
+    from eahrl.agents.loading import export_agent, load_pretrained, load_run_policy
     from eahrl.evaluation import mission_keys
     from eahrl.rollout import rollout
     from eahrl.sim.scenarios import load_scenario
@@ -136,7 +136,7 @@ def test_export_round_trip_same_actions(smoke, tmp_path, algo):
     folder = export_agent(source, f"t_{algo}", agents_dir=tmp_path)
     assert sorted(p.name for p in folder.iterdir()) == ["config.json", "params.msgpack"]
     assert (folder / "params.msgpack").stat().st_size < 5_000_000  # no replay buffer
-    before, _ = load_agent(source)
+    before, _ = load_run_policy(source)
     after, config = load_pretrained(folder)
     assert config["algo"] == algo and config["source"]["seed"] == 0
     params = load_scenario("E2").to_params()

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from eahrl import sim
 from eahrl.energy import electrical_power
-from eahrl.sim.observations import RAY_OFFSETS
+from eahrl.sim.observations import ray_offsets
 
 lidar_jit = jax.jit(sim.lidar)
 
@@ -61,14 +61,14 @@ def test_lidar_equals_analytic_ray_circle_distance(params, position, heading, ob
     state = constructed_state(p, position=position, heading=heading, obstacles=obstacles)
     got = np.asarray(lidar_jit(state, p))
     origin = np.array(position, np.float64)
-    for ray, offset in enumerate(np.asarray(RAY_OFFSETS)):
+    for ray, offset in enumerate(np.asarray(ray_offsets())):
         want = reference_ray_distance(origin, heading + offset, np.array(obstacles).reshape(-1, 2),
                                       7.0, 50.0, box=400.0 if sees_boundary else None)
         assert got[ray] == pytest.approx(min(want, 50.0), abs=2e-3)
 
 
 def test_lidar_rays_span_pi_with_seven_rays():
-    offsets = np.asarray(RAY_OFFSETS)
+    offsets = np.asarray(ray_offsets())
     assert offsets.shape == (7,)
     assert offsets[-1] - offsets[0] == pytest.approx(np.pi)
     assert np.diff(offsets) == pytest.approx(np.full(6, np.pi / 6))

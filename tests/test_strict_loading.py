@@ -107,12 +107,12 @@ def test_a_hac_run_config_without_its_scenario_is_refused_naming_the_file(tmp_pa
     del config["build"]["scenario"]
     (run / "config.json").write_text(json.dumps(config))
     with pytest.raises(ValueError) as exc:  # refused before its (absent) checkpoint is read
-        loading.load_agent(run)
+        loading.load_run_policy(run)
     assert _one_line(exc) == f"{run / 'config.json'}: lacks scenario"
     config["build"] = "x"
     (run / "config.json").write_text(json.dumps(config))
     with pytest.raises(ValueError) as exc:
-        loading.load_agent(run)
+        loading.load_run_policy(run)
     assert _one_line(exc) == f'{run / "config.json"}: build: expected an object, got "x"'
 
 

@@ -1,6 +1,6 @@
 """Any trained agent as a :class:`~eahrl.policies.Policy`: from a run directory, or shipped.
 
-    policy, info = load_agent(Path("runs/sac"))          # sac, sac_her, eahrl or hac run
+    policy, info = load_run_policy(Path("runs/sac"))          # sac, sac_her, eahrl or hac run
     export_agent(Path("runs/eahrl"), "my_agent")         # -> data/agents/my_agent/
     policy, info = load_pretrained("eahrl")              # a shipped agent, no network
 
@@ -166,7 +166,7 @@ def _taken_at(trainer, state, meta: dict, seed_index: int, seed) -> dict:
     return where
 
 
-def load_agent(run_dir: Path, seed_index: int = 0) -> tuple[Policy, dict]:
+def load_run_policy(run_dir: Path, seed_index: int = 0) -> tuple[Policy, dict]:
     """The trained agent of a run directory (``eahrl train --out``; latest checkpoint, seed
     ``seed_index``) as a deterministic Policy, and ``{"algo", "source"}``."""
     algo, _, trainer, parts, _ = _restore_parts(Path(run_dir), seed_index)

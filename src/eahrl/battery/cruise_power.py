@@ -78,7 +78,11 @@ class CruisePower:
 
 def _cell(grid, x):
     """Index of the grid cell holding ``x`` and the position within it, both clamped."""
-    i = jnp.clip(jnp.searchsorted(grid, x, side="right") - 1, 0, grid.shape[0] - 2)
+    # The grid points at or below x, counted (searchsorted side="right" but for the sign of
+    # a zero, which the clamp hides): no loop and no total-order compare, so the ONNX export
+    # can trace it.
+    below = jnp.sum(grid <= jnp.asarray(x)[..., None], axis=-1)
+    i = jnp.clip(below - 1, 0, grid.shape[0] - 2)
     t = jnp.clip((x - grid[i]) / (grid[i + 1] - grid[i]), 0.0, 1.0)
     return i, t
 

@@ -116,10 +116,22 @@ def register(app: typer.Typer) -> None:
             "--fly-with", help="FIELD=VALUE: a flight setting other than the one trained with, "
                                f"recorded in config.json ({flight_settings_text()}; "
                                "repeatable).")] = None,
+        format_: Annotated[str, typer.Option(
+            "--format", help="agent: an agent folder that --pretrained loads; onnx: ONNX "
+                             "graphs of the whole decision and a runner that needs only NumPy "
+                             "and onnxruntime (docs/deploy.md).")] = "agent",
+        scenario: Annotated[str, typer.Option(
+            help="With --format onnx: the scenario the graphs are made for (a preset or a "
+                 ".toml); its pack, airframe and area become constants of the graphs.")]
+        = "train",
+        out: Annotated[Path | None, typer.Option(
+            help="With --format onnx: the folder to write (default: NAME-onnx, or the "
+                 "agent's name with -onnx, here).")] = None,
     ) -> None:
         """Write the acting part of a trained agent (actor parameters and config, no replay
         buffer) so that `--pretrained NAME` loads it with no training run around; or write an
-        exported agent again (--pretrained) with other flight settings (--fly-with)."""
+        exported agent again (--pretrained) with other flight settings (--fly-with); or, with
+        --format onnx, write it as ONNX graphs for onnxruntime."""
         import os
 
         from eahrl.agents.loading import export_agent as export
@@ -129,6 +141,15 @@ def register(app: typer.Typer) -> None:
 
         if (checkpoint is None) == (pretrained is None):
             raise ValueError("give --checkpoint or --pretrained (one of them)")
+        if format_ not in ("agent", "onnx"):
+            raise ValueError(f"--format: expected agent or onnx, got {format_!r}")
+        if format_ == "onnx":
+            _export_onnx(checkpoint or pretrained, name, scenario, out, tuple(fly_with or ()))
+            return
+        if out is not None or scenario != "train":
+            raise ValueError("--out and --scenario apply to --format onnx")
+        if name is None:
+            raise ValueError("--name: required (the name to load the agent by)")
         if agents_dir is not None:  # checked before the run is read (created when written)
             check_dir_creatable(agents_dir, "--agents-dir")
         elif not into_package:
@@ -144,6 +165,26 @@ def register(app: typer.Typer) -> None:
                                 into_package=into_package, fly_with=settings)
         size = sum(p.stat().st_size for p in folder.iterdir())
         typer.echo(f"wrote {folder} ({size / 1024:.0f} KiB)")
+
+
+def _export_onnx(source, name: str | None, scenario: str, out: Path | None,
+                 fly_with: tuple[str, ...]) -> None:
+    from eahrl.agents.deployed import load_agent
+    from eahrl.agents.onnx_export import export_onnx
+    from eahrl.cli.paths import check_dir_creatable
+    from eahrl.rl.checkpoint import quiet_absl
+
+    with quiet_absl():
+        agent = load_agent(source, scenario=scenario, fly_with=fly_with)
+    out = out if out is not None else Path(f"{name or agent.name}-onnx")
+    check_dir_creatable(out, "--out")
+    if out.is_dir() and any(out.iterdir()) and not (out / "agent.json").is_file():
+        raise ValueError(f"--out {out}: a folder that is not an ONNX export; give another "
+                         "(an export there is replaced whole)")
+    typer.echo(f"converting {agent.name} for {scenario} (about a minute)", err=True)
+    folder = export_onnx(agent, out, scenario_name=scenario)
+    size = sum(p.stat().st_size for p in folder.iterdir())
+    typer.echo(f"wrote {folder} ({size / 1024:.0f} KiB)")
 
 
 def _dry_run(budget: str, out: Path, seeds: int | None, ablations: bool, backend: str,

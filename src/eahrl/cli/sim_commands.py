@@ -79,11 +79,11 @@ def _agent(policy_name: str, checkpoint: Path | None, pretrained: str | None,
     if fly_with and pretrained is None:
         raise ValueError("--fly-with: only with --pretrained")
     if checkpoint is not None:
-        from eahrl.agents.loading import load_agent
+        from eahrl.agents.loading import load_run_policy
         from eahrl.rl.checkpoint import quiet_absl
 
         with quiet_absl():  # a damaged checkpoint gets our one line, not orbax's log lines
-            return load_agent(checkpoint)[0]
+            return load_run_policy(checkpoint)[0]
     if pretrained is not None:
         from eahrl.agents.loading import load_pretrained
 

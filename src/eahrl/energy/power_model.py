@@ -148,21 +148,26 @@ def check_coefficient(key: str, value) -> None:
         )
 
 
-def _thrust(params: PowerParams, speed, mass, accel, turn_rate):
+# ``xp``: the array module, jnp by default. Scenario validation passes NumPy: it runs on the
+# host when a scenario is made, and must not start JAX's backend (a process whose backend runs
+# cannot fork workers safely, as Gymnasium's async vector env does).
+
+
+def _thrust(params: PowerParams, speed, mass, accel, turn_rate, xp=jnp):
     drag = 0.5 * params.air_density * params.flat_plate_area_m2 * speed**2
     weight = mass * GRAVITY
-    thrust = jnp.sqrt(weight**2 + (drag + mass * accel) ** 2 + (mass * speed * turn_rate) ** 2)
+    thrust = xp.sqrt(weight**2 + (drag + mass * accel) ** 2 + (mass * speed * turn_rate) ** 2)
     return thrust, drag
 
 
-def mechanical_power(params: PowerParams, speed, mass, accel=0.0, turn_rate=0.0):
+def mechanical_power(params: PowerParams, speed, mass, accel=0.0, turn_rate=0.0, xp=jnp):
     """Shaft power of all rotors together (W)."""
-    thrust, drag = _thrust(params, speed, mass, accel, turn_rate)
+    thrust, drag = _thrust(params, speed, mass, accel, turn_rate, xp)
     v_h2 = thrust / (2.0 * params.air_density * params.disk_area_m2)
     v2 = speed**2
     # sqrt(v^4/4 + v_h^4) - v^2/2 written to stay accurate when v >> v_h.
-    v_i2 = v_h2**2 / (jnp.sqrt(v2**2 / 4.0 + v_h2**2) + v2 / 2.0)
-    induced = params.kappa_induced * thrust * jnp.sqrt(v_i2)
+    v_i2 = v_h2**2 / (xp.sqrt(v2**2 / 4.0 + v_h2**2) + v2 / 2.0)
+    induced = params.kappa_induced * thrust * xp.sqrt(v_i2)
     profile = params.c_profile * thrust**1.5 * (1.0 + 3.0 * v2 / params.tip_speed_mps**2)
     parasitic = drag * speed
     return induced + profile + parasitic
@@ -174,13 +179,13 @@ def electrical_power(params: PowerParams, speed, mass, accel=0.0, turn_rate=0.0)
     return params.avionics_w + mech / params.efficiency
 
 
-def motor_load(params: PowerParams, speed, mass, accel=0.0, turn_rate=0.0):
+def motor_load(params: PowerParams, speed, mass, accel=0.0, turn_rate=0.0, xp=jnp):
     """Per-motor electrical power (W) and shaft torque (N m) needed for this flight condition."""
-    mech = mechanical_power(params, speed, mass, accel, turn_rate)
-    thrust, _ = _thrust(params, speed, mass, accel, turn_rate)
+    mech = mechanical_power(params, speed, mass, accel, turn_rate, xp)
+    thrust, _ = _thrust(params, speed, mass, accel, turn_rate, xp)
     per_rotor_thrust = thrust / params.n_rotors
-    rotor_area = jnp.pi * params.rotor_radius_m**2
-    omega = jnp.sqrt(
+    rotor_area = xp.pi * params.rotor_radius_m**2
+    omega = xp.sqrt(
         per_rotor_thrust
         / (params.thrust_coefficient * params.air_density * rotor_area * params.rotor_radius_m**2)
     )
@@ -188,12 +193,12 @@ def motor_load(params: PowerParams, speed, mass, accel=0.0, turn_rate=0.0):
     return per_motor_mech / params.efficiency, per_motor_mech / omega
 
 
-def within_motor_limits(params: PowerParams, speed, mass, accel=0.0, turn_rate=0.0):
-    power, torque = motor_load(params, speed, mass, accel, turn_rate)
+def within_motor_limits(params: PowerParams, speed, mass, accel=0.0, turn_rate=0.0, xp=jnp):
+    power, torque = motor_load(params, speed, mass, accel, turn_rate, xp)
     return (power <= params.motor_max_power_w) & (torque <= params.motor_max_torque_nm)
 
 
-def max_feasible_speed(params: PowerParams, mass, speed_cap, iterations: int = 24):
+def max_feasible_speed(params: PowerParams, mass, speed_cap, iterations: int = 24, xp=jnp):
     """Largest steady level-flight speed in [0, speed_cap] the motors can deliver at this mass.
 
     Power grows monotonically with speed past the minimum-power speed, so bisection on the
@@ -204,10 +209,16 @@ def max_feasible_speed(params: PowerParams, mass, speed_cap, iterations: int = 2
     def body(_, bounds):
         lo, hi = bounds
         mid = 0.5 * (lo + hi)
-        ok = within_motor_limits(params, mid, mass)
-        return jnp.where(ok, mid, lo), jnp.where(ok, hi, mid)
+        ok = within_motor_limits(params, mid, mass, xp=xp)
+        return xp.where(ok, mid, lo), xp.where(ok, hi, mid)
 
-    cap_ok = within_motor_limits(params, speed_cap, mass)
+    cap_ok = within_motor_limits(params, speed_cap, mass, xp=xp)
     cap = speed_cap * 1.0
-    lo, _ = jax.lax.fori_loop(0, iterations, body, (jnp.zeros_like(cap), cap))
-    return jnp.where(cap_ok, speed_cap, lo)
+    bounds = (xp.zeros_like(cap), cap)
+    if xp is jnp:
+        lo, _ = jax.lax.fori_loop(0, iterations, body, bounds)
+    else:
+        for i in range(iterations):
+            bounds = body(i, bounds)
+        lo = bounds[0]
+    return xp.where(cap_ok, speed_cap, lo)

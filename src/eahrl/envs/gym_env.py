@@ -37,6 +37,7 @@ from __future__ import annotations
 import copy
 import functools
 import inspect
+import os
 import pickle
 
 import gymnasium as gym
@@ -52,6 +53,7 @@ from eahrl.sim.batch import where_lanes
 from eahrl.sim.core import SEED_LIMIT
 from eahrl.sim.goal_task import HUNDRED_M, REACH_TOLERANCE_M, GoalReward
 from eahrl.sim.observations import LLC_CORE, current_goal, llc_core
+from eahrl.sim.onboard import ONBOARD_SIZE, onboard_vector
 from eahrl.sim.scenarios import Scenario, load_scenario
 
 # The ids eahrl.envs registers these under (spelt out here: that package must not import this
@@ -61,34 +63,46 @@ ENV_ID = "eahrl/SarDelivery-v0"
 GOAL_ENV_ID = "eahrl/SarDeliveryGoal-v0"
 
 
-def _spaces(params):
+def _spaces(onboard: bool = False):
     # Every feature is scaled to O(1) (see sim/observations.py); 4 is a loose, honest bound.
     obs = spaces.Box(-4.0, 4.0, (sim.FLAT_FEATURES,), np.float32)
     goal = spaces.Box(-0.5, 1.5, (2,), np.float32)
-    return spaces.Dict({"observation": obs, "achieved_goal": goal, "desired_goal": goal})
+    entries = {"observation": obs, "achieved_goal": goal, "desired_goal": goal}
+    if onboard:  # raw units (m, Wh, rad, ...): for trained agents, not for learning from
+        entries["onboard"] = spaces.Box(-ONBOARD_BOUND, ONBOARD_BOUND, (ONBOARD_SIZE,),
+                                        np.float32)
+    return spaces.Dict(entries)
 
 
-def goal_dict(obs, state, params):
-    """The goal-conditioned observation of one (or, under vmap, many) states."""
-    return {
+ONBOARD_BOUND = 1e6
+"""The onboard entry's loose bound: metres, watt-hours and counts of any mission stay below."""
+
+
+def goal_dict(obs, state, params, onboard: bool = False):
+    """The goal-conditioned observation of one (or, under vmap, many) states; with
+    ``onboard``, also what the onboard computer knows (:mod:`eahrl.sim.onboard`)."""
+    out = {
         "observation": obs,
         "achieved_goal": (state.position / params.area_m).astype(jnp.float32),
         "desired_goal": (current_goal(state) / params.area_m).astype(jnp.float32),
     }
+    if onboard:
+        out["onboard"] = onboard_vector(state)
+    return out
 
 
 def _as_scenario(scenario: str | Scenario) -> Scenario:
     return scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
 
 
-def _reset_goal(key, params):
+def _reset_goal(key, params, onboard: bool = False):
     obs, state = sim.reset(key, params)
-    return goal_dict(obs, state, params), state
+    return goal_dict(obs, state, params, onboard), state
 
 
-def _step_goal(key, state, action, params):
+def _step_goal(key, state, action, params, onboard: bool = False):
     obs, state, reward, terminated, truncated, info = sim.step(key, state, action, params)
-    return goal_dict(obs, state, params), state, reward, terminated, truncated, info
+    return goal_dict(obs, state, params, onboard), state, reward, terminated, truncated, info
 
 
 def _to_numpy(tree):
@@ -164,7 +178,64 @@ class _Picklable:
         self.__dict__.update(kept)
 
 
-class SarDeliveryEnv(_Picklable, gym.Env):
+def _backend_started() -> bool:
+    from jax._src import xla_bridge  # no public API tells it; without it, assume not
+
+    return bool(getattr(xla_bridge, "backends_are_initialized", lambda: False)())
+
+
+_FORKED_AFTER_JAX = False  # set in a child forked from a process whose JAX backend ran
+
+
+def _note_fork() -> None:
+    global _FORKED_AFTER_JAX
+    _FORKED_AFTER_JAX = _backend_started()
+
+
+os.register_at_fork(after_in_child=_note_fork)
+
+FORKED_AFTER_JAX = (
+    "this process was forked from one whose JAX backend had started, and JAX deadlocks "
+    "there; make the async vector env with "
+    "vector_kwargs={'context': 'forkserver'} (or 'spawn')")
+
+
+class _LazyJax:
+    """Builds nothing with JAX until first used: the scenario's parameters and the compiled
+    programs are made at the first reset. Gymnasium's async vector env makes one env in the
+    parent process to read its spaces and then forks its workers; a process whose JAX backend
+    has started cannot fork safely (the child deadlocks), so that env must not start it."""
+
+    def __new__(cls, *args, **kwargs):
+        # Refused at once rather than left to hang at the first reset.
+        if _FORKED_AFTER_JAX:
+            raise RuntimeError(FORKED_AFTER_JAX)
+        return super().__new__(cls)
+
+    @functools.cached_property
+    def params(self) -> sim.EnvParams:
+        """The scenario's parameters (made on first use)."""
+        return self.scenario.to_params()
+
+
+class _LazyGoalPrograms(_LazyJax):
+    """:class:`_LazyJax` for the goal envs, whose programs hold the parameters."""
+
+    @functools.cached_property
+    def _programs(self):
+        return _goal_programs(self.scenario, self.reward)
+
+    @functools.cached_property
+    def params(self) -> sim.EnvParams:
+        """The scenario's parameters (made on first use)."""
+        return self._programs.params
+
+    @functools.cached_property
+    def _c(self):
+        return GoalReward32(self.params, self.reward)
+
+
+class SarDeliveryEnv(_LazyJax, _Picklable, gym.Env):
     """One search-and-rescue delivery mission per episode; the reward is the mission reward.
 
     Not a goal environment: the ``Dict`` observation names the current goal
@@ -174,6 +245,10 @@ class SarDeliveryEnv(_Picklable, gym.Env):
 
     ``step(action)`` takes an array of shape (2,) (speed and heading commands in [-1, 1]); a
     wrong shape or a NaN or infinite entry is refused with a one-line ``ValueError``.
+
+    ``onboard=True`` adds the entry ``onboard``: what the drone's onboard computer knows, in
+    raw units (:mod:`eahrl.sim.onboard`), which a trained agent acts on
+    (:func:`eahrl.load_agent`).
 
     Stepping after the end, as Gymnasium's own environments do it (CartPole): once a step has
     returned ``terminated = True`` (or ``truncated = True``), further steps until ``reset()``
@@ -185,16 +260,17 @@ class SarDeliveryEnv(_Picklable, gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, scenario: str | Scenario = "train", render_mode: str | None = None):
+    def __init__(self, scenario: str | Scenario = "train", render_mode: str | None = None,
+                 onboard: bool = False):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
         self.scenario = _as_scenario(scenario)
-        self.params = self.scenario.to_params()
         self.render_mode = render_mode
-        self.observation_space = _spaces(self.params)
+        self.onboard = bool(onboard)
+        self.observation_space = _spaces(self.onboard)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
-        self._reset = jax.jit(_reset_goal)
-        self._step = jax.jit(_step_goal)
+        self._reset = jax.jit(functools.partial(_reset_goal, onboard=self.onboard))
+        self._step = jax.jit(functools.partial(_step_goal, onboard=self.onboard))
         self._state = None
         self._key = None
         self._ended: tuple[bool, bool] | None = None  # (terminated, truncated) once it ended
@@ -245,18 +321,20 @@ class SarDeliveryEnv(_Picklable, gym.Env):
         return state_image(self._state, self.params)
 
 
-@jax.jit
-def _vector_step(keys, states, actions, reset_keys, params):
+@functools.partial(jax.jit, static_argnames="onboard")
+def _vector_step(keys, states, actions, reset_keys, params, onboard=False):
     obs, states, reward, terminated, truncated, info = jax.vmap(
-        _step_goal, in_axes=(0, 0, 0, None))(keys, states, actions, params)
+        functools.partial(_step_goal, onboard=onboard), in_axes=(0, 0, 0, None))(
+        keys, states, actions, params)
     done = terminated | truncated
-    fresh_obs, fresh_states = jax.vmap(_reset_goal, in_axes=(0, None))(reset_keys, params)
+    fresh_obs, fresh_states = jax.vmap(functools.partial(_reset_goal, onboard=onboard),
+                                       in_axes=(0, None))(reset_keys, params)
     next_states = where_lanes(done, fresh_states, states)
     next_obs = where_lanes(done, fresh_obs, obs)
     return next_obs, next_states, reward, terminated, truncated, info, obs, done
 
 
-class SarDeliveryVectorEnv(_Picklable, gym.vector.VectorEnv):
+class SarDeliveryVectorEnv(_LazyJax, _Picklable, gym.vector.VectorEnv):
     """N missions through the JAX core in one jitted, vmapped call, with same-step autoreset.
 
     ``step(actions)`` takes an array of shape (num_envs, 2); a wrong shape or a NaN or
@@ -275,18 +353,20 @@ class SarDeliveryVectorEnv(_Picklable, gym.vector.VectorEnv):
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
-    def __init__(self, num_envs: int, scenario: str | Scenario = "train"):
+    def __init__(self, num_envs: int, scenario: str | Scenario = "train",
+                 onboard: bool = False):
         if num_envs < 1:
             raise ValueError(f"num_envs: must be at least 1, got {num_envs}")
         self.num_envs = num_envs
         self.scenario = _as_scenario(scenario)
-        self.params = self.scenario.to_params()
-        self.single_observation_space = _spaces(self.params)
+        self.onboard = bool(onboard)
+        self.single_observation_space = _spaces(self.onboard)
         self.single_action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.observation_space = gym.vector.utils.batch_space(
             self.single_observation_space, num_envs)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
-        self._reset = jax.jit(jax.vmap(_reset_goal, in_axes=(0, None)))
+        self._reset = jax.jit(jax.vmap(functools.partial(_reset_goal, onboard=self.onboard),
+                                       in_axes=(0, None)))
         self._states = None
         self._key = None
 
@@ -309,7 +389,7 @@ class SarDeliveryVectorEnv(_Picklable, gym.vector.VectorEnv):
         self._key, k_step, k_reset = jax.random.split(self._key, 3)
         obs, self._states, reward, terminated, truncated, info, final_obs, done = _vector_step(
             jax.random.split(k_step, self.num_envs), self._states, actions,
-            jax.random.split(k_reset, self.num_envs), self.params)
+            jax.random.split(k_reset, self.num_envs), self.params, onboard=self.onboard)
         infos = _to_numpy(info)
         infos["final_obs"] = _to_numpy(final_obs)
         infos["_final_obs"] = np.asarray(done)
@@ -518,7 +598,7 @@ class GoalRewardMixin:
         return reward[()] if reward.ndim == 0 else reward
 
 
-class SarDeliveryGoalEnv(_Picklable, GoalRewardMixin, gym.Env):
+class SarDeliveryGoalEnv(_LazyGoalPrograms, _Picklable, GoalRewardMixin, gym.Env):
     """The goal task, one leg of a mission per episode (``eahrl/SarDeliveryGoal-v0``).
 
     ``reset(seed=s)`` starts mission ``s`` (:func:`eahrl.sim.mission_key`, as
@@ -562,9 +642,6 @@ class SarDeliveryGoalEnv(_Picklable, GoalRewardMixin, gym.Env):
         self.scenario = _as_scenario(scenario)
         self.reward = reward if reward is not None else GoalReward()
         goal_task.check_goal_reward(self.reward)
-        self._programs = _goal_programs(self.scenario, self.reward)
-        self.params = self._programs.params
-        self._c = GoalReward32(self.params, self.reward)
         self.render_mode = render_mode
         self.observation_space = _goal_spaces()
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
@@ -634,7 +711,8 @@ class SarDeliveryGoalEnv(_Picklable, GoalRewardMixin, gym.Env):
         return state_image(self._state, self.params)
 
 
-class SarDeliveryGoalVectorEnv(_Picklable, GoalRewardMixin, gym.vector.VectorEnv):
+class SarDeliveryGoalVectorEnv(_LazyGoalPrograms, _Picklable, GoalRewardMixin,
+                                gym.vector.VectorEnv):
     """N legs of the goal task (:class:`SarDeliveryGoalEnv`) in one jitted, vmapped call, with
     same-step autoreset.
 
@@ -657,9 +735,6 @@ class SarDeliveryGoalVectorEnv(_Picklable, GoalRewardMixin, gym.vector.VectorEnv
         self.scenario = _as_scenario(scenario)
         self.reward = reward if reward is not None else GoalReward()
         goal_task.check_goal_reward(self.reward)
-        self._programs = _goal_programs(self.scenario, self.reward)
-        self.params = self._programs.params
-        self._c = GoalReward32(self.params, self.reward)
         self.single_observation_space = _goal_spaces()
         self.single_action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.observation_space = gym.vector.utils.batch_space(

@@ -572,7 +572,7 @@ def mission_figures(out: Path, plan, log) -> list[str]:
     """Figs. 8-11 (8 onwards, one per test environment of the plan): one mission (seed
     TEST_SEED) of each test environment flown by the proposed agent of the first seed. Kept
     when present: flying needs a compilation."""
-    from eahrl.agents.loading import load_agent
+    from eahrl.agents.loading import load_run_policy
     from eahrl.viz.flight import fly_and_draw
 
     algo = plan.algos[0]  # the proposed method, first in the registry
@@ -582,7 +582,7 @@ def mission_figures(out: Path, plan, log) -> list[str]:
         path, meta = out / name, out / f"fig{number}_mission_{env}.json"
         if not (path.exists() and meta.exists()):
             if policy is None:
-                policy, _ = load_agent(run_dir(out, algo, plan.seeds[0]))
+                policy, _ = load_run_policy(run_dir(out, algo, plan.seeds[0]))
             result = fly_and_draw(env, TEST_SEED, algo, path, policy=policy)
             io.write_json(meta, io.json_safe(result))
             log(f"  {name}: {result['outcome']}")

@@ -130,10 +130,10 @@ def eval_unit(out: str, algo: str, seed: int | None, budget_name: str, envs: tup
 
         policy, source = get_policy("planner"), None
     else:
-        from eahrl.agents.loading import load_agent
+        from eahrl.agents.loading import load_run_policy
 
         source = run_dir(out, algo, seed)
-        policy, _ = load_agent(source)
+        policy, _ = load_run_policy(source)
     for env in todo:
         result = evaluate_named(policy, env, missions, seed=TEST_SEED)
         result.update(algo=algo, train_seed=seed, run_dir=None if source is None

@@ -43,7 +43,10 @@ def ray_box_distance(origin, direction, size):
     """Distance along a ray from inside the square [0, size]^2 to its boundary."""
     # a near-zero component keeps its sign: +1e-12 for a tiny negative one sent the ray to the
     # wrong wall, behind it (distance clipped to 0), e.g. heading -1e-24 (found by hypothesis)
-    safe = jnp.where(jnp.abs(direction) < 1e-12, jnp.copysign(1e-12, direction), direction)
+    # (a zero's sign does not matter: its exit is inf below; a comparison rather than copysign
+    # keeps the function exportable to ONNX, which has no bit casts)
+    safe = jnp.where(jnp.abs(direction) < 1e-12, jnp.where(direction < 0, -1e-12, 1e-12),
+                     direction)
     to_low = (0.0 - origin) / safe
     to_high = (size - origin) / safe
     exit_t = jnp.where(direction > 0, to_high, jnp.where(direction < 0, to_low, INF))

@@ -21,12 +21,12 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from eahrl.sim import geometry
 from eahrl.sim.types import LIDAR_FOV_RAD, MAX_TARGETS, N_LIDAR_RAYS, EnvParams, EnvState
 
-RAY_OFFSETS = jnp.linspace(-LIDAR_FOV_RAD / 2, LIDAR_FOV_RAD / 2, N_LIDAR_RAYS)
 CANDIDATE_FEATURES = 7  # distance, sin, cos, payload, served, is_station, valid
 HLC_GLOBAL_FEATURES = 5  # battery, total payload, vx, vy, vz
 LLC_FEATURES = 3 + 3 + N_LIDAR_RAYS + 2
@@ -38,9 +38,25 @@ N_CANDIDATES = MAX_TARGETS + 1
 FLAT_FEATURES = LLC_FEATURES + N_CANDIDATES * CANDIDATE_FEATURES + HLC_GLOBAL_FEATURES
 
 
+# Each lidar ray's angle to the heading (rad): jnp.linspace(-pi/2, pi/2, 7) in float32, bit
+# for bit (its last bits are not symmetric: -0.5235987 against 0.52359885, which every result
+# so far was flown with). Written out in NumPy because importing the simulator must not start
+# JAX's backend: a worker forked from a process whose backend runs deadlocks (see
+# eahrl.envs.gym_env), and a NumPy linspace rounds two of the rays otherwise.
+_RAY_OFFSETS = np.array([-1.5707964, -1.0471976, -0.5235987, 0.0, 0.52359885, 1.0471976,
+                         1.5707964], dtype=np.float32)
+assert _RAY_OFFSETS.shape == (N_LIDAR_RAYS,) and abs(_RAY_OFFSETS[-1] - LIDAR_FOV_RAD / 2) < 1e-6
+
+
+def ray_offsets() -> jax.Array:
+    """[N_LIDAR_RAYS] rad: each lidar ray's angle to the heading, as a JAX array (a constant
+    under jit, which a traced index can read)."""
+    return jnp.asarray(_RAY_OFFSETS)
+
+
 def lidar(state: EnvState, params: EnvParams) -> jax.Array:
     """Range (m) along each ray to the nearest obstacle (and the area edge), capped at range."""
-    angles = state.heading + RAY_OFFSETS
+    angles = state.heading + ray_offsets()
     directions = jnp.stack([jnp.cos(angles), jnp.sin(angles)], axis=-1)  # [R, 2]
     d = geometry.ray_circle_distance(
         state.position[None, None, :], directions[:, None, :],

@@ -22,6 +22,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import jax.numpy as jnp
+import numpy as np
 
 from eahrl.energy.power_model import PowerParams, within_motor_limits
 from eahrl.sim.mission import cell_capacity
@@ -334,7 +335,7 @@ def _check_lift(s: Scenario) -> None:
 
     power = default_power_params()
     mass = power.airframe_mass_kg + sum(s.payloads_g) / 1000.0
-    if not bool(within_motor_limits(power, 0.0, mass)):
+    if not bool(within_motor_limits(power, 0.0, mass, xp=np)):
         raise ScenarioError(
             f"payloads_g: a total of {sum(s.payloads_g):g} g is more than the motors can lift "
             f"(160 W, 0.8 N m per motor)")
@@ -386,7 +387,7 @@ def _check_wind(s: Scenario) -> None:
         return
     power = default_power_params()
     mass = power.airframe_mass_kg + sum(s.payloads_g) / 1000.0
-    cap = float(max_feasible_speed(power, mass, jnp.float32(60.0)))
+    cap = float(max_feasible_speed(power, mass, np.float32(60.0), xp=np))
     strongest = high + GUST_PEAK_STDS * s.gust_mps
     if strongest + WIND_HEADWAY_MPS > cap:
         raise ScenarioError(

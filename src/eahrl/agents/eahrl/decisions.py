@@ -179,15 +179,24 @@ class Decision:
 
 def decide(agents: Agents, hlc_actor, budget_actor, key, state: EnvState, params: EnvParams,
            cfg: EAHRLConfig, switched, margin_frac, explore, deterministic: bool) -> Decision:
-    """One HLC decision (uniform over the choosable candidates and ΔB when ``explore``)."""
-    k_k, k_b, k_rk, k_rb = jax.random.split(key, 4)
+    """One HLC decision (uniform over the choosable candidates and ΔB when ``explore``).
+
+    ``explore`` may be the Python ``False`` with ``deterministic``: then nothing random is
+    drawn (the key is not used), so the decision traces without a random primitive, as an
+    ONNX export needs (:mod:`eahrl.agents.onnx_export`); its values are the same."""
     view = hlc_view(state, params, cfg, margin_frac, agents.energy)
-    k_policy = agents.hlc.act(hlc_actor, view.obs, k_k, deterministic, view.mask)
-    k_random = jax.random.categorical(k_rk, jnp.where(view.mask, 0.0, -1e9))
-    k = jnp.where(explore, k_random, k_policy).astype(jnp.int32)
-    b_policy = agents.budget.act(budget_actor, budget_obs(view.obs, k), k_b, deterministic)
-    b_random = jax.random.uniform(k_rb, (1,), minval=-1.0, maxval=1.0)
-    b_action = jnp.where(explore, b_random, b_policy)
+    if explore is False and deterministic:
+        k = agents.hlc.act(hlc_actor, view.obs, key, True, view.mask).astype(jnp.int32)
+        b_action = agents.budget.act(budget_actor, budget_obs(view.obs, k), key, True)
+        b_policy = b_action
+    else:
+        k_k, k_b, k_rk, k_rb = jax.random.split(key, 4)
+        k_policy = agents.hlc.act(hlc_actor, view.obs, k_k, deterministic, view.mask)
+        k_random = jax.random.categorical(k_rk, jnp.where(view.mask, 0.0, -1e9))
+        k = jnp.where(explore, k_random, k_policy).astype(jnp.int32)
+        b_policy = agents.budget.act(budget_actor, budget_obs(view.obs, k), k_b, deterministic)
+        b_random = jax.random.uniform(k_rb, (1,), minval=-1.0, maxval=1.0)
+        b_action = jnp.where(explore, b_random, b_policy)
     battery = state.battery_wh
     # The predictor's budget: the leg with the margin, and never less than a full option of
     # efficient cruise (else a short leg, or the last metres of one, ends the option at once).

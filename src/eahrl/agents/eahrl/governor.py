@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from eahrl.energy.power_model import electrical_power
-from eahrl.sim.observations import RAY_OFFSETS, lidar
+from eahrl.sim.observations import lidar, ray_offsets
 from eahrl.sim.types import LIDAR_FOV_RAD, N_LIDAR_RAYS, EnvParams, EnvState
 
 RAY_SPACING_RAD = LIDAR_FOV_RAD / (N_LIDAR_RAYS - 1)
@@ -44,7 +44,7 @@ def best_range_speed(params: EnvParams, mass_kg) -> jax.Array:
 
 def free_range_along(ranges, turn_rad, params: EnvParams) -> jax.Array:
     """Free distance (m) along a path ``turn_rad`` off the heading, from the lidar's ranges."""
-    theta = RAY_OFFSETS - turn_rad  # each ray's angle to the path
+    theta = ray_offsets() - turn_rad  # each ray's angle to the path
     hit = ranges < params.lidar_range_m - 1e-3
     lateral = jnp.abs(ranges * jnp.sin(theta))
     corridor = params.obstacle_radius_m + params.safety_distance_m

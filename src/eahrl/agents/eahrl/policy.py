@@ -71,7 +71,7 @@ def _policy_fns(agents: Agents, cfg: EAHRLConfig):
     def init(weights, key, state, params):
         _, hlc_actor, budget_actor, switched, margin_frac = weights
         d = decide(agents, hlc_actor, budget_actor, key, state, params, cfg, switched,
-                   margin_frac, jnp.array(False), True)
+                   margin_frac, False, True)
         return PolicyState(option=fresh_option(d, state), decision=d,
                            prev_position=state.position, started=jnp.array(False),
                            decisions=jnp.int32(0), infeasible=jnp.int32(0))
@@ -86,7 +86,7 @@ def _policy_fns(agents: Agents, cfg: EAHRLConfig):
                          mission_done=False, horizon=cfg.horizon)
         renew = ~ps.started | (end != OptionEnd.RUNNING)
         d_new = decide(agents, hlc_actor, budget_actor, key, state, params, cfg, switched,
-                       margin_frac, jnp.array(False), True)
+                       margin_frac, False, True)
         if cfg.last_resort:  # turn for the station now, not when the option ends
             station_wh = station_leg_wh(state, params, cfg, agents.energy)
             renew |= (must_return(state, params, cfg, margin_frac, station_wh)

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from eahrl.sim.geometry import bearing_to
-from eahrl.sim.observations import RAY_OFFSETS, lidar
+from eahrl.sim.observations import lidar, ray_offsets
 from eahrl.sim.types import EnvParams, EnvState
 
 REST_SPEED_MPS = 0.5
@@ -41,12 +41,12 @@ def unstall(state: EnvState, params: EnvParams, goal_xy: jax.Array) -> jax.Array
     bearing, accelerate when already on it."""
     bearing = bearing_to(state.position, state.heading, goal_xy)
     free = lidar(state, params) >= jnp.minimum(FREE_AHEAD_M, params.lidar_range_m - 1e-3)
-    score = jnp.where(free, jnp.abs(RAY_OFFSETS - bearing), jnp.inf)
+    score = jnp.where(free, jnp.abs(ray_offsets() - bearing), jnp.inf)
     best = jnp.argmin(score)
-    turn_to = jnp.where(jnp.any(free), RAY_OFFSETS[best], jnp.sign(bearing) * jnp.pi)
+    turn_to = jnp.where(jnp.any(free), ray_offsets()[best], jnp.sign(bearing) * jnp.pi)
     max_turn = params.max_yaw_rate_rps * params.dt_s
     turn = jnp.clip(turn_to / max_turn, -1.0, 1.0)
-    go = jnp.any(free) & (jnp.abs(RAY_OFFSETS[best]) < ALIGNED_RAD)
+    go = jnp.any(free) & (jnp.abs(ray_offsets()[best]) < ALIGNED_RAD)
     return jnp.stack([jnp.where(go, 1.0, 0.0), turn]).astype(jnp.float32)
 
 

@@ -23,7 +23,8 @@ from eahrl.sim.types import MAX_TARGETS, EnvState
 
 N_SUBSETS = 2**MAX_TARGETS
 _BITS = (jnp.arange(N_SUBSETS)[:, None] >> jnp.arange(MAX_TARGETS)[None, :]) & 1 == 1
-_WITHOUT = jnp.arange(N_SUBSETS)[:, None] ^ (1 << jnp.arange(MAX_TARGETS))[None, :]
+_SLOT_BIT = 1 << jnp.arange(MAX_TARGETS)  # a constant: ONNX shifts no signed integers
+_WITHOUT = jnp.arange(N_SUBSETS)[:, None] ^ _SLOT_BIT[None, :]
 
 
 def energy_per_metre_wh(energy: CruisePower, speed_mps: float, payload_kg):
@@ -51,20 +52,23 @@ def energy_to_go_wh(state: EnvState, energy: CruisePower, speed_mps: float,
 
     # h[S, j]: least energy to serve the targets of S starting at node j; each sweep makes it
     # exact for one more target, so MAX_TARGETS sweeps give every subset.
-    def sweep(_, h):
+    def sweep(h):
         after = h[_WITHOUT, jnp.arange(MAX_TARGETS)[None, :]]  # [S, i]: h[S - {i}, i]
         legs = legs_wh + after[:, None, :]  # [S, j, i]
         best = jnp.min(jnp.where(_BITS[:, None, :], legs, jnp.inf), axis=-1)
         return jnp.where(jnp.arange(N_SUBSETS)[:, None] == 0, 0.0, best)
 
-    h = jax.lax.fori_loop(0, MAX_TARGETS, sweep, jnp.zeros((N_SUBSETS, MAX_TARGETS + 1)))
-    left = jnp.sum(jnp.where(open_, 1 << jnp.arange(MAX_TARGETS), 0))
+    # Unrolled rather than a fori_loop: the ONNX export (jax2onnx) batches no loop.
+    h = jnp.zeros((N_SUBSETS, MAX_TARGETS + 1))
+    for _ in range(MAX_TARGETS):
+        h = sweep(h)
+    left = jnp.sum(jnp.where(open_, _SLOT_BIT, 0))
     if wind is None:
         first = jnp.linalg.norm(nodes - state.position, axis=-1) * per_metre[left]  # [T + 1]
     else:
         first = energy.leg_energy_wh(state.position, nodes, aboard[left], speed_mps, None,
                                      wind, gust_std_mps)
-    targets = first[:MAX_TARGETS] + h[left ^ (1 << jnp.arange(MAX_TARGETS)),
+    targets = first[:MAX_TARGETS] + h[left ^ _SLOT_BIT,
                                       jnp.arange(MAX_TARGETS)]
     station = first[MAX_TARGETS] + h[left, MAX_TARGETS]
     return jnp.concatenate([jnp.where(open_, targets, 0.0), station[None]])
