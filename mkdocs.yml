@@ -34,6 +34,7 @@ nav:
   - The method: hrl.md
   - RL core: rl.md
   - Reproducing: reproduce.md
+  - Deploying an agent: deploy.md
   - Results:
       - The paper's protocol: results/paper/report.md
       - Ablations: results/ablations/ablations.md
@@ -41,7 +42,7 @@ nav:
       - api/index.md
       - eahrl.envs: api/envs.md
       - eahrl.sim: api/sim.md
-      - eahrl.agents.loading: api/agents.md
+      - eahrl.agents: api/agents.md
       - eahrl.energy: api/energy.md
       - eahrl.battery: api/battery.md
       - eahrl.planner: api/planner.md

@@ -29,6 +29,7 @@ onnxruntime has no boolean ``Where``.
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 import jax
@@ -81,6 +82,8 @@ def _to_onnx(fn, examples, input_names, name: str) -> bytes:
     from jax2onnx import to_onnx
 
     closed = jax.make_jaxpr(fn)(*examples)
+    # The serialiser notes each scalar it leaves untyped (the graph runs the same); not news.
+    logging.getLogger("onnx_ir").setLevel(logging.ERROR)
     model = to_onnx(lambda *a: tuple(_replay(closed.jaxpr, closed.consts, *a)),
                     [jax.ShapeDtypeStruct(np.shape(x), jnp.asarray(x).dtype) for x in examples],
                     model_name=name, opset=OPSET, input_names=input_names)
