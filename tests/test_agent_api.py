@@ -287,3 +287,21 @@ def test_importing_and_making_envs_starts_no_backend():
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
+
+
+def test_a_training_run_acts_from_observations(finished_tiny_run):
+    """A run directory (`eahrl train --out`) loads as an agent too; its actions are the
+    run's policy on the same state."""
+    agent = eahrl.load_agent(finished_tiny_run, scenario="E1")
+    env = gym.make("eahrl/SarDelivery-v0", scenario="E1", onboard=True)
+    obs, _ = env.reset(seed=2)
+    agent.reset()
+    action = agent.act(obs)
+    assert action.shape == (2,) and np.all(np.abs(action) <= 1.0)
+    policy = agent.policy
+    state = env.unwrapped.state
+    ps = jax.jit(policy.init)(jax.random.PRNGKey(0), state, agent.params)
+    expected, _ = jax.jit(policy.act)(jax.random.PRNGKey(0), ps, state, agent.params)
+    np.testing.assert_allclose(action, np.asarray(expected), atol=1e-6)
+    with pytest.raises(ValueError, match="fly_with"):
+        eahrl.load_agent(finished_tiny_run, fly_with=("governor=true",))
