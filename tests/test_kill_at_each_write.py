@@ -51,10 +51,10 @@ def programs_once(trainer):
     built = {}
     real = driver.compile_seed_programs
 
-    def once(trainer_, keys, programs=None):
+    def once(trainer_, keys, programs=None, *layout):
         assert trainer_ is trainer
         if "programs" not in built:
-            built["programs"] = real(trainer_, keys, programs)
+            built["programs"] = real(trainer_, keys, programs, *layout)
         return built["programs"]
 
     return once

@@ -16,6 +16,7 @@ from eahrl.rl.driver import LoopConfig, RunSpec, run_training
 from eahrl.rl.loop import SingleLevelConfig, make_train
 from eahrl.rl.programs import compile_seed_programs
 from eahrl.rl.sac import SACConfig
+from eahrl.rl.seed_axis import over_seeds
 from eahrl.rl.toy_tasks import pendulum_task
 
 SMALL = SACConfig(hidden=(16, 16), buffer_size=2000, batch_size=16, learning_starts=50)
@@ -29,13 +30,13 @@ def small_loop():
     return trainer, jax.jit(lambda k: trainer.train(k, 2))
 
 
-# the learning tier's: the two-seed program is vmapped whole training, with both branches of
-# every skip compiled, one of the largest compilations of the suite
+# the learning tier's: the two-seed program is vmapped whole training, one of the largest
+# compilations of the suite; vmapped as the driver's program is (eahrl.rl.seed_axis)
 @pytest.mark.learning
 def test_two_vmapped_seeds_match_two_single_seed_runs(small_loop):
     trainer, single = small_loop
     keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)])
-    both = jax.jit(jax.vmap(lambda k: trainer.train(k, 2)))(keys)
+    both = jax.jit(over_seeds(lambda k: trainer.train(k, 2)))(keys)
     for i in range(2):
         alone = single(keys[i])
         assert int(alone.steps) == 200 and int(alone.agent.n_updates) == 151

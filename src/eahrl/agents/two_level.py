@@ -28,6 +28,7 @@ from eahrl.agents.settings import check_fields
 from eahrl.policies import Policy
 from eahrl.rl.driver import RUN_DESCRIPTION, LoopConfig, describe_run, select_parts
 from eahrl.rl.loop import ChunkedLoop, update_means, zero_losses
+from eahrl.rl.seed_axis import seed_cond
 from eahrl.sim.batch import where_lanes
 from eahrl.sim.core import reset
 from eahrl.sim.scenarios import Scenario, from_dict, load_scenario
@@ -85,10 +86,10 @@ def where_done(done: jax.Array, fresh, lanes):
     """``fresh(lanes)`` in the lanes where ``done``, ``lanes`` elsewhere. Inside the lane
     ``vmap`` a ``cond`` on one lane's flag runs both branches, so a mission generator or an
     upper actor would run every step in every lane; here it runs, for all lanes, only on the
-    steps where some lane needs it (on one seed: under the seeds' ``vmap`` both branches run
-    on every step)."""
-    return jax.lax.cond(jnp.any(done), lambda lanes: where_lanes(done, fresh(lanes), lanes),
-                        lambda lanes: lanes, lanes)
+    steps where some lane needs it (several seeds vmapped: some lane of some seed,
+    :func:`~eahrl.rl.seed_axis.seed_cond`)."""
+    return seed_cond(jnp.any(done), lambda lanes: where_lanes(done, fresh(lanes), lanes),
+                     lambda lanes: lanes, lanes)
 
 
 class TwoLevelTrainer(ChunkedLoop):

@@ -157,6 +157,28 @@ def _command_words(ctx, leave_out: tuple[str, ...]) -> list[str]:
     return words
 
 
+def _seeds_note(spec) -> str | None:
+    """One line where several seeds in this process cannot pay on this machine: on a CPU
+    they share the process's cores (in turn: one seed at a time on all of them; vmapped: one
+    program), where separate processes of one core each use every core."""
+    import jax
+
+    from eahrl.rl.cpu_threads import available_cores
+
+    layout, cores = spec.layout(), len(available_cores())
+    if layout is None or jax.default_backend() != "cpu":
+        return None
+    if cores > 1:
+        return (f"note: {len(spec.seeds)} seeds {layout} in one process on {cores} CPU cores; "
+                f"one process per seed with --cpu-threads 1 uses the cores better (as `eahrl "
+                f"reproduce --jobs {min(cores, len(spec.seeds))}` runs its units)")
+    if layout == "vmapped":
+        return ("note: vmapped seeds on a CPU core cost about what they cost in turn, and their "
+                "results differ from --seeds 1 runs in the last bits (--seed-layout in-turn "
+                "gives the same bits)")
+    return None
+
+
 def _algorithms_help() -> str:
     """Every registered algorithm with its settings (read when --help is printed)."""
     from eahrl.agents import settings
@@ -206,8 +228,13 @@ def register(app: typer.Typer) -> None:
         episodes: Annotated[int | None, typer.Option(help="Episodes per seed.")] = None,
         steps: Annotated[int | None, typer.Option(
             help="Environment steps per seed (instead of, or besides, --episodes).")] = None,
-        seeds: Annotated[int, typer.Option(help="Seeds trained at once (vmapped).")] = 1,
+        seeds: Annotated[int, typer.Option(
+            help="Seeds trained in one process (see --seed-layout).")] = 1,
         seed: Annotated[int, typer.Option(help="First seed: seeds are SEED .. SEED+S-1.")] = 0,
+        seed_layout: Annotated[str, typer.Option(
+            help="How several seeds run: vmapped (one program: an accelerator's layout), "
+                 "in-turn (the one-seed program on each, the same bits as --seeds 1 runs: the "
+                 "CPU's), or auto (by the JAX backend).")] = "auto",
         out: Annotated[Path, typer.Option(help="Run directory: metrics, checkpoints, summary.")]
         = Path("runs/train"),
         resume: Annotated[Path | None, typer.Option(
@@ -312,7 +339,7 @@ def register(app: typer.Typer) -> None:
             raise ValueError(f"--seeds: at most {MAX_SEEDS} at once, got {seeds}")
         spec = RunSpec(episodes=episodes, total_steps=steps,
                        seeds=tuple(range(seed, seed + seeds)), eval_at=eval_points,
-                       checkpoint_every=checkpoint_every)
+                       checkpoint_every=checkpoint_every, seed_layout=seed_layout)
         from eahrl.cli.paths import check_dir_creatable
 
         # creates nothing: a scenario refused next leaves no empty --out behind (the driver
@@ -320,6 +347,8 @@ def register(app: typer.Typer) -> None:
         check_dir_creatable(out, "--out")
         trainer = algorithm.make_trainer(config, scenario, loop)
         unit = "episodes" if episodes is not None else "steps"
+        if not quiet and (note := _seeds_note(spec)):
+            typer.echo(note, err=True)
         if not quiet:
             typer.echo(f"work goes in chunks of {chunk_steps} steps x {n_envs} environment(s) "
                        f"per seed: the run stops at the first chunk end past the asked "

@@ -40,6 +40,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from eahrl.rl.sac import Batch
+from eahrl.rl.seed_axis import seed_cond
 
 STRATEGIES = ("future", "final", "episode", "failure")
 UNFINISHED = jnp.iinfo(jnp.int32).max  # episode end not known yet
@@ -274,13 +275,14 @@ def fenced_read(read, buffer, *args):
     (an optimisation barrier is not: the CPU pipeline removes them before fusing); its
     operands are only read, so nothing is copied. Keep float arithmetic out of ``read``:
     computed inside the fence it fuses differently, and its results change in the last bit.
-    An empty buffer reads zeros, which no caller samples.
+    An empty buffer reads zeros, which no caller samples. Several seeds vmapped keep the fence
+    a ``cond`` (:func:`~eahrl.rl.seed_axis.seed_cond`): as a select it fences nothing.
     """
     def empty(buffer, *args):
         return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype),
                                       jax.eval_shape(read, buffer, *args))
 
-    return jax.lax.cond(jnp.sum(buffer.head) > 0, read, empty, buffer, *args)
+    return seed_cond(jnp.sum(buffer.head) > 0, read, empty, buffer, *args)
 
 
 def buffer_sample(buffer: ReplayBuffer, key: jax.Array, batch_size: int,

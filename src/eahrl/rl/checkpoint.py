@@ -17,6 +17,10 @@ and filled from the front, so a write costs what it holds, not its capacity. The
 covers what is stored (the kept rows, the tail row and their shapes), and restoring rebuilds
 the leaf exactly. A checkpoint without ``tails`` in its metadata (written before the tails
 were trimmed) stores its leaves whole and restores them whole.
+
+Seeds run in turn (:class:`eahrl.rl.programs.SeedsInTurn`) are stored as their stacked state,
+the one a vmapped run has, array for array: each leaf's parts are stacked only over the rows
+it keeps, so a write holds no second copy of the seeds' replay buffers.
 """
 
 from __future__ import annotations
@@ -36,6 +40,8 @@ from typing import Any
 import jax
 import numpy as np
 
+from eahrl.rl.programs import SeedsInTurn
+
 FORMAT = "eahrl-train-checkpoint/1"
 
 
@@ -43,9 +49,30 @@ class CheckpointError(ValueError):
     """A checkpoint that cannot be resumed from (printed as one line by the CLI)."""
 
 
-def _leaves(state) -> tuple[list[np.ndarray], str]:
+def _leaves(state) -> tuple[list, str]:
+    """The state's leaves (numpy) and structure; of seeds run in turn, each leaf as the list
+    of every seed's part (seed axis 1), stacked only when stored (:func:`_trim_parts`)."""
+    if isinstance(state, SeedsInTurn):
+        per_seed = [_leaves(s)[0] for s in state.states]
+        return [list(parts) for parts in zip(*per_seed, strict=True)], _leaves(state.states[0])[1]
     leaves, treedef = jax.tree_util.tree_flatten(state)
     return [np.asarray(x) for x in jax.device_get(leaves)], str(treedef)
+
+
+def _trim_parts(parts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray | None, int]:
+    """:func:`_trim` of the seeds' parts stacked on axis 0, stacking only the rows it keeps:
+    the arrays stored are those of the stacked leaf, without a copy of its unfilled tail."""
+    shape = (sum(p.shape[0] for p in parts), *parts[0].shape[1:])
+    nbytes = sum(p.nbytes for p in parts)
+    axis = int(np.argmax(shape)) if len(shape) else 0
+    if nbytes < TRIM_BYTES or len(shape) == 0 or axis == 0:
+        return _trim(np.concatenate(parts))
+    # rows past a part's own last differing row equal its last row, so past the last of all
+    # parts' the stacked rows equal the stacked last row
+    kept = max(_kept_rows(np.moveaxis(p, axis, 0)) for p in parts)
+    stacked = np.concatenate([np.take(p, np.arange(kept), axis=axis) for p in parts])
+    tail = np.concatenate([np.take(p, -1, axis=axis) for p in parts])
+    return stacked, tail, axis
 
 
 TRIM_BYTES = 1 << 20
@@ -59,18 +86,20 @@ def _trim(x: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, int]:
         return x, None, 0
     axis = int(np.argmax(x.shape))
     rows = np.moveaxis(x, axis, 0)
-    last = rows[-1]
+    return np.moveaxis(rows[:_kept_rows(rows)], 0, axis), np.array(rows[-1]), axis
+
+
+def _kept_rows(rows: np.ndarray) -> int:
+    """Rows of ``rows`` (along axis 0) up to the last one that differs from the final one."""
     flat = rows.reshape(rows.shape[0], -1)
     # Scanned from the end in blocks: the filled front of a buffer is never read.
     block = max(1, (1 << 22) // max(1, flat.shape[1] * flat.itemsize))
-    kept = 0
     for stop in range(flat.shape[0], 0, -block):
         start = max(0, stop - block)
         differs = np.flatnonzero(np.any(flat[start:stop] != flat[-1], axis=1))
         if differs.size:
-            kept = start + int(differs[-1]) + 1
-            break
-    return np.moveaxis(rows[:kept], 0, axis), np.array(last), axis
+            return start + int(differs[-1]) + 1
+    return 0
 
 
 def _untrim(kept: np.ndarray, tail: np.ndarray, axis: int, shape) -> np.ndarray:
@@ -145,13 +174,13 @@ def _save_checkpoint(directory: Path, step: int, state: Any, meta: dict) -> None
     leaves, treedef = _leaves(state)
     stored, tails = [], {}
     for i, x in enumerate(leaves):
-        kept, tail, axis = _trim(x)
+        kept, tail, axis = _trim_parts(x) if isinstance(x, list) else _trim(x)
         stored.append(kept)
         if tail is not None:
             tails[f"{i}"] = axis
             stored.append(tail)
     meta = dict(meta, format=FORMAT, treedef=treedef, digest=digest(stored),
-                shapes=[[str(x.dtype), list(x.shape)] for x in leaves],
+                shapes=[_dtype_shape(x) for x in leaves],
                 tails=tails, stored=[list(x.shape) for x in stored])
     # orbax refuses zero-size arrays (goal-free tasks have [0]-shaped goals, a buffer not
     # written yet keeps no rows): they are described in the metadata and rebuilt on restore
@@ -160,6 +189,13 @@ def _save_checkpoint(directory: Path, step: int, state: Any, meta: dict) -> None
         manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(tree),
                                                    meta=ocp.args.JsonSave(meta)), force=True)
         manager.wait_until_finished()
+
+
+def _dtype_shape(x) -> list:
+    """[dtype, shape] of a leaf (of the stacked leaf, for the seeds' parts)."""
+    if isinstance(x, list):
+        return [str(x[0].dtype), [sum(p.shape[0] for p in x), *x[0].shape[1:]]]
+    return [str(x.dtype), list(x.shape)]
 
 
 def latest_step(directory: Path) -> int | None:

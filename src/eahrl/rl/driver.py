@@ -10,11 +10,14 @@ seed when its episode count first reaches an evaluation point (by default the pa
 5000 and 10000; at the first chunk boundary at or after it) and when it has finished
 (``episodes`` reached), and every ``checkpoint_every`` episodes writes a checkpoint of the
 whole training state and of its own bookkeeping (chunk counter, rows written, evaluations).
-A finished seed's result is its evaluation at that boundary; the program goes on stepping it
-with the others (its later steps are not reported), so each seed's numbers are the same as
-in a run of that seed alone. ``resume`` restores the latest checkpoint, cuts ``metrics.csv``
-back to the rows it had then, and goes on: the chunks that follow are the same computation,
-so the run ends with the same ``summary.json``.
+A finished seed's result is its evaluation at that boundary; a vmapped program goes on stepping
+it with the others (its later steps are not reported), seeds run in turn leave it as it
+finished (:mod:`eahrl.rl.programs`). In turn, each seed's numbers are those of a run of that
+seed alone, bit for bit; vmapped, the same computation whose batched kernels round otherwise
+in the last bits, which a long run amplifies into other missions and other numbers.
+``resume`` restores the latest checkpoint, cuts ``metrics.csv`` back to the rows it had then,
+and goes on: the chunks that follow are the same computation, so the run ends with the same
+``summary.json``.
 
 ``OUT/config.json`` holds the trainer's description (:meth:`Trainer.describe`, in the one
 format of :func:`describe_run` for every algorithm), from which :mod:`eahrl.agents.loading`
@@ -46,7 +49,18 @@ from eahrl.rl.checkpoint import (
     save_checkpoint,
 )
 from eahrl.rl.cpu_threads import available_cores
-from eahrl.rl.programs import compile_seed_programs, seed_programs, seed_slice
+from eahrl.rl.programs import (
+    SEED_LAYOUTS,
+    VMAPPED,
+    SeedsInTurn,
+    compile_seed_programs,
+    device_seed_layout,
+    seed_programs,
+    seed_slice,
+    seed_view,
+    split_seeds,
+    state_shapes,
+)
 from eahrl.rl.run_dir import check_run_dir, claim_run_dir, run_lock
 from eahrl.sim.core import SEED_LIMIT
 
@@ -143,6 +157,11 @@ class RunSpec:
     """Episode counts at which to evaluate (those below ``episodes``), besides the end."""
     checkpoint_every: int = 500
     """Episodes (of the slowest seed) between checkpoints; 0 disables them."""
+    seed_layout: str = "auto"
+    """How several seeds run (:mod:`eahrl.rl.programs`): ``vmapped`` (one program),
+    ``in-turn`` (the one-seed program on each), ``auto``: the device's
+    (:func:`~eahrl.rl.programs.device_seed_layout`). A part of the fingerprint: each layout
+    has its own bits."""
 
     def __post_init__(self):
         if self.episodes is None and self.total_steps is None:
@@ -163,6 +182,17 @@ class RunSpec:
         if any(p < 1 for p in self.eval_at):
             raise ValueError(f"--eval-at: episode counts must be positive, got "
                              f"{list(self.eval_at)}")
+        if self.seed_layout not in ("auto", *SEED_LAYOUTS):
+            raise ValueError(f"--seed-layout: unknown {self.seed_layout!r} (known: auto, "
+                             f"{', '.join(SEED_LAYOUTS)})")
+
+    def layout(self) -> str | None:
+        """The layout of the seeds on this process's JAX backend (None: one seed)."""
+        if len(self.seeds) == 1:
+            return None
+        if self.seed_layout == "auto":
+            return device_seed_layout(jax.default_backend())
+        return self.seed_layout
 
     def finished(self, episodes: int, steps: int) -> bool:
         return ((self.episodes is not None and episodes >= self.episodes)
@@ -170,11 +200,14 @@ class RunSpec:
 
 
 def fingerprint(trainer: Trainer, spec: RunSpec) -> str:
-    """What must match for a checkpoint to be resumed by this run."""
+    """What must match for a checkpoint to be resumed by this run (the seeds' layout too
+    where there are several: it changes the last bits of a result)."""
+    layout = spec.layout()
     return json.dumps(io.json_safe({
         "algo": trainer.algo, **trainer.summary_header(), "episodes": spec.episodes,
         "total_steps": spec.total_steps, "seeds": list(spec.seeds), "eval_at": list(spec.eval_at),
-        "checkpoint_every": spec.checkpoint_every}), sort_keys=True)
+        "checkpoint_every": spec.checkpoint_every,
+        **({} if layout is None else {"seed_layout": layout})}), sort_keys=True)
 
 
 def across_seeds(finals: list[dict]) -> dict:
@@ -230,14 +263,42 @@ def _check_rows(path: Path, parsed: list[list[str]], rows: int,
                               f"header {len(columns)}")
 
 
+def available_memory_bytes() -> int | None:
+    """Memory the training state may take: the device's limit on an accelerator, the host's
+    available memory on the CPU (None where neither is known)."""
+    device = jax.devices()[0]
+    if device.platform != "cpu":
+        stats = device.memory_stats() or {}
+        return stats.get("bytes_limit")
+    try:
+        with open("/proc/meminfo") as f:
+            fields = dict(line.split(":", 1) for line in f)
+        return int(fields["MemAvailable"].split()[0]) * 1024
+    except (OSError, KeyError, ValueError):
+        return None
+
+
+def check_memory(shapes, n_seeds: int) -> None:
+    """Refuse, in one line and before any compilation, a run whose training state (every
+    seed's replay buffer held whole) alone takes more than the memory there is."""
+    need = sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize
+               for x in jax.tree_util.tree_leaves(shapes))
+    have = available_memory_bytes()
+    if have is not None and need > have:
+        raise ValueError(f"--seeds {n_seeds}: the training state takes {need / 2**30:,.1f} GiB "
+                         f"({need / n_seeds / 2**30:,.2f} per seed, its replay buffers held "
+                         f"whole), {have / 2**30:,.1f} GiB is available; train fewer seeds at "
+                         "once or give a smaller --buffer-size")
+
+
 def resume_from(template, ckpt_dir: Path, fingerprint_: str, metrics_path: Path,
-                columns: tuple[str, ...]):
+                columns: tuple[str, ...], layout: str | None = None):
     """(state, host bookkeeping) of the latest checkpoint, shaped like ``template`` (refused
     unless its fingerprint matches and ``metrics_path`` holds every row it counts), with the
-    metrics rows written after it dropped (:func:`cut_metrics`)."""
+    metrics rows written after it dropped (:func:`cut_metrics`); in the seeds' ``layout``."""
     state, meta = restore_checkpoint(ckpt_dir, template, fingerprint_)
     cut_metrics(metrics_path, meta["host"]["rows"], columns)
-    return jax.device_put(state), meta["host"]
+    return split_seeds(jax.device_put(state), layout or VMAPPED), meta["host"]
 
 
 def run_training(trainer: Trainer, spec: RunSpec, out: Path, resume: bool = False,
@@ -269,14 +330,16 @@ def _run(trainer: Trainer, spec: RunSpec, out: Path, resume: bool, on_chunk, on_
     n_seeds, n_envs = len(spec.seeds), trainer.n_envs
     keys = jax.numpy.stack([jax.random.PRNGKey(s) for s in spec.seeds])
     print_ = fingerprint(trainer, spec)
+    layout = spec.layout() or VMAPPED
 
     if resume and latest_step(ckpt_dir) is None:  # before any compilation
         raise CheckpointError(f"no checkpoint to resume from in {ckpt_dir}")
-    programs = seed_programs(trainer, n_seeds)
+    programs = seed_programs(trainer, n_seeds, layout)
+    shapes = state_shapes(keys, programs, layout)
+    check_memory(shapes, n_seeds)
     if resume:  # from the state's shapes: a checkpoint of another run, or a damaged one, is
         # refused before anything is written and before the minutes of compilation
-        state, host = resume_from(jax.eval_shape(programs[0], keys), ckpt_dir, print_,
-                                  metrics_path, columns)
+        state, host = resume_from(shapes, ckpt_dir, print_, metrics_path, columns, layout)
     else:
         host = {"chunk": 0, "rows": 0, "checkpoint": 0, "evaluations": {}, "finals": {},
                 "last_checkpoint_episodes": 0}
@@ -285,16 +348,21 @@ def _run(trainer: Trainer, spec: RunSpec, out: Path, resume: bool, on_chunk, on_
     io.write_json(out / "config.json", {"algo": trainer.algo, "build": trainer.describe(),
                                         "fingerprint": print_, "seeds": list(spec.seeds)})
     on_chunk({"phase": "compiling"})
-    init, chunk_fn = compile_seed_programs(trainer, keys, programs)
+    init, chunk_fn = compile_seed_programs(trainer, keys, programs, layout)
     if not resume:
         state = init(keys)
 
     started = time.perf_counter()
     steps = np.asarray(jax.device_get(state.steps))
-    steps_at_start = int(steps[0])
+    steps_at_start = int(np.max(steps))
     while len(host["finals"]) < n_seeds:
         t0 = time.perf_counter()
-        state = chunk_fn(state)
+        running = [str(seed) not in host["finals"] for seed in spec.seeds]
+        if isinstance(state, SeedsInTurn):  # a finished seed is left as it finished
+            state = chunk_fn(state, running)
+        else:  # vmapped: a finished seed is stepped with the others, its steps not reported
+            state = chunk_fn(state)
+            running = [True] * n_seeds
         chunk = jax.device_get(state.chunk)
         episodes = np.asarray(jax.device_get(state.episodes))
         steps = np.asarray(jax.device_get(state.steps))
@@ -306,23 +374,26 @@ def _run(trainer: Trainer, spec: RunSpec, out: Path, resume: bool, on_chunk, on_
                 continue
             row = {"chunk": host["chunk"], "seed": seed,
                    "global_step": int(steps[i]) * n_envs, "episodes": int(episodes[i])}
-            row.update(trainer.metrics_row(state, i, seed_slice(chunk, i)))
+            own, index = seed_view(state, i)
+            row.update(trainer.metrics_row(own, index, seed_slice(chunk, i)))
             row["charts/steps_per_s"] = sps
             rows.append(row)
-            _evaluate_due(trainer, state, i, seed, int(episodes[i]), int(steps[i]), spec, host,
-                          on_chunk)
+            _evaluate_due(trainer, own, index, seed, int(episodes[i]), int(steps[i]), spec,
+                          host, on_chunk)
         _append_rows(metrics_path, rows, columns)
         if on_rows:
             on_rows(rows)
         host["rows"] += len(rows)
-        on_chunk(_progress(rows, episodes, steps, n_envs, sps * n_seeds))
+        on_chunk(_progress(rows, episodes, steps, n_envs, sps * sum(running)))
         all_done = len(host["finals"]) == n_seeds
-        slowest = int(np.min(episodes))
+        # of the seeds that ran this chunk (a seed left as it finished counts no more)
+        slowest = int(np.min(episodes[np.asarray(running)]))
         every = spec.checkpoint_every
         due = every and slowest // every > host["last_checkpoint_episodes"] // every
         if due or all_done:
             host["checkpoint"] += 1
             host["last_checkpoint_episodes"] = slowest
+            # seeds in turn are stacked as a vmapped state is, their filled rows only
             save_checkpoint(ckpt_dir, host["checkpoint"], state,
                             {"fingerprint": print_, "host": host})
 
@@ -342,8 +413,11 @@ def _run(trainer: Trainer, spec: RunSpec, out: Path, resume: bool, on_chunk, on_
                                             for s in spec.seeds]})
     io.write_json(out / "timing.json", {"wall_s": time.perf_counter() - started,
                                         "resumed": resume,
-                                        "steps_this_process": int(steps[0]) - steps_at_start,
-                                        "cpu_threads": len(available_cores())})
+                                        "steps_this_process": int(np.max(steps))
+                                        - steps_at_start,
+                                        "cpu_threads": len(available_cores()),
+                                        "seed_layout": spec.layout(),
+                                        "backend": jax.default_backend()})
     return summary
 
 
@@ -354,7 +428,7 @@ def _progress(rows: list[dict], episodes, steps, n_envs: int, steps_per_s: float
         return float(np.mean([r[key] for r in done])) if done else float("nan")
 
     return {"phase": "training", "episodes": int(np.min(episodes)),
-            "steps": int(steps[0]) * n_envs,
+            "steps": int(np.max(steps)) * n_envs,
             "steps_per_s": steps_per_s, "success_rate": mean("charts/success_rate"),
             "episodic_return": mean("charts/episodic_return")}
 

@@ -34,6 +34,7 @@ from eahrl.policies import Policy
 from eahrl.rl.buffer import ReplayBuffer, Transition, buffer_add, buffer_init, buffer_sample
 from eahrl.rl.driver import LoopConfig, describe_run
 from eahrl.rl.sac import SAC, SACConfig, SACState
+from eahrl.rl.seed_axis import all_seeds, seed_cond
 from eahrl.rl.task import Task
 from eahrl.rl.xla_cpu import use_fixed_carry_threefry
 
@@ -90,6 +91,12 @@ class ChunkedLoop:
     such block and for the steps left over. Both paths compute the same updates in the same
     order, so a run's results are the same bit for bit (tests/test_fast_blocks.py).
 
+    Several seeds vmapped (:func:`eahrl.rl.seed_axis.over_seeds`): a gate's ``cond`` runs its
+    update once some seed's gate is open (the others keep their parts), and the chunk leaves
+    the gated steps once every seed is ready for a block, so each ``while_loop``'s predicate is
+    the same for all seeds and the loop stays a loop. A gate that reads per-seed counts
+    (eahrl's and hac's upper buffers) thus opens at each seed's own step, as alone.
+
     The last step of a block is written out, not scanned, so that its every-step updates and
     the periodic ones share one computation and XLA runs them side by side (eahrl: ~3 % of a
     chunk on 2 cores). A loop with ``scan_whole_block`` scans every step of the block instead
@@ -136,7 +143,7 @@ class ChunkedLoop:
             if u.every is not None:
                 on = on & (rs.steps % u.every == 0)
             zeros = tuple(jnp.float32(0.0) for _ in u.losses)
-            parts, values = jax.lax.cond(on, run, lambda parts: (parts, zeros), parts)
+            parts, values = seed_cond(on, run, lambda parts: (parts, zeros), parts)
         else:
             parts, values = run(parts)
             on = jnp.array(True)
@@ -194,7 +201,7 @@ class ChunkedLoop:
             return i + 1, self._step(rs, None)[0]
 
         def ready(rs):
-            return (rs.steps % block == 0) & self._fast_ready(rs)
+            return all_seeds((rs.steps % block == 0) & self._fast_ready(rs))
 
         carry = jax.lax.while_loop(lambda c: (c[0] < total) & ~ready(c[1]), one_step,
                                    (jnp.int32(0), rs))

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from eahrl.rl.buffer import HERConfig
+from eahrl.rl.seed_axis import seed_cond
 from eahrl.sim.batch import where_lanes
 
 
@@ -58,12 +59,12 @@ class Task:
     def autoreset(self, key: jax.Array, states, done: jax.Array):
         """Fresh episodes in the lanes that finished (lanes stacked on axis 0).
 
-        Without ``vmap`` over seeds the ``cond`` skips the resets on most steps; under it the
-        resets run every step (both sides of a select), which is cheap for the toy tasks and
-        one mission generation per lane and step for the simulator.
+        The ``cond`` skips the resets on the steps where no lane finished (several seeds
+        vmapped: no lane of any seed, :func:`~eahrl.rl.seed_axis.seed_cond`); a mission
+        generation per lane and step would cost the simulator more than its step.
         """
         def fresh(_):
             new = jax.vmap(self.reset)(jax.random.split(key, done.shape[0]))
             return where_lanes(done, new, states)
 
-        return jax.lax.cond(jnp.any(done), fresh, lambda _: states, None)
+        return seed_cond(jnp.any(done), fresh, lambda _: states, None)

@@ -74,6 +74,7 @@ from eahrl.rl.buffer import (
 from eahrl.rl.driver import LoopConfig
 from eahrl.rl.loop import Update, after_warm_up
 from eahrl.rl.sac import Batch, SACState
+from eahrl.rl.seed_axis import seed_cond
 from eahrl.sim.core import step
 from eahrl.sim.goal_task import goal_reached
 from eahrl.sim.mission_reward import less_delivery
@@ -333,8 +334,8 @@ class HierarchicalTrainer(TwoLevelTrainer):
         """Every lane's next decision, computed only on the steps where some lane's option
         ended (a lane whose option runs on ignores it). Inside the lane ``vmap`` the HLC's
         forward over nine candidates, B_est's detours and the budget actor would run every
-        step for every lane; here the whole batch is skipped on the other steps (on one seed:
-        under the seeds' ``vmap`` the ``cond`` runs both branches on every step)."""
+        step for every lane; here the whole batch is skipped on the other steps (several seeds
+        vmapped: where no lane of any seed ended, :func:`~eahrl.rl.seed_axis.seed_cond`)."""
 
         def decide_all(_):
             return jax.vmap(lambda k, e: self._decide(k, e, *parts, explore=explore))(
@@ -344,7 +345,7 @@ class HierarchicalTrainer(TwoLevelTrainer):
             return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype),
                                           jax.eval_shape(decide_all, None))
 
-        return jax.lax.cond(jnp.any(ended), decide_all, none, None)
+        return seed_cond(jnp.any(ended), decide_all, none, None)
 
     # -- updates --------------------------------------------------------------------------
 
