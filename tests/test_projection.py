@@ -226,3 +226,54 @@ def test_dry_run_options_refused_without_it(tmp_path):
                                  str(tmp_path / "o")])
     assert result.exit_code == 2 and "--reference" in result.output
     assert not (tmp_path / "o").exists()
+
+
+def _levels(algo: str) -> dict:
+    """A bench file's ``levels``: each level of ``algo`` at 500 bare updates per second."""
+    from eahrl.agents.registry import get_algorithm
+
+    config = get_algorithm(algo).build_config()
+    return {name: {"bare_updates_per_s": 500.0}
+            for name in get_algorithm(algo).updates_per_vector_step(config)}
+
+
+def test_update_bound_limit_and_projected_efficiency(tmp_path):
+    """The training units' updates (after the warm-up, at each level's rate per environment
+    step) at the bench's bare rates, over the CPUs, and the expected wall time against it."""
+    from eahrl.experiments.protocol import data_protocol
+
+    reference = _reference(tmp_path / "ref")
+    plan = make_plan("paper", seeds=1, ablations=False)
+    figures = {a: BenchFigures.from_json(_bench_json(a, levels=_levels(a)), "fake")
+               for a in ALGOS}
+    p = project(plan, figures, reference, jobs=2, cpus=2, max_steps=500)
+    rates = {r["algo"]: r for r in data_protocol(plan.budget, plan.algos)}
+    expected = 0.0
+    for u in (u for u in p["units"] if u["kind"] == "train"):
+        row = rates[u["algo"]]
+        learning = u["steps"] - row["warmup_env_steps"]
+        assert u["updates"] == pytest.approx({k: learning * v for k, v in
+                                              row["updates_per_env_step"].items()})
+        expected += sum(u["updates"].values()) / 500.0
+    assert p["update_cpu_s"] == pytest.approx(expected)
+    assert p["update_bound_s"] == pytest.approx(expected / 2)
+    assert p["efficiency"] == pytest.approx(expected / 2 / p["wall_s"])
+    without = project(plan, _figures(), reference, jobs=2, cpus=2, max_steps=500)
+    assert without["update_bound_s"] is None
+    assert any("update-bound limit: not computed" in n for n in without["notes"])
+
+
+def test_paper_dry_run_prints_the_update_bound_limit(tmp_path):
+    bench = tmp_path / "bench"
+    bench.mkdir()
+    for algo in ALGOS:
+        (bench / f"{algo}.json").write_text(json.dumps(_bench_json(algo, levels=_levels(algo))))
+    args = ["reproduce", "--budget", "paper", "--dry-run", "--bench", str(bench), "--reference",
+            str(_reference(tmp_path / "ref")), "--jobs", "2", "--out", str(tmp_path / "none")]
+    text = runner.invoke(app, args)
+    assert text.exit_code == 0, text.output
+    line = next(x for x in text.stdout.splitlines() if x.startswith("update-bound limit"))
+    assert "at the bare update rates" in line and "projected efficiency" in line
+    data = json.loads(runner.invoke(app, args + ["--json"]).stdout)
+    assert data["update_bound_s"] > 0 and 0 < data["efficiency"] < 10
+    assert data["update_bound_s"] == pytest.approx(data["update_cpu_s"] / data["cpus"])

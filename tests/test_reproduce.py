@@ -87,7 +87,9 @@ def test_each_agent_is_evaluated_as_soon_as_it_is_trained():
         order.append(unit.name)
         if unit.name.startswith("train"):  # one worker: each unit ends before the next
             done.add(unit.name)
-    assert order[:3] == ["eval planner", "train eahrl seed 0", "eval eahrl seed 0"]
+    # the bare updates of the update-bound limit first, beside the first trainings
+    assert order[:4] == ["bare updates", "eval planner", "train eahrl seed 0",
+                         "eval eahrl seed 0"]
     for name in order:
         if name.startswith("train"):
             evaluation = "eval" + name[len("train"):]
@@ -210,3 +212,60 @@ def test_the_report_takes_any_number_of_test_environments(tmp_path):
     assert "- Fig. 12, a mission of E5 flown by the proposed agent (seed 0): " \
            "![](fig12_mission_E5.png)" in text
     assert {row[1] for row in _md_rows(tmp_path / "table6.md")[2:]} == set(plan.test_envs)
+
+
+def test_one_program_layout_trains_each_rows_seeds_as_one_run():
+    from eahrl.experiments.protocol import device_layout, seeds_run_dir
+    from eahrl.experiments.reproduce import make_plan
+
+    assert device_layout("cpu") == "processes"
+    assert device_layout("gpu") == device_layout("tpu") == "one_program"
+    plan = make_plan("paper", 3, False, only=("eahrl", "sac"), layout="one_program")
+    out = Path("out")
+    units = plan.units(out)
+    assert [u.name for u in plan.train_units(out)] == ["train eahrl seeds 0-2",
+                                                       "train sac seeds 0-2"]
+    assert units[0].name == "bare updates"
+    evals = {u.name: u.after for u in plan.eval_units(out)}
+    assert evals["eval sac seed 1"] == "train sac seeds 0-2"
+    assert plan.training_dirs(out) == [seeds_run_dir(out, "eahrl", (0, 1, 2)),
+                                       seeds_run_dir(out, "sac", (0, 1, 2))]
+    command = plan.train_command("sac", 1, out)
+    assert command[command.index("--seeds") + 1] == "3" and "--cpu-threads" not in command
+    assert command[command.index("--seed-layout") + 1] == "vmapped"
+    assert command[command.index("--out") + 1] == str(out / "runs" / "sac" / "seeds0-2")
+    with pytest.raises(ValueError, match="layout: unknown"):
+        make_plan("paper", 3, False, layout="sideways")
+
+
+def test_the_report_reads_each_seed_of_a_run_of_several_and_its_update_bound(tmp_path):
+    """A run of two seeds as one program: the report reads each seed's part of it as a run of
+    that seed alone, and the update-bound limit from the bare rates measured beside it."""
+    from eahrl import io
+    from eahrl.experiments import report
+    from eahrl.experiments.protocol import bare_updates_path, seed_run, seeds_run_dir
+    from eahrl.experiments.reproduce import make_plan
+
+    plan = make_plan("small", 2, False, only=("sac",), layout="one_program")
+    run = seeds_run_dir(tmp_path, "sac", (0, 1))
+    io.write_json(run / "unit.json", {"algo": "sac", "seeds": [0, 1]})
+    metrics = {"success_rate": 0.5}
+    io.write_json(run / "summary.json", {"episodes": 1500, "seeds": [0, 1], "per_seed": {
+        str(s): {"steps": steps, "final": metrics, "evaluations": []}
+        for s, steps in ((0, 11_000), (1, 21_000))}})
+    io.write_text(run / "metrics.csv", "chunk,seed,global_step,episodes\n"
+                                       "1,0,4000,10\n1,1,4000,12\n2,0,8000,20\n")
+    assert seed_run(tmp_path, "sac", 1) == (run, 1)
+    runs = report.load_runs(tmp_path, plan)
+    assert [r["episodes"] for r in runs["sac"][0]["metrics"]] == ["10", "20"]
+    assert [r["episodes"] for r in runs["sac"][1]["metrics"]] == ["12"]
+    assert list(runs["sac"][1]["summary"]["per_seed"]) == ["1"]
+    assert "not measured" in report.update_bound_text(tmp_path, plan, runs, 150.0, True, 1)
+    io.write_json(bare_updates_path(tmp_path), {"rates": {"sac": {"SAC": 100.0}},
+                                                "updates": 1000, "cpu_threads": 1,
+                                                "backend": "cpu"})
+    # after 1,000 steps of warm-up, one update per vector step of 4 lanes: 2,500 + 5,000
+    text = report.update_bound_text(tmp_path, plan, runs, 150.0, True, 1)
+    assert "take 75 s at one core" in text and "measured efficiency 0.50" in text
+    assert "kept from an earlier" in report.update_bound_text(tmp_path, plan, runs, 150.0,
+                                                             False, 1)

@@ -183,3 +183,24 @@ def test_ray_backend_gives_the_same_rows(smoke, tmp_path):
         assert {r["algo"] for r in ray_rows} - {"planner"} == set(only), name
         local = [r for r in _csv(smoke / name) if r["algo"] in only + ("planner",)]
         assert ray_rows == local, name
+
+
+def test_one_program_layout_trains_each_rows_seeds_as_one_vmapped_run(tmp_path):
+    """The accelerator's layout, forced on the CPU: one run of both seeds, each seed's agent
+    evaluated from it, the tables over both seeds, the layout in the report."""
+    from eahrl.experiments.reproduce import run_reproduce
+
+    out = tmp_path / "one_program"
+    result = run_reproduce("smoke", out, seeds=2, only=("sac",), test_missions=2,
+                           layout="one_program", log=lambda line: None)
+    assert result["layout"] == "one_program"
+    run = out / "runs" / "sac" / "seeds0-1"
+    assert json.loads((run / "timing.json").read_text())["seed_layout"] == "vmapped"
+    assert json.loads((run / "unit.json").read_text())["seeds"] == [0, 1]
+    assert not (out / "runs" / "sac" / "seed0").exists()
+    for seed in (0, 1):
+        evaluation = json.loads((out / "eval" / "sac" / f"seed{seed}" / "E1.json").read_text())
+        assert evaluation["run_dir"] == "runs/sac/seeds0-1"
+    assert {int(r["n_seeds"]) for r in _csv(out / "table6.csv")
+            if r["algo"] == "sac" and r["metric"] == "success_rate"} == {2}
+    assert "Layout: each algorithm's seeds as one vmapped" in (out / "report.md").read_text()

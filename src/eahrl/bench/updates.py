@@ -103,3 +103,14 @@ def bare_mix_program(groups: Sequence[tuple[Sequence[tuple[SAC, int]], int]],
         return time.perf_counter() - t0
 
     return seconds
+
+
+def bare_update_rates(levels, n_updates: int = 1000, blocks: int = 3) -> dict[str, float]:
+    """Bare updates per second of each level (``UpdateLevel``s: ``name`` and ``parts``, as
+    :attr:`eahrl.agents.algorithm.Algorithm.update_levels` gives them): ``blocks`` timed
+    blocks of ``n_updates`` after one to warm up, all updates over all their seconds."""
+    rates = {}
+    for level in levels:
+        timer = bare_update_program(level.parts, n_updates)
+        rates[level.name] = n_updates * blocks / sum(timer() for _ in range(blocks))
+    return rates

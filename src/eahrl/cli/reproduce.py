@@ -42,7 +42,8 @@ def register(app: typer.Typer) -> None:
         address: Annotated[str | None, typer.Option(
             help="Ray cluster address (default: start a local Ray instance).")] = None,
         jobs: Annotated[int, typer.Option(
-            help="Independent runs at once (processes, or CPUs of a local Ray instance).")]
+            help="Independent runs at once (processes, or CPUs of a local Ray instance); on "
+                 "an accelerator each row's seeds train as one program, one at a time.")]
         = 1,
         dry_run: Annotated[bool, typer.Option(
             "--dry-run", help="Train nothing, write nothing: print each unit's expected "
@@ -62,7 +63,8 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Train the protocol's algorithms (the paper's four) and the governor row on the
         `train` scenario, evaluate every final agent and the planner on E1-E4, and write
-        Tables 5 and 6, the figures and report.md.
+        Tables 5 and 6, the figures and report.md (with the update-bound limit: the
+        trainings' updates alone at the bare update rate, over the cores).
 
         Resumable: run the same command again after an interruption; finished runs and
         evaluations are kept.
@@ -90,12 +92,15 @@ def register(app: typer.Typer) -> None:
                                test_missions=test_missions,
                                log=lambda line: typer.echo(line, err=True))
         echo_json({"out": result["out"], "wall_s": round(result["wall_s"], 1),
+                   "layout": result["layout"], "device": result["device"],
                    "written": result["written"]})
 
     @app.command("export-agent")
     @fail_cleanly
     def export_agent(
-        name: Annotated[str, typer.Option(help="Name to load it by (--pretrained NAME).")],
+        name: Annotated[str | None, typer.Option(
+            help="Name to load it by (--pretrained NAME); with --format onnx, the folder's "
+                 "default name (NAME-onnx).")] = None,
         checkpoint: Annotated[Path | None, typer.Option(
             help="A training run directory (`eahrl train --out`, any algorithm).")] = None,
         pretrained: Annotated[str | None, typer.Option(
@@ -211,6 +216,13 @@ def _dry_run(budget: str, out: Path, seeds: int | None, ablations: bool, backend
     if address is not None:
         result["notes"].append(f"--address {address}: the wall time assumes this "
                                "machine's CPUs, not the cluster's")
+    import jax
+
+    device = jax.default_backend()
+    if device != "cpu" and backend == "local":
+        result["notes"].append(f"layout: the projection is of separate processes; on this "
+                               f"{device} backend the reproduction trains each row's seeds as "
+                               "one program")
     if as_json:
         echo_json(result)
     else:

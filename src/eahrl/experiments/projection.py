@@ -18,6 +18,11 @@ its base algorithm's. Without a reference every episode is charged the scenario'
 and its missions of every test environment at the bench's seconds per mission; the planner
 has no bench figure and is left out of the totals (said in the notes).
 
+The update-bound limit (:mod:`eahrl.experiments.update_bound`): the gradient updates of every
+training unit (after its warm-up, at its algorithm's updates per environment step) at the
+bench's bare update rate of each level, divided by the CPUs; the limit over the expected wall
+time is the projected efficiency.
+
 Training units start longest-first, and each evaluation unit as soon as its agent is trained
 (:meth:`eahrl.experiments.reproduce.Plan.tasks`). The projection places the evaluations after
 the trainings instead, a list schedule onto ``jobs`` workers with the same total work; its
@@ -36,8 +41,14 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from eahrl.experiments.protocol import LOOP_SETTINGS, Budget, base_algo, run_dir
+from eahrl.experiments.protocol import LOOP_SETTINGS, Budget, base_algo, data_protocol, run_dir
 from eahrl.experiments.reproduce import Plan
+from eahrl.experiments.update_bound import (
+    format_update_bound,
+    unit_updates,
+    update_bound,
+    update_seconds,
+)
 
 TAIL_FRACTION = 0.2
 """Share of a reference run's last chunks whose steps per episode extrapolate beyond it."""
@@ -70,6 +81,8 @@ class BenchFigures:
     load: tuple[float, float] | None = None
     cpu_threads: int | None = None
     """Cores the bench's process had (None: an older bench that did not say)."""
+    bare_updates_per_s: dict[str, float] | None = None
+    """Each level's bare updates per second (the bench's ``levels``; None: not in the file)."""
 
     @classmethod
     def from_json(cls, data: object, source: str) -> BenchFigures:
@@ -93,7 +106,8 @@ class BenchFigures:
                           load=tuple(data["load_average_start_end"])
                           if data.get("load_average_start_end") else None,
                           cpu_threads=None if data.get("cpu_threads") is None
-                          else int(data["cpu_threads"]))
+                          else int(data["cpu_threads"]),
+                          bare_updates_per_s=_bare_rates(data.get("levels")))
         except (TypeError, ValueError) as exc:
             raise ValueError(f"{source}: a figure is not a number ({exc})") from None
         if figures.env_steps_per_s <= 0 or figures.eval_missions < 1 or min(
@@ -108,6 +122,16 @@ class BenchFigures:
 
     def evaluation_seconds(self, missions: int) -> float:
         return self.evaluation_compile_s + missions * self.mission_s()
+
+
+def _bare_rates(levels: object) -> dict[str, float] | None:
+    """{level: bare updates per second} of a bench's ``levels`` (None without them)."""
+    if not isinstance(levels, dict) or not levels:
+        return None
+    rates = {str(name): float(level["bare_updates_per_s"]) for name, level in levels.items()}
+    if min(rates.values()) <= 0:
+        raise ValueError("a level's bare_updates_per_s is not positive")
+    return rates
 
 
 def base_algos(plan: Plan) -> tuple[str, ...]:
@@ -245,7 +269,8 @@ def core_share(jobs: int, cpus: int) -> float:
 
 
 def train_row(algo: str, seed: int, budget: Budget, bench: BenchFigures,
-              steps: StepsEstimate) -> dict:
+              steps: StepsEstimate, updates_per_env_step: dict[str, float] | None = None
+              ) -> dict:
     s = budget.settings(algo)
     episodes, every = s["episodes"], s["checkpoint_every"]
     chunks = steps.steps // (s["chunk_steps"] * s["n_envs"])
@@ -255,6 +280,7 @@ def train_row(algo: str, seed: int, budget: Budget, bench: BenchFigures,
     train_s = steps.steps / bench.env_steps_per_s
     evaluation_s = evaluations * bench.evaluation_seconds(s["eval_episodes"])
     checkpoint_s = checkpoints * bench.checkpoint_s
+    updates = unit_updates(steps.steps, s["learning_starts"], updates_per_env_step or {})
     return {"kind": "train", "unit": f"train {algo} seed {seed}", "algo": algo, "seed": seed,
             "episodes": episodes, "steps": steps.steps,
             "steps_per_episode": steps.steps_per_episode, "steps_source": steps.source,
@@ -262,6 +288,7 @@ def train_row(algo: str, seed: int, budget: Budget, bench: BenchFigures,
             "checkpoints": checkpoints, "checkpoint_s": checkpoint_s,
             "compile_s": bench.compile_s,
             "seconds": bench.compile_s + train_s + evaluation_s + checkpoint_s,
+            "updates": updates, "update_s": update_seconds(updates, bench.bare_updates_per_s),
             "status": "to run"}
 
 
@@ -319,6 +346,7 @@ def project(plan: Plan, bench: dict[str, BenchFigures], reference: Path | None, 
                          f"transitions, the budget's {budget.buffer_size:,}: a checkpoint's "
                          "seconds follow the buffer's size")
     steps = {a: expected_steps(a, budget, reference, max_steps) for a in plan.algos}
+    rates = {r["algo"]: r["updates_per_env_step"] for r in data_protocol(budget, plan.algos)}
     if any(e.source == "upper bound" for e in steps.values()):
         where = "no reference folder" if reference is None else f"no runs in {reference}"
         notes.append(f"steps: {where} for " + ", ".join(
@@ -327,9 +355,9 @@ def project(plan: Plan, bench: dict[str, BenchFigures], reference: Path | None, 
     units = []
     for s in plan.seeds:
         for a in plan.algos:
-            row = train_row(a, s, budget, bench[base_algo(a)], steps[a])
+            row = train_row(a, s, budget, bench[base_algo(a)], steps[a], rates[a])
             kept = out is not None and (run_dir(out, a, s) / "summary.json").is_file()
-            units.append(dict(row, status="kept", seconds=0.0) if kept else row)
+            units.append(dict(row, status="kept", seconds=0.0, update_s=0.0) if kept else row)
     units += [eval_row(a, s, budget, bench[base_algo(a)], _eval_todo(plan, out, a, s))
               for a in plan.algos for s in plan.seeds]
     units.append(eval_row("planner", None, budget, None,
@@ -347,6 +375,12 @@ def project(plan: Plan, bench: dict[str, BenchFigures], reference: Path | None, 
     wall = schedule(sorted(phase("train"), reverse=True) + sorted(phase("eval"), reverse=True),
                     jobs, in_order=True) / share
     eval_wall = wall - train_wall
+    update_s = [u["update_s"] for u in units if u["kind"] == "train"]
+    if any(s is None for s in update_s):
+        notes.append("update-bound limit: not computed, a bench file holds no bare update "
+                     "rates (`levels`; `eahrl bench train --json` writes them)")
+    bound = update_bound(None if any(s is None for s in update_s) else sum(update_s), cpus,
+                         train_wall + eval_wall)
     return {"budget": plan.budget_name, "algos": list(plan.algos), "seeds": list(plan.seeds),
             "episodes": budget.episodes, "jobs": jobs, "cpus": cpus, "core_share": share,
             "reference": None if reference is None else str(reference),
@@ -354,7 +388,7 @@ def project(plan: Plan, bench: dict[str, BenchFigures], reference: Path | None, 
             "train_cpu_s": sum(phase("train")), "eval_cpu_s": sum(phase("eval")),
             "total_cpu_s": sum(phase("train")) + sum(phase("eval")),
             "train_wall_s": train_wall, "eval_wall_s": eval_wall,
-            "wall_s": train_wall + eval_wall, "notes": notes}
+            "wall_s": train_wall + eval_wall, **bound, "notes": notes}
 
 
 # --- the table -------------------------------------------------------------------------------
@@ -396,4 +430,6 @@ def format_projection(p: dict) -> str:
               f"({p['core_share']:.2g} of a core per worker, units longest-first): training "
               f"{p['train_wall_s']:,.0f} s + evaluation after it {p['eval_wall_s']:,.0f} s = "
               f"{_hms(p['wall_s'])} (the tables, figures and report after them not included)"]
+    if p.get("update_bound_s") is not None:
+        lines.append(format_update_bound(p, p["cpus"], "expected wall time", "projected"))
     return "\n".join(lines + [f"note: {n}" for n in p["notes"]])

@@ -10,6 +10,7 @@ assignments), a budget is loop settings plus shared options.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -69,7 +70,7 @@ TEST_SEED = 0
 TRAIN_EVAL_SEED = 0
 PAPER_POINTS = (2000, 5000, 10_000)  # Table 5's columns
 LOOP_SETTINGS = ("episodes", "eval_at", "eval_episodes", "chunk_steps", "checkpoint_every",
-                 "n_envs", "cpu_threads")
+                 "n_envs", "cpu_threads", "seed_layout")
 """The settings of :meth:`Budget.settings` that shape the loop or its process; the others are
 shared options of the algorithms' configs (:data:`eahrl.agents.algorithm.SHARED_OPTIONS`)."""
 TRAIN_COST = {"eahrl": 1.0, "hac": 0.95, "sac": 0.6, "sac_her": 0.4}
@@ -115,6 +116,9 @@ class Budget:
     unit's result is the same with any ``--jobs`` and on any machine with that many cores."""
     per_algo: dict = field(default_factory=dict)
     """Extra settings per algorithm, e.g. {"hac": {"learning_starts": 500}}."""
+    bare_updates: int = 1000
+    """Updates of each level timed alone for the report's update-bound limit (0: not
+    measured)."""
 
     def settings(self, algo: str) -> dict:
         """The training settings of ``algo`` (or an ablation) under this budget, by their
@@ -139,7 +143,7 @@ BUDGETS: dict[str, Budget] = {
     # CI and the tests: compile time dominates; every file gets written, nothing is learned.
     "smoke": Budget(episodes=2, eval_at=(1,), train_eval_missions=10, test_missions=10,
                     seeds=2, learning_starts=100, buffer_size=5_000, chunk_steps=250,
-                    checkpoint_every=1, switch_min_episodes=1),
+                    checkpoint_every=1, switch_min_episodes=1, bare_updates=0),
     # Sized for a 2-core CPU: 1500 episodes per run for all four on one data protocol (same
     # episodes, 4 lanes, one update per vector step, warm-up in environment steps), the
     # Table 5 points scaled to 20 % and 50 % of the run, 500 test missions per environment.
@@ -206,8 +210,52 @@ def paper_point(point: int, episodes: int) -> int:
     return min(PAPER_POINTS, key=lambda p: abs(p / PAPER_POINTS[-1] - point / episodes))
 
 
+LAYOUTS = {
+    "processes": "each (algorithm, seed) its own `eahrl train --seeds 1` process, pinned to the "
+                 "budget's cores on a CPU",
+    "one_program": "each algorithm's seeds as one vmapped `eahrl train --seeds N` program, one "
+                   "program at a time",
+}
+"""How a reproduction lays out its trainings. On a CPU, separate pinned processes use every
+core (one XLA CPU program gains little from a second core: docs/rl.md); an accelerator runs
+one program at a time, and a row's seeds vmapped fill it better than one seed."""
+
+
+def device_layout(backend: str) -> str:
+    """The layout for a JAX backend (``jax.default_backend()``): ``processes`` on the CPU,
+    ``one_program`` on an accelerator."""
+    return "processes" if backend == "cpu" else "one_program"
+
+
 def run_dir(out: Path, algo: str, seed: int) -> Path:
     return Path(out) / "runs" / algo / f"seed{seed}"
+
+
+def bare_updates_path(out: Path) -> Path:
+    """The bare update rates a reproduction measured for its update-bound limit."""
+    return Path(out) / "bare_updates.json"
+
+
+def seeds_run_dir(out: Path, algo: str, seeds: tuple[int, ...]) -> Path:
+    """The run folder of ``algo``'s ``seeds`` trained as one program (``one_program``)."""
+    return Path(out) / "runs" / algo / f"seeds{seeds[0]}-{seeds[-1]}"
+
+
+def seed_run(out: Path, algo: str, seed: int) -> tuple[Path, int]:
+    """(run folder, seed index in it) of ``algo``'s ``seed``: its own run, or a run of several
+    seeds (``seeds<a>-<b>``, whose ``unit.json`` lists them) that holds it; its own folder when
+    neither exists yet."""
+    own = run_dir(out, algo, seed)
+    if own.is_dir():
+        return own, 0
+    for folder in sorted((Path(out) / "runs" / algo).glob("seeds*-*")):
+        try:
+            seeds = json.loads((folder / "unit.json").read_text())["seeds"]
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if isinstance(seeds, list) and seed in seeds:
+            return folder, seeds.index(seed)
+    return own, 0
 
 
 def eval_dir(out: Path, algo: str, seed: int | None) -> Path:
@@ -216,9 +264,28 @@ def eval_dir(out: Path, algo: str, seed: int | None) -> Path:
 
 def train_command(algo: str, seed: int, budget: Budget, out: Path) -> list[str]:
     """The ``eahrl train`` command line that makes the same run directory."""
+    return _train_args(algo, (seed,), budget.settings(algo), run_dir(out, algo, seed))
+
+
+def seeds_settings(algo: str, budget: Budget) -> dict:
+    """The settings of ``algo``'s seeds trained as one vmapped program: the budget's, but for
+    its cores per process (a CPU pinning; that layout is for accelerators)."""
+    settings = {k: v for k, v in budget.settings(algo).items() if k != "cpu_threads"}
+    return dict(settings, seed_layout="vmapped")
+
+
+def seeds_train_command(algo: str, seeds: tuple[int, ...], budget: Budget,
+                        out: Path) -> list[str]:
+    """The ``eahrl train --seeds N`` command line of ``algo``'s ``seeds`` (consecutive) as one
+    program."""
+    return _train_args(algo, seeds, seeds_settings(algo, budget),
+                       seeds_run_dir(out, algo, seeds))
+
+
+def _train_args(algo: str, seeds: tuple[int, ...], settings: dict, out: Path) -> list[str]:
     args = ["eahrl", "train", "--algo", base_algo(algo), "--scenario", "train",
-            "--seeds", "1", "--seed", str(seed), "--out", str(run_dir(out, algo, seed))]
-    for key, value in budget.settings(algo).items():
+            "--seeds", str(len(seeds)), "--seed", str(seeds[0]), "--out", str(out)]
+    for key, value in settings.items():
         value = ",".join(map(str, value)) if isinstance(value, list) else str(value)
         args += [f"--{key.replace('_', '-')}", value]
     for assignment in ablation_sets(algo):

@@ -1,7 +1,8 @@
 """Tables, figures and ``report.md`` of a reproduction, rebuilt from its files alone.
 
-Everything here reads ``OUT/runs/*/seed*/{summary.json,metrics.csv}`` and
-``OUT/eval/**.json`` (see :mod:`eahrl.experiments.reproduce`; paths in
+Everything here reads ``OUT/runs/*/seed*/{summary.json,metrics.csv}`` (or a run of several
+seeds, ``OUT/runs/*/seeds*-*``: each seed's part of it), ``OUT/eval/**.json`` and
+``OUT/bare_updates.json`` (see :mod:`eahrl.experiments.reproduce`; paths in
 :mod:`eahrl.experiments.protocol`), so the tables of a reproduction
 can be regenerated, and they are the same whichever backend trained the agents.
 
@@ -29,13 +30,22 @@ from eahrl.experiments.protocol import (
     ABLATIONS,
     BEYOND_PAPER_ENVS,
     EXTENSIONS,
+    LAYOUTS,
     TEST_SEED,
+    bare_updates_path,
+    base_algo,
     data_protocol,
     eval_dir,
     label,
     paper_point,
     protocol_algos,
-    run_dir,
+    seed_run,
+)
+from eahrl.experiments.update_bound import (
+    format_update_bound,
+    unit_updates,
+    update_bound,
+    update_seconds,
 )
 
 # as many colours as rows (the four, the ablations, the governor row): a wrap-around gave the
@@ -152,14 +162,17 @@ def load_runs(out: Path, plan) -> dict:
     runs = {}
     for algo in plan.algos:
         for seed in plan.seeds:
-            directory = run_dir(out, algo, seed)
+            directory, _ = seed_run(out, algo, seed)
             summary_path = directory / "summary.json"
             if not summary_path.exists():
                 raise ValueError(f"{directory}: no summary.json (the run did not finish)")
             with (directory / "metrics.csv").open() as f:
-                rows = list(csv.DictReader(f))
-            runs.setdefault(algo, {})[seed] = {"summary": json.loads(summary_path.read_text()),
-                                               "metrics": rows}
+                rows = [r for r in csv.DictReader(f) if r.get("seed") in (None, str(seed))]
+            summary = json.loads(summary_path.read_text())
+            # a run of several seeds: this seed's part, as a run of it alone writes it
+            summary = dict(summary, seeds=[seed],
+                           per_seed={str(seed): summary["per_seed"][str(seed)]})
+            runs.setdefault(algo, {})[seed] = {"summary": summary, "metrics": rows}
     return runs
 
 
@@ -582,7 +595,7 @@ def mission_figures(out: Path, plan, log) -> list[str]:
         path, meta = out / name, out / f"fig{number}_mission_{env}.json"
         if not (path.exists() and meta.exists()):
             if policy is None:
-                policy, _ = load_run_policy(run_dir(out, algo, plan.seeds[0]))
+                policy, _ = load_run_policy(*seed_run(out, algo, plan.seeds[0]))
             result = fly_and_draw(env, TEST_SEED, algo, path, policy=policy)
             io.write_json(meta, io.json_safe(result))
             log(f"  {name}: {result['outcome']}")
@@ -620,10 +633,44 @@ def _unit_walls(out: Path, plan) -> dict:
     walls = {}
     for algo in plan.algos:
         for seed in plan.seeds:
-            timing = run_dir(out, algo, seed) / "timing.json"
-            if timing.exists():
-                walls[f"{algo}/seed{seed}"] = json.loads(timing.read_text())["wall_s"]
+            directory, _ = seed_run(out, algo, seed)
+            timing = directory / "timing.json"
+            if timing.exists():  # a run of several seeds once
+                walls[f"{algo}/{directory.name}"] = json.loads(timing.read_text())["wall_s"]
     return walls
+
+
+def update_bound_text(out: Path, plan, runs: dict, wall_s: float, all_trained: bool,
+                      cores: int) -> str:
+    """The reproduction's update-bound limit (:mod:`eahrl.experiments.update_bound`): every
+    run's updates (its steps after the warm-up, at its algorithm's rates) at the bare rates of
+    ``OUT/bare_updates.json``, over ``cores``, and this invocation's wall time against it."""
+    path = bare_updates_path(out)
+    if not path.is_file():
+        return ("Update-bound limit: not measured (budget "
+                f"`{plan.budget_name}` times no bare updates).")
+    bare = json.loads(path.read_text())
+    protocol = {r["algo"]: r for r in data_protocol(plan.budget, plan.algos)}
+    total = 0.0
+    for algo in plan.algos:
+        row = protocol[algo]
+        for seed in plan.seeds:
+            steps = runs[algo][seed]["summary"]["per_seed"][str(seed)]["steps"]
+            updates = unit_updates(steps, row["warmup_env_steps"], row["updates_per_env_step"])
+            seconds = update_seconds(updates, bare["rates"].get(base_algo(algo)))
+            if seconds is None:
+                return f"Update-bound limit: {path.name} holds no rates of {base_algo(algo)}."
+            total += seconds
+    figures = update_bound(total, cores, wall_s)
+    load = bare.get("load_average_start_end")
+    text = (format_update_bound(figures, cores, "wall time of this invocation", "measured")
+            + f" (bare rates: {bare['updates']} updates per level on "
+              f"{bare['cpu_threads']} core(s) of the {bare['backend']} backend"
+            + (f", load {load[0]:.2f} -> {load[1]:.2f}" if load else "") + ").")
+    if not all_trained:
+        text += (" Some trainings were kept from an earlier invocation: this wall time "
+                 "holds only part of the work, so the ratio is not the reproduction's.")
+    return text[0].upper() + text[1:]
 
 
 def data_protocol_table(budget, algos) -> str:
@@ -640,7 +687,7 @@ def data_protocol_table(budget, algos) -> str:
 
 
 def write_all(out: Path, plan, units: list[dict], command: str | None, backend: str,
-              jobs: int, wall_s: float, log) -> list[str]:
+              jobs: int, wall_s: float, log, device: str | None = None) -> list[str]:
     from dataclasses import asdict
 
     runs, evals = load_runs(out, plan), load_evals(out, plan)
@@ -654,6 +701,13 @@ def write_all(out: Path, plan, units: list[dict], command: str | None, backend: 
     ablations = ablation_table(out, plan, evals)
     walls = _unit_walls(out, plan)
     done = {u["status"] for u in units}
+    trainings = [u for u in units if u["unit"].startswith("train ")]
+    all_trained = bool(trainings) and all(u["status"] == "trained" for u in trainings)
+    from eahrl.rl.cpu_threads import available_cores
+
+    # separate processes share the machine's cores; one program runs on one device
+    cores = 1 if plan.layout == "one_program" else len(available_cores())
+    bound = update_bound_text(out, plan, runs, wall_s, all_trained, cores)
     budget = asdict(plan.budget)
     budget_rows = [[k, str(v)] for k, v in budget.items()]
     command = command or (f"eahrl reproduce --budget {plan.budget_name} --out {out} "
@@ -664,10 +718,13 @@ def write_all(out: Path, plan, units: list[dict], command: str | None, backend: 
         f"Budget `{plan.budget_name}`; algorithms: {', '.join(plan.algos)}; seeds: "
         f"{', '.join(map(str, plan.seeds))}; test environments: {', '.join(plan.test_envs)}; "
         f"backend `{backend}`, {jobs} job(s).", "",
+        f"Layout: {LAYOUTS[plan.layout]}"
+        + (f" (JAX backend `{device}`)." if device else "."), "",
         f"Wall time of this invocation: {wall_s:.0f} s (units this time: "
         f"{', '.join(sorted(done))}). Training wall time per run, as recorded by the last "
         f"process that ran it (s): "
         + ", ".join(f"{k} {v:.0f}" for k, v in walls.items()) + ".", "",
+        bound, "",
         "Each run is an ordinary `eahrl train` run directory; the first one is, e.g.:", "",
         "    " + " ".join(plan.train_command(plan.algos[0], plan.seeds[0], out)), "",
         "## Budget", "", _md_table(["setting", "value"], budget_rows),

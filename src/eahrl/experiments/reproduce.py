@@ -21,6 +21,7 @@ figures and ``report.md`` are then rebuilt from the files (:mod:`eahrl.experimen
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -31,6 +32,7 @@ from eahrl import io
 from eahrl.experiments.protocol import (
     ABLATIONS,
     BEYOND_PAPER_ENVS,
+    LAYOUTS,
     LOOP_SETTINGS,
     TEST_ENVS,
     TEST_SEED,
@@ -39,11 +41,17 @@ from eahrl.experiments.protocol import (
     VARIANTS,
     Budget,
     ablation_sets,
+    bare_updates_path,
     base_algo,
+    device_layout,
     eval_dir,
     get_budget,
     protocol_algos,
     run_dir,
+    seed_run,
+    seeds_run_dir,
+    seeds_settings,
+    seeds_train_command,
     train_command,
 )
 from eahrl.rl.compile_cache import enable_compile_cache
@@ -68,14 +76,31 @@ def make_unit_trainer(algo: str, budget: Budget):
 
 def train_unit(out: str, algo: str, seed: int, budget_name: str) -> dict:
     """Train ``algo`` with ``seed`` under the budget into its run directory (or skip/resume)."""
+    budget = get_budget(budget_name)
+    unit = {"budget": budget_name, "algo": algo, "seed": seed,
+            "settings": budget.settings(algo),
+            "command": train_command(algo, seed, budget, Path(out))}
+    return _train(Path(out), algo, (seed,), budget_name, run_dir(out, algo, seed), unit,
+                  _train_name(algo, seed))
+
+
+def train_seeds_unit(out: str, algo: str, seeds: tuple[int, ...], budget_name: str) -> dict:
+    """Train ``algo``'s ``seeds`` as one vmapped program (the ``one_program`` layout) into one
+    run directory, ``OUT/runs/<algo>/seeds<a>-<b>`` (or skip/resume)."""
+    budget, seeds = get_budget(budget_name), tuple(seeds)
+    unit = {"budget": budget_name, "algo": algo, "seeds": list(seeds),
+            "settings": seeds_settings(algo, budget),
+            "command": seeds_train_command(algo, seeds, budget, Path(out))}
+    return _train(Path(out), algo, seeds, budget_name, seeds_run_dir(out, algo, seeds), unit,
+                  _seeds_train_name(algo, seeds))
+
+
+def _train(out: Path, algo: str, seeds: tuple[int, ...], budget_name: str, directory: Path,
+           unit: dict, name: str) -> dict:
     from eahrl.rl.driver import RunSpec, run_training
 
-    out = Path(out)
     enable_compile_cache()  # also for workers that did not start from the CLI (Ray)
     budget = get_budget(budget_name)
-    directory = run_dir(out, algo, seed)
-    unit = {"budget": budget_name, "algo": algo, "seed": seed,
-            "settings": budget.settings(algo), "command": train_command(algo, seed, budget, out)}
     unit_path = directory / "unit.json"
     if unit_path.exists():
         previous = json.loads(unit_path.read_text())
@@ -86,19 +111,51 @@ def train_unit(out: str, algo: str, seed: int, budget_name: str) -> dict:
             raise ValueError(f"{directory} was made with other settings ({', '.join(differ)} "
                              f"differ); use a fresh --out or the same budget")
         if (directory / "summary.json").exists():
-            return {"unit": _train_name(algo, seed), "status": "kept"}
+            return {"unit": name, "status": "kept"}
     from eahrl.rl.checkpoint import latest_step
 
     resume = unit_path.exists() and latest_step(directory / "checkpoints") is not None
     io.write_json(unit_path, unit)
     s = budget.settings(algo)
-    spec = RunSpec(episodes=s["episodes"], seeds=(seed,), eval_at=tuple(s["eval_at"]),
-                   checkpoint_every=s["checkpoint_every"])
+    spec = RunSpec(episodes=s["episodes"], seeds=seeds, eval_at=tuple(s["eval_at"]),
+                   checkpoint_every=s["checkpoint_every"],
+                   seed_layout=unit["settings"].get("seed_layout", "auto"))
     started = time.perf_counter()
     # the unit owns its directory: a start that never reached a checkpoint starts again
     run_training(make_unit_trainer(algo, budget), spec, directory, resume=resume,
                  overwrite=not resume)
-    return {"unit": _train_name(algo, seed), "status": "resumed" if resume else "trained",
+    return {"unit": name, "status": "resumed" if resume else "trained",
+            "wall_s": time.perf_counter() - started}
+
+
+def bare_updates_unit(out: str, budget_name: str, algos: tuple[str, ...]) -> dict:
+    """Time ``budget.bare_updates`` updates of every level of each algorithm's networks
+    alone (:func:`eahrl.bench.updates.bare_update_rates`), in a process like the trainings'
+    (pinned to the budget's cores on a CPU): the rates of the report's update-bound limit,
+    in ``OUT/bare_updates.json``. Kept when that file holds the same algorithms and count."""
+    import jax
+
+    from eahrl.agents.registry import get_algorithm
+    from eahrl.bench.updates import bare_update_rates
+    from eahrl.rl.cpu_threads import available_cores
+
+    path = bare_updates_path(out)
+    budget = get_budget(budget_name)
+    bases = tuple(dict.fromkeys(base_algo(a) for a in algos))
+    if path.is_file():
+        previous = json.loads(path.read_text())
+        if (sorted(previous.get("rates", {})) == sorted(bases)
+                and previous.get("updates") == budget.bare_updates):
+            return {"unit": BARE_UPDATES_NAME, "status": "kept"}
+    enable_compile_cache()
+    started, load = time.perf_counter(), os.getloadavg()[0]
+    rates = {algo: bare_update_rates(get_algorithm(algo).update_levels(
+        make_unit_trainer(algo, budget)), budget.bare_updates) for algo in bases}
+    io.write_json(path, {"rates": rates, "updates": budget.bare_updates,
+                         "cpu_threads": len(available_cores()),
+                         "backend": jax.default_backend(),
+                         "load_average_start_end": [load, os.getloadavg()[0]]})
+    return {"unit": BARE_UPDATES_NAME, "status": "measured",
             "wall_s": time.perf_counter() - started}
 
 
@@ -132,8 +189,8 @@ def eval_unit(out: str, algo: str, seed: int | None, budget_name: str, envs: tup
     else:
         from eahrl.agents.loading import load_run_policy
 
-        source = run_dir(out, algo, seed)
-        policy, _ = load_run_policy(source)
+        source, index = seed_run(out, algo, seed)
+        policy, _ = load_run_policy(source, index)
     for env in todo:
         result = evaluate_named(policy, env, missions, seed=TEST_SEED)
         result.update(algo=algo, train_seed=seed, run_dir=None if source is None
@@ -267,6 +324,9 @@ class Plan:
     seeds: tuple[int, ...]
     test_envs: tuple[str, ...] = TEST_ENVS
     """The test environments of the tables and figures (scenario presets or files)."""
+    layout: str = "processes"
+    """How the trainings run (:data:`eahrl.experiments.protocol.LAYOUTS`): each seed its own
+    process, or each algorithm's seeds as one program."""
 
     @property
     def eval_envs(self) -> tuple[str, ...]:
@@ -274,17 +334,36 @@ class Plan:
         return self.test_envs + BEYOND_PAPER_ENVS
 
     def train_command(self, algo: str, seed: int, out: Path) -> list[str]:
+        """The ``eahrl train`` command of the run that trains ``algo``'s ``seed``."""
+        if self.layout == "one_program":
+            return seeds_train_command(algo, self.seeds, self.budget, out)
         return train_command(algo, seed, self.budget, out)
 
     def runs(self) -> list[tuple[str, int]]:
         """Every (algorithm, seed) that is trained."""
         return [(a, s) for a in self.algos for s in self.seeds]
 
+    def training_dirs(self, out: Path) -> list[Path]:
+        """The run folder of every training unit."""
+        if self.layout == "one_program":
+            return [seeds_run_dir(out, a, self.seeds) for a in self.algos]
+        return [run_dir(out, a, s) for a, s in self.runs()]
+
+    def _train_unit_name(self, algo: str, seed: int) -> str:
+        """The name of the training unit that trains ``algo``'s ``seed``."""
+        if self.layout == "one_program":
+            return _seeds_train_name(algo, self.seeds)
+        return _train_name(algo, seed)
+
     def train_units(self, out: Path) -> list[Unit]:
         """The training units, longest first (:data:`TRAIN_COST`), so that no worker is left
         with a long unit after the others are done; among equals, every algorithm's first
         seed before any second one, so the later seeds find the first one's programs in the
-        compilation cache."""
+        compilation cache. With the ``one_program`` layout, one unit per algorithm."""
+        if self.layout == "one_program":
+            algos = sorted(self.algos, key=lambda a: -TRAIN_COST.get(base_algo(a), 1.0))
+            return [Unit(_seeds_train_name(a, self.seeds), train_seeds_unit,
+                         (str(out), a, self.seeds, self.budget_name)) for a in algos]
         runs = sorted(self.runs(),
                       key=lambda run: (-TRAIN_COST.get(base_algo(run[0]), 1.0), run[1]))
         return [Unit(_train_name(a, s), train_unit, (str(out), a, s, self.budget_name))
@@ -294,7 +373,7 @@ class Plan:
         """The evaluation units: each agent's after its training, the planner's any time."""
         flown = (self.budget_name, self.eval_envs, self.budget.test_missions)
         return ([Unit(_eval_name(a, s), eval_unit, (str(out), a, s, *flown),
-                      after=_train_name(a, s))
+                      after=self._train_unit_name(a, s))
                  for a in self.algos for s in self.seeds]
                 + [Unit(_eval_name("planner", None), eval_unit,
                         (str(out), "planner", None, *flown))])
@@ -303,12 +382,24 @@ class Plan:
         """Every unit in priority order: the evaluations before the trainings, so that each
         agent is evaluated as soon as it is trained (an evaluation waits for its training).
         A run stopped midway then has every finished agent's evaluation, which needs the
-        agent's checkpoint, and results/ keeps no checkpoints. Ray runs them in two phases."""
-        return self.eval_units(out) + self.train_units(out)
+        agent's checkpoint, and results/ keeps no checkpoints. Ray runs them in two phases.
+        The bare updates of the update-bound limit come first, timed beside the first
+        trainings as the trainings run beside each other."""
+        bare = ([Unit(BARE_UPDATES_NAME, bare_updates_unit,
+                      (str(out), self.budget_name, self.algos))]
+                if self.budget.bare_updates else [])
+        return bare + self.eval_units(out) + self.train_units(out)
 
 
 def _train_name(algo: str, seed: int) -> str:
     return f"train {algo} seed {seed}"
+
+
+def _seeds_train_name(algo: str, seeds: tuple[int, ...]) -> str:
+    return f"train {algo} seeds {seeds[0]}-{seeds[-1]}"
+
+
+BARE_UPDATES_NAME = "bare updates"
 
 
 def _eval_name(algo: str, seed: int | None) -> str:
@@ -316,12 +407,16 @@ def _eval_name(algo: str, seed: int | None) -> str:
 
 
 def make_plan(budget_name: str, seeds: int | None, ablations: bool,
-              only: tuple[str, ...] | None = None, test_missions: int | None = None) -> Plan:
+              only: tuple[str, ...] | None = None, test_missions: int | None = None,
+              layout: str = "processes") -> Plan:
     """The rows and seeds to train: the protocol's algorithms (:func:`protocol_algos`) and the
     variants, with the ablations if asked; ``only`` picks rows by name instead (the ablation
     study trains ``eahrl`` and its ablations alone), kept in the protocol's order so that the
     proposed method leads.
-    ``test_missions`` replaces the budget's missions per test environment."""
+    ``test_missions`` replaces the budget's missions per test environment; ``layout`` is
+    how the trainings run (:data:`~eahrl.experiments.protocol.LAYOUTS`)."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout: unknown {layout!r} (known: {', '.join(LAYOUTS)})")
     budget = get_budget(budget_name)
     n = budget.seeds if seeds is None else seeds
     if n < 1:
@@ -340,7 +435,7 @@ def make_plan(budget_name: str, seeds: int | None, ablations: bool,
         algos = tuple(name for name in every if name in only)
     else:
         algos = algos + tuple(VARIANTS) + (tuple(ABLATIONS) if ablations else ())
-    return Plan(budget_name, budget, algos, tuple(range(n)))
+    return Plan(budget_name, budget, algos, tuple(range(n)), layout=layout)
 
 
 def check_run_options(backend: str, address: str | None, jobs: int) -> None:
@@ -367,8 +462,7 @@ def check_out_dir(out: Path, plan: Plan | None = None) -> None:
         raise RunDirError(f"--out {out}: holds an `eahrl train` run ({', '.join(found)}), not a "
                           "reproduction; give a folder of its own (the reproduction's runs go "
                           "in OUT/runs)")
-    for algo, seed in () if plan is None else plan.runs():
-        directory = run_dir(out, algo, seed)
+    for directory in () if plan is None else plan.training_dirs(Path(out)):
         if (directory / "summary.json").exists() and (directory / "unit.json").exists():
             continue  # a finished unit is kept as it is, whatever lies beside it
         foreign = foreign_files(directory)
@@ -382,13 +476,20 @@ def run_reproduce(budget_name: str, out: Path, seeds: int | None = None,
                   ablations: bool = False, backend: str = "local", address: str | None = None,
                   jobs: int = 1, command: str | None = None, only: tuple[str, ...] | None = None,
                   test_missions: int | None = None,
-                  log: Callable[[str], None] | None = None) -> dict:
-    """Train, evaluate, and write the tables, figures and report; see the module docstring."""
+                  log: Callable[[str], None] | None = None, layout: str | None = None) -> dict:
+    """Train, evaluate, and write the tables, figures and report; see the module docstring.
+    ``layout`` None: the device's (:func:`~eahrl.experiments.protocol.device_layout` of
+    ``jax.default_backend()``; Ray's tasks are processes)."""
+    import jax
+
     from eahrl.experiments import report
 
     log = log or (lambda line: print(line, file=sys.stderr, flush=True))
     check_run_options(backend, address, jobs)
-    plan = make_plan(budget_name, seeds, ablations, only, test_missions)
+    device = jax.default_backend()
+    if layout is None:
+        layout = "processes" if backend == "ray" else device_layout(device)
+    plan = make_plan(budget_name, seeds, ablations, only, test_missions, layout)
     check_out_dir(out, plan)
     started = time.perf_counter()
     if backend == "ray":
@@ -402,8 +503,15 @@ def run_reproduce(budget_name: str, out: Path, seeds: int | None = None,
         f"{len(plan.seeds)} seeds, {plan.budget.episodes} episodes each, then "
         f"{plan.budget.test_missions} missions of each of {', '.join(plan.eval_envs)}; "
         f"output in {out}")
-    results = (_run_ray(units, log) if backend == "ray"
-               else _run_local(units, jobs, log, plan.budget.cpu_threads))
+    log(f"layout on the {device} backend: {LAYOUTS[layout]}")
+    if backend == "ray":
+        results = _run_ray(units, log)
+    elif layout == "one_program":
+        if jobs > 1:
+            log(f"--jobs {jobs}: not used, the {device} runs one program at a time")
+        results = _run_local(units, 1, log)  # in this process, which holds the device
+    else:
+        results = _run_local(units, jobs, log, plan.budget.cpu_threads)
     if backend == "ray":
         import ray
 
@@ -412,6 +520,7 @@ def run_reproduce(budget_name: str, out: Path, seeds: int | None = None,
     log("tables, figures and report ...")
     wall = time.perf_counter() - started
     written = report.write_all(out, plan, results, command=command, backend=backend, jobs=jobs,
-                               wall_s=wall, log=log)
+                               wall_s=wall, log=log, device=device)
     return {"out": str(out), "budget": budget_name, "budget_settings": asdict(plan.budget),
-            "wall_s": time.perf_counter() - started, "written": written}
+            "layout": layout, "device": device, "wall_s": time.perf_counter() - started,
+            "written": written}
