@@ -27,14 +27,17 @@ set -uo pipefail
 
 OUT_DIR="${1:-${OUT:-gpu_figures}}"
 mkdir -p "$OUT_DIR"
+OUT_DIR=$(cd "$OUT_DIR" && pwd)
 cd "$(dirname "$0")/.."
-PYTHON="${PYTHON:-.venv/bin/python}"
-EAHRL="${EAHRL:-.venv/bin/eahrl}"
+export OUT_DIR PYTHON="${PYTHON:-.venv/bin/python}" EAHRL="${EAHRL:-.venv/bin/eahrl}"
 export EAHRL_COMPILE_CACHE="$OUT_DIR/compile_cache"  # compiles once here, kept for a rerun
 
 step() {  # step NAME SECONDS COMMAND...: stdout to NAME.json, stderr to NAME.log
     local name=$1 limit=$2 start status
     shift 2
+    if declare -F "$1" > /dev/null; then  # a function of this script, in a bash of its own
+        set -- bash -c '"$@"' _ "$@"
+    fi
     start=$(date +%s)
     timeout --kill-after=10 "$limit" "$@" > "$OUT_DIR/$name.json" 2> "$OUT_DIR/$name.log"
     status=$?
@@ -49,7 +52,7 @@ gpu_seen() {
         2>/dev/null
 }
 
-install() {
+install_cuda() {
     if gpu_seen; then
         echo '{"installed": false, "reason": "JAX already sees a GPU"}'
         return 0
@@ -62,7 +65,7 @@ install() {
     echo "{\"installed\": true, \"jax\": \"$version\"}"
 }
 
-device() {
+show_device() {
     "$PYTHON" - <<'EOF'
 import json, jax
 devices = jax.devices()
@@ -73,7 +76,7 @@ raise SystemExit(0 if jax.default_backend() == "gpu" else 1)
 EOF
 }
 
-seeds() {  # seeds N: one eahrl train run of N vmapped seeds, its timing.json
+time_seeds() {  # time_seeds N: one eahrl train run of N vmapped seeds, its timing.json
     local run="$OUT_DIR/runs/seeds$1" start
     rm -rf "$run"
     start=$(date +%s.%N)
@@ -93,7 +96,7 @@ print(json.dumps({"command": "eahrl train --algo sac --scenario train --steps 80
 EOF
 }
 
-small() {
+small_reproduction() {
     local out="$OUT_DIR/small"
     "$EAHRL" reproduce --budget small --seeds 1 --only eahrl,sac --test-missions 50 \
         --out "$out" > "$OUT_DIR/small_reproduce.json" 2> "$OUT_DIR/small_reproduce.log"
@@ -111,14 +114,15 @@ EOF
 }
 
 : > "$OUT_DIR/steps.jsonl"
-step install 120 install
-step device 20 device || { echo "no GPU for JAX: see $OUT_DIR/device.log" >&2; exit 1; }
+export -f gpu_seen install_cuda show_device time_seeds small_reproduction
+step install 120 install_cuda
+step device 20 show_device || { echo "no GPU for JAX: see $OUT_DIR/device.log" >&2; exit 1; }
 step bench_env 40 "$EAHRL" bench env --batch-sizes 64,1024,4096 --gym-steps 500 --json
 for algo in sac sac_her hac eahrl; do
     step "bench_train_$algo" 55 "$EAHRL" bench train --algo "$algo" --chunks 2 \
         --eval-missions 50 --json --quiet
 done
-step seeds_1 45 seeds 1
-step seeds_3 55 seeds 3
-step small 90 small
+step seeds_1 45 time_seeds 1
+step seeds_3 55 time_seeds 3
+step small 90 small_reproduction
 echo "figures in $OUT_DIR (steps.jsonl: each step's status and seconds)" >&2

@@ -194,3 +194,17 @@ def test_a_state_larger_than_the_memory_is_refused_before_compiling(trainer, tmp
     with pytest.raises(ValueError, match=r"^--seeds 2: the training state takes .* GiB "
                                          r"\(.* per seed, its replay buffers held whole\)"):
         _run(trainer, tmp_path / "run", (0, 1), "in-turn")
+
+
+def test_eahrl_train_says_in_one_line_where_seeds_in_one_process_cannot_pay(monkeypatch):
+    from eahrl.cli import train as cli_train
+    from eahrl.rl import cpu_threads
+
+    spec = RunSpec(total_steps=10, seeds=(0, 1, 2), seed_layout="vmapped")
+    monkeypatch.setattr(cpu_threads, "available_cores", lambda: [0])
+    assert "--seed-layout in-turn is the CPU's" in cli_train._seeds_note(spec)
+    assert cli_train._seeds_note(RunSpec(total_steps=10, seeds=(0, 1))) is None  # in turn
+    assert cli_train._seeds_note(RunSpec(total_steps=10, seeds=(0,))) is None
+    monkeypatch.setattr(cpu_threads, "available_cores", lambda: [0, 1])
+    note = cli_train._seeds_note(spec)
+    assert "\n" not in note and "--cpu-threads 1" in note and "--jobs 2" in note

@@ -173,9 +173,8 @@ def _seeds_note(spec) -> str | None:
                 f"one process per seed with --cpu-threads 1 uses the cores better (as `eahrl "
                 f"reproduce --jobs {min(cores, len(spec.seeds))}` runs its units)")
     if layout == "vmapped":
-        return ("note: vmapped seeds on a CPU core cost about what they cost in turn, and their "
-                "results differ from --seeds 1 runs in the last bits (--seed-layout in-turn "
-                "gives the same bits)")
+        return ("note: vmapped seeds on a CPU compile longer than seeds in turn and end "
+                "elsewhere than their --seeds 1 runs; --seed-layout in-turn is the CPU's")
     return None
 
 
