@@ -4,8 +4,8 @@
 #   benchmarks/gpu_paper_run.sh [OUT_DIR]        # default: $OUT if set, else gpu_figures
 #   WHEELS=/path/to/wheels benchmarks/gpu_paper_run.sh   # install offline from a folder
 #
-# NOT RUN YET: no GPU was available where this script was written, so none of its figures
-# is in the documentation; docs/reproduce.md says what it measures, not what it found.
+# Not run on a GPU yet: none of its figures is in the documentation; docs/reproduce.md says
+# what it measures, not what it found.
 #
 # Each step has its own time limit (the sum stays under 600 s) and writes OUT_DIR/<step>.json
 # (its stdout) and OUT_DIR/<step>.log (its stderr); OUT_DIR/steps.jsonl gets one line per
