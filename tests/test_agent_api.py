@@ -305,3 +305,13 @@ def test_a_training_run_acts_from_observations(finished_tiny_run):
     np.testing.assert_allclose(action, np.asarray(expected), atol=1e-6)
     with pytest.raises(ValueError, match="fly_with"):
         eahrl.load_agent(finished_tiny_run, fly_with=("governor=true",))
+
+
+def test_export_without_the_converter_says_what_to_install(monkeypatch, tmp_path):
+    monkeypatch.setitem(sys.modules, "jax2onnx", None)  # the import fails
+    result = CliRunner().invoke(app, ["export-agent", "--pretrained", "eahrl", "--format",
+                                      "onnx", "--scenario", "E1", "--out",
+                                      str(tmp_path / "x")])
+    assert result.exit_code == 2
+    assert 'pip install "eahrl[onnx]"' in result.output
+    assert not (tmp_path / "x").exists()

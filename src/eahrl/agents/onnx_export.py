@@ -79,7 +79,10 @@ def _to_onnx(fn, examples, input_names, name: str) -> bytes:
     """The ONNX model of ``fn`` at the shapes of ``examples``. Its outputs keep the
     converter's names (two outputs may be one value, which one name cannot tell apart);
     they are read in order."""
-    from jax2onnx import to_onnx
+    try:
+        from jax2onnx import to_onnx
+    except ImportError:
+        raise ValueError('the ONNX export needs jax2onnx: pip install "eahrl[onnx]"') from None
 
     closed = jax.make_jaxpr(fn)(*examples)
     # The serialiser notes each scalar it leaves untyped (the graph runs the same); not news.
