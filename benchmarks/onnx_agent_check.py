@@ -28,24 +28,12 @@ import numpy as np
 
 import eahrl
 from eahrl import io
+from eahrl.agents.deployed import fly_episode
 from eahrl.agents.loading import load_pretrained
 from eahrl.agents.onnx_export import export_onnx
 from eahrl.rollout import rollout
 from eahrl.sim.core import mission_key
 from eahrl.sim.scenarios import load_scenario
-
-
-def fly(env, act, seed):
-    obs, _ = env.reset(seed=seed)
-    rows, actions, total = [], [], 0.0
-    while True:
-        action = act(obs)
-        rows.append(obs["onboard"])
-        actions.append(np.asarray(action))
-        obs, reward, terminated, truncated, info = env.step(action)
-        total += reward
-        if terminated or truncated:
-            return np.array(rows), np.array(actions), total, info
 
 
 def outcome(info) -> str:
@@ -82,7 +70,7 @@ def main() -> None:
     same_python, same_onnx, close_actions, return_gaps = 0, 0, 0, []
     for i, seed in enumerate(seeds):
         agent.reset()
-        rows, actions, total, info = fly(env, agent.act, seed)
+        rows, actions, total, info = fly_episode(env, agent.act, seed)
         reference = np.asarray(infos["action"][:len(actions), i])
         gap = float(np.max(np.abs(actions - reference)))
         close_actions += gap <= 1e-4
@@ -91,7 +79,8 @@ def main() -> None:
         replayed = np.stack([onnx_agent.act(r) for r in rows])
         worst_replay = max(worst_replay, float(np.max(np.abs(replayed - actions))))
         onnx_agent.reset()
-        _, flown, onnx_total, onnx_info = fly(env, lambda o: onnx_agent.act(o["onboard"]), seed)
+        _, flown, onnx_total, onnx_info = fly_episode(
+            env, lambda o: onnx_agent.act(o["onboard"]), seed)
         evaluate = ("is_success" if infos["is_success"][:, i].any() else
                     "collision" if infos["collision"][:, i].any() else
                     "depleted" if infos["depleted"][:, i].any() else "other")

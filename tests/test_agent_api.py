@@ -16,6 +16,7 @@ import pytest
 from typer.testing import CliRunner
 
 import eahrl
+from eahrl.agents.deployed import fly_episode
 from eahrl.agents.loading import load_pretrained
 from eahrl.cli import app
 from eahrl.rollout import rollout
@@ -27,20 +28,6 @@ SEEDS = (0, 1, 2)
 READ_BY_AGENTS = ("position", "speed", "heading", "battery_wh", "energy_wh", "served",
                   "goal_index", "targets", "target_mask", "payloads_kg", "obstacles",
                   "obstacle_mask", "station", "wind_steady", "recharge_count")
-
-
-def fly(env, act, seed):
-    """One mission through the Gymnasium env: (onboard rows, actions, return, last info)."""
-    obs, _ = env.reset(seed=seed)
-    rows, actions, total = [], [], 0.0
-    while True:
-        action = act(obs)
-        rows.append(obs["onboard"])
-        actions.append(np.asarray(action))
-        obs, reward, terminated, truncated, info = env.step(action)
-        total += reward
-        if terminated or truncated:
-            return np.array(rows), np.array(actions), total, info
 
 
 @pytest.mark.parametrize("scenario", ["E1", "windy"])
@@ -71,7 +58,7 @@ def test_agent_flies_the_missions_of_evaluate():
     _, infos = rollout(policy, load_scenario("E1").to_params(), keys)
     for i, seed in enumerate(SEEDS):
         agent.reset()
-        _, actions, total, info = fly(env, agent.act, seed)
+        _, actions, total, info = fly_episode(env, agent.act, seed)
         reference = np.asarray(infos["action"][:len(actions), i])
         np.testing.assert_allclose(actions[:10], reference[:10], atol=1e-4)
         assert total == pytest.approx(float(np.sum(infos["reward"][:, i])), abs=1e-3)
@@ -151,13 +138,13 @@ def test_onnx_agent_matches_and_completes_the_missions(onnx_export):
     env = gym.make("eahrl/SarDelivery-v0", scenario="E1", onboard=True)
     for seed in SEEDS:
         agent.reset()
-        rows, actions, _, info = fly(env, agent.act, seed)
+        rows, actions, _, info = fly_episode(env, agent.act, seed)
         assert info["is_success"]
         onnx_agent.reset()
         replayed = np.stack([onnx_agent.act(row) for row in rows])
         np.testing.assert_allclose(replayed, actions, atol=1e-4)
         onnx_agent.reset()
-        _, flown, _, onnx_info = fly(env, lambda obs: onnx_agent.act(obs["onboard"]), seed)
+        _, flown, _, onnx_info = fly_episode(env, lambda obs: onnx_agent.act(obs["onboard"]), seed)
         assert onnx_info["is_success"] and len(flown) == len(actions)
 
 
@@ -173,7 +160,7 @@ BLOCKED = textwrap.dedent("""
 def test_runner_needs_neither_jax_nor_eahrl(onnx_export, tmp_path):
     agent = eahrl.load_agent("eahrl", scenario="E1")
     env = gym.make("eahrl/SarDelivery-v0", scenario="E1", onboard=True)
-    rows, actions, _, _ = fly(env, agent.act, 3)
+    rows, actions, _, _ = fly_episode(env, agent.act, 3)
     np.savez(tmp_path / "mission.npz", onboard=rows, actions=actions)
     command = [sys.executable, "-c", BLOCKED, str(onnx_export / "run_agent.py"),
                str(onnx_export), str(tmp_path / "mission.npz"), "--check", "--atol", "1e-4"]
@@ -212,7 +199,7 @@ def test_runner_in_a_fresh_venv_with_only_numpy_and_onnxruntime(onnx_export, tmp
     assert "jax" not in listed.stdout.lower() and "eahrl" not in listed.stdout.lower()
     agent = eahrl.load_agent("eahrl", scenario="E1")
     env = gym.make("eahrl/SarDelivery-v0", scenario="E1", onboard=True)
-    rows, actions, _, _ = fly(env, agent.act, 5)
+    rows, actions, _, _ = fly_episode(env, agent.act, 5)
     np.savez(tmp_path / "mission.npz", onboard=rows, actions=actions)
     done = subprocess.run([venv / "bin" / "python", onnx_export / "run_agent.py", onnx_export,
                            tmp_path / "mission.npz", "--check", "--atol", "1e-4"],

@@ -43,7 +43,6 @@ from eahrl.sim.scenarios import Scenario, load_scenario
 from eahrl.sim.types import EnvParams
 
 ONBOARD_KEY = "onboard"
-_NO_KEY = jax.random.PRNGKey(0)  # the deterministic policies draw nothing from it
 _NEEDS_ONBOARD = (
     "the observation has no 'onboard' entry: make the env with onboard=True "
     "(gymnasium.make('eahrl/SarDelivery-v0', onboard=True)), or pass the onboard vector")
@@ -118,15 +117,40 @@ class Agent:
         return self._state
 
 
-def _programs(policy: Policy):
-    """Jitted ``init(weights, state, params)`` and ``act(weights, ps, state, params)``."""
+def keyless_pair(policy: Policy) -> tuple[Callable, Callable]:
+    """A deterministic policy's ``init(weights, state, params)`` and ``act(weights,
+    policy_state, state, params)``, with the key it never draws from fixed (a concrete array,
+    so a trace of them holds no random primitive), ``weights`` None for a policy without."""
     if policy.pure is not None:
         init, act = policy.pure
     else:
         init = lambda weights, *args: policy.init(*args)  # noqa: E731
         act = lambda weights, *args: policy.act(*args)  # noqa: E731
-    return (jax.jit(lambda w, state, params: init(w, _NO_KEY, state, params)),
-            jax.jit(lambda w, ps, state, params: act(w, _NO_KEY, ps, state, params)))
+    key = jax.random.PRNGKey(0)
+    return (lambda w, state, params: init(w, key, state, params),
+            lambda w, ps, state, params: act(w, key, ps, state, params))
+
+
+def _programs(policy: Policy):
+    """Jitted ``init(weights, state, params)`` and ``act(weights, ps, state, params)``."""
+    init, act = keyless_pair(policy)
+    return jax.jit(init), jax.jit(act)
+
+
+def fly_episode(env, act: Callable, seed: int) -> tuple[np.ndarray, np.ndarray, float, dict]:
+    """One mission of ``env`` (made with ``onboard=True``) flown by ``act(observation) ->
+    action`` from ``reset(seed=seed)``: the onboard rows it acted on, its actions, the return
+    and the last step's info. Call the agent's ``reset`` first."""
+    obs, _ = env.reset(seed=seed)
+    rows, actions, total = [], [], 0.0
+    while True:
+        action = act(obs)
+        rows.append(onboard_of(obs))
+        actions.append(np.asarray(action))
+        obs, reward, terminated, truncated, info = env.step(action)
+        total += float(reward)
+        if terminated or truncated:
+            return np.array(rows), np.array(actions), total, info
 
 
 def load_agent(name_or_dir: str | Path, scenario: str | Scenario = "train",

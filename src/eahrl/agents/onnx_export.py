@@ -39,13 +39,12 @@ from jax import lax
 from jax.extend import core as jcore
 
 from eahrl import io
-from eahrl.agents.deployed import Agent
+from eahrl.agents.deployed import Agent, keyless_pair
 from eahrl.sim.onboard import ONBOARD_LAYOUT, ONBOARD_SIZE, state_from_onboard
 
 FORMAT = "eahrl-onnx/1"
 RUNNER = Path(__file__).with_name("onnx_runner.py")
 OPSET = 18
-_NO_KEY = jax.random.PRNGKey(0)
 
 
 def _replay(jaxpr, consts, *args):
@@ -103,20 +102,19 @@ def export_onnx(agent: Agent, out: Path, scenario_name: str = "") -> Path:
     an export cut short leaves no half folder); returns ``out``."""
     out = Path(out)
     params, weights = agent.params, agent.policy.weights
-    init, act = agent.policy.pure if agent.policy.pure is not None else (
-        lambda w, *a: agent.policy.init(*a), lambda w, *a: agent.policy.act(*a))
+    init, act = keyless_pair(agent.policy)
     example = np.asarray(jax.jit(_example_onboard)(params))
-    first_state = init(weights, _NO_KEY, state_from_onboard(example), params)
+    first_state = init(weights, state_from_onboard(example), params)
     leaves, treedef = jax.tree_util.tree_flatten(first_state)
     state_in = _leaf_specs(leaves, "state_")
 
     def init_graph(onboard):
         return tuple(jax.tree_util.tree_leaves(
-            init(weights, _NO_KEY, state_from_onboard(onboard), params)))
+            init(weights, state_from_onboard(onboard), params)))
 
     def act_graph(onboard, *state_leaves):
         ps = jax.tree_util.tree_unflatten(treedef, state_leaves)
-        action, ps = act(weights, _NO_KEY, ps, state_from_onboard(onboard), params)
+        action, ps = act(weights, ps, state_from_onboard(onboard), params)
         return (action, *jax.tree_util.tree_leaves(ps))
 
     meta = {"format": FORMAT, "name": agent.name, "scenario": scenario_name,
